@@ -1,0 +1,3 @@
+from scanfusion_cli.cli import main
+
+main()

@@ -1,0 +1,27 @@
+"""The exception family of scanfusion.
+
+Every error a user can cause derives from :class:`ScanfusionError`; each subpackage has its own
+subclass (``io.ReaderError``, ``config.ConfigError``, ...). Library code raises these and never
+prints or exits; :mod:`scanfusion_cli.cli` turns them into one line on stderr and an exit code.
+"""
+
+from __future__ import annotations
+
+# Exit codes of the command line (documented in `scanfusion --help`).
+EXIT_OK = 0
+EXIT_ERROR = 1  # bad input, bad parameters: nothing (new) was written
+EXIT_USAGE = 2  # click's own code for a bad command line
+EXIT_PARTIAL = 3  # the input was damaged: a valid output of everything before the damage was written
+EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM: see `fuse --help` for what is left on disk
+
+
+class ScanfusionError(Exception):
+    """Base of every error scanfusion raises on purpose. Its text is one line for the user."""
+
+    exit_code: int = EXIT_ERROR
+
+
+class Interrupted(ScanfusionError):
+    """SIGINT or SIGTERM arrived; the work so far was closed cleanly."""
+
+    exit_code = EXIT_INTERRUPTED
