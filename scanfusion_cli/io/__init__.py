@@ -1,0 +1,28 @@
+"""Input and output: any bag in, typed messages and numpy arrays out; MCAP or bag files written.
+
+- :func:`open_bag` (reader) opens every supported format by what the path is;
+- :mod:`.messages` converts PointCloud2 and LaserScan messages to :class:`Cloud` and :class:`Scan`;
+- :mod:`.velodyne` decodes raw VLP-16 packets;
+- :func:`open_writer` writes MCAP (the output contract), ROS 1 bags or rosbag2 folders.
+"""
+
+from scanfusion_cli.io.messages import MessageError, cloud_from_msg, scan_from_msg, scan_to_msg
+from scanfusion_cli.io.reader import (
+    Bag,
+    BagInfo,
+    Message,
+    ReaderError,
+    TopicError,
+    TopicInfo,
+    open_bag,
+)
+from scanfusion_cli.io.typestore import ros1_store, ros2_store
+from scanfusion_cli.io.velodyne import PacketError, decode_scan_msg, read_packet_file
+from scanfusion_cli.io.writer import BagWriter, WriterError, open_writer
+
+__all__ = [
+    "Bag", "BagInfo", "BagWriter", "Message", "MessageError", "PacketError", "ReaderError",
+    "TopicError", "TopicInfo", "WriterError", "cloud_from_msg", "decode_scan_msg", "open_bag",
+    "open_writer", "read_packet_file", "ros1_store", "ros2_store", "scan_from_msg",
+    "scan_to_msg",
+]

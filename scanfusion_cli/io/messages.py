@@ -1,0 +1,288 @@
+"""ROS messages <-> numpy: PointCloud2 to :class:`Cloud`, LaserScan to and from :class:`Scan`.
+
+Works on message objects of any rosbags typestore (ROS 1 messages carry a ``seq`` in their
+header, ROS 2 ones do not; both have ``header.stamp.sec/nanosec``).
+
+PointCloud2 is decoded by building a numpy structured dtype from the message's own ``fields``
+(names, offsets, datatypes, ``point_step``, ``is_bigendian``) and viewing ``data`` through it;
+x/y/z that are three consecutive native float32 become a strided (N, 3) view: no copy.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.types import Cloud, Scan
+
+
+class MessageError(ScanfusionError):
+    """A message's content cannot be decoded (bad layout, truncated data)."""
+
+
+# sensor_msgs/PointField datatypes -> numpy kind and size
+_PF_TYPES: dict[int, tuple[str, int]] = {
+    1: ("i1", 1), 2: ("u1", 1), 3: ("i2", 2), 4: ("u2", 2),
+    5: ("i4", 4), 6: ("u4", 4), 7: ("f4", 4), 8: ("f8", 8),
+}
+PF_INT8, PF_UINT8, PF_INT16, PF_UINT16, PF_INT32, PF_UINT32, PF_FLOAT32, PF_FLOAT64 = range(1, 9)
+
+_RING_NAMES = ("ring", "channel", "laser_id", "line")
+_TIME_NAMES = ("time", "t", "timestamp", "time_stamp")
+_INTENSITY_NAMES = ("intensity", "intensities", "reflectivity")
+
+
+def stamp_ns(header: Any) -> int:
+    """int nanoseconds of a std_msgs/Header's stamp."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def cloud_dtype(fields: Any, point_step: int, bigendian: bool) -> np.dtype[Any]:
+    """The structured dtype of one point, from a PointCloud2's ``fields``."""
+    names: list[str] = []
+    formats: list[str] = []
+    offsets: list[int] = []
+    order = ">" if bigendian else "<"
+    for f in fields:
+        if f.datatype not in _PF_TYPES:
+            raise MessageError(f"PointCloud2 field '{f.name}' has unknown datatype {f.datatype}")
+        kind, size = _PF_TYPES[f.datatype]
+        count = max(int(f.count), 1)
+        if f.offset + size * count > point_step:
+            raise MessageError(
+                f"PointCloud2 field '{f.name}' (offset {f.offset}) lies outside point_step "
+                f"{point_step}"
+            )
+        if f.name in names or not f.name:
+            continue  # duplicate or unnamed padding fields: keep the first
+        names.append(f.name)
+        formats.append(f"{order}{kind}" if count == 1 else f"({count},){order}{kind}")
+        offsets.append(int(f.offset))
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets,
+                     "itemsize": point_step})
+
+
+def _first(names: tuple[str, ...], available: Any) -> str | None:
+    for n in names:
+        if n in available:
+            return n
+    return None
+
+
+def cloud_from_msg(msg: Any) -> Cloud:
+    """Decode a sensor_msgs/PointCloud2 into a Cloud (views into ``msg.data`` where possible).
+
+    Organised clouds (height > 1) keep every point, NaN included, in row-major order.
+    Raises MessageError for a layout that does not fit the data.
+    """
+    width, height, step = int(msg.width), int(msg.height), int(msg.point_step)
+    n = width * height
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    names = [f.name for f in msg.fields]
+    for axis in "xyz":
+        if axis not in names:
+            raise MessageError(f"PointCloud2 has no '{axis}' field (fields: {', '.join(names)})")
+    if step <= 0:
+        if n == 0:
+            return Cloud(stamp_ns(msg.header), msg.header.frame_id,
+                         np.empty((0, 3), np.float32), width=width, height=height)
+        raise MessageError(f"PointCloud2 point_step is {step}")
+    dtype = cloud_dtype(msg.fields, step, bool(msg.is_bigendian))
+    row_step = int(msg.row_step) if msg.row_step else width * step
+    if row_step < width * step:
+        raise MessageError(f"PointCloud2 row_step {row_step} < width*point_step {width * step}")
+    need = (height - 1) * row_step + width * step if n else 0
+    if data.size < need:
+        raise MessageError(
+            f"PointCloud2 data holds {data.size} bytes, its layout needs {need} "
+            f"({width}x{height} points of {step} bytes): truncated message"
+        )
+    if n == 0:
+        pts = np.empty(0, dtype=dtype)
+    elif row_step == width * step:
+        pts = np.frombuffer(data[: n * step], dtype=dtype)
+    else:  # padded rows: view each row, then join (one copy)
+        rows = np.lib.stride_tricks.as_strided(
+            data, shape=(height, width * step), strides=(row_step, 1), writeable=False
+        )
+        pts = np.frombuffer(np.ascontiguousarray(rows).reshape(-1), dtype=dtype)
+
+    xyz = _xyz(pts, dtype, data, n, step)
+    inten_name = _first(_INTENSITY_NAMES, dtype.names)
+    ring_name = _first(_RING_NAMES, dtype.names)
+    time_name = _first(_TIME_NAMES, dtype.names)
+    intensity = _scalar(pts, inten_name, np.float32)
+    ring = _scalar(pts, ring_name, np.uint16)
+    time = _scalar(pts, time_name, np.float32)
+    if time is not None and time_name in ("t",) and dtype.fields is not None:
+        # Ouster-style `t` is uint32 nanoseconds
+        if np.dtype(dtype.fields["t"][0]).kind in "iu":
+            time = (time.astype(np.float64) * 1e-9).astype(np.float32)
+    label = _scalar(pts, "label", np.uint8) if "label" in (dtype.names or ()) else None
+    return Cloud(
+        stamp_ns=stamp_ns(msg.header), frame_id=str(msg.header.frame_id), xyz=xyz,
+        intensity=intensity, ring=ring, time=time, label=label, width=width, height=height,
+    )
+
+
+def _xyz(pts: npt.NDArray[Any], dtype: np.dtype[Any], data: npt.NDArray[np.uint8],
+         n: int, step: int) -> npt.NDArray[np.float32]:
+    """(n, 3) float32 x, y, z: a strided view when they are consecutive native float32."""
+    assert dtype.fields is not None
+    fx, fy, fz = (dtype.fields[a] for a in "xyz")
+    native_f4 = all(np.dtype(f[0]) == np.dtype("=f4") for f in (fx, fy, fz))
+    consecutive = fy[1] == fx[1] + 4 and fz[1] == fx[1] + 8
+    if native_f4 and consecutive and n and pts.flags.c_contiguous:
+        return _strided_f32(pts.view(np.uint8).reshape(-1), int(fx[1]), n, step)
+    out = np.empty((n, 3), dtype=np.float32)
+    for i, a in enumerate("xyz"):
+        out[:, i] = pts[a]
+    return out
+
+
+def _strided_f32(base: npt.NDArray[np.uint8], start: int, n: int, step: int
+                 ) -> npt.NDArray[np.float32]:
+    """(n, 3) float32 view of x, y, z at byte ``start`` of every ``step``-byte point."""
+    arr: npt.NDArray[np.float32] = np.ndarray(
+        shape=(n, 3), dtype=np.float32, buffer=base, offset=start, strides=(step, 4)
+    )
+    arr.flags.writeable = False
+    return arr
+
+
+def _scalar(pts: npt.NDArray[Any], name: str | None, out: type) -> Any:
+    if name is None:
+        return None
+    col = pts[name]
+    if col.ndim > 1:
+        col = col[:, 0]
+    if col.dtype == np.dtype(out):
+        return col
+    return col.astype(out)
+
+
+# --------------------------------------------------------------------------------------- scans
+def scan_from_msg(msg: Any) -> Scan:
+    """Decode a sensor_msgs/LaserScan into a Scan, normalising every no-return convention.
+
+    NaN, +-inf, values below range_min or above range_max (0 and range_max + 1 among them) all
+    become +inf (REP 117 "no return"). A scan stored with angle_increment < 0 is reversed so that
+    angle_increment > 0. An intensities array of the wrong length is replaced by zeros.
+    """
+    ranges = np.asarray(msg.ranges, dtype=np.float32).copy()
+    n = ranges.size
+    inten = np.asarray(msg.intensities, dtype=np.float32)
+    inten = inten.copy() if inten.size == n else np.zeros(n, dtype=np.float32)
+    rmin = float(msg.range_min) if np.isfinite(msg.range_min) else 0.0
+    rmax = float(msg.range_max) if np.isfinite(msg.range_max) and msg.range_max > 0 else np.inf
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(ranges) | (ranges < max(rmin, 0.0)) | (ranges > rmax) | (ranges <= 0)
+    ranges[bad] = np.inf
+    amin = float(msg.angle_min)
+    inc = float(msg.angle_increment)
+    if not np.isfinite(amin) or not np.isfinite(inc):
+        raise MessageError(f"LaserScan with non-finite angle_min/angle_increment ({amin}, {inc})")
+    if inc < 0:
+        amin = amin + (n - 1) * inc
+        inc = -inc
+        ranges = ranges[::-1].copy()
+        inten = inten[::-1].copy()
+    elif inc == 0 and n > 1:
+        amax = float(msg.angle_max)
+        inc = (amax - amin) / (n - 1) if amax != amin else 2 * np.pi / n
+        if inc < 0:
+            amin, inc = amax, -inc
+            ranges, inten = ranges[::-1].copy(), inten[::-1].copy()
+    return Scan(
+        stamp_ns=stamp_ns(msg.header), frame_id=str(msg.header.frame_id),
+        angle_min=amin, angle_increment=inc, ranges=ranges, intensities=inten,
+        range_min=rmin, range_max=float(rmax),
+        scan_time=float(msg.scan_time), time_increment=float(msg.time_increment),
+    )
+
+
+def header(typestore: Any, stamp: int, frame_id: str) -> Any:
+    """A std_msgs/Header of the given typestore (ROS 1 ones get seq = 0)."""
+    types = typestore.types
+    t = types["builtin_interfaces/msg/Time"](sec=int(stamp // 1_000_000_000),
+                                               nanosec=int(stamp % 1_000_000_000))
+    cls = types["std_msgs/msg/Header"]
+    if "seq" in cls.__dataclass_fields__:
+        return cls(seq=0, stamp=t, frame_id=frame_id)
+    return cls(stamp=t, frame_id=frame_id)
+
+
+def scan_to_msg(scan: Scan, typestore: Any) -> Any:
+    """A sensor_msgs/LaserScan of ``typestore`` from a Scan (ranges float32, +inf kept)."""
+    cls = typestore.types["sensor_msgs/msg/LaserScan"]
+    return cls(
+        header=header(typestore, scan.stamp_ns, scan.frame_id),
+        angle_min=float(scan.angle_min), angle_max=float(scan.angle_max),
+        angle_increment=float(scan.angle_increment), time_increment=float(scan.time_increment),
+        scan_time=float(scan.scan_time), range_min=float(scan.range_min),
+        range_max=float(scan.range_max) if np.isfinite(scan.range_max) else float(np.finfo(np.float32).max),
+        ranges=np.ascontiguousarray(scan.ranges, dtype=np.float32),
+        intensities=np.ascontiguousarray(scan.intensities, dtype=np.float32),
+    )
+
+
+# -------------------------------------------------------------------------------------- clouds
+#: The ROS Velodyne driver's XYZIRT layout (point_step 22), plus an optional ground-truth label.
+XYZIRT_FIELDS: tuple[tuple[str, int, int], ...] = (
+    ("x", 0, PF_FLOAT32), ("y", 4, PF_FLOAT32), ("z", 8, PF_FLOAT32),
+    ("intensity", 12, PF_FLOAT32), ("ring", 16, PF_UINT16), ("time", 18, PF_FLOAT32),
+)
+
+
+def cloud_to_msg(cloud: Cloud, typestore: Any, *, with_label: bool = False,
+                 organised_width: int | None = None) -> Any:
+    """A sensor_msgs/PointCloud2 in the VLP-16 driver's XYZIRT layout (point_step 22).
+
+    with_label adds a uint8 ``label`` field at offset 22 (point_step 23): the simulator's ground
+    truth, which readers of real data ignore. organised_width makes an organised cloud of
+    height N / organised_width (NaN points must already be in ``cloud.xyz``).
+    """
+    n = len(cloud)
+    fields = list(XYZIRT_FIELDS)
+    step = 22
+    if with_label:
+        fields.append(("label", 22, PF_UINT8))
+        step = 23
+    dtype = cloud_dtype(
+        [_PF(name, off, dt) for name, off, dt in fields], step, False
+    )
+    rec = np.zeros(n, dtype=dtype)
+    rec["x"], rec["y"], rec["z"] = cloud.xyz[:, 0], cloud.xyz[:, 1], cloud.xyz[:, 2]
+    if cloud.intensity is not None:
+        rec["intensity"] = cloud.intensity
+    if cloud.ring is not None:
+        rec["ring"] = cloud.ring
+    if cloud.time is not None:
+        rec["time"] = cloud.time
+    if with_label and cloud.label is not None:
+        rec["label"] = cloud.label
+    width, height = n, 1
+    if organised_width:
+        if n % organised_width:
+            raise MessageError(f"{n} points do not make rows of {organised_width}")
+        width, height = organised_width, n // organised_width
+    pf = typestore.types["sensor_msgs/msg/PointField"]
+    cls = typestore.types["sensor_msgs/msg/PointCloud2"]
+    return cls(
+        header=header(typestore, cloud.stamp_ns, cloud.frame_id),
+        height=height, width=width,
+        fields=[pf(name=name, offset=off, datatype=dt, count=1) for name, off, dt in fields],
+        is_bigendian=False, point_step=step, row_step=step * width,
+        data=rec.view(np.uint8).reshape(-1),
+        is_dense=bool(np.isfinite(cloud.xyz).all()),
+    )
+
+
+class _PF:
+    __slots__ = ("count", "datatype", "name", "offset")
+
+    def __init__(self, name: str, offset: int, datatype: int) -> None:
+        self.name, self.offset, self.datatype, self.count = name, offset, datatype, 1

@@ -1,0 +1,432 @@
+"""One entry point for every bag format: :func:`open_bag`.
+
+What the path is decides how it is read:
+
+====================  ==========================================  =========================
+format                 what the path is                            read with
+====================  ==========================================  =========================
+``rosbag1``            a ROS 1 ``.bag`` file                        rosbags AnyReader
+``rosbag2``            a rosbag2 folder (sqlite3 or mcap storage)   rosbags AnyReader
+``db3``                a bare rosbag2 sqlite3 file                  rosbags AnyReader
+``mcap``               a bare MCAP of profile ``ros2``              rosbags AnyReader
+``mcap-ros1``          a bare MCAP of profile ``ros1``              mcap's reader + a typestore
+                                                                    built from the embedded
+                                                                    ``ros1msg`` schemas
+====================  ==========================================  =========================
+
+Files are recognised by their first bytes, not their names. Messages come out time-ordered,
+deserialised into rosbags message objects, one at a time (memory does not grow with the bag).
+Bags that lack the Velodyne packet definitions get them from :mod:`.velodyne`.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io.typestore import normalize_typename, ros2_store
+
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
+RADAR_TYPES = ("sensor_msgs/msg/LaserScan",)
+DEFAULT_LIDAR_TOPIC = "/velodyne_points"
+DEFAULT_RADAR_TOPIC = "/mpr_scan"
+
+
+class ReaderError(ScanfusionError):
+    """A bag cannot be opened or read, or lacks what was asked of it."""
+
+
+class TopicError(ReaderError):
+    """A topic is absent, of the wrong type, or ambiguous."""
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    name: str
+    msgtype: str
+    count: int
+
+    def rate_hz(self, duration_ns: int) -> float:
+        """Mean message rate over the bag's duration (0 for a single message)."""
+        if self.count < 2 or duration_ns <= 0:
+            return 0.0
+        return (self.count - 1) / (duration_ns * 1e-9)
+
+
+@dataclass(frozen=True, slots=True)
+class BagInfo:
+    """What `scanfusion info` prints."""
+
+    path: str
+    format: str
+    storage: str
+    size_bytes: int
+    start_ns: int
+    end_ns: int
+    message_count: int
+    topics: tuple[TopicInfo, ...]
+    damage: str | None = None
+
+    @property
+    def duration_ns(self) -> int:
+        return max(self.end_ns - self.start_ns, 0)
+
+    def topic(self, name: str) -> TopicInfo | None:
+        for t in self.topics:
+            if t.name == name:
+                return t
+        return None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path, "format": self.format, "storage": self.storage,
+            "size_bytes": self.size_bytes, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "duration_s": self.duration_ns * 1e-9, "message_count": self.message_count,
+            "damage": self.damage,
+            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
+                        "rate_hz": round(t.rate_hz(self.duration_ns), 3)} for t in self.topics],
+        }
+
+
+class Message(NamedTuple):
+    """One deserialised message: ``log_time_ns`` is the recording time, not the header stamp."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    msg: Any
+
+
+@dataclass
+class ReadStats:
+    """What went wrong while reading, for the summary (filled as messages are read)."""
+
+    skipped: int = 0
+    skipped_first: str | None = None
+    damage: str | None = None
+    last_time_ns: int | None = None
+    notes: list[str] = field(default_factory=list)
+
+
+class Bag:
+    """An open bag. Use as a context manager; iterate with :meth:`messages`."""
+
+    info: BagInfo
+    stats: ReadStats
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
+                 ) -> Iterator[Message]:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> Bag:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ topic selection
+    def find_topic(self, role: str, given: str | None) -> TopicInfo:
+        """The topic of ``role`` ('lidar' or 'radar'): ``given`` checked, or found by type."""
+        types = LIDAR_TYPES if role == "lidar" else RADAR_TYPES
+        option = f"--{role}-topic"
+        if given is not None:
+            t = self.info.topic(given)
+            if t is None:
+                have = ", ".join(f"{x.name} ({x.msgtype})" for x in self.info.topics) or "none"
+                raise TopicError(f"{self.info.path}: no topic '{given}'; topics: {have}")
+            if t.msgtype not in types:
+                raise TopicError(
+                    f"{self.info.path}: topic '{given}' is {t.msgtype}, a {role} topic must be "
+                    + " or ".join(types)
+                )
+            return t
+        cands = [t for t in self.info.topics if t.msgtype in types]
+        if len(cands) == 1:
+            return cands[0]
+        default = DEFAULT_LIDAR_TOPIC if role == "lidar" else DEFAULT_RADAR_TOPIC
+        for t in cands:
+            if t.name == default:
+                return t
+        if not cands:
+            raise TopicError(
+                f"{self.info.path}: no {role} topic (no message of type {' or '.join(types)})"
+            )
+        names = ", ".join(t.name for t in cands)
+        raise TopicError(
+            f"{self.info.path}: {len(cands)} candidate {role} topics ({names}); choose one "
+            f"with {option}"
+        )
+
+
+def sniff(path: Path) -> tuple[str, str]:
+    """(format, storage) of a path, by its content. Raises ReaderError when it is no bag."""
+    if not path.exists():
+        raise ReaderError(f"{path}: no such file or directory")
+    if path.is_dir():
+        meta = path / "metadata.yaml"
+        if not meta.is_file():
+            inner = sorted(p.name for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
+            hint = f" (pass the file itself: {path / inner[0]})" if inner else ""
+            raise ReaderError(f"{path}: a directory without metadata.yaml is no rosbag2{hint}")
+        try:
+            import yaml
+
+            data = yaml.safe_load(meta.read_text(encoding="utf-8"))
+            storage = str(data["rosbag2_bagfile_information"].get("storage_identifier", ""))
+        except Exception as err:  # noqa: BLE001 - any parse problem is the same user error
+            raise ReaderError(f"{meta}: not a valid rosbag2 metadata file ({err})") from err
+        return "rosbag2", storage or "sqlite3"
+    try:
+        with path.open("rb") as f:
+            head = f.read(16)
+    except OSError as err:
+        raise ReaderError(f"{path}: cannot read ({err.strerror})") from err
+    if head.startswith(ROS1_MAGIC[:12]):
+        return "rosbag1", "rosbag1"
+    if head.startswith(MCAP_MAGIC):
+        return "mcap", "mcap"
+    if head.startswith(SQLITE_MAGIC):
+        return "db3", "sqlite3"
+    if len(head) == 0:
+        raise ReaderError(f"{path}: empty file")
+    raise ReaderError(
+        f"{path}: unknown format (not a ROS 1 bag, rosbag2 folder, .db3 or .mcap); for raw "
+        f"Velodyne packets (.pcap/.bin) use --packets"
+    )
+
+
+def _mcap_profile(path: Path) -> str:
+    from mcap.reader import make_reader
+
+    try:
+        with path.open("rb") as f:
+            return str(make_reader(f).get_header().profile)
+    except Exception as err:  # noqa: BLE001
+        raise ReaderError(f"{path}: damaged MCAP header ({err})") from err
+
+
+def open_bag(path: str | Path) -> Bag:
+    """Open any supported bag (see the module docstring). Raises ReaderError."""
+    path = Path(path)
+    fmt, storage = sniff(path)
+    if fmt == "mcap":
+        profile = _mcap_profile(path)
+        if profile == "ros1":
+            return McapRos1Bag(path)
+        if profile not in ("ros2", ""):
+            raise ReaderError(f"{path}: MCAP profile '{profile}' is neither ros1 nor ros2")
+        return AnyBag(path, "mcap", "mcap")
+    return AnyBag(path, fmt, storage)
+
+
+def _size(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def wrap_read_error(path: Path, err: BaseException, stats: ReadStats) -> ReaderError:
+    at = ""
+    if stats.last_time_ns is not None:
+        at = f" after the message at t = {stats.last_time_ns * 1e-9:.3f} s"
+    return ReaderError(f"{path}: damaged data{at}: {type(err).__name__}: {err}")
+
+
+class AnyBag(Bag):
+    """Every format rosbags' AnyReader opens."""
+
+    def __init__(self, path: Path, fmt: str, storage: str) -> None:
+        from rosbags.highlevel import AnyReader
+
+        self.path = path
+        self.stats = ReadStats()
+        try:
+            self._reader = AnyReader([path], default_typestore=ros2_store())
+            self._reader.open()
+        except ImportError:
+            raise
+        except Exception as err:  # noqa: BLE001 - rosbags raises many types for bad files
+            raise ReaderError(f"{path}: cannot open as {fmt} ({_msg(err)})") from err
+        r = self._reader
+        counts: dict[str, int] = {}
+        types: dict[str, str] = {}
+        for con in r.connections:
+            counts[con.topic] = counts.get(con.topic, 0) + int(con.msgcount)
+            types[con.topic] = con.msgtype
+        total = sum(counts.values())
+        start = int(r.start_time) if total else 0
+        end = int(r.end_time) if total else 0
+        self.info = BagInfo(
+            path=str(path), format=fmt, storage=storage, size_bytes=_size(path),
+            start_ns=start, end_ns=end, message_count=total,
+            topics=tuple(TopicInfo(t, types[t], counts[t]) for t in sorted(counts)),
+        )
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
+                 ) -> Iterator[Message]:
+        r = self._reader
+        wanted = None if topics is None else set(topics)
+        cons = [c for c in r.connections if wanted is None or c.topic in wanted]
+        if not cons:
+            return
+        it = r.messages(connections=cons)
+        while True:
+            try:
+                con, t, raw = next(it)
+            except StopIteration:
+                return
+            except ImportError:
+                raise
+            except Exception as err:  # noqa: BLE001 - damaged chunk or record
+                raise wrap_read_error(self.path, err, self.stats) from err
+            try:
+                msg = r.deserialize(raw, con.msgtype)
+            except ImportError:
+                raise
+            except Exception as err:  # noqa: BLE001
+                if skip_bad:
+                    self._skip(con.topic, t, err)
+                    continue
+                raise ReaderError(
+                    f"{self.path}: message on {con.topic} at t = {t * 1e-9:.3f} s cannot be "
+                    f"decoded as {con.msgtype} ({_msg(err)}); --keep-going skips such messages"
+                ) from err
+            self.stats.last_time_ns = int(t)
+            yield Message(con.topic, con.msgtype, int(t), msg)
+
+    def _skip(self, topic: str, t: int, err: BaseException) -> None:
+        self.stats.skipped += 1
+        if self.stats.skipped_first is None:
+            self.stats.skipped_first = f"{topic} at t = {t * 1e-9:.3f} s ({_msg(err)})"
+
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:  # noqa: BLE001, S110 - closing a damaged file must not mask the cause
+            pass
+
+
+def _msg(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
+class McapRos1Bag(Bag):
+    """A bare MCAP of profile ros1: mcap's reader, rosbags' ROS 1 deserialiser, with types
+    built from the schema text the file carries."""
+
+    def __init__(self, path: Path) -> None:
+        from mcap.reader import make_reader
+
+        self.path = path
+        self.stats = ReadStats()
+        self._file = path.open("rb")
+        try:
+            self._reader = make_reader(self._file)
+            summary = self._reader.get_summary()
+        except Exception as err:  # noqa: BLE001
+            self._file.close()
+            raise ReaderError(f"{path}: cannot open as MCAP ({_msg(err)})") from err
+        self._stores: dict[int, tuple[Any, str]] = {}
+        counts: dict[str, int] = {}
+        types: dict[str, str] = {}
+        start = end = 0
+        if summary is not None and summary.statistics is not None:
+            st = summary.statistics
+            for cid, n in st.channel_message_counts.items():
+                ch = summary.channels[cid]
+                sch = summary.schemas.get(ch.schema_id)
+                counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
+                types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
+            start, end = int(st.message_start_time), int(st.message_end_time)
+        else:  # no summary (a file cut short): count by scanning
+            first = True
+            for sch, ch, m in self._iter_raw(None):
+                counts[ch.topic] = counts.get(ch.topic, 0) + 1
+                types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
+                if first:
+                    start, first = m.log_time, False
+                start, end = min(start, m.log_time), max(end, m.log_time)
+        total = sum(counts.values())
+        self.info = BagInfo(
+            path=str(path), format="mcap-ros1", storage="mcap", size_bytes=_size(path),
+            start_ns=start if total else 0, end_ns=end if total else 0, message_count=total,
+            topics=tuple(TopicInfo(t, types[t], counts[t]) for t in sorted(counts)),
+        )
+
+    def _iter_raw(self, topics: list[str] | None) -> Iterator[Any]:
+        self._file.seek(0)
+        from mcap.reader import make_reader
+
+        reader = make_reader(self._file)
+        yield from reader.iter_messages(topics=topics, log_time_order=True)
+
+    def _typestore(self, schema: Any) -> tuple[Any, str]:
+        hit = self._stores.get(schema.id)
+        if hit is None:
+            from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+            name = normalize_typename(schema.name)
+            if schema.encoding != "ros1msg":
+                raise ReaderError(
+                    f"{self.path}: schema {schema.name} has encoding '{schema.encoding}', "
+                    f"a ros1 MCAP needs ros1msg"
+                )
+            store = get_typestore(Stores.EMPTY)
+            try:
+                store.register(get_types_from_msg(schema.data.decode("utf-8"), name))
+            except Exception as err:  # noqa: BLE001
+                raise ReaderError(
+                    f"{self.path}: schema {schema.name} cannot be parsed ({_msg(err)})"
+                ) from err
+            hit = (store, name)
+            self._stores[schema.id] = hit
+        return hit
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
+                 ) -> Iterator[Message]:
+        wanted = None if topics is None else sorted(set(topics))
+        it = self._iter_raw(wanted)
+        while True:
+            try:
+                schema, channel, m = next(it)
+            except StopIteration:
+                return
+            except ImportError:
+                raise
+            except Exception as err:  # noqa: BLE001
+                raise wrap_read_error(self.path, err, self.stats) from err
+            if schema is None:
+                raise ReaderError(f"{self.path}: channel {channel.topic} has no schema")
+            store, name = self._typestore(schema)
+            try:
+                msg = store.deserialize_ros1(m.data, name)
+            except Exception as err:  # noqa: BLE001
+                if skip_bad:
+                    self.stats.skipped += 1
+                    continue
+                raise ReaderError(
+                    f"{self.path}: message on {channel.topic} at t = {m.log_time * 1e-9:.3f} s "
+                    f"cannot be decoded as {name} ({_msg(err)}); --keep-going skips such messages"
+                ) from err
+            self.stats.last_time_ns = int(m.log_time)
+            yield Message(channel.topic, name, int(m.log_time), msg)
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def merge_by_time(*streams: Iterator[Message]) -> Iterator[Message]:
+    """Merge several time-ordered message streams into one."""
+    return heapq.merge(*streams, key=lambda m: m.log_time_ns)

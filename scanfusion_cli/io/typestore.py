@@ -1,0 +1,82 @@
+"""The rosbags typestores scanfusion reads and writes with.
+
+Messages inside scanfusion are objects of the ROS 2 store (Humble) plus the Velodyne driver's
+packet types. ROS 1 bags are written with the Noetic store: :func:`to_ros1` converts a message
+field by field (a ROS 1 ``std_msgs/Header`` gains ``seq = 0``), so real ROS 1 tools read them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields, is_dataclass
+from functools import cache
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+from scanfusion_cli.io.velodyne import VELODYNE_MSGDEFS
+
+_VELODYNE_ROS1 = {
+    "velodyne_msgs/msg/VelodynePacket": "time stamp\nuint8[1206] data\n",
+    "velodyne_msgs/msg/VelodyneScan": "Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+}
+
+
+@cache
+def ros2_store() -> Any:
+    """ROS 2 Humble typestore with velodyne_msgs registered."""
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    types: dict[str, Any] = {}
+    for name, text in VELODYNE_MSGDEFS.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+@cache
+def ros1_store() -> Any:
+    """ROS 1 Noetic typestore with velodyne_msgs registered."""
+    store = get_typestore(Stores.ROS1_NOETIC)
+    types: dict[str, Any] = {}
+    for name, text in _VELODYNE_ROS1.items():
+        types.update(get_types_from_msg(text, name))
+    store.register(types)
+    return store
+
+
+def normalize_typename(name: str) -> str:
+    """'sensor_msgs/PointCloud2' -> 'sensor_msgs/msg/PointCloud2' (rosbags' form)."""
+    parts = name.split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+def to_ros1(msg: Any, msgtype: str) -> Any:
+    """The same message as an object of the ROS 1 store (missing fields take their zero)."""
+    return _convert(msg, msgtype, ros1_store())
+
+
+def _convert(value: Any, msgtype: str, store: Any) -> Any:
+    cls = store.types[msgtype]
+    kwargs: dict[str, Any] = {}
+    for fdef in fields(cls):
+        name = fdef.name
+        if name in ("__msgtype__",):
+            continue
+        if hasattr(value, name):
+            src = getattr(value, name)
+            kwargs[name] = _convert_field(src, store)
+        else:
+            kwargs[name] = 0  # ROS 1 only fields: Header.seq
+    return cls(**kwargs)
+
+
+def _convert_field(src: Any, store: Any) -> Any:
+    if is_dataclass(src) and not isinstance(src, type):
+        return _convert(src, src.__msgtype__, store)
+    if isinstance(src, list):
+        return [_convert_field(x, store) for x in src]
+    if isinstance(src, np.ndarray):
+        return src
+    return src
