@@ -440,3 +440,24 @@ def numeric_params() -> list[str]:
 
 def field_names(cls: type) -> list[str]:
     return [f.name for f in fields(cls)]
+
+
+# ------------------------------------------------------------------------ ROS names (topics)
+#: The four virtual LiDAR scans, by the key :func:`scanfusion_cli.extract.extract_scans` uses.
+LIDAR_SCAN_TOPICS: dict[str, str] = {
+    "cut": "/laser_scan_with_ransac_2D_cut",
+    "slam": "/laser_scan_with_ransac",
+    "obstacles": "/laser_scan_obstacles",
+    "obstacles_without_walls": "/laser_scan_obstacles_without_walls",
+}
+RADAR_FIXED_TOPIC = "/mpr_scan_fixed"
+#: Fused scan kind -> the LiDAR scan it fuses with the radar.
+FUSED_KINDS: dict[str, str] = {"2D": "cut", "obstacles": "obstacles", "slam": "slam"}
+METADATA_NAME = "scanfusion"
+
+
+def fused_topic(strategy: str, kind: str, namespace: str | None) -> str:
+    """``/<namespace>/fused_scan_<kind>``; namespace "" gives the document's plain names."""
+    base = f"fused_scan_{kind}"
+    ns = strategy if namespace is None else namespace.strip("/")
+    return f"/{ns}/{base}" if ns else f"/{base}"

@@ -57,6 +57,13 @@ def to_ros1(msg: Any, msgtype: str) -> Any:
     return _convert(msg, msgtype, ros1_store())
 
 
+def to_ros2(msg: Any, msgtype: str) -> Any:
+    """The same message as an object of the ROS 2 store (ROS 1 only fields are dropped)."""
+    if msg.__class__ is ros2_store().types.get(msgtype):
+        return msg
+    return _convert(msg, msgtype, ros2_store())
+
+
 def _convert(value: Any, msgtype: str, store: Any) -> Any:
     cls = store.types[msgtype]
     kwargs: dict[str, Any] = {}

@@ -1,0 +1,411 @@
+"""The `scanfusion` command line. Thin: parse options, load the configuration, call one library
+function, print its summary, map errors to one line and an exit code.
+
+Heavy imports (numpy is fine; pandas, matplotlib) happen inside the commands that need them, so
+`scanfusion --help` is instant.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import click
+
+from scanfusion_cli import __version__
+from scanfusion_cli.errors import EXIT_INTERRUPTED, EXIT_PARTIAL, Interrupted, ScanfusionError
+
+EXIT_HELP = f"""
+\b
+Exit codes:
+  0    success
+  1    bad input or parameters (one line on stderr says what and what to do)
+  2    bad command line
+  {EXIT_PARTIAL}    partial result: the input is damaged; the output holds everything before
+       the damage and is a valid file
+  {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM)
+"""
+
+
+class Group(click.Group):
+    """A click group that turns scanfusion's own errors into one line and an exit code."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except ScanfusionError as err:
+            click.echo(f"scanfusion: error: {err}", err=True)
+            ctx.exit(err.exit_code)
+        except KeyboardInterrupt:
+            click.echo("scanfusion: interrupted", err=True)
+            ctx.exit(EXIT_INTERRUPTED)
+        except BrokenPipeError:  # `scanfusion info x | head`
+            sys.stderr.close()
+            ctx.exit(0)
+
+
+@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"],
+                                          "max_content_width": 100},
+             epilog=EXIT_HELP)
+@click.version_option(__version__, prog_name="scanfusion")
+def main() -> None:
+    """Make LiDAR usable in smoke by fusing it with radar, offline, on recorded bags.
+
+    \b
+    Reads ROS 1 .bag, rosbag2 folders (sqlite3 or mcap), bare .db3 and .mcap files (ros1 or
+    ros2 profile) holding a Velodyne cloud (PointCloud2 or raw VelodyneScan packets) and a 2D
+    radar scan (LaserScan). Writes MCAP that opens in Foxglove and feeds SLAM.
+
+    \b
+    Typical use:
+      scanfusion info run.bag                      what is in a bag
+      scanfusion fuse run.bag -o run_fused.mcap    virtual scans + three fusions
+      scanfusion metrics run_fused.mcap            A_Radar and source shares per frame
+      scanfusion sweep run.bag --param planar_points --values 50:400:50 -o sweep/
+      scanfusion params                            every parameter, default, unit, range
+    """
+
+
+# ------------------------------------------------------------------------------- helpers
+def _human_size(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} GB"
+
+
+def _fmt_time(ns: int) -> str:
+    dt = datetime.fromtimestamp(ns / 1e9, tz=UTC)
+    return f"{dt:%b %d %Y %H:%M:%S}.{dt.microsecond // 10000:02d} ({ns / 1e9:.6f})"
+
+
+def _fmt_duration(ns: int) -> str:
+    s = ns / 1e9
+    if s < 60:
+        return f"{s:.2f}s"
+    m, sec = divmod(s, 60)
+    if m < 60:
+        return f"{int(m)}:{sec:05.2f}s ({s:.0f}s)"
+    h, m = divmod(m, 60)
+    return f"{int(h)}:{int(m):02d}:{sec:05.2f}s ({s:.0f}s)"
+
+
+@contextmanager
+def progress_bar(total: int, label: str) -> Iterator[Callable[[int, int], None] | None]:
+    """A progress callback(done, total) drawing a bar on a terminal; None elsewhere."""
+    if not sys.stderr.isatty() or total <= 0:
+        yield None
+        return
+    with click.progressbar(length=total, label=label, file=sys.stderr,
+                           show_eta=True, show_percent=True) as bar:
+        state = {"done": 0}
+
+        def update(done: int, _total: int) -> None:
+            if done > state["done"]:
+                bar.update(done - state["done"])
+                state["done"] = done
+
+        yield update
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises KeyboardInterrupt, so `kill` is handled like Ctrl-C."""
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _load_config(params: str | None, sets: tuple[str, ...]) -> Any:
+    from scanfusion_cli.config import load_config
+
+    return load_config(params, sets)
+
+
+params_option = click.option(
+    "--params", "params_file", type=click.Path(dir_okay=False), default=None,
+    help="YAML parameter file (plain, rosparam dump, or ROS 2 `node: ros__parameters:`).")
+set_option = click.option(
+    "--set", "sets", multiple=True, metavar="NAME=VALUE",
+    help="Override one parameter (repeatable), e.g. --set planar_points=100.")
+lidar_topic_option = click.option(
+    "--lidar-topic", default=None,
+    help="LiDAR topic (PointCloud2 or VelodyneScan). Default: the only one in the bag.")
+radar_topic_option = click.option(
+    "--radar-topic", default=None,
+    help="Radar topic (LaserScan). Default: the only one, or /mpr_scan.")
+force_option = click.option("--force", is_flag=True, help="Replace an existing output.")
+lidar_model_option = click.option(
+    "--lidar-model", default=None, metavar="MODEL",
+    help="Decode raw packets as this model (VLP-16) even if their model byte says otherwise.")
+
+
+# ---------------------------------------------------------------------------------- info
+@main.command()
+@click.argument("path", type=click.Path(path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
+def info(path: Path, as_json: bool) -> None:
+    """Summarise a bag: format, storage, duration, start/end, topics with type, count, rate."""
+    from scanfusion_cli.io import open_bag
+
+    with open_bag(path) as bag:
+        i = bag.info
+    if as_json:
+        click.echo(json.dumps(i.as_dict(), indent=2))
+        return
+    rows = [
+        ("path", i.path),
+        ("format", f"{i.format} (storage {i.storage})"),
+        ("size", _human_size(i.size_bytes)),
+        ("duration", _fmt_duration(i.duration_ns)),
+    ]
+    if i.message_count:
+        rows += [("start", _fmt_time(i.start_ns)), ("end", _fmt_time(i.end_ns))]
+    rows.append(("messages", str(i.message_count)))
+    if i.damage:
+        rows.append(("damage", i.damage))
+    for k, v in rows:
+        click.echo(f"{k + ':':<12}{v}")
+    if i.topics:
+        wn = max(len(t.name) for t in i.topics)
+        wc = max(len(str(t.count)) for t in i.topics)
+        for j, t in enumerate(i.topics):
+            rate = t.rate_hz(i.duration_ns)
+            rate_s = f" @ {rate:7.2f} Hz" if rate else " " * 13
+            head = "topics:" if j == 0 else ""
+            click.echo(f"{head:<12}{t.name:<{wn}}  {t.count:>{wc}} msgs{rate_s} : {t.msgtype}")
+    else:
+        click.echo(f"{'topics:':<12}none")
+
+
+# -------------------------------------------------------------------------------- params
+@main.command()
+@click.option("--yaml", "yaml_out", type=click.Path(dir_okay=False, allow_dash=True),
+              default=None, is_flag=False, flag_value="-",
+              help="Write a parameter file (to FILE, or stdout) that --params reads back.")
+@click.option("--ros2-node", default=None, metavar="NODE",
+              help="With --yaml: nest the values as NODE: ros__parameters: (a ROS 2 file).")
+@params_option
+@set_option
+def params(yaml_out: str | None, ros2_node: str | None, params_file: str | None,
+           sets: tuple[str, ...]) -> None:
+    """List every parameter: default (or effective) value, unit, valid range and meaning."""
+    from scanfusion_cli.config import SPECS, dump_yaml
+
+    cfg = _load_config(params_file, sets)
+    if yaml_out is not None:
+        text = dump_yaml(cfg, ros2_node)
+        if yaml_out == "-":
+            click.echo(text, nl=False)
+        else:
+            Path(yaml_out).write_text(text, encoding="utf-8")
+            click.echo(f"wrote {yaml_out}", err=True)
+        return
+    values = cfg.as_dict()
+    group_titles = {"extract": "velodyne_to_laserscan", "fusion": "scan_fusion",
+                    "sync": "pipeline"}
+    width = shutil_width()
+    current = None
+    for name, spec in SPECS.items():
+        if spec.group != current:
+            current = spec.group
+            click.echo(f"\n[{group_titles[current]}]")
+        unit = f" {spec.unit}" if spec.unit else ""
+        val = values[name]
+        changed = "" if val == spec.default else f"  (default {spec.default})"
+        click.echo(f"  {name} = {val}{unit}{changed}    range {spec.describe_range()}")
+        for line in _wrap(spec.help, width - 6):
+            click.echo(f"      {line}")
+
+
+def shutil_width() -> int:
+    import shutil
+
+    return min(shutil.get_terminal_size((100, 20)).columns, 110)
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width=max(width, 40))
+
+
+# ---------------------------------------------------------------------------- fuse/extract
+def _run_summary(res: Any, verb: str) -> None:
+    rate = res.frames / res.wall_seconds if res.wall_seconds > 0 else 0.0
+    click.echo(f"{verb} {res.frames} frames of {res.lidar_topic} in {res.wall_seconds:.1f} s "
+               f"({rate:.0f} frames/s)", err=True)
+    if res.frames:
+        beams = ", ".join(f"{k} {v / res.frames:.0f}" for k, v in res.beams_sum.items())
+        lines = res.lines_sum.get("slam", 0) / res.frames
+        cut_lines = res.lines_sum.get("cut", 0) / res.frames
+        click.echo(f"  mean points per cloud {res.points_sum / res.frames:.0f}; mean beams with "
+                   f"a return per scan: {beams}", err=True)
+        click.echo(f"  mean RANSAC lines per frame: 2D cut {cut_lines:.1f}, SLAM scan "
+                   f"{lines:.1f}", err=True)
+    if res.empty_frames:
+        click.echo(f"  {res.empty_frames} clouds were empty (their scans hold no return)",
+                   err=True)
+    if res.radar_topic is not None:
+        click.echo(f"  radar {res.radar_topic}: {res.radar_scans} scans; {res.paired} frames "
+                   f"paired (|dt| mean {res.mean_pair_dt_s * 1e3:.0f} ms, max "
+                   f"{res.max_pair_dt_s * 1e3:.0f} ms), {res.unpaired} unpaired", err=True)
+        if res.unpaired:
+            click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
+                       f"sync_tolerance: they have LiDAR scans but no fused scans; raise it "
+                       f"with --set sync_tolerance=SECONDS if the radar is slow", err=True)
+    if res.skipped:
+        click.echo(f"  skipped {res.skipped} undecodable messages (first: {res.skipped_first})",
+                   err=True)
+    rows = res.share_table()
+    if rows:
+        click.echo(f"  {'strategy':<10} {'scan':<10} {'frames':>6} {'A_Radar':>8} "
+                   f"{'LiDAR':>7} {'radar':>7} {'fused':>7}", err=True)
+        for r in rows:
+            click.echo(f"  {r['strategy']:<10} {r['kind']:<10} {r['frames']:>6} "
+                       f"{r['mean_a_radar']:>8.3f} {r['share_lidar']:>7.1%} "
+                       f"{r['share_radar']:>7.1%} {r['share_fused']:>7.1%}", err=True)
+    stages = ", ".join(f"{k} {v:.2f}" for k, v in
+                       sorted(res.stage_seconds.items(), key=lambda kv: -kv[1]))
+    click.echo(f"  time per stage (s): {stages}", err=True)
+    size = Path(res.output)
+    if size.exists():
+        nbytes = size.stat().st_size if size.is_file() else sum(
+            p.stat().st_size for p in size.rglob("*") if p.is_file())
+        click.echo(f"wrote {res.output} ({_human_size(nbytes)}, {res.messages_written} "
+                   f"messages)", err=True)
+
+
+def _finish_run(res: Any) -> None:
+    if res.interrupted:
+        click.echo(f"scanfusion: interrupted: {res.output} is a valid file holding the "
+                   f"{res.frames} frames processed so far", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    if res.partial:
+        click.echo(f"scanfusion: partial result: {res.partial}; {res.output} holds the "
+                   f"{res.frames} frames before the damage", err=True)
+        sys.exit(EXIT_PARTIAL)
+
+
+RUN_HELP = f"""
+\b
+Output: written to a temporary file beside OUT and renamed when complete, so OUT is
+either absent or a complete, valid file. An existing OUT is refused without --force.
+\b
+Damaged input: a read error in the middle ends the run; OUT then holds every frame before
+the damage and the exit code is {EXIT_PARTIAL}. --keep-going skips undecodable messages instead.
+\b
+Ctrl-C / SIGTERM: OUT is completed with every frame processed so far (a valid file),
+exit code {EXIT_INTERRUPTED}.
+"""
+
+
+@main.command(epilog=RUN_HELP)
+@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Output file: .mcap (default contract), .bag (ROS 1) or a rosbag2 folder.")
+@click.option("--algorithm", "algorithm",
+              type=click.Choice(["all", "heuristic", "model", "gridbased"],
+                                case_sensitive=False),
+              default=None, help="Strategies to run [default: all, or Fusion_Algorithm].")
+@click.option("--namespace", default=None,
+              help="Prefix of the fused topics (default /<strategy>/; with a single "
+                   "--algorithm the document's plain names /fused_scan_2D, ...).")
+@params_option
+@set_option
+@lidar_topic_option
+@radar_topic_option
+@click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
+              help="Output format [default: from OUT's suffix].")
+@force_option
+@click.option("--keep-going", is_flag=True,
+              help="Skip undecodable messages (counted in the summary) instead of stopping.")
+@lidar_model_option
+def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str | None,
+         params_file: str | None, sets: tuple[str, ...], lidar_topic: str | None,
+         radar_topic: str | None, fmt: str | None, force: bool, keep_going: bool,
+         lidar_model: str | None) -> None:
+    """Fuse a bag's LiDAR and radar: writes the four virtual LiDAR scans, /mpr_scan_fixed and,
+    per strategy, /<strategy>/fused_scan_2D, _obstacles and _slam (intensities = source of
+    each beam: 0 none, 1 LiDAR, 2 radar, 3 fused). The effective parameters are stored in the
+    output's metadata record `scanfusion`."""
+    from scanfusion_cli import pipeline
+
+    cfg = _load_config(params_file, sets)
+    algs = None
+    if algorithm is not None:
+        algorithm = algorithm.lower()
+        algs = ("heuristic", "model", "gridbased") if algorithm == "all" else (algorithm,)
+    with open_total(input_path, lidar_topic) as total, progress_bar(total, "fusing") as prog, \
+            sigterm_as_interrupt():
+        res = pipeline.fuse(input_path, output, config=cfg, algorithms=algs,
+                            lidar_topic=lidar_topic, radar_topic=radar_topic,
+                            namespace=namespace, fmt=fmt, force=force, keep_going=keep_going,
+                            lidar_model=lidar_model, progress=prog)
+    _run_summary(res, "fused")
+    _finish_run(res)
+
+
+@main.command(epilog=RUN_HELP)
+@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="Output file (.mcap, .bag or a rosbag2 folder).")
+@params_option
+@set_option
+@lidar_topic_option
+@click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
+              help="Output format [default: from OUT's suffix].")
+@force_option
+@click.option("--keep-going", is_flag=True, help="Skip undecodable messages.")
+@lidar_model_option
+def extract(input_path: Path, output: Path, params_file: str | None, sets: tuple[str, ...],
+            lidar_topic: str | None, fmt: str | None, force: bool, keep_going: bool,
+            lidar_model: str | None) -> None:
+    """The LiDAR half (velodyne_to_laserscan): the four virtual 2D scans of every cloud, with
+    RANSAC line membership in intensities (1.0 on a line). Needs no radar."""
+    from scanfusion_cli import pipeline
+
+    cfg = _load_config(params_file, sets)
+    with open_total(input_path, lidar_topic) as total, progress_bar(total, "extracting") as prog, \
+            sigterm_as_interrupt():
+        res = pipeline.extract(input_path, output, config=cfg, lidar_topic=lidar_topic, fmt=fmt,
+                               force=force, keep_going=keep_going, lidar_model=lidar_model,
+                               progress=prog)
+    _run_summary(res, "extracted")
+    _finish_run(res)
+
+
+@contextmanager
+def open_total(path: Path, lidar_topic: str | None) -> Iterator[int]:
+    """The number of LiDAR frames (for the progress bar); 0 when it cannot be known cheaply."""
+    if not sys.stderr.isatty():
+        yield 0
+        return
+    from scanfusion_cli.io import open_bag
+
+    try:
+        with open_bag(path) as bag:
+            total = bag.find_topic("lidar", lidar_topic).count
+    except ScanfusionError:
+        total = 0  # the run itself reports the problem
+    yield total
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main(prog_name=os.path.basename(sys.argv[0]))
+
+__all__ = ["Interrupted", "main", "progress_bar", "sigterm_as_interrupt"]

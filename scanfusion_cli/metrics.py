@@ -1,0 +1,274 @@
+"""The document's metrics, computed from a written (fused) bag alone.
+
+Per frame and scan topic:
+
+- the source counts of a fused scan (``intensities`` codes 0 none, 1 LiDAR, 2 radar, 3 fused) and
+  ``A_Radar = n_radar / (n_radar + n_lidar + n_fused)`` (document section 4.1, Fig. 15, 22);
+- for the LiDAR scans, the beams on RANSAC lines (``intensities`` 1.0);
+- the scan points inside the area A_C (Fig. 19, 20: the aerosol count is their sum over the run).
+
+A_C is a disc or polygon. Given in the sensor frame (``--area-c`` for a static robot) it is
+tested on the scan endpoints directly; given in the odometry frame (a scenario's A_C) the
+endpoints are first moved there with the bag's poses (/tf and /tf_static, or /odom).
+
+:func:`evaluate` returns an :class:`Evaluation` (rows, one per message); pandas only appears in
+:meth:`Evaluation.to_frame`, so the library stays light.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from scanfusion_cli.config import LIDAR_SCAN_TOPICS, METADATA_NAME, RADAR_FIXED_TOPIC
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io import open_bag, scan_from_msg
+from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
+from scanfusion_cli.types import Scan, Source
+
+F64 = npt.NDArray[np.float64]
+_FUSED_RE = re.compile(r"^/(?:(?P<ns>.+)/)?fused_scan_(?P<kind>2D|obstacles|slam)$")
+_LIDAR_BY_TOPIC = {v: k for k, v in LIDAR_SCAN_TOPICS.items()}
+
+
+class MetricsError(ScanfusionError):
+    """The metrics cannot be computed (no scans, area in a frame the bag has no poses for)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Area:
+    """The area A_C: a disc (cx, cy, r) or a polygon ((x, y), ...), in ``frame``.
+
+    frame is "sensor" (the scan's own frame) or "odom" (the odometry frame of the bag's poses).
+    """
+
+    frame: str = "sensor"
+    disc: tuple[float, float, float] | None = None
+    polygon: tuple[tuple[float, float], ...] | None = None
+
+    def contains(self, pts: F64) -> npt.NDArray[np.bool_]:
+        """(m,) bool: which of the (m, 2) points lie inside."""
+        if self.disc is not None:
+            cx, cy, r = self.disc
+            return np.asarray((pts[:, 0] - cx) ** 2 + (pts[:, 1] - cy) ** 2 <= r * r)
+        assert self.polygon is not None
+        poly = np.asarray(self.polygon, dtype=np.float64)
+        x, y = pts[:, 0][:, None], pts[:, 1][:, None]
+        x0, y0 = poly[:, 0][None, :], poly[:, 1][None, :]
+        x1, y1 = np.roll(poly[:, 0], -1)[None, :], np.roll(poly[:, 1], -1)[None, :]
+        crosses = (y0 > y) != (y1 > y)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xint = x0 + (y - y0) * (x1 - x0) / (y1 - y0)
+        inside = np.sum(crosses & (x < xint), axis=1) % 2 == 1
+        return np.asarray(inside)
+
+    def describe(self) -> str:
+        if self.disc is not None:
+            return f"disc ({self.disc[0]:g}, {self.disc[1]:g}) r={self.disc[2]:g} m in {self.frame}"
+        return f"polygon of {len(self.polygon or ())} vertices in {self.frame}"
+
+
+def parse_area(text: str, frame: str = "sensor") -> Area:
+    """'X,Y,R' (metres) -> a disc Area."""
+    try:
+        parts = [float(v) for v in text.split(",")]
+    except ValueError:
+        parts = []
+    if len(parts) != 3 or parts[2] <= 0 or not all(np.isfinite(parts)):
+        raise MetricsError(f"--area-c expects X,Y,R in metres with R > 0, got '{text}'")
+    return Area(frame=frame, disc=(parts[0], parts[1], parts[2]))
+
+
+@dataclass(frozen=True, slots=True)
+class TopicRole:
+    source: str  # "lidar", "radar" or "fused"
+    strategy: str  # strategy name for fused scans, "" otherwise
+    kind: str  # cut/slam/obstacles/obstacles_without_walls, fixed, or 2D/obstacles/slam
+
+
+def classify(topic: str, default_strategy: str = "fused") -> TopicRole | None:
+    if topic in _LIDAR_BY_TOPIC:
+        return TopicRole("lidar", "", _LIDAR_BY_TOPIC[topic])
+    if topic == RADAR_FIXED_TOPIC:
+        return TopicRole("radar", "", "fixed")
+    m = _FUSED_RE.match(topic)
+    if m:
+        return TopicRole("fused", m.group("ns") or default_strategy, m.group("kind"))
+    return None
+
+
+@dataclass
+class Evaluation:
+    """Per-message metric rows plus what they were computed from."""
+
+    rows: list[dict[str, Any]]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_frame(self) -> Any:
+        import pandas as pd
+
+        return pd.DataFrame(self.rows)
+
+    def totals(self) -> list[dict[str, Any]]:
+        """One row per topic: frames, aerosol count (points in A_C), mean A_Radar, shares."""
+        by: dict[str, dict[str, Any]] = {}
+        for r in self.rows:
+            t = by.setdefault(r["topic"], {
+                "topic": r["topic"], "source": r["source"], "strategy": r["strategy"],
+                "kind": r["kind"], "frames": 0, "aerosol_count": 0, "a_radar_sum": 0.0,
+                "n_lidar": 0, "n_radar": 0, "n_fused": 0, "n_return": 0, "n_on_line": 0})
+            t["frames"] += 1
+            t["aerosol_count"] += r["n_in_area"]
+            t["a_radar_sum"] += r["a_radar"]
+            for k in ("n_lidar", "n_radar", "n_fused", "n_return", "n_on_line"):
+                t[k] += r[k]
+        out = []
+        for t in by.values():
+            valid = t["n_lidar"] + t["n_radar"] + t["n_fused"]
+            out.append({
+                "topic": t["topic"], "source": t["source"], "strategy": t["strategy"],
+                "kind": t["kind"], "frames": t["frames"], "aerosol_count": t["aerosol_count"],
+                "mean_a_radar": t["a_radar_sum"] / t["frames"] if t["frames"] else 0.0,
+                "share_lidar": t["n_lidar"] / valid if valid else 0.0,
+                "share_radar": t["n_radar"] / valid if valid else 0.0,
+                "share_fused": t["n_fused"] / valid if valid else 0.0,
+                "mean_returns": t["n_return"] / t["frames"] if t["frames"] else 0.0,
+                "share_on_line": t["n_on_line"] / t["n_return"] if t["n_return"] else 0.0,
+            })
+        return sorted(out, key=lambda r: (r["source"], r["strategy"], r["kind"]))
+
+
+def _read_meta(path: Path) -> dict[str, str]:
+    """The `scanfusion` metadata record of an MCAP (empty for other formats)."""
+    if not path.is_file():
+        return {}
+    try:
+        from mcap.reader import make_reader
+
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            for rec in reader.iter_metadata():
+                if rec.name == METADATA_NAME:
+                    return dict(rec.metadata)
+    except Exception:  # noqa: BLE001 - metadata is optional; the scans are what counts
+        return {}
+    return {}
+
+
+def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
+              pts_area: npt.NDArray[np.bool_] | None) -> dict[str, Any]:
+    finite = np.isfinite(scan.ranges)
+    n_return = int(finite.sum())
+    if role.source == "fused":
+        codes = np.rint(scan.intensities).astype(np.int64)
+        counts = np.bincount(np.clip(codes, 0, 3), minlength=4)
+        n_l, n_r, n_f = int(counts[Source.LIDAR]), int(counts[Source.RADAR]), int(counts[Source.FUSED])
+        n_line = 0
+    elif role.source == "lidar":
+        n_l, n_r, n_f = n_return, 0, 0
+        n_line = int(((scan.intensities > 0.5) & finite).sum())
+    else:
+        n_l, n_r, n_f = 0, n_return, 0
+        n_line = 0
+    valid = n_l + n_r + n_f
+    return {
+        "stamp_ns": scan.stamp_ns, "t_s": (scan.stamp_ns - t0_ns) * 1e-9, "topic": topic,
+        "source": role.source, "strategy": role.strategy, "kind": role.kind,
+        "n_beams": len(scan), "n_return": n_return, "n_lidar": n_l, "n_radar": n_r,
+        "n_fused": n_f, "n_none": len(scan) - valid if role.source == "fused" else len(scan) - n_return,
+        "a_radar": n_r / valid if valid else 0.0, "n_on_line": n_line,
+        "n_in_area": int(pts_area.sum()) if pts_area is not None else 0,
+    }
+
+
+def evaluate(path: str | Path, *, area: Area | None = None,
+             windows: Sequence[tuple[str, float, float]] = (),
+             topics: Sequence[str] | None = None) -> Evaluation:
+    """Metric rows for every scan of a written bag (see the module docstring).
+
+    windows: named time windows (name, t0 s, t1 s from the bag's first scan): each row gets a
+    ``window`` column naming the window it falls in ("" for none).
+    """
+    path = Path(path)
+    meta = _read_meta(path)
+    algs = [a for a in meta.get("algorithms", "").split(",") if a]
+    default_strategy = algs[0] if len(algs) == 1 else "fused"
+    with open_bag(path) as bag:
+        scan_topics = []
+        for t in bag.info.topics:
+            role = classify(t.name, default_strategy)
+            if role is not None and t.msgtype == "sensor_msgs/msg/LaserScan" and (
+                    topics is None or t.name in topics):
+                scan_topics.append((t.name, role))
+        if not scan_topics:
+            raise MetricsError(f"{path}: no scanfusion scan topics (is it the output of "
+                               f"`scanfusion fuse` or `extract`?)")
+        roles = dict(scan_topics)
+        tf_topics = [t.name for t in bag.info.topics
+                     if t.msgtype in ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")]
+        tracks: dict[str, PoseTrack | None] = {}
+        tf = TfCollector()
+        if area is not None and area.frame == "odom":
+            if not tf_topics:
+                raise MetricsError(f"{path}: A_C is given in the odometry frame but the bag has "
+                                   f"no /tf or /odom; give --area-c in the sensor frame")
+            for m in bag.messages(tf_topics):
+                tf.add(m.msgtype, m.topic, m.msg)
+        rows: list[dict[str, Any]] = []
+        t0 = bag.info.start_ns
+        for m in bag.messages(list(roles)):
+            scan = scan_from_msg(m.msg)
+            role = roles[m.topic]
+            inside = None
+            if area is not None:
+                pts = scan.points()
+                if area.frame == "odom":
+                    if scan.frame_id not in tracks:
+                        tracks[scan.frame_id] = tf.sensor_track(scan.frame_id)
+                        if tracks[scan.frame_id] is None:
+                            raise MetricsError(
+                                f"{path}: no pose links frame '{scan.frame_id}' to the "
+                                f"odometry frame (/tf_static lacks its mount)")
+                    track = tracks[scan.frame_id]
+                    assert track is not None
+                    pts = to_frame(track, scan.stamp_ns, pts)
+                inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
+            rows.append(frame_row(scan, role, m.topic, t0, inside))
+    if windows:
+        for r in rows:
+            r["window"] = next((name for name, a, b in windows if a <= r["t_s"] <= b), "")
+    return Evaluation(rows, {"input": str(path), "area": area.describe() if area else "",
+                             "config": json.loads(meta["config"]) if "config" in meta else {},
+                             "algorithms": algs})
+
+
+def write_table(frame: Any, path: str | Path, *, force: bool = False) -> Path:
+    """Write a pandas DataFrame to .csv or .parquet, atomically (temporary + rename)."""
+    import os
+
+    from scanfusion_cli.io.writer import WriterError, check_output
+
+    path = Path(path)
+    check_output(path, force)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        if path.suffix.lower() == ".parquet":
+            frame.to_parquet(tmp, index=False)
+        elif path.suffix.lower() in (".csv", ""):
+            frame.to_csv(tmp, index=False)
+        else:
+            raise WriterError(f"{path}: table format must be .csv or .parquet")
+        os.replace(tmp, path)
+    except OSError as err:
+        raise WriterError(f"{path}: cannot write ({err.strerror})") from err
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path

@@ -1,0 +1,469 @@
+"""The main job: stream a bag's frames through read -> pair -> extract -> fuse -> write.
+
+:func:`fuse` is the library call behind `scanfusion fuse`; :func:`extract` behind
+`scanfusion extract` (the LiDAR half only, no radar needed). Both return a result object and
+print nothing. Memory is constant in the bag's length: only the frames waiting for their radar
+partner (at most ``sync_tolerance`` plus :data:`DECIDE_LAG_S` of LiDAR time) are held.
+
+Steps per message, in log-time order:
+
+1. a LiDAR message (PointCloud2, or VelodyneScan packets decoded) -> Cloud -> the four virtual
+   scans (written at once, stamped with the cloud's header stamp);
+2. a radar LaserScan -> Scan -> /mpr_scan_fixed (written at the radar's stamp), kept for pairing;
+3. a LiDAR frame is paired, once no closer radar scan can still arrive, with the radar scan
+   nearest in stamp within ``sync_tolerance``; each strategy then fuses its three LiDAR scans
+   with it; frames with no partner are counted, their LiDAR scans written, no fused scan;
+4. /tf, /tf_static and /odom pass through, so the output alone can be mapped and evaluated.
+
+A damaged bag (a read error in the middle) stops the stream: the output is completed with
+everything before the damage and the result says where it stopped (``partial``). With
+``keep_going`` undecodable messages are skipped and counted instead. Ctrl-C or SIGTERM
+(KeyboardInterrupt) likewise completes the output with every frame so far (``interrupted``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import json
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scanfusion_cli import __version__
+from scanfusion_cli.config import (
+    FUSED_KINDS,
+    LIDAR_SCAN_TOPICS,
+    METADATA_NAME,
+    RADAR_FIXED_TOPIC,
+    Config,
+    fused_topic,
+)
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io import (
+    MessageError,
+    ReaderError,
+    TopicError,
+    cloud_from_msg,
+    decode_scan_msg,
+    open_bag,
+    open_writer,
+    ros2_store,
+    scan_from_msg,
+    scan_to_msg,
+)
+from scanfusion_cli.io.messages import stamp_ns as header_stamp_ns
+from scanfusion_cli.io.typestore import to_ros2
+from scanfusion_cli.types import Scan, Source
+
+PASSTHROUGH_TYPES = ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")
+#: LiDAR time a frame waits beyond sync_tolerance for a late-logged radar scan.
+DECIDE_LAG_S = 1.0
+
+Progress = Callable[[int, int], None]
+
+
+class PipelineError(ScanfusionError):
+    """The pipeline cannot run on this input (e.g. no radar topic for `fuse`)."""
+
+
+@dataclass
+class ShareStats:
+    """Running sums of the source codes of one fused topic."""
+
+    frames: int = 0
+    a_radar_sum: float = 0.0
+    lidar: int = 0
+    radar: int = 0
+    fused: int = 0
+    none: int = 0
+
+    def add(self, codes: np.ndarray) -> None:
+        counts = np.bincount(codes.astype(np.int64), minlength=4)
+        n_l, n_r, n_f = int(counts[Source.LIDAR]), int(counts[Source.RADAR]), int(counts[Source.FUSED])
+        self.frames += 1
+        self.lidar += n_l
+        self.radar += n_r
+        self.fused += n_f
+        self.none += int(counts[Source.NONE])
+        valid = n_l + n_r + n_f
+        self.a_radar_sum += n_r / valid if valid else 0.0
+
+    def summary(self) -> dict[str, float]:
+        valid = self.lidar + self.radar + self.fused
+        return {
+            "frames": self.frames,
+            "mean_a_radar": self.a_radar_sum / self.frames if self.frames else 0.0,
+            "share_lidar": self.lidar / valid if valid else 0.0,
+            "share_radar": self.radar / valid if valid else 0.0,
+            "share_fused": self.fused / valid if valid else 0.0,
+        }
+
+
+@dataclass
+class RunResult:
+    """What a `fuse` or `extract` run did. ``partial`` / ``interrupted`` say if it stopped early."""
+
+    input: str
+    output: str
+    lidar_topic: str
+    radar_topic: str | None
+    algorithms: tuple[str, ...]
+    frames: int = 0
+    paired: int = 0
+    unpaired: int = 0
+    radar_scans: int = 0
+    skipped: int = 0
+    skipped_first: str | None = None
+    empty_frames: int = 0
+    points_sum: int = 0
+    beams_sum: dict[str, int] = field(default_factory=dict)
+    lines_sum: dict[str, int] = field(default_factory=dict)
+    max_pair_dt_s: float = 0.0
+    mean_pair_dt_s: float = 0.0
+    shares: dict[str, dict[str, ShareStats]] = field(default_factory=dict)
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    wall_seconds: float = 0.0
+    messages_written: int = 0
+    partial: str | None = None
+    interrupted: bool = False
+
+    def share_table(self) -> list[dict[str, Any]]:
+        """Rows (strategy, kind, frames, mean_a_radar, share_lidar, share_radar, share_fused)."""
+        rows = []
+        for strat, kinds in self.shares.items():
+            for kind, st in kinds.items():
+                rows.append({"strategy": strat, "kind": kind, **st.summary()})
+        return rows
+
+
+class _Timer:
+    def __init__(self, acc: dict[str, float]) -> None:
+        self.acc = acc
+
+    def add(self, stage: str, t0: float) -> float:
+        t1 = time.perf_counter()
+        self.acc[stage] = self.acc.get(stage, 0.0) + (t1 - t0)
+        return t1
+
+
+@dataclass
+class _Pending:
+    stamp_ns: int
+    scans: Any  # VirtualScans
+
+
+class Pairer:
+    """Pairs LiDAR frames with the radar scan nearest in stamp, streaming.
+
+    A frame is decided once a radar scan stamped at least ``tolerance`` after it has been seen
+    (no closer one can follow in a time-ordered stream), or once the LiDAR has run
+    ``tolerance + lag`` past it (the radar stopped or lags in the log), or at the end.
+    Radar scans older than any frame still to come can be forgotten.
+    """
+
+    def __init__(self, tolerance_ns: int, lag_ns: int) -> None:
+        self.tol = tolerance_ns
+        self.lag = lag_ns
+        self.radar_stamps: list[int] = []
+        self.radar: list[Scan] = []
+        self.pending: deque[_Pending] = deque()
+        self.max_radar = -(2**62)
+        self.max_lidar = -(2**62)
+
+    def add_radar(self, scan: Scan) -> None:
+        i = bisect.bisect_right(self.radar_stamps, scan.stamp_ns)
+        self.radar_stamps.insert(i, scan.stamp_ns)
+        self.radar.insert(i, scan)
+        self.max_radar = max(self.max_radar, scan.stamp_ns)
+
+    def add_lidar(self, item: _Pending) -> None:
+        self.pending.append(item)
+        self.max_lidar = max(self.max_lidar, item.stamp_ns)
+
+    def _nearest(self, t: int) -> Scan | None:
+        i = bisect.bisect_left(self.radar_stamps, t)
+        best: Scan | None = None
+        best_dt = self.tol + 1
+        for j in (i - 1, i):
+            if 0 <= j < len(self.radar):
+                dt = abs(self.radar_stamps[j] - t)
+                if dt < best_dt:
+                    best, best_dt = self.radar[j], dt
+        return best
+
+    def ready(self, final: bool = False) -> list[tuple[_Pending, Scan | None]]:
+        out = []
+        while self.pending:
+            f = self.pending[0]
+            decided = (final or self.max_radar >= f.stamp_ns + self.tol
+                       or self.max_lidar >= f.stamp_ns + self.tol + self.lag)
+            if not decided:
+                break
+            self.pending.popleft()
+            out.append((f, self._nearest(f.stamp_ns)))
+        self._prune()
+        return out
+
+    def _prune(self) -> None:
+        if self.pending:
+            horizon = min(p.stamp_ns for p in self.pending) - self.tol
+        else:
+            horizon = self.max_lidar - self.tol
+        # keep the newest scan before the horizon too: a later frame may still pair with it
+        k = bisect.bisect_left(self.radar_stamps, horizon) - 1
+        if k > 0:
+            del self.radar_stamps[:k]
+            del self.radar[:k]
+
+
+def _stamp(msg: Any, log_time_ns: int) -> int:
+    """The header stamp (ns), or the log time for messages stamped 0."""
+    hdr = getattr(msg, "header", None)
+    if hdr is None:
+        return log_time_ns
+    t = header_stamp_ns(hdr)
+    return t if t > 0 else log_time_ns
+
+
+def _metadata(cfg: Config, input_path: Path, lidar_topic: str, radar_topic: str | None,
+              algorithms: tuple[str, ...], namespace: str | None) -> dict[str, str]:
+    return {
+        "version": __version__,
+        "input": input_path.name,
+        "lidar_topic": lidar_topic,
+        "radar_topic": radar_topic or "",
+        "algorithms": ",".join(algorithms),
+        "namespace": "" if namespace is None else namespace,
+        "config": json.dumps(cfg.as_dict(), sort_keys=True),
+    }
+
+
+def _resolve_algorithms(cfg: Config, algorithms: tuple[str, ...] | None) -> tuple[str, ...]:
+    from scanfusion_cli.config import ALGORITHMS
+
+    algs = cfg.sync.algorithms if algorithms is None else algorithms
+    for a in algs:
+        if a not in ALGORITHMS:
+            raise PipelineError(f"unknown algorithm '{a}': choose from {', '.join(ALGORITHMS)}")
+    return tuple(algs)
+
+
+def fuse(
+    input_path: str | Path,
+    output_path: str | Path,
+    *,
+    config: Config | None = None,
+    algorithms: tuple[str, ...] | None = None,
+    lidar_topic: str | None = None,
+    radar_topic: str | None = None,
+    namespace: str | None = None,
+    fmt: str | None = None,
+    force: bool = False,
+    keep_going: bool = False,
+    lidar_model: str | None = None,
+    progress: Progress | None = None,
+) -> RunResult:
+    """Fuse a bag: the four LiDAR scans, /mpr_scan_fixed and three fused scans per strategy.
+
+    algorithms: strategies to run (default: ``config.sync.Fusion_Algorithm``). namespace: the
+    prefix of the fused topics; default ``/<strategy>/``, or the plain names of the document
+    when a single strategy runs. Raises ScanfusionError subclasses for bad input; a damaged
+    bag or an interrupt ends the run early with a complete output (see the result's
+    ``partial`` and ``interrupted``).
+    """
+    cfg = config or Config()
+    algs = _resolve_algorithms(cfg, algorithms)
+    if namespace is None and len(algs) == 1:
+        namespace = ""
+    return _run(Path(input_path), Path(output_path), cfg, algs, lidar_topic, radar_topic,
+                namespace, fmt, force, keep_going, lidar_model, progress, need_radar=True)
+
+
+def extract(
+    input_path: str | Path,
+    output_path: str | Path,
+    *,
+    config: Config | None = None,
+    lidar_topic: str | None = None,
+    fmt: str | None = None,
+    force: bool = False,
+    keep_going: bool = False,
+    lidar_model: str | None = None,
+    progress: Progress | None = None,
+) -> RunResult:
+    """The LiDAR half only: the four virtual 2D scans of every cloud (no radar needed)."""
+    return _run(Path(input_path), Path(output_path), config or Config(), (), lidar_topic, None,
+                None, fmt, force, keep_going, lidar_model, progress, need_radar=False)
+
+
+def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: str | None,
+         radar_topic: str | None, namespace: str | None, fmt: str | None, force: bool,
+         keep_going: bool, lidar_model: str | None, progress: Progress | None,
+         need_radar: bool) -> RunResult:
+    from scanfusion_cli.extract import extract_scans
+    from scanfusion_cli.fusion import STRATEGIES, fix_radar
+
+    t_start = time.perf_counter()
+    store = ros2_store()
+    with open_bag(inp) as bag:
+        lidar = bag.find_topic("lidar", lidar_topic)
+        radar = None
+        if need_radar:
+            try:
+                radar = bag.find_topic("radar", radar_topic)
+            except TopicError as err:
+                if radar_topic is None and "no radar topic" in str(err):
+                    raise PipelineError(
+                        f"{inp}: no radar topic (no sensor_msgs/LaserScan): nothing to fuse "
+                        f"with; `scanfusion extract` makes the LiDAR scans without radar"
+                    ) from err
+                raise
+        passthrough = [t.name for t in bag.info.topics if t.msgtype in PASSTHROUGH_TYPES]
+        topics = [lidar.name] + ([radar.name] if radar else []) + passthrough
+        res = RunResult(input=str(inp), output=str(out), lidar_topic=lidar.name,
+                        radar_topic=radar.name if radar else None, algorithms=algs)
+        res.shares = {a: {k: ShareStats() for k in FUSED_KINDS} for a in algs}
+        res.beams_sum = {k: 0 for k in LIDAR_SCAN_TOPICS}
+        res.lines_sum = {k: 0 for k in LIDAR_SCAN_TOPICS}
+        timer = _Timer(res.stage_seconds)
+        pairer = Pairer(int(cfg.sync.sync_tolerance * 1e9), int(DECIDE_LAG_S * 1e9))
+        dt_sum = 0.0
+        total = lidar.count
+        is_packets = lidar.msgtype == "velodyne_msgs/msg/VelodyneScan"
+        fused_topics = {(a, k): fused_topic(a, k, namespace) for a in algs for k in FUSED_KINDS}
+
+        with open_writer(out, fmt, force=force) as writer:
+            writer.metadata(METADATA_NAME, _metadata(cfg, inp, lidar.name,
+                                                     radar.name if radar else None, algs,
+                                                     namespace))
+            for key, topic in LIDAR_SCAN_TOPICS.items():
+                del key
+                writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
+            if radar:
+                writer.add_topic(RADAR_FIXED_TOPIC, "sensor_msgs/msg/LaserScan")
+            for topic in fused_topics.values():
+                writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
+
+            def emit(pairs: list[tuple[_Pending, Scan | None]]) -> None:
+                nonlocal dt_sum
+                for item, rscan in pairs:
+                    if rscan is None:
+                        if radar is not None:
+                            res.unpaired += 1
+                        continue
+                    res.paired += 1
+                    dt = abs(rscan.stamp_ns - item.stamp_ns) * 1e-9
+                    dt_sum += dt
+                    res.max_pair_dt_s = max(res.max_pair_dt_s, dt)
+                    vs = item.scans
+                    for a in algs:
+                        t0 = time.perf_counter()
+                        fn = STRATEGIES[a]
+                        fused = {k: fn(getattr(vs, src), rscan, cfg.fusion)
+                                 for k, src in FUSED_KINDS.items()}
+                        t0 = timer.add(f"fuse:{a}", t0)
+                        for k, fs in fused.items():
+                            res.shares[a][k].add(fs.intensities)
+                            writer.write(fused_topics[(a, k)], item.stamp_ns,
+                                         scan_to_msg(fs, store))
+                        timer.add("write", t0)
+
+            try:
+                t0 = time.perf_counter()
+                for m in bag.messages(topics, skip_bad=keep_going):
+                    t0 = timer.add("read", t0)
+                    if m.topic == lidar.name:
+                        try:
+                            cloud = (decode_scan_msg(m.msg, model=lidar_model, where=m.topic)
+                                     if is_packets else cloud_from_msg(m.msg))
+                        except (MessageError, ScanfusionError) as err:
+                            if not keep_going:
+                                raise ReaderError(
+                                    f"{inp}: LiDAR message at t = {m.log_time_ns * 1e-9:.3f} s: "
+                                    f"{err}; --keep-going skips such messages"
+                                ) from err
+                            res.skipped += 1
+                            res.skipped_first = res.skipped_first or str(err)
+                            t0 = time.perf_counter()
+                            continue
+                        t0 = timer.add("decode", t0)
+                        stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else m.log_time_ns
+                        vs = extract_scans(cloud, cfg.extract)
+                        t0 = timer.add("extract", t0)
+                        res.frames += 1
+                        n_pts = len(cloud)
+                        res.points_sum += n_pts
+                        if n_pts == 0:
+                            res.empty_frames += 1
+                        for key, topic in LIDAR_SCAN_TOPICS.items():
+                            sc = getattr(vs, key)
+                            if sc.stamp_ns != stamp:
+                                sc = _restamp(sc, stamp)
+                            res.beams_sum[key] += int(np.isfinite(sc.ranges).sum())
+                            lines = sc.extra.get("lines")
+                            res.lines_sum[key] += len(lines.lines) if lines is not None else 0
+                            writer.write(topic, stamp, scan_to_msg(sc, store))
+                        t0 = timer.add("write", t0)
+                        if radar is not None:
+                            pairer.add_lidar(_Pending(stamp, _restamp_all(vs, stamp)))
+                        if progress is not None:
+                            progress(res.frames, total)
+                    elif radar is not None and m.topic == radar.name:
+                        try:
+                            scan = scan_from_msg(m.msg)
+                        except MessageError as err:
+                            if not keep_going:
+                                raise ReaderError(
+                                    f"{inp}: radar message at t = {m.log_time_ns * 1e-9:.3f} s: "
+                                    f"{err}; --keep-going skips such messages"
+                                ) from err
+                            res.skipped += 1
+                            res.skipped_first = res.skipped_first or str(err)
+                            t0 = time.perf_counter()
+                            continue
+                        if scan.stamp_ns <= 0:
+                            scan = _restamp(scan, m.log_time_ns)
+                        fixed = fix_radar(scan, cfg.fusion)
+                        t0 = timer.add("radar", t0)
+                        res.radar_scans += 1
+                        writer.write(RADAR_FIXED_TOPIC, fixed.stamp_ns, scan_to_msg(fixed, store))
+                        pairer.add_radar(fixed)
+                        t0 = timer.add("write", t0)
+                    else:
+                        writer.write(m.topic, _stamp(m.msg, m.log_time_ns),
+                                     to_ros2(m.msg, m.msgtype))
+                        t0 = timer.add("write", t0)
+                    if radar is not None:
+                        emit(pairer.ready())
+                        t0 = time.perf_counter()
+            except ReaderError as err:
+                if not res.frames:
+                    raise
+                res.partial = str(err)
+            except KeyboardInterrupt:
+                res.interrupted = True
+            if radar is not None and not res.interrupted:
+                emit(pairer.ready(final=True))
+            res.messages_written = writer.count
+        res.skipped += bag.stats.skipped
+        res.skipped_first = res.skipped_first or bag.stats.skipped_first
+    res.mean_pair_dt_s = dt_sum / res.paired if res.paired else 0.0
+    res.wall_seconds = time.perf_counter() - t_start
+    return res
+
+
+def _restamp(scan: Scan, stamp: int) -> Scan:
+    from dataclasses import replace
+
+    return replace(scan, stamp_ns=stamp)
+
+
+def _restamp_all(vs: Any, stamp: int) -> Any:
+    if all(getattr(vs, k).stamp_ns == stamp for k in LIDAR_SCAN_TOPICS):
+        return vs
+    return vs._replace(**{k: _restamp(getattr(vs, k), stamp) for k in LIDAR_SCAN_TOPICS})
