@@ -405,6 +405,163 @@ def open_total(path: Path, lidar_topic: str | None) -> Iterator[int]:
     yield total
 
 
+# ------------------------------------------------------------------------------- metrics
+area_option = click.option(
+    "--area-c", "area_c", default=None, metavar="X,Y,R",
+    help="The area A_C as a disc in the sensor frame (metres), e.g. 3,0,1.2.")
+scenario_option = click.option(
+    "--scenario", default=None, metavar="NAME|FILE",
+    help="Take A_C, the time windows and the true walls from a simulator scenario "
+         "(A_C in the odometry frame: the bag's poses place the scans).")
+
+
+def _truth(area_c: str | None, scenario: str | None) -> tuple[Any, tuple[Any, ...], Any]:
+    """(area, windows, wall segments) from --area-c / --scenario."""
+    from scanfusion_cli.metrics import parse_area, scenario_truth
+
+    if area_c and scenario:
+        raise click.UsageError("give --area-c or --scenario, not both")
+    if scenario:
+        t = scenario_truth(scenario)
+        return t.area, t.windows, t.segments
+    return (parse_area(area_c) if area_c else None), (), None
+
+
+@main.command()
+@click.argument("path", metavar="FUSED", type=click.Path(path_type=Path))
+@area_option
+@scenario_option
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+              help="Write the per-frame table (.csv or .parquet).")
+@force_option
+def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path | None,
+            force: bool) -> None:
+    """The document's metrics from a fused bag alone: per frame and topic the LiDAR, radar and
+    fused beam counts, A_Radar, RANSAC line beams, and the points inside A_C (the aerosol
+    count); totals per topic at the end."""
+    from scanfusion_cli.metrics import evaluate, write_table
+
+    area, windows, _ = _truth(area_c, scenario)
+    ev = evaluate(path, area=area, windows=windows)
+    if output is not None:
+        write_table(ev.to_frame(), output, force=force)
+    tot = ev.totals()
+    click.echo(f"{path}: {len(ev.rows)} scans" + (f"; A_C = {area.describe()}" if area else
+                                                   "; no A_C (aerosol count not computed)"))
+    wt = max(len(r["topic"]) for r in tot)
+    head = f"{'topic':<{wt}} {'frames':>6} {'returns':>8} {'on line':>8} {'A_Radar':>8} " \
+           f"{'LiDAR':>7} {'radar':>7} {'fused':>7}"
+    if area:
+        head += f" {'in A_C':>8}"
+    click.echo(head)
+    for r in tot:
+        line = (f"{r['topic']:<{wt}} {r['frames']:>6} {r['mean_returns']:>8.1f} "
+                f"{r['share_on_line']:>8.1%} {r['mean_a_radar']:>8.3f} {r['share_lidar']:>7.1%} "
+                f"{r['share_radar']:>7.1%} {r['share_fused']:>7.1%}")
+        if area:
+            line += f" {r['aerosol_count']:>8d}"
+        click.echo(line)
+    if output is not None:
+        click.echo(f"wrote {output}", err=True)
+
+
+# --------------------------------------------------------------------------------- sweep
+@main.command()
+@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
+@click.option("--param", required=True, help="The numeric parameter to vary (see `params`).")
+@click.option("--values", "values_text", required=True, metavar="LIST|START:STOP:STEP",
+              help="Values: a,b,c or START:STOP:STEP (STOP included when on the grid).")
+@click.option("--algorithm", type=click.Choice(["all", "heuristic", "model", "gridbased"],
+                                               case_sensitive=False), default=None,
+              help="Strategies to run [default: all].")
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Output directory: runs/ (one table per value), sweep.csv, sweep.png.")
+@click.option("--jobs", "-j", type=int, default=None,
+              help="Worker processes [default: one per core].")
+@params_option
+@set_option
+@area_option
+@scenario_option
+@lidar_topic_option
+@radar_topic_option
+@click.option("--keep-mcap", is_flag=True, help="Keep each value's fused MCAP in runs/.")
+def sweep(input_path: Path, param: str, values_text: str, algorithm: str | None, out_dir: Path,
+          jobs: int | None, params_file: str | None, sets: tuple[str, ...], area_c: str | None,
+          scenario: str | None, lidar_topic: str | None, radar_topic: str | None,
+          keep_mcap: bool) -> None:
+    """Run fuse + metrics for every value of one parameter, on all cores, resumably: a value
+    whose table exists in OUT/runs/ is not recomputed (rerun after Ctrl-C to finish). Writes
+    the tidy table OUT/sweep.csv (value, strategy, topic, aerosol count, mean A_Radar, shares)
+    and OUT/sweep.png."""
+    from scanfusion_cli import sweep as sweep_mod
+    from scanfusion_cli.io import open_bag
+
+    cfg = _load_config(params_file, sets)
+    values = sweep_mod.parse_values(param, values_text)
+    algs = None
+    if algorithm is not None:
+        a = algorithm.lower()
+        algs = ("heuristic", "model", "gridbased") if a == "all" else (a,)
+    area, windows, _ = _truth(area_c, scenario)
+    with open_bag(input_path) as bag:  # fail fast on a bad input, before the workers start
+        bag.find_topic("lidar", lidar_topic)
+        bag.find_topic("radar", radar_topic)
+    with progress_bar(len(values), f"sweep {param}") as prog, sigterm_as_interrupt():
+        res = sweep_mod.sweep(input_path, param, values, out_dir, config=cfg, algorithms=algs,
+                              lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
+                              windows=windows,
+                              executor=sweep_mod.PoolExecutor(jobs), keep_mcap=keep_mcap,
+                              progress=prog)
+    click.echo(f"swept {param} over {len(res.values)} values ({res.computed} computed, "
+               f"{res.reused} reused from {out_dir / 'runs'})", err=True)
+    _sweep_summary(res.table, area is not None)
+    click.echo(f"wrote {res.table}" + (f" and {res.plot}" if res.plot else ""), err=True)
+
+
+def _sweep_summary(table_path: str, has_area: bool) -> None:
+    import pandas as pd
+
+    t = pd.read_csv(table_path)
+    fused = t[t["source"] == "fused"]
+    metric = "aerosol_count" if has_area else "mean_a_radar"
+    pivot = fused.pivot_table(index="value", columns=["strategy", "kind"], values=metric)
+    with pd.option_context("display.width", 160, "display.max_columns", 20):
+        click.echo(f"{metric} per value (rows) and strategy/scan (columns):")
+        click.echo(pivot.round(3).to_string())
+
+
+# ----------------------------------------------------------------------------------- map
+@main.command("map")
+@click.argument("path", metavar="IN", type=click.Path(path_type=Path))
+@click.option("--topic", required=True, help="The scan topic to map, e.g. /heuristic/fused_scan_slam.")
+@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+              help="The map image (.png; an .svg is written beside it).")
+@click.option("--res", type=float, default=0.05, show_default=True, help="Cell size (m).")
+@scenario_option
+@force_option
+def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | None,
+            force: bool) -> None:
+    """An occupancy map of one scan topic with the bag's poses (document Fig. 14). With
+    --scenario, also the figure of merit: the share of occupied cells farther than 10 cm from
+    any true wall (lower is better: fewer spikes)."""
+    from scanfusion_cli.io.writer import check_output
+    from scanfusion_cli.maps import build_map, plot_map, spike_share
+
+    check_output(output, force)
+    segments = _truth(None, scenario)[2] if scenario else None
+    m = build_map(path, topic, res=res)
+    occ = int(m.occupied.sum())
+    title = f"{topic} ({m.frames} scans)"
+    fom = None
+    if segments is not None:
+        fom = spike_share(m, segments)
+        title += f"  spikes {fom:.1%}"
+    plot_map(m, output, title=title, segments=segments)
+    click.echo(f"{topic}: {m.frames} scans, {occ} occupied cells of {m.res:g} m"
+               + (f"; {fom:.1%} farther than 10 cm from the true walls" if fom is not None else ""))
+    click.echo(f"wrote {output}", err=True)
+
+
 if __name__ == "__main__":  # pragma: no cover
     main(prog_name=os.path.basename(sys.argv[0]))
 

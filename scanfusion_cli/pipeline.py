@@ -447,6 +447,8 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                 res.partial = str(err)
             except KeyboardInterrupt:
                 res.interrupted = True
+            if res.partial is None and bag.stats.damage:
+                res.partial = f"{inp}: {bag.stats.damage}"
             if radar is not None and not res.interrupted:
                 emit(pairer.ready(final=True))
             res.messages_written = writer.count

@@ -22,6 +22,7 @@ Bags that lack the Velodyne packet definitions get them from :mod:`.velodyne`.
 from __future__ import annotations
 
 import heapq
+import tempfile
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +39,8 @@ LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
 RADAR_TYPES = ("sensor_msgs/msg/LaserScan",)
 DEFAULT_LIDAR_TOPIC = "/velodyne_points"
 DEFAULT_RADAR_TOPIC = "/mpr_scan"
+#: The suffix rosbags needs to recognise each file format.
+_SUFFIX = {"rosbag1": ".bag", "db3": ".db3", "mcap": ".mcap"}
 
 
 class ReaderError(ScanfusionError):
@@ -227,6 +230,18 @@ def open_bag(path: str | Path) -> Bag:
         if profile not in ("ros2", ""):
             raise ReaderError(f"{path}: MCAP profile '{profile}' is neither ros1 nor ros2")
         return AnyBag(path, "mcap", "mcap")
+    if fmt == "rosbag1":
+        from scanfusion_cli.io.ros1_recover import RecoveredRos1Bag, index_is_usable
+
+        if not index_is_usable(path):
+            return RecoveredRos1Bag(path)
+        try:
+            return AnyBag(path, fmt, storage)
+        except ReaderError as err:  # a damaged index: read the chunks instead
+            bag = RecoveredRos1Bag(path)
+            if bag.info.message_count == 0:
+                raise err from None
+            return bag
     return AnyBag(path, fmt, storage)
 
 
@@ -251,12 +266,16 @@ class AnyBag(Bag):
 
         self.path = path
         self.stats = ReadStats()
+        self._linkdir: tempfile.TemporaryDirectory[str] | None = None
         try:
-            self._reader = AnyReader([path], default_typestore=ros2_store())
+            self._reader = AnyReader([self._by_suffix(path, fmt)],
+                                     default_typestore=ros2_store())
             self._reader.open()
         except ImportError:
+            self._cleanup_link()
             raise
         except Exception as err:  # noqa: BLE001 - rosbags raises many types for bad files
+            self._cleanup_link()
             raise ReaderError(f"{path}: cannot open as {fmt} ({_msg(err)})") from err
         r = self._reader
         counts: dict[str, int] = {}
@@ -310,11 +329,28 @@ class AnyBag(Bag):
         if self.stats.skipped_first is None:
             self.stats.skipped_first = f"{topic} at t = {t * 1e-9:.3f} s ({_msg(err)})"
 
+    def _by_suffix(self, path: Path, fmt: str) -> Path:
+        """rosbags picks its reader by the file's suffix; we go by content. A file whose name
+        does not say what it is (`run.BAG`, `recording`) is opened through a symlink that does."""
+        suffix = _SUFFIX.get(fmt)
+        if suffix is None or path.is_dir() or path.suffix == suffix:
+            return path
+        self._linkdir = tempfile.TemporaryDirectory(prefix="scanfusion-")
+        link = Path(self._linkdir.name) / f"{path.stem or 'bag'}{suffix}"
+        link.symlink_to(path.resolve())
+        return link
+
+    def _cleanup_link(self) -> None:
+        if self._linkdir is not None:
+            self._linkdir.cleanup()
+            self._linkdir = None
+
     def close(self) -> None:
         try:
             self._reader.close()
         except Exception:  # noqa: BLE001, S110 - closing a damaged file must not mask the cause
             pass
+        self._cleanup_link()
 
 
 def _msg(err: BaseException) -> str:
