@@ -124,10 +124,10 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("sigma_radar", "fusion", float, 0.05, "m",
               "Range standard deviation of the radar (MPR: about 5 cm); weights the fused range.",
               0.0, 10.0, lo_open=True),
-    ParamSpec("p", "fusion", float, 7.32, "1/m",
-              "Model: gain of sig_TypeI. It defines the fusion band like dF: sig_TypeI crosses "
-              "0.9 at dS = ln(9)/p, so p = ln(9)/dF = 7.32 gives the heuristic's band.",
-              0.0, 1e6, lo_open=True),
+    ParamSpec("p", "fusion", float, 0.0, "1/m",
+              "Model: gain of sig_TypeI; it defines the fusion band like dF (sig_TypeI crosses "
+              "0.9 at dS = ln(9)/p). 0 means p = ln(9)/dF, the heuristic's band (7.3 at "
+              "dF = 0.3 m), so the model follows dF.", 0.0, 1e6),
     ParamSpec("b", "fusion", float, 200.0, "1/m",
               "Model: gain of sig_TypeII (> 100: nearly a step, as the document asks).",
               0.0, 1e6, lo_open=True),
@@ -146,7 +146,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("res", "fusion", float, 0.1, "m",
               "Grid-based: cell size of the grids; near the radar's range resolution.",
               0.005, 10.0),
-    ParamSpec("grid_radius", "fusion", float, 20.0, "m",
+    ParamSpec("grid_radius", "fusion", float, 30.0, "m",
               "Grid-based: half the side of the square grids, centred on the sensor. Virtual beams "
               "that meet no occupied cell inside it have no return.", 0.5, 500.0),
     # --- pipeline --------------------------------------------------------------------------
@@ -210,6 +210,11 @@ class FusionParams:
     gridbasedFusion_weight: float = SPECS["gridbasedFusion_weight"].default  # noqa: N815
     res: float = SPECS["res"].default
     grid_radius: float = SPECS["grid_radius"].default
+
+    @property
+    def p_effective(self) -> float:
+        """The model's sig_TypeI gain: ``p``, or ln(9)/dF when p is 0."""
+        return self.p if self.p > 0 else math.log(9.0) / self.dF
 
     @property
     def radar_offset_deg(self) -> float:

@@ -1,0 +1,151 @@
+"""Heuristic fusion (document section 3.1), one rule table per beam.
+
+Per beam i, with R_L the LiDAR range, R_R the radar range at the same bearing (S*_Radar, the
+fixed radar resampled onto the LiDAR grid by nearest bearing), on_line = the LiDAR point lies on
+a RANSAC line (intensities > 0.5) and R_F the fusion range of this cycle
+(mean + alpha (max - mean) of the fixed radar's finite ranges), the rules are checked IN THIS
+ORDER and the first that matches decides:
+
+====  ==========================================================  ======  =====================
+rule  condition                                                   source  range
+====  ==========================================================  ======  =====================
+1     R_L finite, on_line and |R_L - R_R| > dF                    LiDAR   R_L
+2     R_L finite and R_L > R_F (outside the fusion range)         LiDAR   R_L
+7     R_L finite and R_R = inf (decided, see below)               LiDAR   R_L
+3     R_L - R_R > dF and R_L < R_F                                LiDAR   R_L
+4     R_L - R_R < -dF and R_L < R_F (Type I: the LiDAR hit smoke) radar   R_R
+5     R_L = inf and R_R finite (Type II: the beam was absorbed)   radar   R_R
+6     |R_L - R_R| <= dF                                           fused   R_R + w (R_L - R_R)
+0     R_L = inf and R_R = inf (decided)                           none    +inf
+====  ==========================================================  ======  =====================
+
+with w = sigma_radar^2 / (sigma_radar^2 + sigma_lidar^2), the inverse-variance weight: the fused
+range leans to the more precise sensor (the LiDAR: w = 0.74 with 3 cm / 5 cm).
+
+Cases the document's table leaves open, decided here:
+
+- the radar has no return (R_R = inf) and R_L is finite: LiDAR (rule 7). The radar gives no
+  evidence there; taken literally, rule 4 (R_L - inf = -inf < -dF) would replace every LiDAR
+  point where the radar saw nothing by a radar "no return", erasing walls beyond the radar's
+  reach. Rule 1 (|R_L - inf| = inf > dF on a line) and rule 2 still match first where they apply,
+  with the same result. Consequence: smoke in front of an open area (no radar return behind it)
+  is kept as LiDAR points, as in the grid-based approach.
+- both have no return: no return (code 0, +inf).
+- R_L exactly equal to R_F with |R_L - R_R| > dF off a line (the table has strict < and >
+  on both sides): LiDAR, reported as rule 2 (the boundary of "outside").
+
+inf never enters arithmetic: R_L - R_R is computed only where both are finite, and every mask
+carries an explicit finiteness condition, so no inf - inf (NaN) can arise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from scanfusion_cli.config import FusionParams
+from scanfusion_cli.fusion.common import (
+    F64,
+    fused_scan,
+    fusion_range,
+    lidar_inputs,
+    radar_on_lidar_grid,
+)
+from scanfusion_cli.types import Scan, Source
+
+I8 = npt.NDArray[np.int8]
+
+
+class Rule:
+    """Which heuristic rule decided a beam (see the module docstring for the order)."""
+
+    NONE = 0  # both without a return
+    LINE = 1  # on a RANSAC line and the sensors disagree by more than dF
+    BEYOND_RF = 2  # LiDAR range outside the fusion range
+    LIDAR_LONGER = 3  # LiDAR longer than the radar by more than dF, inside R_F
+    TYPE_I = 4  # LiDAR shorter than the radar by more than dF, inside R_F: smoke
+    TYPE_II = 5  # LiDAR without a return, radar with one: absorbed
+    BAND = 6  # the sensors agree within dF: fused
+    NO_RADAR = 7  # radar without a return, LiDAR with one (decided: LiDAR)
+
+
+# Source code of each rule, indexed by the rule number.
+RULE_SOURCE = np.array(
+    [Source.NONE, Source.LIDAR, Source.LIDAR, Source.LIDAR, Source.RADAR, Source.RADAR,
+     Source.FUSED, Source.LIDAR],
+    dtype=np.int8,
+)
+
+
+def classify(
+    r_lidar: npt.ArrayLike,
+    r_radar: npt.ArrayLike,
+    on_line: npt.ArrayLike,
+    r_f: float,
+    d_f: float,
+) -> I8:
+    """The rule (:class:`Rule`) that decides each beam.
+
+    r_lidar, r_radar: (n,) metres, +inf = no return; on_line: (n,) bool; r_f: fusion range (m);
+    d_f: fusion band (m). Returns (n,) int8 rule numbers.
+    """
+    rl = np.asarray(r_lidar, dtype=np.float64)
+    rr = np.asarray(r_radar, dtype=np.float64)
+    line = np.asarray(on_line, dtype=bool)
+    fl = np.isfinite(rl)
+    fr = np.isfinite(rr)
+    both = fl & fr
+    diff = np.zeros(rl.shape, dtype=np.float64)
+    np.subtract(rl, rr, out=diff, where=both)  # R_L - R_R, only where both are finite
+    far = both & (np.abs(diff) > d_f)
+    inside = fl & (rl < r_f)
+    conds = [
+        fl & line & (far | ~fr),  # 1: |R_L - inf| = inf > dF as well
+        fl & (rl > r_f),  # 2
+        fl & ~fr,  # 7 (decided)
+        both & (diff > d_f) & inside,  # 3
+        both & (diff < -d_f) & inside,  # 4
+        ~fl & fr,  # 5
+        both & ~far,  # 6
+        fl,  # R_L == R_F exactly, off the band: the boundary of rule 2
+    ]
+    rules = [Rule.LINE, Rule.BEYOND_RF, Rule.NO_RADAR, Rule.LIDAR_LONGER, Rule.TYPE_I,
+             Rule.TYPE_II, Rule.BAND, Rule.BEYOND_RF]
+    return np.select(conds, rules, default=Rule.NONE).astype(np.int8)
+
+
+def combine(
+    r_lidar: npt.ArrayLike, r_radar: npt.ArrayLike, rules: npt.ArrayLike, params: FusionParams
+) -> tuple[F64, I8]:
+    """Ranges (n,) float64 metres and source codes (n,) int8 for the given rules."""
+    rl = np.asarray(r_lidar, dtype=np.float64)
+    rr = np.asarray(r_radar, dtype=np.float64)
+    codes = RULE_SOURCE[np.asarray(rules, dtype=np.int64)]
+    s_l2 = params.sigma_lidar**2
+    s_r2 = params.sigma_radar**2
+    w = s_r2 / (s_r2 + s_l2)
+    fused = codes == Source.FUSED
+    out = np.full(rl.shape, np.inf, dtype=np.float64)
+    out = np.where(codes == Source.LIDAR, rl, out)
+    out = np.where(codes == Source.RADAR, rr, out)
+    # Fused beams have both ranges finite; the others are masked out before the arithmetic.
+    rl_f = np.where(fused, rl, 0.0)
+    rr_f = np.where(fused, rr, 0.0)
+    out = np.where(fused, rr_f + w * (rl_f - rr_f), out)
+    return out, codes
+
+
+def fuse_heuristic(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan:
+    """Heuristic fusion of one LiDAR scan with /mpr_scan_fixed.
+
+    lidar: n beams (intensities 1.0 on RANSAC lines); radar_fixed: the output of
+    :func:`~scanfusion_cli.fusion.radar.fix_radar`. Uses dF, alpha, sigma_lidar, sigma_radar.
+    Returns the fused scan on the LiDAR's grid: ranges float32 metres, intensities the source
+    codes, ``extra["R_F"]`` the fusion range in metres.
+    """
+    rl, line = lidar_inputs(lidar)
+    rr = radar_on_lidar_grid(lidar, radar_fixed)
+    r_f = fusion_range(radar_fixed.ranges, params.alpha)
+    rules = classify(rl, rr, line, r_f, params.dF)
+    ranges, codes = combine(rl, rr, rules, params)
+    return fused_scan(lidar, radar_fixed, ranges, codes, r_f)

@@ -1,0 +1,266 @@
+"""The grid-based ("virtual sensor") fusion.
+
+Scene geometry: a room with walls at x = +-4.03 m, y = +-3.47 m (chosen off the 0.1 m cell
+boundaries), LiDAR 720 beams of 0.5 deg, radar 200 bearings of 1.8 deg fixed by fix_radar.
+Cell values with weight a: LiDAR cell 100 - a, radar cell a, both 100. A returned range is the
+distance of a cell centre: within res/sqrt(2) = 0.071 m of the point, plus the radar's
+nearest-bearing error (0.023 m on the front wall). At 4 m neighbouring LiDAR beams are 3.5 cm
+apart, so a virtual beam also meets the cells of a few neighbours: sector edges get a margin.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from scanfusion_cli.config import FusionParams
+from scanfusion_cli.fusion import fix_radar, fuse_gridbased, fuse_heuristic, fuse_model, gridbased
+from scanfusion_cli.fusion.gridbased import _Grid, _radar_arcs
+from scanfusion_cli.types import Scan, Source, full_circle
+
+DEG = math.pi / 180.0
+HX, HY = 4.03, 3.47
+CELL_TOL = 0.1 / math.sqrt(2.0) + 0.03
+
+
+def room(theta: np.ndarray) -> np.ndarray:
+    c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
+    with np.errstate(divide="ignore"):
+        return np.minimum(HX / c, HY / s)
+
+
+def lidar_room(n: int = 720) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    amin, inc = full_circle(n)
+    th = amin + inc * np.arange(n)
+    return th, room(th), np.ones(n)
+
+
+def make_lidar(r: np.ndarray, line: np.ndarray | None = None) -> Scan:
+    amin, inc = full_circle(r.size)
+    li = np.zeros(r.size) if line is None else line
+    return Scan(1000, "velodyne", amin, inc, r.astype(np.float32), li.astype(np.float32))
+
+
+def make_radar(r_of_theta, amin: float = -math.pi + 0.7 * DEG) -> Scan:
+    th = amin + 1.8 * DEG * np.arange(200)
+    raw = Scan(999, "mpr", amin, 1.8 * DEG, r_of_theta(th).astype(np.float32),
+               np.zeros(200, np.float32))
+    return fix_radar(raw, FusionParams())
+
+
+def fixed_radar(r: np.ndarray) -> Scan:
+    """A fixed radar given directly on its 200-beam grid."""
+    amin, inc = full_circle(r.size)
+    return Scan(999, "mpr", amin, inc, r.astype(np.float32), np.zeros(r.size, np.float32))
+
+
+def smoke_scene() -> tuple[np.ndarray, Scan, np.ndarray]:
+    th, r, line = lidar_room()
+    smoke = np.abs(th) < 10 * DEG
+    r[smoke], line[smoke] = 1.5, 0.0  # smoke 1.5 m ahead, in front of the x = 4.03 wall
+    return th, make_lidar(r, line), smoke
+
+
+@pytest.mark.parametrize("res,radius", [(0.1, 20.0), (0.01, 250.0)])
+def test_type_i_needs_a_above_50(res: float, radius: float) -> None:
+    # (0.01 m, 250 m): 50,000^2 cells, the sparse grid; same expectations at its resolution.
+    th, lidar, _smoke = smoke_scene()
+    radar = make_radar(room)
+    inner = np.abs(th) < 7 * DEG
+    tol = res / math.sqrt(2.0) + 0.03
+    hi = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=70, res=res,
+                                                    grid_radius=radius))
+    # a = 70: the radar wall cell (70) outweighs the smoke cell (30) in front of it
+    assert np.all(hi.intensities[inner] == Source.RADAR)
+    np.testing.assert_allclose(hi.ranges[inner], room(th[inner]), atol=tol)
+    lo = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=30, res=res,
+                                                    grid_radius=radius))
+    # a = 30: the smoke cell (70) outweighs the radar (30): the smoke stays
+    assert np.all(lo.intensities[inner] == Source.LIDAR)
+    np.testing.assert_allclose(lo.ranges[inner], 1.5, atol=tol)
+
+
+def test_sparse_grid_is_used_for_huge_grids() -> None:
+    assert _Grid(0.1, 20.0).dense
+    assert not _Grid(0.01, 250.0).dense
+
+
+def test_smoke_in_front_of_an_open_area_stays_even_with_a_above_50() -> None:
+    # The document's stated failure: no radar return behind the smoke, nothing to outweigh it.
+    th, lidar, _smoke = smoke_scene()
+
+    def open_room(t: np.ndarray) -> np.ndarray:
+        return np.where(np.abs(t) < 10 * DEG, np.inf, room(t))
+
+    radar = make_radar(open_room)
+    inner = np.abs(th) < 7 * DEG
+    p = FusionParams(gridbasedFusion_weight=70)
+    out = fuse_gridbased(lidar, radar, p)
+    assert np.all(out.intensities[inner] == Source.LIDAR)
+    np.testing.assert_allclose(out.ranges[inner], 1.5, atol=CELL_TOL)
+    # the heuristic and the model keep them too (radar without a return -> LiDAR)
+    for fuse in (fuse_heuristic, fuse_model):
+        assert np.all(fuse(lidar, radar, p).intensities[inner] == Source.LIDAR)
+
+
+@pytest.mark.parametrize("a", [30.0, 70.0])
+def test_type_ii_absorbed_sector_is_radar(a: float) -> None:
+    th, r, line = lidar_room()
+    absorbed = (th > 60 * DEG) & (th < 90 * DEG)
+    r[absorbed] = np.inf
+    out = fuse_gridbased(make_lidar(r, line), make_radar(room),
+                         FusionParams(gridbasedFusion_weight=a))
+    inner = (th > 63 * DEG) & (th < 87 * DEG)
+    assert np.all(out.intensities[inner] == Source.RADAR)
+    # y = 3.47 wall: nearest-bearing error <= 2.31 m/rad * 1.8 deg = 0.073 m, plus the cell
+    np.testing.assert_allclose(out.ranges[inner], room(th[inner]), atol=0.071 + 0.075)
+
+
+def test_the_wide_radar_beam_is_drawn_as_an_arc() -> None:
+    # One radar return (a wall at 10.03 m) on the fixed beam nearest 0 deg; no LiDAR return.
+    # The beam covers +-0.9 deg around its bearing: every LiDAR virtual beam within it, not
+    # only the one on its centre line, must see the radar.
+    amin, inc = full_circle(200)
+    j = 100  # bearing 0
+    rr = np.full(200, np.inf)
+    rr[j] = 10.03
+    out = fuse_gridbased(make_lidar(np.full(720, np.inf)), fixed_radar(rr), FusionParams())
+    th = full_circle(720)[0] + full_circle(720)[1] * np.arange(720)
+    within = np.abs(th - (amin + j * inc)) < 0.9 * DEG - 1e-9
+    assert within.sum() == 3  # -0.5, 0, +0.5 deg
+    assert np.all(out.intensities[within] == Source.RADAR)
+    np.testing.assert_allclose(out.ranges[within], 10.03, atol=CELL_TOL)
+    far = np.abs(th) > 1.5 * DEG
+    assert np.all(out.intensities[far] == Source.NONE) and np.all(np.isinf(out.ranges[far]))
+
+
+def sector_pair(lidar_r: float, radar_r: float) -> tuple[np.ndarray, Scan, Scan]:
+    """LiDAR (off-line) and radar returns only in the sector 30..50 deg; nothing elsewhere."""
+    th = full_circle(720)[0] + full_circle(720)[1] * np.arange(720)
+    sec = (th > 30 * DEG) & (th < 50 * DEG)
+    lr = np.where(sec, lidar_r, np.inf)
+    tb = full_circle(200)[0] + full_circle(200)[1] * np.arange(200)
+    rr = np.where((tb > 30 * DEG) & (tb < 50 * DEG), radar_r, np.inf)
+    return th, make_lidar(lr), fixed_radar(rr)
+
+
+def test_maximum_wins_even_behind_a_nearer_cell() -> None:
+    th, lidar, radar = sector_pair(4.03, 2.03)  # radar in front (e.g. a glass pane) of LiDAR
+    inner = (th > 33 * DEG) & (th < 47 * DEG)
+    hi = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=70))
+    assert np.all(hi.intensities[inner] == Source.RADAR)
+    np.testing.assert_allclose(hi.ranges[inner], 2.03, atol=CELL_TOL)
+    lo = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=30))
+    assert np.all(lo.intensities[inner] == Source.LIDAR)  # the beam passes the radar cell
+    np.testing.assert_allclose(lo.ranges[inner], 4.03, atol=CELL_TOL)
+
+
+def test_first_cell_of_the_maximum_gives_the_range() -> None:
+    # a = 50: a LiDAR cell and a radar cell both score 50; the nearer one ends the beam.
+    th, lidar, radar = sector_pair(2.03, 4.03)
+    inner = (th > 33 * DEG) & (th < 47 * DEG)
+    out = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=50))
+    assert np.all(out.intensities[inner] == Source.LIDAR)
+    np.testing.assert_allclose(out.ranges[inner], 2.03, atol=CELL_TOL)
+    th, lidar, radar = sector_pair(4.03, 2.03)
+    out = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=50))
+    assert np.all(out.intensities[inner] == Source.RADAR)
+    np.testing.assert_allclose(out.ranges[inner], 2.03, atol=CELL_TOL)
+
+
+def test_both_grids_in_one_cell_is_fused() -> None:
+    th, lidar, radar = sector_pair(3.03, 3.03)  # the same points on both grids
+    inner = (th > 33 * DEG) & (th < 47 * DEG)
+    out = fuse_gridbased(lidar, radar, FusionParams())
+    assert np.all(out.intensities[inner] == Source.FUSED)
+    np.testing.assert_allclose(out.ranges[inner], 3.03, atol=CELL_TOL)
+    outside = (th < 28 * DEG) | (th > 52 * DEG)
+    assert np.all(out.intensities[outside] == Source.NONE)
+
+
+def test_zero_weight_grid_contributes_nothing() -> None:
+    th, lidar, radar = sector_pair(3.03, 3.03)
+    inner = (th > 33 * DEG) & (th < 47 * DEG)
+    only_radar = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=100))
+    assert np.all(only_radar.intensities[inner] == Source.RADAR)
+    only_lidar = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=0))
+    assert np.all(only_lidar.intensities[inner] == Source.LIDAR)
+    th, lidar, radar = sector_pair(3.03, np.inf)  # LiDAR alone, a = 100: nothing is left
+    out = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=100))
+    assert np.all(out.intensities == Source.NONE) and np.all(np.isinf(out.ranges))
+
+
+def test_endpoints_outside_the_grid_are_dropped() -> None:
+    # LiDAR wall at 25.03 m straight ahead, grid half-side 20 m: outside (no radar).
+    th = full_circle(720)[0] + full_circle(720)[1] * np.arange(720)
+    sec = np.abs(th) < 5 * DEG
+    lidar = make_lidar(np.where(sec, 25.03, np.inf))
+    radar = fixed_radar(np.full(200, np.inf))
+    out = fuse_gridbased(lidar, radar, FusionParams(grid_radius=20.0))
+    assert np.all(out.intensities == Source.NONE)
+    big = fuse_gridbased(lidar, radar, FusionParams(grid_radius=30.0))
+    assert np.all(big.intensities[sec] == Source.LIDAR)
+    np.testing.assert_allclose(big.ranges[sec], 25.03, atol=CELL_TOL)
+
+
+def test_clear_air_room_is_lidar_or_fused_or_radar_but_never_empty() -> None:
+    th, r, line = lidar_room()
+    out = fuse_gridbased(make_lidar(r, line), make_radar(room), FusionParams())
+    assert np.all(out.intensities != Source.NONE)
+    np.testing.assert_allclose(out.ranges, room(th), atol=CELL_TOL + 0.12)  # corners: 0.14
+
+
+
+def test_radar_arc_samples_span_the_beam_width() -> None:
+    # A 10.03 m return on a 1.8 deg beam is an arc of 0.315 m: sampled from bearing - 0.9 deg
+    # to + 0.9 deg at most res/2 = 0.05 m apart.
+    rr = np.full(200, np.inf)
+    rr[100] = 10.03
+    r, a = _radar_arcs(fixed_radar(rr), 0.1, 100.0)
+    np.testing.assert_allclose(r, 10.03)
+    assert a.min() == pytest.approx(-0.9 * DEG) and a.max() == pytest.approx(0.9 * DEG)
+    assert np.max(np.diff(np.sort(a))) * 10.03 <= 0.05 + 1e-12
+
+
+def test_skipping_empty_annuli_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Random scans: the result with every res/2 sample equals the one with the skipped samples.
+    rng = np.random.default_rng(17)
+    for _ in range(5):
+        r = rng.uniform(0.5, 18.0, 720)
+        r[rng.random(720) < 0.2] = np.inf
+        rr = rng.uniform(0.5, 18.0, 200)
+        rr[rng.random(200) < 0.3] = np.inf
+        lidar, radar = make_lidar(r), fixed_radar(rr)
+        p = FusionParams(gridbasedFusion_weight=float(rng.choice([30.0, 50.0, 70.0])))
+        fast = fuse_gridbased(lidar, radar, p)
+
+        def every(t_max: float, res: float, point_ranges: np.ndarray) -> np.ndarray:
+            step = 0.5 * res
+            k = max(1, math.ceil(t_max / step))
+            return ((np.arange(k) + 0.5) * step).astype(np.float32)
+
+        monkeypatch.setattr(gridbased, "ray_samples", every)
+        full = fuse_gridbased(lidar, radar, p)
+        monkeypatch.undo()
+        np.testing.assert_array_equal(fast.intensities, full.intensities)
+        np.testing.assert_array_equal(fast.ranges, full.ranges)
+
+
+def test_arc_reaches_virtual_beams_just_beyond_the_nearest_bearing_sector() -> None:
+    # Radar: one return at 10.03 m on the fixed beam at 0 deg (width +-0.9 deg). LiDAR: 360
+    # beams of 1 deg, no return. The beam at +1 deg is nearer the (empty) radar bearing 1.8 deg,
+    # so S*_Radar is inf there; but it crosses the end of the arc: the arc's end point
+    # (10.029, 0.158) and the beam's sample at 10.025 m, (10.024, 0.175), share the cell
+    # x in [10.0, 10.1), y in [0.1, 0.2). Likewise at -1 deg. At +-2 deg (0.19 m off) nothing.
+    rr = np.full(200, np.inf)
+    rr[100] = 10.03
+    out = fuse_gridbased(make_lidar(np.full(360, np.inf)), fixed_radar(rr), FusionParams())
+    deg = np.rint((full_circle(360)[0] + full_circle(360)[1] * np.arange(360)) / DEG)
+    at = {int(d): (int(c), float(r)) for d, c, r in zip(deg, out.intensities, out.ranges,
+                                                         strict=True)}
+    for d in (-1, 0, 1):
+        assert at[d][0] == Source.RADAR
+        assert at[d][1] == pytest.approx(10.03, abs=CELL_TOL)
+    assert at[2][0] == Source.NONE and at[-2][0] == Source.NONE
