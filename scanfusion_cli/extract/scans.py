@@ -1,0 +1,402 @@
+"""The four virtual 2D scans of velodyne_to_laserscan, from one LiDAR cloud.
+
+:func:`extract_scans` returns the cut (one ring), the SLAM scan (per azimuth bin the furthest
+point between the room heights), the obstacle scan (the nearest point between the object heights,
+within ``max_point_range``) and the obstacle scan without the beams on walls. Every scan has
+``scan_size_param`` beams over [-pi, pi) (``full_circle``); ranges are float32 horizontal
+distances ``sqrt(x^2 + y^2)``, +inf where a bin has no point; intensities are 1.0 on a RANSAC
+line, else 0.0. Choices, and why:
+
+Points. Non-finite points (an organised cloud's no-returns) and points with a horizontal range
+below ``min_point_range`` or above :data:`LIDAR_RANGE_MAX` (100 m, the farthest a VLP-16 reports,
+which is the cut and SLAM scans' ``range_max``: a LaserScan must not carry ranges above its
+range_max) are dropped from every scan.
+
+Bins. Beam i points at ``-pi + i * inc`` (``inc = 2 pi / n``) and collects the azimuths
+``atan2(y, x)`` within half an increment of it: ``[-pi + (i - 1/2) inc, -pi + (i + 1/2) inc)``.
+Centred bins keep the scan unbiased (bins starting at the beam angle, as pointcloud_to_laserscan
+has them, turn every scan by half a bin: 0.25 deg at 720 beams, 4 cm at 10 m). Wrap-around:
+bin 0 holds [-pi, -pi + inc/2) and [pi - inc/2, pi], so both -pi and +pi; no azimuth can index
+past the end (pointcloud_to_laserscan issue #14). Azimuths are float32 (1e-7 rad, far below any
+bin); a point within that of a bin edge may fall on either side.
+
+Per-bin selection: ``np.minimum.at`` / ``np.maximum.at`` of the ranges, then the point that
+reaches the extreme. Profiled on a 28,800-point frame (numpy 2.4), a pass costs about 60 us;
+a sort by (bin, range) costs 300 us (argsort of a float key) to 3 ms (lexsort). The ufunc.at
+loops got their fast path in numpy 1.25.
+
+Cut ring. ``cut_ring >= 0`` takes that ring; -1 the ring whose median elevation
+``atan2(z, r)`` is nearest 0, where rings within :data:`RING_TIE_DEG` of the nearest count as
+tied and the highest of them is taken (a VLP-16's -1 and +1 deg lasers: +1 deg, which meets the
+floor nowhere while -1 deg meets it 29 m away from a sensor 0.5 m above it; the choice must not
+flip from frame to frame on noise). Clouds without a ring field get rings from
+:func:`infer_rings` (elevation modes). In each bin the nearest point of the ring is kept (at the
+default size a ring has one point per bin; nearest is the safe choice when it has more).
+
+Lines. RANSAC (:func:`scanfusion_cli.extract.ransac.fit_lines`) runs on the actual (x, y) of
+each finite beam's point, not on ``range`` at the beam's angle (that would move points by up to
+half a bin: 4 cm at 10 m, the size of the inlier threshold), separately on the cut and on the
+SLAM scan. Lines are runs of inliers with bearing gaps of at most :data:`RUN_GAP_BEAMS` bins (see
+the ransac module: smoke that happens to be collinear with a far wall does not count as wall).
+The obstacle scan does not get lines of its own: its intensities mark *wall beams*, whose point
+lies within ``distanceThreshold`` of one of the SLAM scan's lines and within that line's segment
+extended by :data:`WALL_MARGIN_FACTOR` x ``distanceThreshold`` at both ends. The SLAM scan holds
+the walls (the furthest structure of each column); lines of the obstacle scan's own would also
+mark the faces of large obstacles, which must stay in ``obstacles_without_walls``.
+``obstacles_without_walls`` is the obstacle scan with the wall beams set to +inf (intensity 0).
+``Scan.extra["lines"]`` holds the :class:`LineSet` (for the obstacle scans the SLAM scan's, with
+``extra["wall_beams"]`` the (n,) bool mask); ``extra["points"]`` (m, 2) float64 the points the
+LineSet's labels refer to and ``extra["beams"]`` (m,) the beam index of each.
+
+A SLAM scan that comes out empty from a cloud with valid points raises :class:`EmptyScanWarning`
+(the pointcloud_to_laserscan pitfall of height limits that do not fit the sensor's mounting).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from scanfusion_cli.config import ConfigError, ExtractParams
+from scanfusion_cli.extract.ransac import LineSet, fit_lines
+from scanfusion_cli.types import Cloud, Scan, full_circle
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+IDX = npt.NDArray[np.intp]
+
+LIDAR_RANGE_MAX = 100.0
+"""m: the farthest range a VLP-16 reports; ``range_max`` of the cut and SLAM scans."""
+
+RUN_GAP_BEAMS = 4
+"""Largest gap, in bins, between consecutive points of one line (3 empty or off-line bins).
+
+Measured on 720-beam scans (40 seeds each): a ring of smoke 1.0-1.5 m away all round gives no
+line points at 3 or 4 (0.7 % at 5, 2.6 % at 6, 15 % at 8, 55 % without runs), while walls with
+4 cm range noise keep as many line points as without runs at 4 (at 3 they begin to split)."""
+
+WALL_MARGIN_FACTOR = 2.0
+"""A wall beam may lie this many ``distanceThreshold`` beyond the end of a SLAM line's segment."""
+
+RING_TIE_DEG = 0.5
+"""deg: rings whose median elevations are this close to the nearest-horizontal one tie."""
+
+RING_MEAN_SLACK_DEG = 1.0
+"""deg: a ring's mean elevation may differ this much from its median (outliers) and it is still
+considered for the cut (:func:`_nearest_horizontal_ring`)."""
+
+RING_BIN_DEG = 0.25
+"""deg: histogram bin of the elevation modes that make up rings (:func:`infer_rings`)."""
+
+RING_MODE_FLOOR = 0.01
+"""Elevation histogram bins with fewer points than this fraction of the fullest bin separate
+rings (:func:`infer_rings`): jittered elevations between two lasers do not join them."""
+
+RING_MINOR_FRAC = 0.25
+"""An elevation mode with fewer points than this fraction of the median mode is minor
+(:func:`infer_rings`)."""
+
+RING_MERGE_SPACING = 0.35
+"""A minor elevation mode at most this fraction of the median ring spacing from a major one
+belongs to it (:func:`infer_rings`): a laser's smear is 0.25-0.5 deg from it on a VLP-16, the
+gap to the next laser (2 deg spacing) about 1.5 deg."""
+
+
+class EmptyScanWarning(UserWarning):
+    """A virtual scan came out without a single return from a cloud that has points."""
+
+
+class VirtualScans(NamedTuple):
+    """The four LiDAR scans of one cloud (topics in DESIGN.md, "Output contract")."""
+
+    cut: Scan
+    slam: Scan
+    obstacles: Scan
+    obstacles_without_walls: Scan
+
+
+def azimuth_bins(x: npt.ArrayLike, y: npt.ArrayLike, n: int) -> IDX:
+    """(N,) bin index in [0, n) of the azimuth ``atan2(y, x)`` of every point (see module doc).
+
+    Bin i is centred on ``-pi + i * 2 pi / n``; +pi and -pi both belong to bin 0. x, y: (N,)
+    metres, finite.
+    """
+    a = np.arctan2(np.asarray(y, dtype=np.float32), np.asarray(x, dtype=np.float32))
+    a *= np.float32(n / (2.0 * math.pi))
+    a += np.float32(n / 2.0 + 0.5)  # a in [0.5, n + 0.5] (float32 pi exceeds pi by 1e-7)
+    with np.errstate(invalid="ignore"):
+        b = a.astype(np.intp)  # a >= 0: truncation is floor
+    b[b >= n] -= n
+    np.clip(b, 0, n - 1, out=b)  # unreachable for finite points (NaN gives an arbitrary bin)
+    return b
+
+
+def infer_rings(elevation: npt.ArrayLike, bin_deg: float = RING_BIN_DEG) -> npt.NDArray[np.int32]:
+    """(N,) ring number of each point from its elevation angle (radians), -1 where not finite.
+
+    Each laser of a multi-beam LiDAR keeps one elevation, so the elevations pile up in modes
+    (a VLP-16: 16 modes 2 deg apart). The elevations are histogrammed in ``bin_deg`` bins; runs
+    of bins holding at least :data:`RING_MODE_FLOOR` of the fullest bin are modes. A real VLP-16
+    smears a laser's elevation by up to 0.7 deg near the sensor (each laser sits a few mm off the
+    optical centre), and the smear can come out as a small mode of its own beside the laser's: a
+    mode with less than :data:`RING_MINOR_FRAC` of the median mode's points, within
+    :data:`RING_MERGE_SPACING` of the median mode spacing of a larger mode, joins that mode.
+    The modes are the rings, numbered from the lowest elevation up (as the ROS Velodyne driver
+    numbers them); points in the sparse bins between go to the nearest ring. The numbers are
+    ranks among the rings that returned points: if the lowest lasers see nothing, the numbers
+    shift (``cut_ring = -1`` does not care). Works for any number of rings; 0 or 1 points are
+    fine.
+    """
+    el = np.asarray(elevation, dtype=np.float64).reshape(-1)
+    out = np.full(el.shape[0], -1, dtype=np.int32)
+    ok = np.flatnonzero(np.isfinite(el))
+    if ok.size == 0:
+        return out
+    k = np.floor(np.degrees(el[ok]) / bin_deg).astype(np.int64)
+    k -= k.min()
+    counts = np.bincount(k)
+    occupied = counts >= max(1.0, RING_MODE_FLOOR * float(counts.max()))
+    occ = np.flatnonzero(occupied)  # never empty: the fullest bin
+    first = occupied & ~np.r_[False, occupied[:-1]]
+    mode_of_occ = (np.cumsum(first) - 1)[occ]
+    n_modes = int(mode_of_occ[-1]) + 1
+    # merge minor modes into an adjacent major one (the smear of a laser, see above)
+    mass = np.bincount(mode_of_occ, weights=counts[occ], minlength=n_modes)
+    lo_bin = occ[np.r_[0, np.flatnonzero(np.diff(mode_of_occ)) + 1]]
+    hi_bin = occ[np.r_[np.flatnonzero(np.diff(mode_of_occ)), occ.size - 1]]
+    major = mass >= RING_MINOR_FRAC * np.median(mass)
+    ring_of_mode = np.arange(n_modes)
+    if np.count_nonzero(major) >= 2:
+        centre = np.bincount(mode_of_occ, weights=counts[occ] * occ, minlength=n_modes) / mass
+        reach = RING_MERGE_SPACING * float(np.median(np.diff(centre[major])))
+        big = np.flatnonzero(major)
+        for m in np.flatnonzero(~major):
+            gaps = np.where(big > m, lo_bin[big] - hi_bin[m], lo_bin[m] - hi_bin[big])
+            j = int(np.argmin(gaps))
+            if gaps[j] <= reach:
+                ring_of_mode[m] = big[j]
+    ring_of_mode = np.unique(ring_of_mode, return_inverse=True)[1]  # renumber 0..R-1
+    ring_of_occ = ring_of_mode[mode_of_occ]
+    # every bin takes the ring of the nearest occupied bin
+    bins = np.arange(counts.size)
+    pos = np.searchsorted(occ, bins)
+    below = np.clip(pos - 1, 0, occ.size - 1)
+    above = np.clip(pos, 0, occ.size - 1)
+    nearest = np.where(np.abs(occ[above] - bins) <= np.abs(bins - occ[below]), above, below)
+    out[ok] = ring_of_occ[nearest][k].astype(np.int32)
+    return out
+
+
+def _nearest_horizontal_ring(ring_vals: npt.NDArray[np.integer], el_deg: F32) -> int:
+    """The ring (a value of ``ring_vals``, >= 0) whose median elevation is nearest 0 deg; of
+    rings within RING_TIE_DEG of that, the highest (see the module doc).
+
+    Medians are exact but computed only for candidates picked by the per-ring mean (a bincount),
+    those within RING_TIE_DEG + RING_MEAN_SLACK_DEG of the mean nearest 0.
+    """
+    v = ring_vals.astype(np.intp, copy=False)
+    cnt = np.bincount(v)
+    present = np.flatnonzero(cnt)
+    mean = np.bincount(v, weights=el_deg)[present] / cnt[present]
+    mag = np.abs(mean)
+    cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG]
+    med = np.array([float(np.median(el_deg[v == k])) for k in cand])
+    mag = np.abs(med)
+    tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
+    return int(cand[tied[np.argmax(med[tied])]])
+
+
+def _pick(bins: IDX, rng: F32, sel: IDX, n: int, nearest: bool) -> IDX:
+    """(n,) index (into the point arrays) of the nearest/furthest of points ``sel`` per bin, -1
+    for an empty bin."""
+    pick = np.full(n, -1, dtype=np.intp)
+    if sel.size == 0:
+        return pick
+    b = bins[sel]
+    r = rng[sel]
+    if nearest:
+        best = np.full(n, np.inf, dtype=np.float32)
+        np.minimum.at(best, b, r)
+    else:
+        best = np.full(n, -np.inf, dtype=np.float32)
+        np.maximum.at(best, b, r)
+    win = np.flatnonzero(r == best[b])
+    pick[b[win]] = sel[win]  # on equal ranges any of them
+    return pick
+
+
+class _Beams(NamedTuple):
+    ranges: F32  # (n,)
+    pick: IDX  # (n,) point index per beam, -1 none
+    beams: IDX  # (m,) beams with a point
+    xy: F64  # (m, 2) their points
+
+
+def _beams(pick: IDX, r: F32, x: F32, y: F32) -> _Beams:
+    ranges = np.full(pick.shape[0], np.inf, dtype=np.float32)
+    beams = np.flatnonzero(pick >= 0)
+    pts = pick[beams]
+    ranges[beams] = r[pts]
+    xy = np.column_stack((x[pts], y[pts])).astype(np.float64)
+    return _Beams(ranges, pick, beams, xy)
+
+
+def _cut_points(
+    cloud: Cloud, keep: IDX, x: F32, y: F32, z: F32, r: F32, cut_ring: int
+) -> tuple[IDX, str | None]:
+    """Indices (into the kept points) of the cut ring's points, and a warning text if none."""
+    if keep.size == 0:
+        return keep, None
+    ring_vals: npt.NDArray[np.integer]
+    if cloud.ring is not None:
+        ring_vals = np.asarray(cloud.ring).reshape(-1)[keep]
+        source = "ring field"
+    else:
+        ring_vals = infer_rings(np.arctan2(z, r))  # all finite here
+        source = "rings inferred from elevation"
+    if cut_ring >= 0:
+        sel = np.flatnonzero(ring_vals == cut_ring)
+        if sel.size == 0:
+            present = np.unique(ring_vals)
+            return sel, (
+                f"cut_ring = {cut_ring} has no point in the cloud ({source}: rings "
+                f"{int(present.min())}..{int(present.max())}); the 2D cut scan is empty"
+            )
+        return sel, None
+    el_deg = np.degrees(np.arctan2(z, r))
+    return np.flatnonzero(ring_vals == _nearest_horizontal_ring(ring_vals, el_deg)), None
+
+
+def _scan(
+    cloud: Cloud,
+    n: int,
+    ranges: F32,
+    intensities: F32,
+    range_min: float,
+    range_max: float,
+    extra: dict[str, object],
+) -> Scan:
+    angle_min, inc = full_circle(n)
+    return Scan(
+        stamp_ns=cloud.stamp_ns,
+        frame_id=cloud.frame_id,
+        angle_min=angle_min,
+        angle_increment=inc,
+        ranges=ranges,
+        intensities=intensities,
+        range_min=range_min,
+        range_max=range_max,
+        extra=extra,
+    )
+
+
+def _fit(xy: F64, params: ExtractParams, n: int) -> LineSet:
+    """RANSAC lines of one scan's points: runs with gaps of at most RUN_GAP_BEAMS bins. Two
+    points k bins apart are (k - 1) to (k + 1) increments apart in bearing, hence the + 1."""
+    return fit_lines(
+        xy,
+        planar_points=params.planar_points,
+        max_iterations=params.maxIterations,
+        distance_threshold=params.distanceThreshold,
+        nr_points_factor=params.nr_points_factor,
+        seed=params.ransac_seed,
+        max_gap_angle=(RUN_GAP_BEAMS + 1) * 2.0 * math.pi / n,
+    )
+
+
+def _line_intensities(b: _Beams, lines: LineSet) -> F32:
+    out = np.zeros(b.ranges.shape[0], dtype=np.float32)
+    out[b.beams[lines.on_line]] = 1.0
+    return out
+
+
+def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
+    """The four virtual 2D scans of ``cloud`` (see the module doc for every rule).
+
+    Never fails on an empty or all-NaN cloud: the scans then have no return (all +inf).
+    Warns with :class:`EmptyScanWarning` when the SLAM scan is empty although the cloud has valid
+    points (height limits that miss the cloud), and when ``cut_ring`` is not in the cloud.
+    """
+    n = int(params.scan_size_param)
+    if n < 1:
+        raise ConfigError(f"scan_size_param must be at least 1, got {n}")
+    xyz = np.asarray(cloud.xyz).reshape(-1, 3)
+    x = xyz[:, 0].astype(np.float32)
+    y = xyz[:, 1].astype(np.float32)
+    z = xyz[:, 2].astype(np.float32)
+    with np.errstate(invalid="ignore", over="ignore"):
+        r2 = x * x + y * y
+        valid = (r2 >= np.float32(params.min_point_range) ** 2) & (
+            r2 <= np.float32(LIDAR_RANGE_MAX**2)
+        )
+    valid &= np.isfinite(z)
+    keep = np.flatnonzero(valid)
+    x, y, z = x[keep], y[keep], z[keep]
+    r = np.sqrt(r2[keep])
+    bins = azimuth_bins(x, y, n)
+
+    cut_sel, cut_problem = _cut_points(cloud, keep, x, y, z, r, params.cut_ring)
+    if cut_problem:
+        warnings.warn(cut_problem, EmptyScanWarning, stacklevel=2)
+    in_room = np.flatnonzero((z >= params.room_height_min) & (z <= params.room_height_max))
+    in_obj = np.flatnonzero(
+        (z >= params.object_height_min)
+        & (z <= params.object_height_max)
+        & (r <= params.max_point_range)
+    )
+    cut = _beams(_pick(bins, r, cut_sel, n, nearest=True), r, x, y)
+    slam = _beams(_pick(bins, r, in_room, n, nearest=False), r, x, y)
+    obst = _beams(_pick(bins, r, in_obj, n, nearest=True), r, x, y)
+
+    if keep.size and slam.beams.size == 0:
+        warnings.warn(
+            f"the SLAM scan is empty: none of the cloud's {keep.size} valid points lies between "
+            f"room_height_min = {params.room_height_min:g} m and room_height_max = "
+            f"{params.room_height_max:g} m; the cloud's z range is [{float(z.min()):.3f}, "
+            f"{float(z.max()):.3f}] m (LiDAR frame). Set the room heights for the sensor's "
+            "mounting height.",
+            EmptyScanWarning,
+            stacklevel=2,
+        )
+
+    cut_lines = _fit(cut.xy, params, n)
+    slam_lines = _fit(slam.xy, params, n)
+    wall_at = slam_lines.near(
+        obst.xy, params.distanceThreshold, WALL_MARGIN_FACTOR * params.distanceThreshold
+    )
+    wall_beams = np.zeros(n, dtype=bool)
+    wall_beams[obst.beams[wall_at]] = True
+
+    obst_int = wall_beams.astype(np.float32)
+    free_ranges = obst.ranges.copy()
+    free_ranges[wall_beams] = np.inf
+    obst_extra: dict[str, object] = {
+        "lines": slam_lines,
+        "beams": slam.beams,
+        "points": slam.xy,
+        "wall_beams": wall_beams,
+    }
+    return VirtualScans(
+        cut=_scan(
+            cloud, n, cut.ranges, _line_intensities(cut, cut_lines),
+            params.min_point_range, LIDAR_RANGE_MAX,
+            {"lines": cut_lines, "beams": cut.beams, "points": cut.xy},
+        ),
+        slam=_scan(
+            cloud, n, slam.ranges, _line_intensities(slam, slam_lines),
+            params.min_point_range, LIDAR_RANGE_MAX,
+            {"lines": slam_lines, "beams": slam.beams, "points": slam.xy},
+        ),
+        obstacles=_scan(
+            cloud, n, obst.ranges, obst_int,
+            params.min_point_range, params.max_point_range, obst_extra,
+        ),
+        obstacles_without_walls=_scan(
+            cloud, n, free_ranges, np.zeros(n, dtype=np.float32),
+            params.min_point_range, params.max_point_range, dict(obst_extra),
+        ),
+    )
