@@ -260,6 +260,8 @@ def _run_summary(res: Any, verb: str) -> None:
     if res.empty_frames:
         click.echo(f"  {res.empty_frames} clouds were empty (their scans hold no return)",
                    err=True)
+    if res.warnings:
+        click.echo(f"  warning: {res.warnings} frames: {res.warning_first}", err=True)
     if res.radar_topic is not None:
         click.echo(f"  radar {res.radar_topic}: {res.radar_scans} scans; {res.paired} frames "
                    f"paired (|dt| mean {res.mean_pair_dt_s * 1e3:.0f} ms, max "
@@ -415,16 +417,17 @@ scenario_option = click.option(
          "(A_C in the odometry frame: the bag's poses place the scans).")
 
 
-def _truth(area_c: str | None, scenario: str | None) -> tuple[Any, tuple[Any, ...], Any]:
-    """(area, windows, wall segments) from --area-c / --scenario."""
+def _truth(area_c: str | None, scenario: str | None
+           ) -> tuple[Any, tuple[Any, ...], Any, int | None]:
+    """(area, windows, wall segments, t0_ns) from --area-c / --scenario."""
     from scanfusion_cli.metrics import parse_area, scenario_truth
 
     if area_c and scenario:
         raise click.UsageError("give --area-c or --scenario, not both")
     if scenario:
         t = scenario_truth(scenario)
-        return t.area, t.windows, t.segments
-    return (parse_area(area_c) if area_c else None), (), None
+        return t.area, t.windows, t.segments, t.t0_ns
+    return (parse_area(area_c) if area_c else None), (), None, None
 
 
 @main.command()
@@ -441,8 +444,8 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
     count); totals per topic at the end."""
     from scanfusion_cli.metrics import evaluate, write_table
 
-    area, windows, _ = _truth(area_c, scenario)
-    ev = evaluate(path, area=area, windows=windows)
+    area, windows, _, t0 = _truth(area_c, scenario)
+    ev = evaluate(path, area=area, windows=windows, t0_ns=t0)
     if output is not None:
         write_table(ev.to_frame(), output, force=force)
     tot = ev.totals()
@@ -502,7 +505,7 @@ def sweep(input_path: Path, param: str, values_text: str, algorithm: str | None,
     if algorithm is not None:
         a = algorithm.lower()
         algs = ("heuristic", "model", "gridbased") if a == "all" else (a,)
-    area, windows, _ = _truth(area_c, scenario)
+    area, windows, _, _ = _truth(area_c, scenario)
     with open_bag(input_path) as bag:  # fail fast on a bad input, before the workers start
         bag.find_topic("lidar", lidar_topic)
         bag.find_topic("radar", radar_topic)

@@ -190,11 +190,12 @@ def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
 
 def evaluate(path: str | Path, *, area: Area | None = None,
              windows: Sequence[tuple[str, float, float]] = (),
-             topics: Sequence[str] | None = None) -> Evaluation:
+             topics: Sequence[str] | None = None, t0_ns: int | None = None) -> Evaluation:
     """Metric rows for every scan of a written bag (see the module docstring).
 
-    windows: named time windows (name, t0 s, t1 s from the bag's first scan): each row gets a
-    ``window`` column naming the window it falls in ("" for none).
+    windows: named time windows (name, t0 s, t1 s): each row gets a ``window`` column naming
+    the window it falls in ("" for none). Times (``t_s``) count from ``t0_ns`` (a scenario's
+    start), by default from the bag's first message.
     """
     path = Path(path)
     meta = _read_meta(path)
@@ -222,7 +223,7 @@ def evaluate(path: str | Path, *, area: Area | None = None,
             for m in bag.messages(tf_topics):
                 tf.add(m.msgtype, m.topic, m.msg)
         rows: list[dict[str, Any]] = []
-        t0 = bag.info.start_ns
+        t0 = bag.info.start_ns if t0_ns is None else int(t0_ns)
         for m in bag.messages(list(roles)):
             scan = scan_from_msg(m.msg)
             role = roles[m.topic]
@@ -272,3 +273,27 @@ def write_table(frame: Any, path: str | Path, *, force: bool = False) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+@dataclass(frozen=True, slots=True)
+class ScenarioTruth:
+    """What a simulator scenario knows: A_C, its time windows, the true walls at scan height."""
+
+    name: str
+    area: Area | None
+    windows: tuple[tuple[str, float, float], ...]
+    segments: F64
+    t0_ns: int
+
+
+def scenario_truth(name_or_path: str | Path) -> ScenarioTruth:
+    """Ground truth of a shipped scenario (by name) or a scenario file."""
+    from scanfusion_cli.sim.scenario import find_scenario, load_scenario
+
+    sc = load_scenario(find_scenario(name_or_path))
+    area = None
+    if sc.area_c is not None:
+        area = Area(frame="odom", disc=sc.area_c.disc, polygon=sc.area_c.polygon)
+    z = float(sc.lidar.mount.xyz[2])
+    return ScenarioTruth(sc.name, area, tuple((w.name, w.t0, w.t1) for w in sc.windows),
+                         sc.segments_2d(z), sc.start_time_ns)

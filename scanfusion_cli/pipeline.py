@@ -26,6 +26,7 @@ from __future__ import annotations
 import bisect
 import json
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -120,6 +121,8 @@ class RunResult:
     skipped: int = 0
     skipped_first: str | None = None
     empty_frames: int = 0
+    warnings: int = 0
+    warning_first: str | None = None
     points_sum: int = 0
     beams_sum: dict[str, int] = field(default_factory=dict)
     lines_sum: dict[str, int] = field(default_factory=dict)
@@ -306,6 +309,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
          keep_going: bool, lidar_model: str | None, progress: Progress | None,
          need_radar: bool) -> RunResult:
     from scanfusion_cli.extract import extract_scans
+    from scanfusion_cli.extract.scans import EmptyScanWarning
     from scanfusion_cli.fusion import STRATEGIES, fix_radar
 
     t_start = time.perf_counter()
@@ -393,7 +397,12 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                             continue
                         t0 = timer.add("decode", t0)
                         stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else m.log_time_ns
-                        vs = extract_scans(cloud, cfg.extract)
+                        with warnings.catch_warnings(record=True) as caught:
+                            warnings.simplefilter("always", EmptyScanWarning)
+                            vs = extract_scans(cloud, cfg.extract)
+                        for w in caught:
+                            res.warnings += 1
+                            res.warning_first = res.warning_first or str(w.message)
                         t0 = timer.add("extract", t0)
                         res.frames += 1
                         n_pts = len(cloud)
