@@ -187,8 +187,8 @@ class ExtractParams:
     max_point_range: float = SPECS["max_point_range"].default
     min_point_range: float = SPECS["min_point_range"].default
     planar_points: int = SPECS["planar_points"].default
-    maxIterations: int = SPECS["maxIterations"].default  # noqa: N815 (ROS name)
-    distanceThreshold: float = SPECS["distanceThreshold"].default  # noqa: N815
+    maxIterations: int = SPECS["maxIterations"].default
+    distanceThreshold: float = SPECS["distanceThreshold"].default
     nr_points_factor: float = SPECS["nr_points_factor"].default
     ransac_seed: int = SPECS["ransac_seed"].default
 
@@ -197,11 +197,11 @@ class ExtractParams:
 class FusionParams:
     """Parameters of scan_fusion (see ``scanfusion params`` for units and ranges)."""
 
-    Rotation_calibration: float = SPECS["Rotation_calibration"].default  # noqa: N815
-    MPR_Version: str = SPECS["MPR_Version"].default  # noqa: N815
+    Rotation_calibration: float = SPECS["Rotation_calibration"].default
+    MPR_Version: str = SPECS["MPR_Version"].default
     radar_beams: int = SPECS["radar_beams"].default
     alpha: float = SPECS["alpha"].default
-    dF: float = SPECS["dF"].default  # noqa: N815
+    dF: float = SPECS["dF"].default
     sigma_lidar: float = SPECS["sigma_lidar"].default
     sigma_radar: float = SPECS["sigma_radar"].default
     p: float = SPECS["p"].default
@@ -209,7 +209,7 @@ class FusionParams:
     c: float = SPECS["c"].default
     d: float = SPECS["d"].default
     a: float = SPECS["a"].default
-    gridbasedFusion_weight: float = SPECS["gridbasedFusion_weight"].default  # noqa: N815
+    gridbasedFusion_weight: float = SPECS["gridbasedFusion_weight"].default
     res: float = SPECS["res"].default
     grid_radius: float = SPECS["grid_radius"].default
 
@@ -228,7 +228,7 @@ class FusionParams:
 class SyncParams:
     """Parameters of the pipeline: which strategies run, and how frames are paired."""
 
-    Fusion_Algorithm: str = SPECS["Fusion_Algorithm"].default  # noqa: N815
+    Fusion_Algorithm: str = SPECS["Fusion_Algorithm"].default
     sync_tolerance: float = SPECS["sync_tolerance"].default
 
     @property

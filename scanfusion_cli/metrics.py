@@ -157,7 +157,7 @@ def _read_meta(path: Path) -> dict[str, str]:
             for rec in reader.iter_metadata():
                 if rec.name == METADATA_NAME:
                     return dict(rec.metadata)
-    except Exception:  # noqa: BLE001 - metadata is optional; the scans are what counts
+    except Exception:
         return {}
     return {}
 

@@ -266,7 +266,8 @@ def test_a_column_of_points_in_one_bin() -> None:
         (60.0, 120.0, 0.5),  # beyond what a VLP-16 reports: dropped
     ])
     pts = np.concatenate([pts, np.full((3, 3), np.nan, dtype=np.float32)])
-    scans = _no_warnings(Cloud(0, "lidar", pts), ExtractParams(scan_size_param=n))
+    params = ExtractParams(scan_size_param=n, room_height_max=2.0)
+    scans = _no_warnings(Cloud(0, "lidar", pts), params)
     slam, obst = scans.slam.ranges, scans.obstacles.ranges
     assert slam[i30] == pytest.approx(6.0, abs=1e-5)
     assert obst[i30] == pytest.approx(2.0, abs=1e-5)

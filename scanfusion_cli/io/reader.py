@@ -187,8 +187,8 @@ def sniff(path: Path) -> tuple[str, str]:
 
             data = yaml.safe_load(meta.read_text(encoding="utf-8"))
             storage = str(data["rosbag2_bagfile_information"].get("storage_identifier", ""))
-        except Exception as err:  # noqa: BLE001 - any parse problem is the same user error
-            raise ReaderError(f"{meta}: not a valid rosbag2 metadata file ({err})") from err
+        except Exception as err:
+            raise ReaderError(f"{meta}: not a valid rosbag2 metadata file ({_msg(err)})") from err
         return "rosbag2", storage or "sqlite3"
     try:
         with path.open("rb") as f:
@@ -215,8 +215,8 @@ def _mcap_profile(path: Path) -> str:
     try:
         with path.open("rb") as f:
             return str(make_reader(f).get_header().profile)
-    except Exception as err:  # noqa: BLE001
-        raise ReaderError(f"{path}: damaged MCAP header ({err})") from err
+    except Exception as err:
+        raise ReaderError(f"{path}: damaged MCAP header ({_msg(err)})") from err
 
 
 def open_bag(path: str | Path) -> Bag:
@@ -255,7 +255,7 @@ def wrap_read_error(path: Path, err: BaseException, stats: ReadStats) -> ReaderE
     at = ""
     if stats.last_time_ns is not None:
         at = f" after the message at t = {stats.last_time_ns * 1e-9:.3f} s"
-    return ReaderError(f"{path}: damaged data{at}: {type(err).__name__}: {err}")
+    return ReaderError(f"{path}: damaged data{at}: {type(err).__name__}: {_msg(err)}")
 
 
 class AnyBag(Bag):
@@ -274,7 +274,7 @@ class AnyBag(Bag):
         except ImportError:
             self._cleanup_link()
             raise
-        except Exception as err:  # noqa: BLE001 - rosbags raises many types for bad files
+        except Exception as err:
             self._cleanup_link()
             raise ReaderError(f"{path}: cannot open as {fmt} ({_msg(err)})") from err
         r = self._reader
@@ -285,7 +285,7 @@ class AnyBag(Bag):
             types[con.topic] = con.msgtype
         total = sum(counts.values())
         start = int(r.start_time) if total else 0
-        end = int(r.end_time) if total else 0
+        end = int(r.end_time) - 1 if total else 0  # rosbags: the ns after the last message
         self.info = BagInfo(
             path=str(path), format=fmt, storage=storage, size_bytes=_size(path),
             start_ns=start, end_ns=end, message_count=total,
@@ -307,13 +307,13 @@ class AnyBag(Bag):
                 return
             except ImportError:
                 raise
-            except Exception as err:  # noqa: BLE001 - damaged chunk or record
+            except Exception as err:
                 raise wrap_read_error(self.path, err, self.stats) from err
             try:
                 msg = r.deserialize(raw, con.msgtype)
             except ImportError:
                 raise
-            except Exception as err:  # noqa: BLE001
+            except Exception as err:
                 if skip_bad:
                     self._skip(con.topic, t, err)
                     continue
@@ -348,7 +348,7 @@ class AnyBag(Bag):
     def close(self) -> None:
         try:
             self._reader.close()
-        except Exception:  # noqa: BLE001, S110 - closing a damaged file must not mask the cause
+        except Exception:
             pass
         self._cleanup_link()
 
@@ -371,7 +371,7 @@ class McapRos1Bag(Bag):
         try:
             self._reader = make_reader(self._file)
             summary = self._reader.get_summary()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._file.close()
             raise ReaderError(f"{path}: cannot open as MCAP ({_msg(err)})") from err
         self._stores: dict[int, tuple[Any, str]] = {}
@@ -411,7 +411,7 @@ class McapRos1Bag(Bag):
     def _typestore(self, schema: Any) -> tuple[Any, str]:
         hit = self._stores.get(schema.id)
         if hit is None:
-            from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
             name = normalize_typename(schema.name)
             if schema.encoding != "ros1msg":
@@ -422,7 +422,7 @@ class McapRos1Bag(Bag):
             store = get_typestore(Stores.EMPTY)
             try:
                 store.register(get_types_from_msg(schema.data.decode("utf-8"), name))
-            except Exception as err:  # noqa: BLE001
+            except Exception as err:
                 raise ReaderError(
                     f"{self.path}: schema {schema.name} cannot be parsed ({_msg(err)})"
                 ) from err
@@ -441,14 +441,14 @@ class McapRos1Bag(Bag):
                 return
             except ImportError:
                 raise
-            except Exception as err:  # noqa: BLE001
+            except Exception as err:
                 raise wrap_read_error(self.path, err, self.stats) from err
             if schema is None:
                 raise ReaderError(f"{self.path}: channel {channel.topic} has no schema")
             store, name = self._typestore(schema)
             try:
                 msg = store.deserialize_ros1(m.data, name)
-            except Exception as err:  # noqa: BLE001
+            except Exception as err:
                 if skip_bad:
                     self.stats.skipped += 1
                     continue

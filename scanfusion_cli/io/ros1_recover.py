@@ -185,7 +185,7 @@ class RecoveredRos1Bag(Bag):
                     (size,) = struct.unpack("<I", hdr["size"])
                     raw = _decompress(hdr.get("compression", b"none"), bytes(view[d0:d0 + dlen]),
                                       size)
-                except Exception as err:  # noqa: BLE001 - a damaged chunk is the damage
+                except Exception as err:
                     yield "damage", (f"chunk {chunk_no + 1} at byte {at} cannot be decompressed "
                                      f"({type(err).__name__}); {chunk_no} chunks recovered")
                     return
@@ -217,7 +217,7 @@ class RecoveredRos1Bag(Bag):
                 import lz4.frame
 
                 return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
-        except Exception:  # noqa: BLE001 - nothing more to recover
+        except Exception:
             return None
         return None
 
@@ -262,7 +262,7 @@ class RecoveredRos1Bag(Bag):
     def _typestore(self, cid: int) -> tuple[Any, str]:
         hit = self._stores.get(cid)
         if hit is None:
-            from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
             from scanfusion_cli.io.typestore import ros1_store
 
@@ -289,7 +289,7 @@ class RecoveredRos1Bag(Bag):
             try:
                 store, name = self._typestore(cid)
                 msg = store.deserialize_ros1(raw, name)
-            except Exception as err:  # noqa: BLE001
+            except Exception as err:
                 if skip_bad:
                     self.stats.skipped += 1
                     continue

@@ -12,7 +12,7 @@ from functools import cache
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from scanfusion_cli.io.velodyne import VELODYNE_MSGDEFS
 

@@ -162,11 +162,14 @@ def _pcap_packets(path: Path) -> Iterator[tuple[float, bytes]]:
                 raise PacketError(f"{path}: truncated pcap record header after {n} packets")
             sec, frac, incl, _ = struct.unpack(endian + "IIII", rec)
             frame = f.read(incl)
+            # Ethernet (14) + IPv4 (20) + UDP (8) + 1206 bytes of data; position packets are 512
+            is_data = incl >= PACKET_SIZE + 42 and incl - PACKET_SIZE in (42, 46)
             if len(frame) < incl:
+                if not is_data:  # a capture cut short in a packet we skip anyway: nothing lost
+                    break
                 raise PacketError(f"{path}: truncated pcap packet after {n} packets")
             n += 1
-            # Ethernet (14) + IPv4 (20) + UDP (8) + 1206 bytes of data; position packets are 512
-            if incl >= PACKET_SIZE + 42 and incl - PACKET_SIZE in (42, 46):
+            if is_data:
                 yield sec + frac * (1e-9 if nano else 1e-6), frame[incl - PACKET_SIZE:]
 
 
@@ -223,6 +226,6 @@ def decode_packet_stream(packets: Iterator[tuple[float, bytes]] | Sequence[tuple
         if res is not None:
             yield _cloud(res[1], int(round(res[0].host * 1e9)), frame_id)
     if decoder is not None:
-        res = decoder.finish()
+        res = decoder.finish(True)
         if res is not None and len(res[1]):
             yield _cloud(res[1], int(round(res[0].host * 1e9)), frame_id)

@@ -115,8 +115,8 @@ class BagWriter:
 
     def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         """Write one message (a ROS 2 store object) stamped ``stamp_ns`` (int ns)."""
-        if topic not in self.topics:
-            self.add_topic(topic, msg.__msgtype__)
+        if self.topics.get(topic) != msg.__msgtype__:
+            self.add_topic(topic, msg.__msgtype__)  # registers it, or refuses a type clash
         try:
             self._write(topic, int(stamp_ns), msg)
         except OSError as err:
@@ -258,7 +258,7 @@ class Ros1BagWriter(BagWriter):
             self._writer.open()
         except OSError as err:
             raise _oserror(self.path, err) from err
-        except Exception as err:  # noqa: BLE001 - rosbags' WriterError
+        except Exception as err:
             raise WriterError(f"{self.path}: {err}") from err
         self._conns: dict[str, Any] = {}
 
@@ -276,7 +276,7 @@ class Ros1BagWriter(BagWriter):
     def _drop(self) -> None:
         try:
             self._writer.close()
-        except Exception:  # noqa: BLE001, S110
+        except Exception:
             pass
 
 
@@ -294,7 +294,7 @@ class Rosbag2Writer(BagWriter):
             self._writer.open()
         except OSError as err:
             raise _oserror(self.path, err) from err
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             raise WriterError(f"{self.path}: {err}") from err
         self._conns: dict[str, Any] = {}
 
@@ -320,7 +320,7 @@ class Rosbag2Writer(BagWriter):
     def _drop(self) -> None:
         try:
             self._writer.close()
-        except Exception:  # noqa: BLE001, S110
+        except Exception:
             pass
 
 

@@ -1,0 +1,62 @@
+"""Shared fixtures. Data that lives outside the repository (../shared/realdata) and the real
+ROS 1 rosbag API (Debian's python3-rosbag, under /usr/bin/python3) are optional locally, so the
+tests that need them skip with the reason; under CI (CI=true, see .ci/run) they are required and
+their absence fails the test."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+SYSTEM_PYTHON = "/usr/bin/python3"
+
+
+def _missing(reason: str) -> None:
+    if os.environ.get("CI") == "true":
+        pytest.fail(f"{reason} (required when CI=true)")
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def realdata() -> Path:
+    """The folder of real recordings (../shared/realdata)."""
+    if not REALDATA.is_dir():
+        _missing(f"real recordings not found at {REALDATA}")
+    return REALDATA
+
+
+@pytest.fixture(scope="session")
+def real_rosbag() -> str:
+    """The interpreter that has the real ROS 1 rosbag and sensor_msgs (Debian packages)."""
+    probe = "import rosbag, sensor_msgs.msg, sensor_msgs.point_cloud2"
+    try:
+        ok = subprocess.run([SYSTEM_PYTHON, "-c", probe], capture_output=True,
+                            timeout=60).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        ok = False
+    if not ok:
+        _missing(f"{SYSTEM_PYTHON} cannot import rosbag and sensor_msgs (apt-get install "
+                 f"python3-rosbag python3-sensor-msgs)")
+    return SYSTEM_PYTHON
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--run-fuzz", action="store_true", default=False,
+                     help="also run the tests marked fuzz (long property-based runs)")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "fuzz: long property-based tests; run with --run-fuzz")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--run-fuzz"):
+        return
+    skip = pytest.mark.skip(reason="fuzz test: pass --run-fuzz to run it")
+    for item in items:
+        if "fuzz" in item.keywords:
+            item.add_marker(skip)

@@ -1,0 +1,177 @@
+"""`scanfusion info` on every input format, and bad input: one clear line on stderr, a
+non-zero exit, no traceback (run as a real subprocess, as a user would)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from bagfactory import EXPECTED_FORMAT, FORMATS, STAMP0, synthetic_run, write_bag
+from click.testing import CliRunner
+
+from scanfusion_cli.cli import main
+from scanfusion_cli.io import TopicError, open_bag
+
+SCANFUSION = str(Path(sys.executable).with_name("scanfusion"))
+SUFFIX = {"bag": ".bag", "rosbag2-sqlite3": "", "rosbag2-mcap": "", "db3": ".db3",
+          "mcap": ".mcap", "mcap-ros1": ".mcap"}
+FRAMES = 21  # 10 Hz clouds, a radar scan 30 ms after each: 2.03 s
+DURATION_S = (FRAMES - 1) * 0.1 + 0.03
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bags")
+    return {fmt: write_bag(root / f"run_{fmt}{SUFFIX[fmt]}", fmt, synthetic_run(FRAMES, 100))
+            for fmt in FORMATS}
+
+
+TOPIC_LINE = re.compile(r"^(?:topics:)?\s+(/\S+)\s+(\d+) msgs @\s+([\d.]+) Hz : (\S+)$")
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_info_text(bags, fmt):
+    res = CliRunner().invoke(main, ["info", str(bags[fmt])])
+    assert res.exit_code == 0, res.output
+    lines = res.stdout.splitlines()
+    rows = dict(re.match(r"^(\w+):\s+(.*)$", ln).groups() for ln in lines
+                if re.match(r"^\w+:\s", ln))
+    fmt_name, storage = EXPECTED_FORMAT[fmt]
+    assert rows["format"] == f"{fmt_name} (storage {storage})"
+    assert rows["duration"] == f"{DURATION_S:.2f}s"
+    assert rows["start"] == "Nov 14 2023 22:13:20.00 (1700000000.000000)"
+    assert rows["end"] == "Nov 14 2023 22:13:22.03 (1700000002.030000)"
+    assert rows["messages"] == str(2 * FRAMES)
+    topics = {m.group(1): m.groups()[1:] for ln in lines if (m := TOPIC_LINE.match(ln))}
+    assert set(topics) == {"/velodyne_points", "/mpr_scan"}
+    assert topics["/velodyne_points"][2] == "sensor_msgs/msg/PointCloud2"
+    assert topics["/mpr_scan"][2] == "sensor_msgs/msg/LaserScan"
+    for count, rate, _ in topics.values():
+        assert int(count) == FRAMES
+        assert float(rate) == pytest.approx(10.0, rel=0.05)  # a 10 Hz topic
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_info_json(bags, fmt):
+    res = CliRunner().invoke(main, ["info", "--json", str(bags[fmt])])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert (data["format"], data["storage"]) == EXPECTED_FORMAT[fmt]
+    assert data["start_ns"] == STAMP0
+    assert data["end_ns"] == STAMP0 + round(DURATION_S * 1e9)
+    assert data["duration_s"] == pytest.approx(DURATION_S)
+    assert data["message_count"] == 2 * FRAMES
+    assert data["damage"] is None
+    topics = {t["name"]: t for t in data["topics"]}
+    assert {n: (t["type"], t["count"]) for n, t in topics.items()} == {
+        "/velodyne_points": ("sensor_msgs/msg/PointCloud2", FRAMES),
+        "/mpr_scan": ("sensor_msgs/msg/LaserScan", FRAMES)}
+    for t in topics.values():
+        assert t["rate_hz"] == pytest.approx(10.0, rel=0.05)
+        assert t["rate_hz"] == pytest.approx((FRAMES - 1) / DURATION_S, abs=1e-3)
+
+
+def test_info_real_velodyne_packets(realdata):
+    path = realdata / "nebula_vlp16_velodynescan_ros2" / "1673400471837873222"
+    res = CliRunner().invoke(main, ["info", "--json", str(path)])
+    assert res.exit_code == 0, res.output
+    data = json.loads(res.stdout)
+    assert (data["format"], data["storage"]) == ("rosbag2", "sqlite3")
+    assert data["duration_s"] == pytest.approx(0.300143486)
+    assert [(t["name"], t["type"], t["count"]) for t in data["topics"]] == [
+        ("/velodyne_packets", "velodyne_msgs/msg/VelodyneScan", 4)]
+
+
+# ------------------------------------------------------------------------------- bad input
+def _cut(path, dest, keep=0.5):
+    raw = path.read_bytes()
+    dest.write_bytes(raw[:int(len(raw) * keep)])
+    return dest
+
+
+def bad_inputs(tmp: Path, bags: dict[str, Path]) -> dict[str, list[str]]:
+    """name -> command line of each bad-input case."""
+    (tmp / "notes.txt").write_text("not a bag\n")
+    (tmp / "empty.mcap").write_bytes(b"")
+    (tmp / "folder").mkdir()
+    (tmp / "badmeta").mkdir()
+    (tmp / "badmeta" / "metadata.yaml").write_text("rosbag2_bagfile_information: [1, 2\n")
+    two = write_bag(tmp / "two_clouds.mcap", "mcap", (
+        (topic if topic != "/velodyne_points" else f"/{side}/points", stamp, msg)
+        for topic, stamp, msg in synthetic_run(3, 50) for side in ("a", "b")))
+    return {
+        "missing path": ["info", str(tmp / "nope.bag")],
+        "unknown format": ["info", str(tmp / "notes.txt")],
+        "empty file": ["info", str(tmp / "empty.mcap")],
+        "truncated mcap": ["info", str(_cut(bags["mcap"], tmp / "cut.mcap"))],
+        "truncated ros1 mcap": ["info", str(_cut(bags["mcap-ros1"], tmp / "cut1.mcap"))],
+        "truncated db3": ["info", str(_cut(bags["db3"], tmp / "cut.db3"))],
+        "folder without metadata": ["info", str(tmp / "folder")],
+        "broken metadata": ["info", str(tmp / "badmeta")],
+        "lidar topic absent": ["fuse", str(bags["mcap"]), "-o", str(tmp / "out.mcap"),
+                               "--lidar-topic", "/nope"],
+        "wrong type on topic": ["fuse", str(bags["mcap"]), "-o", str(tmp / "out.mcap"),
+                                "--radar-topic", "/velodyne_points"],
+        "two clouds no choice": ["fuse", str(two), "-o", str(tmp / "out.mcap")],
+    }
+
+
+EXPECT = {  # words the one line must hold
+    "missing path": ["nope.bag", "no such file"],
+    "unknown format": ["notes.txt", "unknown format"],
+    "empty file": ["empty.mcap", "empty"],
+    "truncated mcap": ["cut.mcap"],
+    "truncated ros1 mcap": ["cut1.mcap"],
+    "truncated db3": ["cut.db3"],
+    "folder without metadata": ["folder", "metadata.yaml"],
+    "broken metadata": ["metadata.yaml"],
+    "lidar topic absent": ["/nope", "/velodyne_points", "/mpr_scan"],
+    "wrong type on topic": ["/velodyne_points", "PointCloud2", "LaserScan"],
+    "two clouds no choice": ["/a/points", "/b/points", "--lidar-topic"],
+}
+
+
+def test_bad_input_one_line_no_traceback(tmp_path, bags):
+    cases = bad_inputs(tmp_path, bags)
+    assert set(cases) == set(EXPECT)
+    procs = {name: subprocess.Popen([SCANFUSION, *args], stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+             for name, args in cases.items()}
+    problems = []
+    for name, p in procs.items():
+        out, err = p.communicate(timeout=120)
+        lines = err.splitlines()
+        ok = (p.returncode != 0 and out == "" and len(lines) == 1
+              and lines[0].startswith("scanfusion: error: ") and "Traceback" not in err
+              and all(w in lines[0] for w in EXPECT[name]))
+        if not ok:
+            problems.append(f"{name}: exit {p.returncode}, stdout {out!r}, stderr {err!r}")
+    assert not problems, "\n".join(problems)
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_find_topic_errors(tmp_path, bags):
+    with open_bag(bags["mcap"]) as bag:
+        with pytest.raises(TopicError, match="/nope") as err:
+            bag.find_topic("lidar", "/nope")
+        assert "/velodyne_points" in str(err.value) and "\n" not in str(err.value)
+        with pytest.raises(TopicError, match="PointCloud2") as err:
+            bag.find_topic("radar", "/velodyne_points")
+        assert "LaserScan" in str(err.value)
+        with pytest.raises(TopicError, match="LaserScan"):
+            bag.find_topic("lidar", "/mpr_scan")
+    path = write_bag(tmp_path / "two.bag", "bag", (
+        (topic if topic != "/velodyne_points" else f"/{side}/points", stamp, msg)
+        for topic, stamp, msg in synthetic_run(2, 20, radar=False) for side in ("a", "b")))
+    with open_bag(path) as bag:
+        with pytest.raises(TopicError) as err:
+            bag.find_topic("lidar", None)
+        text = str(err.value)
+        assert "/a/points" in text and "/b/points" in text and "--lidar-topic" in text
+        assert bag.find_topic("lidar", "/b/points").name == "/b/points"
+        with pytest.raises(TopicError, match="no radar topic"):
+            bag.find_topic("radar", None)
