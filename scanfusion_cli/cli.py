@@ -158,11 +158,13 @@ lidar_model_option = click.option(
 @main.command()
 @click.argument("path", type=click.Path(path_type=Path))
 @click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
-def info(path: Path, as_json: bool) -> None:
-    """Summarise a bag: format, storage, duration, start/end, topics with type, count, rate."""
+@lidar_model_option
+def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
+    """Summarise a bag: format, storage, duration, start/end, topics with type, count, rate.
+    Also reads Velodyne .pcap captures and raw packet files."""
     from scanfusion_cli.io import open_bag
 
-    with open_bag(path) as bag:
+    with open_bag(path, lidar_model=lidar_model) as bag:
         i = bag.info
     if as_json:
         click.echo(json.dumps(i.as_dict(), indent=2))

@@ -314,7 +314,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
 
     t_start = time.perf_counter()
     store = ros2_store()
-    with open_bag(inp) as bag:
+    with open_bag(inp, lidar_model=lidar_model) as bag:
         lidar = bag.find_topic("lidar", lidar_topic)
         radar = None
         if need_radar:

@@ -12,6 +12,8 @@ format                 what the path is                            read with
 ``mcap-ros1``          a bare MCAP of profile ``ros1``              mcap's reader + a typestore
                                                                     built from the embedded
                                                                     ``ros1msg`` schemas
+``pcap``,              a Velodyne capture or raw packet file        :mod:`.packetbag`: one topic
+``velodyne-raw``                                                    /velodyne_points
 ====================  ==========================================  =========================
 
 Files are recognised by their first bytes, not their names. Messages come out time-ordered,
@@ -203,9 +205,14 @@ def sniff(path: Path) -> tuple[str, str]:
         return "db3", "sqlite3"
     if len(head) == 0:
         raise ReaderError(f"{path}: empty file")
+    from scanfusion_cli.io.packetbag import looks_like_packets
+
+    packets = looks_like_packets(path, head)
+    if packets:
+        return packets, "packets"
     raise ReaderError(
-        f"{path}: unknown format (not a ROS 1 bag, rosbag2 folder, .db3 or .mcap); for raw "
-        f"Velodyne packets (.pcap/.bin) use --packets"
+        f"{path}: unknown format (not a ROS 1 bag, rosbag2 folder, .db3, .mcap, or a Velodyne "
+        f".pcap / raw packet file)"
     )
 
 
@@ -219,10 +226,18 @@ def _mcap_profile(path: Path) -> str:
         raise ReaderError(f"{path}: damaged MCAP header ({_msg(err)})") from err
 
 
-def open_bag(path: str | Path) -> Bag:
-    """Open any supported bag (see the module docstring). Raises ReaderError."""
+def open_bag(path: str | Path, *, lidar_model: str | None = None) -> Bag:
+    """Open any supported bag (see the module docstring). Raises ReaderError.
+
+    lidar_model: decode raw Velodyne packets as this model whatever their model byte says
+    (see :mod:`.velodyne`); only used for packet captures.
+    """
     path = Path(path)
     fmt, storage = sniff(path)
+    if storage == "packets":
+        from scanfusion_cli.io.packetbag import PacketFileBag
+
+        return PacketFileBag(path, fmt, model=lidar_model)
     if fmt == "mcap":
         profile = _mcap_profile(path)
         if profile == "ros1":
