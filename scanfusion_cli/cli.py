@@ -567,6 +567,14 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     click.echo(f"wrote {output}", err=True)
 
 
+def _register() -> None:
+    from scanfusion_cli.sim.cli_command import simulate_cmd
+
+    main.add_command(simulate_cmd)
+
+
+_register()
+
 if __name__ == "__main__":  # pragma: no cover
     main(prog_name=os.path.basename(sys.argv[0]))
 

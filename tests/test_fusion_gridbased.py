@@ -100,9 +100,9 @@ def test_smoke_in_front_of_an_open_area_stays_even_with_a_above_50() -> None:
     out = fuse_gridbased(lidar, radar, p)
     assert np.all(out.intensities[inner] == Source.LIDAR)
     np.testing.assert_allclose(out.ranges[inner], 1.5, atol=CELL_TOL)
-    # the heuristic and the model keep them too (radar without a return -> LiDAR)
+    # the heuristic and the model remove them: the silent radar means free space
     for fuse in (fuse_heuristic, fuse_model):
-        assert np.all(fuse(lidar, radar, p).intensities[inner] == Source.LIDAR)
+        assert np.all(fuse(lidar, radar, p).intensities[inner] == Source.NONE)
 
 
 @pytest.mark.parametrize("a", [30.0, 70.0])

@@ -117,12 +117,12 @@ def test_band_edge_is_inclusive() -> None:
     assert codes == [Source.FUSED, Source.FUSED, Source.LIDAR]
 
 
-def test_decided_radar_without_return_gives_lidar() -> None:
-    # R_R = inf: off a line inside R_F (rule 4 taken literally would erase the point), on a
-    # line, and beyond R_F.
+def test_decided_radar_without_return() -> None:
+    # R_R = inf: off a line inside R_F the radar's silence is free space (rule 4 taken
+    # literally): no return; on a line (rule 1) and beyond R_F (rule 2) the LiDAR stays.
     codes, ranges, rules, _ = run([3.0, 3.0, 35.0], [INF, INF, INF], [False, True, False])
-    assert codes == [Source.LIDAR] * 3
-    assert ranges == [3.0, 3.0, 35.0]
+    assert codes == [Source.NONE, Source.LIDAR, Source.LIDAR]
+    assert ranges == [INF, 3.0, 35.0]
     assert rules == [Rule.NO_RADAR, Rule.LINE, Rule.BEYOND_RF]
 
 
@@ -223,10 +223,11 @@ def test_type_i_smoke_in_front_of_a_wall_is_replaced_by_radar() -> None:
     assert not np.any(out.intensities[~smoke] == Source.RADAR)
 
 
-def test_smoke_in_front_of_an_open_area_is_kept() -> None:
+def test_smoke_in_front_of_an_open_area_is_removed() -> None:
     # A doorway in the front wall (|theta| < 10 deg) opens onto nothing within range: the radar
-    # has no return there. By the decided rule (radar inf -> LiDAR) the heuristic keeps the
-    # smoke points, like the grid-based approach: there is no evidence against them.
+    # has no return there. The radar sees through smoke, so its silence inside R_F means free
+    # space: the off-line smoke points become no return (rule 7), which the grid-based
+    # approach cannot do (document section 4.2).
     th, r, line = lidar_room()
     door = np.abs(th) < 10 * DEG
     r[door], line[door] = 1.5, 0.0
@@ -236,8 +237,8 @@ def test_smoke_in_front_of_an_open_area_is_kept() -> None:
 
     out = fuse_heuristic(make_lidar(r, line), make_radar(open_room), FusionParams())
     inner = np.abs(th) < 8 * DEG  # clear of the radar's 1.8 deg nearest-bearing reach
-    assert np.all(out.intensities[inner] == Source.LIDAR)
-    np.testing.assert_array_equal(out.ranges[inner], 1.5)
+    assert np.all(out.intensities[inner] == Source.NONE)
+    assert np.all(np.isinf(out.ranges[inner]))
 
 
 def test_type_ii_absorbed_sector_is_radar() -> None:

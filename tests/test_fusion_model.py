@@ -110,14 +110,17 @@ def test_sig_ii_type_ii_beyond_c() -> None:
 def test_inf_handling() -> None:
     f = f_of([INF, 3.0, INF, INF, 9.0], [4.0, INF, INF, 4.0, INF], [False, False, False, True,
                                                                    True], 6.0)
-    assert f.tolist() == [0.0, 1.0, 0.0, 0.0, 1.0]
+    # beam 1: radar silent, LiDAR 3 m < R_F off a line: f = sig_RF(3 - 6) = sigmoid(-60) ~ 0
+    assert f[[0, 2, 3, 4]].tolist() == [0.0, 0.0, 0.0, 1.0]
+    assert f[1] < 1e-20
     lidar = make_lidar(np.array([INF, 3.0, INF] + [INF] * 13), np.zeros(16))
     amin, inc = full_circle(16)
     radar = Scan(1, "m", amin, inc, np.array([4.0, INF, INF] + [INF] * 13, np.float32),
                  np.zeros(16, np.float32))
     out = fuse_model(lidar, radar, FusionParams())
-    assert out.intensities[:3].tolist() == [Source.RADAR, Source.LIDAR, Source.NONE]
-    assert out.ranges[:3].tolist() == [4.0, 3.0, INF]
+    # R_F = 4 m (the one radar return): the LiDAR's 3 m with a silent radar is free space
+    assert out.intensities[:3].tolist() == [Source.RADAR, Source.NONE, Source.NONE]
+    assert out.ranges[:3].tolist() == [4.0, INF, INF]
 
 
 def test_no_overflow_warnings_with_huge_gains() -> None:
@@ -144,7 +147,8 @@ def test_type_i_smoke_in_front_of_a_wall_is_replaced_by_radar() -> None:
     assert not np.any(out.intensities[~smoke] == Source.RADAR)
 
 
-def test_smoke_in_front_of_an_open_area_is_kept() -> None:
+def test_smoke_in_front_of_an_open_area_is_removed() -> None:
+    # as the heuristic's rule 7: the silent radar (it sees through smoke) means free space
     th, r, line = lidar_room()
     door = np.abs(th) < 10 * DEG
     r[door], line[door] = 1.5, 0.0
@@ -154,8 +158,8 @@ def test_smoke_in_front_of_an_open_area_is_kept() -> None:
 
     out = fuse_model(make_lidar(r, line), make_radar(open_room), FusionParams())
     inner = np.abs(th) < 8 * DEG
-    assert np.all(out.intensities[inner] == Source.LIDAR)
-    np.testing.assert_array_equal(out.ranges[inner], 1.5)
+    assert np.all(out.intensities[inner] == Source.NONE)
+    assert np.all(np.isinf(out.ranges[inner]))
 
 
 def test_type_ii_absorbed_sector_is_radar() -> None:
@@ -262,7 +266,7 @@ def test_model_codes_match_each_heuristic_rule() -> None:
     np.testing.assert_array_equal(out.intensities[:8], expected)
     np.testing.assert_array_equal(
         out.intensities[:8],
-        [Source.LIDAR, Source.LIDAR, Source.LIDAR, Source.LIDAR, Source.RADAR, Source.RADAR,
+        [Source.LIDAR, Source.LIDAR, Source.NONE, Source.LIDAR, Source.RADAR, Source.RADAR,
          Source.FUSED, Source.NONE],
     )
 

@@ -11,7 +11,7 @@ rule  condition                                                   source  range
 ====  ==========================================================  ======  =====================
 1     R_L finite, on_line and |R_L - R_R| > dF                    LiDAR   R_L
 2     R_L finite and R_L > R_F (outside the fusion range)         LiDAR   R_L
-7     R_L finite and R_R = inf (decided, see below)               LiDAR   R_L
+7     R_L finite, R_R = inf, R_L < R_F (decided, see below)       none    +inf
 3     R_L - R_R > dF and R_L < R_F                                LiDAR   R_L
 4     R_L - R_R < -dF and R_L < R_F (Type I: the LiDAR hit smoke) radar   R_R
 5     R_L = inf and R_R finite (Type II: the beam was absorbed)   radar   R_R
@@ -24,12 +24,13 @@ range leans to the more precise sensor (the LiDAR: w = 0.74 with 3 cm / 5 cm).
 
 Cases the document's table leaves open, decided here:
 
-- the radar has no return (R_R = inf) and R_L is finite: LiDAR (rule 7). The radar gives no
-  evidence there; taken literally, rule 4 (R_L - inf = -inf < -dF) would replace every LiDAR
-  point where the radar saw nothing by a radar "no return", erasing walls beyond the radar's
-  reach. Rule 1 (|R_L - inf| = inf > dF on a line) and rule 2 still match first where they apply,
-  with the same result. Consequence: smoke in front of an open area (no radar return behind it)
-  is kept as LiDAR points, as in the grid-based approach.
+- the radar has no return (R_R = inf), the LiDAR has one inside the fusion range, off a line:
+  no return (rule 7, code 0). This is rule 4 taken literally (R_L - inf = -inf < -dF, the
+  radar's reading wins), read as physics: the radar sees through smoke, so its silence up to
+  its reach (R_F never exceeds the radar's farthest return) says the space is free, and an
+  unstructured LiDAR return there is aerosol. It is what lets the heuristic remove smoke in
+  front of an open area, which the grid-based approach cannot (the document, section 4.2).
+  Walls survive: on a line rule 1 matches first, beyond R_F rule 2.
 - both have no return: no return (code 0, +inf).
 - R_L exactly equal to R_F with |R_L - R_R| > dF off a line (the table has strict < and >
   on both sides): LiDAR, reported as rule 2 (the boundary of "outside").
@@ -66,13 +67,13 @@ class Rule:
     TYPE_I = 4  # LiDAR shorter than the radar by more than dF, inside R_F: smoke
     TYPE_II = 5  # LiDAR without a return, radar with one: absorbed
     BAND = 6  # the sensors agree within dF: fused
-    NO_RADAR = 7  # radar without a return, LiDAR with one (decided: LiDAR)
+    NO_RADAR = 7  # radar without a return, LiDAR off a line inside R_F (decided: free space)
 
 
 # Source code of each rule, indexed by the rule number.
 RULE_SOURCE = np.array(
     [Source.NONE, Source.LIDAR, Source.LIDAR, Source.LIDAR, Source.RADAR, Source.RADAR,
-     Source.FUSED, Source.LIDAR],
+     Source.FUSED, Source.NONE],
     dtype=np.int8,
 )
 
@@ -102,7 +103,7 @@ def classify(
     conds = [
         fl & line & (far | ~fr),  # 1: |R_L - inf| = inf > dF as well
         fl & (rl > r_f),  # 2
-        fl & ~fr,  # 7 (decided)
+        fl & ~fr & (rl < r_f),  # 7 (decided)
         both & (diff > d_f) & inside,  # 3
         both & (diff < -d_f) & inside,  # 4
         ~fl & fr,  # 5

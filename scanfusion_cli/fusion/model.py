@@ -34,8 +34,11 @@ codes below coincide with the heuristic's rules 1-6 (sig_RF = step at R_F, sig_F
 - LiDAR no return (S_L = inf), radar finite: dS = +inf, so sig_I = 1, sig_II = 0, and sig_RF = 0
   (inf is not "beyond R_F": the heuristic's rule 2 excludes it), sig_FS = 0 (no point, no line):
   f = 0 -> the radar's range (Type II). f is set to exactly 0 there so that no 0 * inf appears.
-- radar no return (S*_R = inf), LiDAR finite: f = 1 -> the LiDAR's range (the radar gives no
-  evidence; the heuristic's decided case).
+- radar no return (S*_R = inf), LiDAR finite: dS = -inf, so sig_I = 0, sig_II = 1, and on a
+  line sig_FS = 1 (|dS| = inf is outside the band): f = sig_RF (1 - sig_FS) + sig_FS. Beyond
+  R_F or on a line f -> 1: the LiDAR's range; inside R_F off a line f -> 0: the radar's reading,
+  "free space", i.e. no return (code 0), the heuristic's rule 7. With one range infinite there
+  is nothing to blend: f >= 0.5 gives the LiDAR's range, f < 0.5 no return.
 - both no return: code 0, range +inf.
 
 The sigmoids are evaluated on finite values only, with their argument clipped to +-500, so
@@ -102,7 +105,10 @@ def model_weight(
     sig_fs = np.where(line, sigmoid(params.a * (np.abs(ds) - band)), 0.0)
     f = (sig_i * sig_ii * (1.0 - sig_rf) + sig_rf) * (1.0 - sig_fs) + sig_fs
     f = np.clip(f, 0.0, 1.0)
-    f = np.where(fl & ~fr, 1.0, f)  # radar without a return: LiDAR
+    # radar without a return: dS = -inf -> sig_I = 0, sig_II = 1, |dS| outside the band
+    rf_l = sigmoid(params.d * (np.where(fl, sl, 0.0) - r_f))
+    fs_l = line.astype(np.float64)
+    f = np.where(fl & ~fr, rf_l * (1.0 - fs_l) + fs_l, f)
     f = np.where(~fl, 0.0, f)  # LiDAR without a return: radar (or nothing)
     return np.asarray(f, dtype=np.float64)
 
@@ -118,11 +124,16 @@ def combine(r_lidar: npt.ArrayLike, r_radar: npt.ArrayLike, f: npt.ArrayLike) ->
     codes = np.where(
         w >= LIDAR_MIN_F, Source.LIDAR, np.where(w <= RADAR_MAX_F, Source.RADAR, Source.FUSED)
     ).astype(np.int8)
+    only_l = fl & ~fr  # the radar saw nothing: the LiDAR's range, or free space
+    codes[only_l] = np.where(w[only_l] >= 0.5, Source.LIDAR, Source.NONE)
+    codes[~fl & fr] = Source.RADAR
     codes[~fl & ~fr] = Source.NONE
     a = np.where(both, sl, 0.0)
     b = np.where(both, sr, 0.0)
     blend = np.clip(b + w * (a - b), np.minimum(a, b), np.maximum(a, b))
-    out = np.where(both, blend, np.where(fl, sl, np.where(fr, sr, np.inf)))
+    out = np.where(both, blend, np.where(fr, sr, np.inf))
+    out = np.where(only_l & (codes == Source.LIDAR), np.where(fl, sl, 0.0), out)
+    out = np.where(codes == Source.NONE, np.inf, out)
     return out, codes
 
 

@@ -1,0 +1,57 @@
+"""``scanfusion simulate``: the click command (registered by :mod:`scanfusion_cli.cli`).
+
+Kept here so the simulator's options live beside the simulator; ``cli.py`` adds
+:data:`simulate_cmd` to its group. Errors are ScanfusionError subclasses, which the group's
+main turns into one line and an exit code.
+"""
+
+from __future__ import annotations
+
+import sys
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import click
+
+from scanfusion_cli.io.writer import FORMATS
+
+
+@click.command("simulate")
+@click.argument("scenario", metavar="SCENARIO")
+@click.option("-o", "--output", "output", required=True,
+              type=click.Path(dir_okay=True, path_type=Path),
+              help="Output bag: .mcap, .bag (ROS 1) or a rosbag2 folder.")
+@click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
+              help="Output format (default: from OUT's suffix).")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Seed of all randomness: the same seed gives the same bytes.")
+@click.option("--frames", type=click.IntRange(min=1), default=None,
+              help="Simulate only this many LiDAR frames (a prefix of the full run).")
+@click.option("--start", "start_s", type=click.FloatRange(min=0.0), default=0.0,
+              show_default=True, metavar="SECONDS",
+              help="Begin at this scenario time (a window of the full run).")
+@click.option("--force", is_flag=True, help="Replace an existing output.")
+def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames: int | None,
+                 start_s: float, force: bool) -> None:
+    """Simulate a smoke scenario into a bag (LiDAR, radar, /tf, /odom, ground truth).
+
+    SCENARIO is a shipped scenario's name (corridor, fog_static, fog_room) or a YAML file.
+    The LiDAR cloud carries a `label` field per point: 0 structure, 1 aerosol.
+    """
+    from scanfusion_cli.sim.simulate import simulate
+
+    with ExitStack() as stack:
+        bar: dict[str, Any] = {}
+
+        def progress(done: int, total: int) -> None:
+            if "bar" not in bar:
+                bar["bar"] = stack.enter_context(click.progressbar(
+                    length=total, label="simulating", file=sys.stderr, show_pos=True))
+                bar["done"] = 0
+            bar["bar"].update(done - bar["done"])
+            bar["done"] = done
+
+        res = simulate(scenario, output, fmt=fmt, seed=seed, frames=frames, force=force,
+                       progress=progress if sys.stderr.isatty() else None, start_s=start_s)
+    click.echo(res.summary())

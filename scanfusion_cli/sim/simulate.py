@@ -1,0 +1,345 @@
+"""Run a scenario and write the bag: :func:`simulate`.
+
+Topics (the contract the rest of scanfusion reads):
+
+==================  ============================  ===========================================
+topic               type                          content
+==================  ============================  ===========================================
+/tf_static          tf2_msgs/msg/TFMessage        base_link -> velodyne, base_link -> radar
+                                                  (nominal mounts), once, at the start
+/tf                 tf2_msgs/msg/TFMessage        odom -> base_link at ``odom_rate_hz``
+/odom               nav_msgs/msg/Odometry         the true pose and twist, same stamps as /tf
+/velodyne_points    sensor_msgs/msg/PointCloud2   XYZIRT + uint8 ``label`` (0 structure,
+                                                  1 aerosol), frame ``velodyne``, ``rate_hz``
+/mpr_scan           sensor_msgs/msg/LaserScan     200 beams, frame ``radar``, ``rate_hz``
+                                                  from ``phase_s``
+==================  ============================  ===========================================
+
+Time: t = 0 is stamped ``start_time_s`` of the scenario; LiDAR revolution k starts at k / rate,
+radar turn j at phase + j / rate, odometry sample m at m / odom_rate; every header stamp equals
+its message's log time (int ns). Messages are written in stamp order (ties: tf_static, tf, odom,
+LiDAR, radar).
+
+Randomness: revolution k draws from ``default_rng([seed, 1, k])`` and radar turn j from
+``default_rng([seed, 2, j])`` (streams derived from the one seed), so a run of N frames is the
+prefix of the full run, a window (``start_s``) is the same window of the full run, and the same
+seed gives the same bytes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io.messages import cloud_to_msg, header, scan_to_msg
+from scanfusion_cli.io.typestore import ros2_store
+from scanfusion_cli.io.writer import format_for, open_writer
+from scanfusion_cli.sim.geometry import Scene
+from scanfusion_cli.sim.lidar import VLP16
+from scanfusion_cli.sim.radar import MPR
+from scanfusion_cli.sim.scenario import Scenario, ScenarioError, find_scenario, load_scenario
+from scanfusion_cli.sim.smoke import SmokeField
+
+LIDAR_TOPIC = "/velodyne_points"
+RADAR_TOPIC = "/mpr_scan"
+TF_TOPIC = "/tf"
+TF_STATIC_TOPIC = "/tf_static"
+ODOM_TOPIC = "/odom"
+METADATA_NAME = "scanfusion_sim"
+SIM_VERSION = "1"
+
+_LIDAR_STREAM = 1
+_RADAR_STREAM = 2
+_PRIO = {"tf_static": 0, "tf": 1, "odom": 2, "lidar": 3, "radar": 4}
+
+
+class SimulationError(ScanfusionError):
+    """A simulation cannot run with the options given."""
+
+
+@dataclass(frozen=True, slots=True)
+class SimResult:
+    """What a run wrote."""
+
+    path: Path
+    format: str
+    scenario: str
+    seed: int
+    frames: int
+    radar_scans: int
+    messages: int
+    rays: int
+    points: int
+    aerosol_points: int
+    lost_returns: int
+    size_bytes: int
+    start_s: float
+    end_s: float
+
+    @property
+    def aerosol_percent(self) -> float:
+        """Share (%) of the LiDAR points that are early returns from smoke (label 1)."""
+        return 100.0 * self.aerosol_points / self.points if self.points else 0.0
+
+    @property
+    def lost_percent(self) -> float:
+        """Share (%) of the fired rays lost in smoke (Type II)."""
+        return 100.0 * self.lost_returns / self.rays if self.rays else 0.0
+
+    def summary(self) -> str:
+        """One line: frames, points, aerosol %, lost %, output size."""
+        return (f"{self.scenario}: {self.frames} frames ({self.start_s:g}-{self.end_s:g} s), "
+                f"{self.points:,} points, {self.aerosol_percent:.2f} % aerosol, "
+                f"{self.lost_percent:.2f} % lost returns, {self.radar_scans} radar scans -> "
+                f"{self.path} ({_size(self.size_bytes)}, {self.format})")
+
+
+def _size(n: int) -> str:
+    if n >= 1 << 20:
+        return f"{n / (1 << 20):.1f} MiB"
+    if n >= 1 << 10:
+        return f"{n / (1 << 10):.1f} KiB"
+    return f"{n} B"
+
+
+def resolve(scenario: Scenario | str | Path) -> Scenario:
+    """A Scenario from itself, a shipped scenario's name or a YAML path."""
+    if isinstance(scenario, Scenario):
+        return scenario
+    return load_scenario(find_scenario(scenario))
+
+
+def frame_rng(seed: int, stream: int, index: int) -> np.random.Generator:
+    """The random stream of one LiDAR revolution (stream 1) or radar turn (stream 2)."""
+    return np.random.default_rng([seed, stream, index])
+
+
+def lidar_frame_times(sc: Scenario, start_s: float = 0.0, frames: int | None = None
+                      ) -> tuple[int, int]:
+    """(k0, n): the first revolution index at or after start_s and how many to simulate."""
+    rate = sc.lidar.rate_hz
+    k0 = math.ceil(start_s * rate - 1e-9)
+    total = sc.lidar_frames
+    if k0 >= total:
+        raise SimulationError(
+            f"{sc.source}: start {start_s:g} s is at or after the run's end ({sc.duration_s:g} s)")
+    n = total - k0 if frames is None else min(frames, total - k0)
+    return k0, n
+
+
+#: ROS 1 definitions the Noetic typestore of rosbags lacks (same md5 as ROS: 94810edd...).
+_ROS1_EXTRA = {"tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms\n"}
+
+
+def _ensure_ros1_types() -> None:
+    """Register tf2_msgs/TFMessage in the ROS 1 store (idempotent) so .bag output can hold /tf."""
+    from rosbags.typesys import get_types_from_msg
+
+    from scanfusion_cli.io.typestore import ros1_store
+
+    store = ros1_store()
+    missing = {k: v for k, v in _ROS1_EXTRA.items() if k not in store.types}
+    for name, text in missing.items():
+        store.register(get_types_from_msg(text, name))
+
+
+def _stamp(sc: Scenario, t: float) -> int:
+    return sc.start_time_ns + round(t * 1e9)
+
+
+def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str | None = None,
+             seed: int = 0, frames: int | None = None, force: bool = False,
+             progress: Callable[[int, int], None] | None = None, start_s: float = 0.0
+             ) -> SimResult:
+    """Simulate ``scenario`` into the bag ``out_path`` (format by suffix unless ``fmt``).
+
+    frames: LiDAR revolutions to simulate (default: the whole run; more than the run has is
+    capped). start_s: begin the run at this scenario time (a window of the full run).
+    progress(done, total) is called after every revolution. Raises ScenarioError,
+    SimulationError or the writer's WriterError; a failed run leaves no output file.
+    """
+    sc = resolve(scenario)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise SimulationError(f"seed must be an integer >= 0, got {seed!r}")
+    if frames is not None and frames < 1:
+        raise SimulationError(f"frames must be >= 1, got {frames}")
+    if not (start_s >= 0.0 and math.isfinite(start_s)):
+        raise SimulationError(f"start must be >= 0 s, got {start_s}")
+    out = Path(out_path)
+    kind = format_for(out, fmt)
+    seed = int(seed)
+    if kind == "bag":
+        _ensure_ros1_types()
+
+    k0, n = lidar_frame_times(sc, start_s, frames)
+    rate = sc.lidar.rate_hz
+    t_begin = k0 / rate
+    t_end = (k0 + n) / rate  # exclusive
+    events = _timeline(sc, k0, n, t_begin, t_end)
+
+    scene = Scene.from_scenario(sc)
+    lidar = VLP16(sc.lidar, scene)
+    radar = MPR(sc.radar, scene)
+    store = ros2_store()
+    counts = {"points": 0, "aerosol": 0, "lost": 0, "rays": 0, "radar": 0}
+    done = 0
+
+    with open_writer(out, kind, force=force) as w:
+        for topic, msgtype in ((TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage"),
+                               (TF_TOPIC, "tf2_msgs/msg/TFMessage"),
+                               (ODOM_TOPIC, "nav_msgs/msg/Odometry"),
+                               (LIDAR_TOPIC, "sensor_msgs/msg/PointCloud2"),
+                               (RADAR_TOPIC, "sensor_msgs/msg/LaserScan")):
+            w.add_topic(topic, msgtype)
+        w.metadata(METADATA_NAME, _metadata(sc, seed, k0, n))
+        for t, _prio, what, idx in events:
+            stamp = _stamp(sc, t)
+            if what == "tf_static":
+                w.write(TF_STATIC_TOPIC, stamp, _tf_static(sc, store, stamp))
+            elif what == "tf":
+                w.write(TF_TOPIC, stamp, _tf(sc, store, stamp, t))
+            elif what == "odom":
+                w.write(ODOM_TOPIC, stamp, _odom(sc, store, stamp, t))
+            elif what == "lidar":
+                field = SmokeField.at(sc.smoke, t)
+                fr = lidar.frame(sc.robot, field, t, stamp, frame_rng(seed, _LIDAR_STREAM, idx))
+                msg = cloud_to_msg(fr.cloud, store, with_label=True,
+                                   organised_width=lidar.columns if sc.lidar.organised else None)
+                w.write(LIDAR_TOPIC, stamp, msg)
+                counts["points"] += fr.points
+                counts["aerosol"] += fr.aerosol
+                counts["lost"] += fr.lost
+                counts["rays"] += fr.rays
+                done += 1
+                if progress is not None:
+                    progress(done, n)
+            else:
+                scan = radar.scan(sc.robot, t, stamp, frame_rng(seed, _RADAR_STREAM, idx))
+                w.write(RADAR_TOPIC, stamp, scan_to_msg(scan, store))
+                counts["radar"] += 1
+        messages = w.count
+    return SimResult(
+        path=out, format=kind, scenario=sc.name, seed=seed, frames=n,
+        radar_scans=counts["radar"], messages=messages, rays=counts["rays"],
+        points=counts["points"], aerosol_points=counts["aerosol"], lost_returns=counts["lost"],
+        size_bytes=_disk_size(out), start_s=t_begin, end_s=t_end,
+    )
+
+
+def _timeline(sc: Scenario, k0: int, n: int, t_begin: float, t_end: float
+              ) -> list[tuple[float, int, str, int]]:
+    """(t, priority, kind, index) of every message, sorted by stamp then priority."""
+    ev: list[tuple[float, int, str, int]] = [(t_begin, _PRIO["tf_static"], "tf_static", 0)]
+    rate = sc.lidar.rate_hz
+    ev += [(k / rate, _PRIO["lidar"], "lidar", k) for k in range(k0, k0 + n)]
+    rr, ph = sc.radar.rate_hz, sc.radar.phase_s
+    j = max(math.ceil((t_begin - ph) * rr - 1e-9), 0)
+    while ph + j / rr < t_end - 1e-12:
+        ev.append((ph + j / rr, _PRIO["radar"], "radar", j))
+        j += 1
+    orate = sc.robot.odom_rate_hz
+    m = math.ceil(t_begin * orate - 1e-9)
+    while m / orate < t_end - 1e-12:
+        ev.append((m / orate, _PRIO["tf"], "tf", m))
+        ev.append((m / orate, _PRIO["odom"], "odom", m))
+        m += 1
+    ev.sort(key=lambda e: (_stamp(sc, e[0]), e[1], e[3]))
+    return ev
+
+
+def _metadata(sc: Scenario, seed: int, k0: int, n: int) -> dict[str, str]:
+    try:
+        digest = hashlib.sha256(Path(sc.source).read_bytes()).hexdigest()
+    except OSError:
+        digest = ""
+    area: dict[str, Any] | None = None
+    if sc.area_c is not None:
+        area = ({"disc": list(sc.area_c.disc)} if sc.area_c.disc is not None
+                else {"polygon": [list(p) for p in sc.area_c.polygon or ()]})
+        area["frame"] = sc.odom_frame
+    return {
+        "scenario": sc.name, "scenario_sha256": digest, "seed": str(seed),
+        "first_frame": str(k0), "frames": str(n), "sim_version": SIM_VERSION,
+        "area_c": json.dumps(area), "windows": json.dumps([list(w) for w in sc.windows]),
+    }
+
+
+def _disk_size(p: Path) -> int:
+    if p.is_dir():
+        return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+    return p.stat().st_size if p.exists() else 0
+
+
+# ------------------------------------------------------------------------------ messages
+def _quat_yaw(yaw: float) -> tuple[float, float, float, float]:
+    return (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+
+
+def _transform(store: Any, stamp: int, parent: str, child: str,
+               xyz: tuple[float, float, float], q: tuple[float, float, float, float]) -> Any:
+    t = store.types
+    return t["geometry_msgs/msg/TransformStamped"](
+        header=header(store, stamp, parent), child_frame_id=child,
+        transform=t["geometry_msgs/msg/Transform"](
+            translation=t["geometry_msgs/msg/Vector3"](x=float(xyz[0]), y=float(xyz[1]),
+                                                       z=float(xyz[2])),
+            rotation=t["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]),
+                                                       z=float(q[2]), w=float(q[3])),
+        ),
+    )
+
+
+def _tf_static(sc: Scenario, store: Any, stamp: int) -> Any:
+    return store.types["tf2_msgs/msg/TFMessage"](transforms=[
+        _transform(store, stamp, sc.base_frame, sc.lidar.frame_id, sc.lidar.mount.xyz,
+                   sc.lidar.mount.quaternion()),
+        _transform(store, stamp, sc.base_frame, sc.radar.frame_id, sc.radar.mount.xyz,
+                   sc.radar.mount.quaternion()),
+    ])
+
+
+def _pose(sc: Scenario, t: float) -> tuple[float, float, float]:
+    x, y, yaw = sc.robot.pose(t)
+    return float(x), float(y), float(yaw)
+
+
+def _tf(sc: Scenario, store: Any, stamp: int, t: float) -> Any:
+    x, y, yaw = _pose(sc, t)
+    return store.types["tf2_msgs/msg/TFMessage"](transforms=[
+        _transform(store, stamp, sc.odom_frame, sc.base_frame, (x, y, 0.0), _quat_yaw(yaw)),
+    ])
+
+
+def _odom(sc: Scenario, store: Any, stamp: int, t: float) -> Any:
+    T = store.types
+    x, y, yaw = _pose(sc, t)
+    v, w = sc.robot.velocity(t)
+    q = _quat_yaw(yaw)
+    return T["nav_msgs/msg/Odometry"](
+        header=header(store, stamp, sc.odom_frame), child_frame_id=sc.base_frame,
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=x, y=y, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+            ),
+            covariance=np.zeros(36, dtype=np.float64),
+        ),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](
+                linear=T["geometry_msgs/msg/Vector3"](x=float(v), y=0.0, z=0.0),
+                angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=float(w)),
+            ),
+            covariance=np.zeros(36, dtype=np.float64),
+        ),
+    )
+
+
+__all__ = ["ScenarioError", "SimResult", "SimulationError", "simulate"]
