@@ -11,7 +11,9 @@ from pathlib import Path
 
 import pytest
 
-REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+#: ../shared/realdata beside the checkout; SCANFUSION_REALDATA overrides it.
+REALDATA = Path(os.environ.get("SCANFUSION_REALDATA")
+                or Path(__file__).resolve().parents[2] / "shared" / "realdata")
 SYSTEM_PYTHON = "/usr/bin/python3"
 
 

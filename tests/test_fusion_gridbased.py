@@ -146,15 +146,28 @@ def sector_pair(lidar_r: float, radar_r: float) -> tuple[np.ndarray, Scan, Scan]
     return th, make_lidar(lr), fixed_radar(rr)
 
 
+def test_a_radar_cell_the_lidar_saw_through_counts_for_nothing() -> None:
+    # radar 2 m in front of the LiDAR's 4 m return: the LiDAR beams passed through the radar's
+    # cells (free space; smoke only shortens a LiDAR beam), so the LiDAR wins for every a, as
+    # the heuristic's rule 3 (LiDAR longer than the radar by more than dF) decides too.
+    th, lidar, radar = sector_pair(4.03, 2.03)
+    inner = (th > 33 * DEG) & (th < 47 * DEG)
+    for a in (30.0, 50.0, 70.0, 99.0):
+        out = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=a))
+        assert np.all(out.intensities[inner] == Source.LIDAR), a
+        np.testing.assert_allclose(out.ranges[inner], 4.03, atol=CELL_TOL)
+
+
 def test_maximum_wins_even_behind_a_nearer_cell() -> None:
-    th, lidar, radar = sector_pair(4.03, 2.03)  # radar in front (e.g. a glass pane) of LiDAR
+    # Type I: LiDAR smoke at 2 m, radar wall at 4 m behind it (no LiDAR beam reaches the wall)
+    th, lidar, radar = sector_pair(2.03, 4.03)
     inner = (th > 33 * DEG) & (th < 47 * DEG)
     hi = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=70))
     assert np.all(hi.intensities[inner] == Source.RADAR)
-    np.testing.assert_allclose(hi.ranges[inner], 2.03, atol=CELL_TOL)
+    np.testing.assert_allclose(hi.ranges[inner], 4.03, atol=CELL_TOL)
     lo = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=30))
-    assert np.all(lo.intensities[inner] == Source.LIDAR)  # the beam passes the radar cell
-    np.testing.assert_allclose(lo.ranges[inner], 4.03, atol=CELL_TOL)
+    assert np.all(lo.intensities[inner] == Source.LIDAR)  # the nearer LiDAR cell outweighs
+    np.testing.assert_allclose(lo.ranges[inner], 2.03, atol=CELL_TOL)
 
 
 def test_first_cell_of_the_maximum_gives_the_range() -> None:
@@ -164,10 +177,12 @@ def test_first_cell_of_the_maximum_gives_the_range() -> None:
     out = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=50))
     assert np.all(out.intensities[inner] == Source.LIDAR)
     np.testing.assert_allclose(out.ranges[inner], 2.03, atol=CELL_TOL)
+    # radar nearer with a = 50: the LiDAR passed through the radar's cells, which count for
+    # nothing (see test_a_radar_cell_the_lidar_saw_through_counts_for_nothing)
     th, lidar, radar = sector_pair(4.03, 2.03)
     out = fuse_gridbased(lidar, radar, FusionParams(gridbasedFusion_weight=50))
-    assert np.all(out.intensities[inner] == Source.RADAR)
-    np.testing.assert_allclose(out.ranges[inner], 2.03, atol=CELL_TOL)
+    assert np.all(out.intensities[inner] == Source.LIDAR)
+    np.testing.assert_allclose(out.ranges[inner], 4.03, atol=CELL_TOL)
 
 
 def test_both_grids_in_one_cell_is_fused() -> None:

@@ -132,9 +132,12 @@ def test_streaming_memory(tmp_path, fmt):
     pts = 2000
     short = write_bag(tmp_path / f"short{SUFFIX[fmt]}", fmt, synthetic_run(30, pts))
     long = write_bag(tmp_path / f"long{SUFFIX[fmt]}", fmt, synthetic_run(300, pts))
-    _peak_reading(short)  # warm up: lazy imports and caches are not the bag's memory
-    peak_short, n_short = _peak_reading(short)
-    peak_long, n_long = _peak_reading(long)
+    # warm up on both bags: lazy imports, bytecode compiled on first use in a fresh venv and
+    # caches are not the bag's memory; then the lower of two readings each
+    _peak_reading(short)
+    _peak_reading(long)
+    peak_short, n_short = min(_peak_reading(short), _peak_reading(short))
+    peak_long, n_long = min(_peak_reading(long), _peak_reading(long))
     assert (n_short, n_long) == (30 * pts, 300 * pts)
     assert peak_long < 3 * peak_short, (peak_short, peak_long)
     assert peak_long < 300 * pts * 22 / 3  # far below the whole bag's point data

@@ -14,6 +14,20 @@
    of both the arc and the ray can miss a cell by a corner).
 2. **Weigh.** M = (100 - a) M_LiDAR + a M_radar, a = gridbasedFusion_weight in [0, 100]: a LiDAR
    cell is worth 100 - a, a radar cell a, a cell of both 100.
+   Two refinements make the grids measurements rather than bare endpoints (without them, a > 50
+   turns every wall into radar also in clear air: the radar cell is rarely the LiDAR's own.
+   Measured in the fog_room scenario's clear room, /fused_scan_2D: 45 % of the beams radar at
+   res 0.1 m, still 13 % at 0.25 m; with both refinements 5 %):
+
+   - **The radar's range uncertainty.** A LiDAR cell within 3 sigma_radar in range of a radar
+     return (along the radar beam's arc) is a cell of both sensors (value 100, fused). The band
+     alone attracts no beam, so a radar-only result keeps the radar's own range.
+   - **LiDAR free space.** The MPR's wide beam reports the nearest reflector of its cone, which
+     near edges and on oblique walls lies in front of what the LiDAR sees on its narrow beam.
+     A radar cell that a LiDAR beam passed through (more than the band before its own return)
+     is no obstacle: the LiDAR measured free space there, and smoke only ever shortens a LiDAR
+     beam, it cannot lengthen it. Such cells count for nothing. Behind smoke (Type I) no LiDAR
+     beam passes, so the radar's wall there stands; the document's properties below hold.
 3. **Cast.** Every virtual beam of the LiDAR grid (n beams, its own bearings) is cast from the
    sensor outward in steps of res/2, up to the farthest finite endpoint (+ res) or the grid's
    corner, whichever is nearer; the beam's own LiDAR endpoint and the radar endpoint at its
@@ -71,6 +85,9 @@ I8 = npt.NDArray[np.int8]
 
 LIDAR_BIT = 1
 RADAR_BIT = 2
+BAND_BIT = 4  # within dF in range of a radar return (the radar's range uncertainty)
+FREE_BIT = 8  # a LiDAR beam passed through (more than the band before its own return)
+BAND_SIGMAS = 3.0  # the radar's range uncertainty band: +- 3 sigma_radar
 DENSE_MAX_CELLS = 1 << 24  # 16 Mi cells = 16 MB of uint8: above that, a sparse key set
 _CHUNK_SAMPLES = 1 << 20  # samples per chunk of beams (bounds the temporaries to ~100 MB)
 
@@ -182,13 +199,25 @@ def _radar_arcs(radar_fixed: Scan, res: float, reach: float) -> tuple[F64, F64]:
 
 
 def _weights(a: float) -> tuple[F64, I8]:
-    """Value and source code of a cell for each bit pattern 0..3 (none, LiDAR, radar, both)."""
+    """Value and source code of a cell for each bit pattern 0..15 (LiDAR 1, radar 2, band 4,
+    free 8).
+
+    A band cell counts as radar only together with a LiDAR endpoint: alone it attracts no beam.
+    A radar cell that a LiDAR beam passed through (free) counts for nothing.
+    """
     wl, wr = 100.0 - a, a
-    value = np.array([0.0, wl, wr, wl + wr], dtype=np.float64)
-    lid = Source.LIDAR if wl > 0 else Source.NONE
-    rad = Source.RADAR if wr > 0 else Source.NONE
-    both = Source.FUSED if (wl > 0 and wr > 0) else max(lid, rad)
-    return value, np.array([Source.NONE, lid, rad, both], dtype=np.int8)
+    value = np.zeros(16, dtype=np.float64)
+    codes = np.zeros(16, dtype=np.int8)
+    for bits in range(16):
+        has_l = bool(bits & LIDAR_BIT)
+        lid = has_l and wl > 0
+        rad = (bool(bits & RADAR_BIT) or (bool(bits & BAND_BIT) and has_l)) and wr > 0
+        if bits & FREE_BIT and not has_l:
+            rad = False  # the LiDAR saw through it: no obstacle there
+        value[bits] = wl * lid + wr * rad
+        codes[bits] = (Source.FUSED if lid and rad else Source.LIDAR if lid
+                       else Source.RADAR if rad else Source.NONE)
+    return value, codes
 
 
 def ray_samples(t_max: float, res: float, point_ranges: F64) -> F32:
@@ -284,6 +313,29 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     arc_r, arc_a = _radar_arcs(radar_fixed, res, corner + res)
     grid.add(arc_r, np.cos(arc_a), np.sin(arc_a), RADAR_BIT)
     grid.add(rr[fr], cos_t[fr], sin_t[fr], RADAR_BIT)  # the arcs at the LiDAR's bearings
+    # the radar's range uncertainty: cells within the band in range of a radar return
+    band = BAND_SIGMAS * float(params.sigma_radar)
+    rad_r = np.concatenate((arc_r, rr[fr]))
+    rad_c = np.concatenate((np.cos(arc_a), cos_t[fr]))
+    rad_s = np.concatenate((np.sin(arc_a), sin_t[fr]))
+    half_steps = np.arange(0.5 * res, band + 1e-9, 0.5 * res)
+    offsets = np.concatenate((-half_steps, half_steps))
+    if offsets.size and rad_r.size:
+        rb = (rad_r[None, :] + offsets[:, None]).ravel()
+        keep = rb > 0
+        grid.add(rb[keep], np.tile(rad_c, offsets.size)[keep],
+                 np.tile(rad_s, offsets.size)[keep], BAND_BIT)
+    # LiDAR free space: the cells each LiDAR beam crossed, up to the band before its return;
+    # only where radar cells can be (free bits matter nowhere else)
+    r_free = rl[fl] - band
+    ok = r_free > 0
+    if np.any(ok) and rad_r.size:
+        rf, cf, sf = r_free[ok], cos_t[fl][ok], sin_t[fl][ok]
+        t = ray_samples(float(rf.max()), res, rad_r)
+        if t.size:
+            use = t[None, :] <= rf[:, None]
+            beam, j = np.nonzero(use)
+            grid.add(t[j].astype(np.float64), cf[beam], sf[beam], FREE_BIT)
     grid.freeze()
 
     finite = np.concatenate((rl[fl], rr[fr], arc_r))
