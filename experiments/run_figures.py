@@ -1,0 +1,326 @@
+"""Reproduce the document's experiments (Fig. 14, 15, 19, 20, 22) on simulated data.
+
+Two stages, as evo does it: :func:`make_tables` runs the simulator, `fuse`, `sweep`, metrics and
+maps and saves every result as a table (CSV, plus the map grids as .npz) under ``OUT/tables``;
+:func:`make_plots` draws the figures from those saved tables only. ``findings.json`` condenses
+the numbers the acceptance tests check and experiments/README.md quotes.
+
+    make figures                                   # the full run into experiments/figures/
+    .venv/bin/python experiments/run_figures.py --out DIR [--reduced] [--jobs N]
+    .venv/bin/python experiments/run_figures.py --out DIR --plots-only
+
+``--reduced`` shortens every run (CI's test of the findings uses it); the full run is the one
+whose numbers experiments/README.md reports.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from a checkout
+    sys.path.insert(0, str(ROOT))
+
+from scanfusion_cli.config import Config, load_config  # noqa: E402
+from scanfusion_cli.maps import build_map, spike_share  # noqa: E402
+from scanfusion_cli.metrics import evaluate, scenario_truth  # noqa: E402
+from scanfusion_cli.pipeline import fuse  # noqa: E402
+from scanfusion_cli.sim.simulate import simulate  # noqa: E402
+from scanfusion_cli.sweep import PoolExecutor, sweep  # noqa: E402
+
+SEED = 7
+#: planar_points without any line: more than the beams of a scan.
+NO_RANSAC = 100_000
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Lengths of the runs (frames at 10 Hz, first frame's time in s) and the sweep."""
+
+    fog_static: tuple[int | None, float]
+    corridor: tuple[int | None, float]
+    fog_room: tuple[int | None, float]
+    planar_points: tuple[int, ...]
+
+
+FULL = Plan(fog_static=(None, 0.0), corridor=(None, 0.0), fog_room=(None, 0.0),
+            planar_points=(15, 20, 30, 50, 75, 100, 150, 200, 300))
+REDUCED = Plan(fog_static=(80, 30.0), corridor=(160, 0.0), fog_room=(160, 16.0),
+               planar_points=(15, 30, 100, 300))
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def _sim(name: str, work: Path, spec: tuple[int | None, float]) -> Path:
+    frames, start = spec
+    out = work / f"{name}_{frames or 'full'}_{start:g}.mcap"
+    if not out.exists():
+        log(f"simulate {name} ({frames or 'all'} frames from {start:g} s)")
+        simulate(name, out, seed=SEED, frames=frames, start_s=start)
+    return out
+
+
+def _write_csv(frame: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(path, index=False)
+
+
+# ----------------------------------------------------------------------------- the tables
+def table_fig19_20(work: Path, tables: Path, plan: Plan, jobs: int, cfg: Config) -> None:
+    """Aerosol count in A_C versus planar_points on fog_static, every strategy and scan."""
+    import pandas as pd
+
+    bag = _sim("fog_static", work, plan.fog_static)
+    truth = scenario_truth("fog_static")
+    log(f"sweep planar_points over {len(plan.planar_points)} values")
+    res = sweep(bag, "planar_points", plan.planar_points, work / "sweep_planar_points",
+                config=cfg, area=truth.area, executor=PoolExecutor(jobs), plot=False)
+    _write_csv(pd.read_csv(res.table), tables / "fig19_20_sweep.csv")
+
+
+def table_fig14_15(work: Path, tables: Path, plan: Plan, cfg: Config) -> None:
+    """corridor, fused with and without RANSAC: A_Radar per frame (Fig. 15) and maps (Fig. 14)."""
+    import pandas as pd
+
+    bag = _sim("corridor", work, plan.corridor)
+    truth = scenario_truth("corridor")
+    runs = {"with RANSAC": cfg,
+            "without RANSAC": cfg.updated({"planar_points": NO_RANSAC})}
+    frames = []
+    fused: dict[str, Path] = {}
+    for variant, c in runs.items():
+        out = work / f"corridor_{variant.replace(' ', '_')}.mcap"
+        log(f"fuse corridor {variant}")
+        fuse(bag, out, config=c, force=True)
+        fused[variant] = out
+        ev = evaluate(out, t0_ns=truth.t0_ns).to_frame()
+        ev = ev[ev["source"] == "fused"].copy()
+        ev.insert(0, "variant", variant)
+        frames.append(ev)
+    _write_csv(pd.concat(frames, ignore_index=True), tables / "fig15_a_radar.csv")
+
+    maps = {
+        "LiDAR (/laser_scan_with_ransac)": (fused["with RANSAC"], "/laser_scan_with_ransac"),
+        "radar (/mpr_scan_fixed)": (fused["with RANSAC"], "/mpr_scan_fixed"),
+        "fusion without RANSAC": (fused["without RANSAC"], "/heuristic/fused_scan_slam"),
+        "fusion with RANSAC": (fused["with RANSAC"], "/heuristic/fused_scan_slam"),
+    }
+    rows, arrays = [], {}
+    for k, (name, (path, topic)) in enumerate(maps.items()):
+        log(f"map {name}")
+        m = build_map(path, topic, res=0.05)
+        rows.append({"map": name, "topic": topic, "frames": m.frames,
+                     "occupied_cells": int(m.occupied.sum()),
+                     "spike_share": spike_share(m, truth.segments, tol=0.10)})
+        arrays[f"hits_{k}"] = m.hits
+        arrays[f"passes_{k}"] = m.passes
+        arrays[f"origin_{k}"] = np.asarray(m.origin)
+    np.savez_compressed(tables / "fig14_maps.npz", names=np.asarray(list(maps)),
+                        res=0.05, segments=truth.segments, **arrays)
+    _write_csv(pd.DataFrame(rows), tables / "fig14_maps.csv")
+
+
+def table_fig22(work: Path, tables: Path, plan: Plan, cfg: Config) -> None:
+    """fog_room: LiDAR / radar / fused shares per frame while the robot enters the fog."""
+    bag = _sim("fog_room", work, plan.fog_room)
+    truth = scenario_truth("fog_room")
+    out = work / "fog_room_fused.mcap"
+    log("fuse fog_room")
+    fuse(bag, out, config=cfg, force=True)
+    ev = evaluate(out, windows=truth.windows, t0_ns=truth.t0_ns).to_frame()
+    ev = ev[ev["source"] == "fused"].copy()
+    valid = (ev["n_lidar"] + ev["n_radar"] + ev["n_fused"]).clip(lower=1)
+    for k in ("lidar", "radar", "fused"):
+        ev[f"share_{k}"] = ev[f"n_{k}"] / valid
+    _write_csv(ev, tables / "fig22_shares.csv")
+
+
+def make_tables(out: Path, *, reduced: bool = False, jobs: int = 2,
+                work: Path | None = None, config: Config | None = None) -> Path:
+    """Run every experiment; the tables go to ``out/tables``. Returns that folder."""
+    plan = REDUCED if reduced else FULL
+    cfg = config or load_config()
+    tables = out / "tables"
+    tables.mkdir(parents=True, exist_ok=True)
+    work = work or (ROOT / "build" / "experiments" / ("reduced" if reduced else "full"))
+    work.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    table_fig19_20(work, tables, plan, jobs, cfg)
+    table_fig14_15(work, tables, plan, cfg)
+    table_fig22(work, tables, plan, cfg)
+    (tables / "run.json").write_text(json.dumps({
+        "reduced": reduced, "seed": SEED, "plan": plan.__dict__,
+        "config": cfg.as_dict(), "seconds": round(time.perf_counter() - t0, 1),
+    }, indent=2, default=list))
+    findings(tables)
+    return tables
+
+
+# --------------------------------------------------------------------------- findings
+def findings(tables: Path) -> dict[str, Any]:
+    """The numbers the acceptance checks and the README quote, from the saved tables."""
+    import pandas as pd
+
+    f: dict[str, Any] = {}
+    sw = pd.read_csv(tables / "fig19_20_sweep.csv")
+    fused = sw[sw["source"] == "fused"]
+    for kind, base in (("2D", "cut"), ("slam", "slam")):
+        sub = fused[fused["kind"] == kind]
+        f[f"aerosol_{kind}"] = {
+            str(s): {str(int(v)): int(c) for v, c in zip(g["value"], g["aerosol_count"],
+                                                         strict=True)}
+            for s, g in sub.groupby("strategy")}
+        b = sw[(sw["source"] == "lidar") & (sw["kind"] == base)]
+        f[f"baseline_{base}"] = int(b["aerosol_count"].iloc[0])
+    a15 = pd.read_csv(tables / "fig15_a_radar.csv")
+    f["fig15_mean_a_radar"] = {
+        f"{v}|{s}|{k}": float(g["a_radar"].mean())
+        for (v, s, k), g in a15.groupby(["variant", "strategy", "kind"])}
+    m14 = pd.read_csv(tables / "fig14_maps.csv")
+    f["fig14_spike_share"] = {r["map"]: float(r["spike_share"]) for _, r in m14.iterrows()}
+    s22 = pd.read_csv(tables / "fig22_shares.csv").fillna({"window": ""})
+    f["fig22"] = {}
+    for (s, k, w), g in s22.groupby(["strategy", "kind", "window"]):
+        if not w:
+            continue
+        tot = g[["n_lidar", "n_radar", "n_fused"]].sum()
+        valid = max(int(tot.sum()), 1)
+        f["fig22"][f"{s}|{k}|{w}"] = {
+            "frames": len(g), "lidar": tot["n_lidar"] / valid, "radar": tot["n_radar"] / valid,
+            "fused": tot["n_fused"] / valid}
+    (tables / "findings.json").write_text(json.dumps(f, indent=2))
+    return f
+
+
+# ------------------------------------------------------------------------------ figures
+STRATEGY_STYLE = {"heuristic": ("tab:blue", "o"), "model": ("tab:orange", "s"),
+                  "gridbased": ("tab:green", "^")}
+
+
+def _aerosol_figure(sw: Any, kind: str, base: str, base_label: str, title: str,
+                    path: Path) -> None:
+    from scanfusion_cli.plots import _plt, save
+
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fused = sw[(sw["source"] == "fused") & (sw["kind"] == kind)]
+    for strat, g in fused.groupby("strategy"):
+        color, marker = STRATEGY_STYLE.get(str(strat), ("k", "x"))
+        g = g.sort_values("value")
+        ax.plot(g["value"], g["aerosol_count"], marker=marker, color=color, label=str(strat))
+    b = sw[(sw["source"] == "lidar") & (sw["kind"] == base)].sort_values("value")
+    ax.plot(b["value"], b["aerosol_count"], "k--", label=base_label)
+    ax.set_xlabel("planar_points")
+    ax.set_ylabel("aerosol points in A_C (sum over the run)")
+    ax.set_yscale("symlog", linthresh=10)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    save(fig, path)
+
+
+def make_plots(out: Path) -> list[Path]:
+    """Draw fig14 ... fig22 (PNG + SVG) into ``out`` from ``out/tables``."""
+    import pandas as pd
+
+    from scanfusion_cli.maps import OccupancyMap, plot_map
+    from scanfusion_cli.plots import _plt, save
+
+    tables = out / "tables"
+    plt = _plt()
+    written: list[Path] = []
+    sw = pd.read_csv(tables / "fig19_20_sweep.csv")
+    _aerosol_figure(sw, "2D", "cut", "LiDAR 2D cut (/laser_scan_with_ransac_2D_cut)",
+                    "Fig. 19: aerosol points in /fused_scan_2D vs planar_points (fog_static)",
+                    out / "fig19_aerosol_fused_scan_2D")
+    _aerosol_figure(sw, "slam", "slam", "LiDAR virtual scan (/laser_scan_with_ransac)",
+                    "Fig. 20: aerosol points in /fused_scan_slam vs planar_points (fog_static)",
+                    out / "fig20_aerosol_fused_scan_slam")
+    written += [out / "fig19_aerosol_fused_scan_2D.png", out / "fig20_aerosol_fused_scan_slam.png"]
+
+    a15 = pd.read_csv(tables / "fig15_a_radar.csv")
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), sharey=True)
+    for ax, kind in zip(axes, ("2D", "obstacles", "slam"), strict=True):
+        for variant, style in (("without RANSAC", "--"), ("with RANSAC", "-")):
+            g = a15[(a15["variant"] == variant) & (a15["kind"] == kind)
+                    & (a15["strategy"] == "heuristic")].sort_values("t_s")
+            ax.plot(g["t_s"], g["a_radar"], style, lw=1,
+                    label=f"{variant} (mean {g['a_radar'].mean():.3f})")
+        ax.set_title(f"/heuristic/fused_scan_{kind}", fontsize=9)
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("A_Radar")
+    fig.suptitle("Fig. 15: amount of radar in the fused scan, corridor without smoke", fontsize=10)
+    written.append(save(fig, out / "fig15_a_radar_corridor"))
+
+    z = np.load(tables / "fig14_maps.npz")
+    names = [str(n) for n in z["names"]]
+    m14 = pd.read_csv(tables / "fig14_maps.csv")
+    fig, axes = plt.subplots(2, 2, figsize=(14, 5.5))
+    for k, (ax, name) in enumerate(zip(axes.ravel(), names, strict=True)):
+        m = OccupancyMap(name, float(z["res"]), tuple(z[f"origin_{k}"]), z[f"hits_{k}"],
+                         z[f"passes_{k}"], 0)
+        share = float(m14[m14["map"] == name]["spike_share"].iloc[0])
+        plot_map(m, out / "unused", title=f"{name}: {share:.1%} of occupied cells off the walls",
+                 segments=z["segments"], ax=ax)
+    fig.suptitle("Fig. 14: maps of the corridor with known poses (red: true walls)", fontsize=10)
+    written.append(save(fig, out / "fig14_maps_corridor"))
+
+    s22 = pd.read_csv(tables / "fig22_shares.csv").fillna({"window": ""})
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), sharey=True)
+    for ax, strat in zip(axes, ("heuristic", "model", "gridbased"), strict=True):
+        g = s22[(s22["strategy"] == strat) & (s22["kind"] == "2D")].sort_values("t_s")
+        for k, color in (("lidar", "tab:blue"), ("radar", "tab:red"), ("fused", "tab:green")):
+            ax.plot(g["t_s"], 100 * g[f"share_{k}"], color=color, label=k)
+        for w, shade in (("clear_room", "0.92"), ("fog_room", "0.8")):
+            sub = g[g["window"] == w]
+            if len(sub):
+                ax.axvspan(sub["t_s"].min(), sub["t_s"].max(), color=shade, zorder=0)
+        ax.set_title(f"/{strat}/fused_scan_2D", fontsize=9)
+        ax.set_xlabel("time [s] (shaded: clear room, fog room)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of beams [%]")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Fig. 22: sources of the fused scan as the robot enters the fog room", fontsize=10)
+    written.append(save(fig, out / "fig22_sources_fog_room"))
+    for p in out.glob("unused.*"):
+        p.unlink()
+    return written
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", type=Path, default=ROOT / "experiments" / "figures")
+    ap.add_argument("--work", type=Path, default=None,
+                    help="where bags and runs go (default build/experiments/)")
+    ap.add_argument("--reduced", action="store_true", help="short runs (what CI checks)")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--plots-only", action="store_true",
+                    help="redraw the figures from the saved tables")
+    ap.add_argument("--clean", action="store_true", help="recompute everything")
+    args = ap.parse_args(argv)
+    if args.clean and args.work and args.work.exists():
+        shutil.rmtree(args.work)
+    t0 = time.perf_counter()
+    if not args.plots_only:
+        make_tables(args.out, reduced=args.reduced, jobs=args.jobs, work=args.work)
+    for p in make_plots(args.out):
+        log(f"wrote {p}")
+    log(f"done in {time.perf_counter() - t0:.0f} s; findings in {args.out / 'tables'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,111 @@
+"""The document's findings, checked on the figure tables of a reduced experiment run.
+
+`make figures` runs the full experiments into experiments/figures/; here the same pipeline
+(experiments/run_figures.py) runs on shortened simulations, so that CI checks the findings, not
+just that a PNG exists. Each test names the figure and the document's claim.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from experiments import run_figures  # noqa: E402
+
+STRATEGIES = ("heuristic", "model", "gridbased")
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    out = tmp_path_factory.mktemp("figures")
+    tables = run_figures.make_tables(out, reduced=True, jobs=2, work=out / "work")
+    run_figures.make_plots(out)
+    return out, json.loads((tables / "findings.json").read_text())
+
+
+def test_all_figures_are_drawn_from_the_tables(run: tuple[Path, dict[str, Any]]) -> None:
+    out, _ = run
+    for prefix in ("fig14", "fig15", "fig19", "fig20", "fig22"):
+        pngs = list(out.glob(f"{prefix}*.png"))
+        svgs = list(out.glob(f"{prefix}*.svg"))
+        assert len(pngs) == 1 and len(svgs) == 1, prefix
+        assert pngs[0].stat().st_size > 10_000
+    # the plots need nothing but the saved tables
+    for p in out.glob("fig*"):
+        p.unlink()
+    run_figures.make_plots(out)
+    assert len(list(out.glob("fig*.png"))) == 5
+
+
+def test_fig19_model_and_heuristic_alike_far_below_the_cut_gridbased_above(
+        run: tuple[Path, dict[str, Any]]) -> None:
+    """Fig. 19: model and heuristic behave "very similar" (within 15 %) at every planar_points,
+    both far below the raw 2D cut (7157 in the document), the grid-based one above both (it
+    cannot handle smoke in front of open areas)."""
+    _, f = run
+    counts = f["aerosol_2D"]
+    base = f["baseline_cut"]
+    assert base > 500  # the fog shows in the raw cut
+    values = counts["heuristic"].keys()
+    assert len(values) >= 4
+    for v in values:
+        h, m, g = (counts[s][v] for s in STRATEGIES)
+        assert abs(h - m) <= 0.15 * max(h, m, 1), (v, h, m)
+        assert max(h, m) < 0.25 * base, (v, h, m, base)
+        assert g > max(h, m), (v, g, h, m)
+
+
+def test_fig20_virtual_scan_has_fewer_aerosol_points_than_the_cut(
+        run: tuple[Path, dict[str, Any]]) -> None:
+    """Fig. 20 / section 4.2: the virtual 2D scan already reduces the Type I effect (5120
+    against the cut's 7157 in the document)."""
+    _, f = run
+    assert f["baseline_slam"] < f["baseline_cut"]
+    counts = f["aerosol_slam"]
+    for v in counts["heuristic"]:
+        assert counts["heuristic"][v] < f["baseline_slam"]
+        assert counts["model"][v] < f["baseline_slam"]
+
+
+def test_fig22_only_radar_inside_dense_fog_lidar_outside(
+        run: tuple[Path, dict[str, Any]]) -> None:
+    """Fig. 22: inside the fog room at least 90 % of the beams of every strategy are radar; in
+    the clear room at least 90 % are LiDAR or fused (/fused_scan_2D, as plotted)."""
+    _, f = run
+    for s in STRATEGIES:
+        fog = f["fig22"][f"{s}|2D|fog_room"]
+        clear = f["fig22"][f"{s}|2D|clear_room"]
+        assert fog["frames"] >= 20 and clear["frames"] >= 10
+        assert fog["radar"] >= 0.90, (s, fog)
+        assert clear["lidar"] + clear["fused"] >= 0.90, (s, clear)
+
+
+def test_fig15_ransac_lowers_the_radar_share_in_the_clear_corridor(
+        run: tuple[Path, dict[str, Any]]) -> None:
+    """Fig. 15: with RANSAC the amount of radar A_Radar in the fused scan of the clear corridor
+    is lower than without it (the strategies that use lines: heuristic and model)."""
+    _, f = run
+    a = f["fig15_mean_a_radar"]
+    for s in ("heuristic", "model"):
+        for kind in ("2D", "slam"):
+            with_r = a[f"with RANSAC|{s}|{kind}"]
+            without = a[f"without RANSAC|{s}|{kind}"]
+            assert with_r < without, (s, kind, with_r, without)
+
+
+def test_fig14_ransac_gives_a_cleaner_fused_map(run: tuple[Path, dict[str, Any]]) -> None:
+    """Fig. 14: the map of the fused scan with RANSAC has fewer spikes (occupied cells off the
+    true walls) than without it."""
+    out, f = run
+    spikes = f["fig14_spike_share"]
+    assert spikes["fusion with RANSAC"] < spikes["fusion without RANSAC"]
+    maps = pd.read_csv(out / "tables" / "fig14_maps.csv")
+    assert (maps["occupied_cells"] > 100).all()  # every map holds the corridor
