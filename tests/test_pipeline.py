@@ -1,0 +1,325 @@
+"""`fuse` end to end: the output contract, pairing with the radar, the strategies' agreement,
+determinism and the parameters stored with the result."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from bagfactory import STAMP0, make_cloud, write_bag
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from scanfusion_cli.config import (
+    FUSED_KINDS,
+    LIDAR_SCAN_TOPICS,
+    RADAR_FIXED_TOPIC,
+    Config,
+    fused_topic,
+    load_config,
+)
+from scanfusion_cli.io import open_bag, ros2_store, scan_from_msg
+from scanfusion_cli.io.messages import cloud_from_msg
+from scanfusion_cli.pipeline import Pairer, PipelineError, _Pending, extract, fuse
+from scanfusion_cli.types import Scan, full_circle
+
+SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
+SAMPLE_FILES = ("corridor.bag", "fog_static.mcap", "fog_room.mcap")
+ALL = ("heuristic", "model", "gridbased")
+
+
+def _decoded(path: Path) -> dict[str, list[tuple[int, int, Any]]]:
+    """topic -> [(log_time, publish_time, message)] through mcap_ros2's own decoder."""
+    out: dict[str, list[tuple[int, int, Any]]] = {}
+    with path.open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, channel, message, msg in reader.iter_decoded_messages():
+            out.setdefault(channel.topic, []).append((message.log_time, message.publish_time,
+                                                      msg))
+    return out
+
+
+def _cloud_stamps(bag_path: Path) -> list[int]:
+    with open_bag(bag_path) as bag:
+        lidar = bag.find_topic("lidar", None)
+        return [cloud_from_msg(m.msg).stamp_ns for m in bag.messages([lidar.name])]
+
+
+@pytest.mark.parametrize("sample", SAMPLE_FILES)
+def test_fuse_writes_the_output_contract(tmp_path: Path, sample: str) -> None:
+    src = SAMPLES / sample
+    out = tmp_path / "out.mcap"
+    cfg = Config()
+    res = fuse(src, out, config=cfg)
+    stamps = _cloud_stamps(src)
+    assert res.frames == len(stamps) > 0
+    assert res.paired == res.frames and res.unpaired == 0
+    got = _decoded(out)
+    n = cfg.extract.scan_size_param
+    for topic in LIDAR_SCAN_TOPICS.values():
+        msgs = got[topic]
+        assert [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for _, _, m in msgs] \
+            == stamps
+        for log, pub, m in msgs:
+            stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+            assert log == pub == stamp  # stamped with the input, never the wall clock
+            assert len(m.ranges) == n and len(m.intensities) == n
+            assert set(np.unique(m.intensities)) <= {0.0, 1.0}
+            assert m.angle_min == pytest.approx(-np.pi) and m.header.frame_id == "velodyne"
+    assert len(got[RADAR_FIXED_TOPIC]) == res.radar_scans
+    for _, _, m in got[RADAR_FIXED_TOPIC]:
+        assert len(m.ranges) == cfg.fusion.radar_beams
+        assert m.angle_min == pytest.approx(-np.pi)
+    for strat in ALL:
+        for kind in FUSED_KINDS:
+            msgs = got[fused_topic(strat, kind, None)]
+            assert len(msgs) == res.paired
+            for _, _, m in msgs:
+                assert len(m.ranges) == n
+                assert set(np.unique(m.intensities).tolist()) <= {0.0, 1.0, 2.0, 3.0}
+                r = np.asarray(m.ranges)
+                assert not np.isnan(r).any()
+                # code 0 exactly where there is no return
+                assert np.array_equal(np.isinf(r), np.asarray(m.intensities) == 0)
+    # /tf, /tf_static and /odom pass through so the output alone can be mapped
+    assert {"/tf", "/tf_static", "/odom"} <= set(got)
+    # the effective parameters are stored with the result
+    with out.open("rb") as f:
+        meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert json.loads(meta["scanfusion"]["config"]) == cfg.as_dict()
+    assert meta["scanfusion"]["algorithms"] == "heuristic,model,gridbased"
+
+
+def test_single_algorithm_uses_the_documents_plain_names(tmp_path: Path) -> None:
+    out = tmp_path / "h.mcap"
+    fuse(SAMPLES / "fog_room.mcap", out, algorithms=("heuristic",))
+    with open_bag(out) as bag:
+        names = {t.name for t in bag.info.topics}
+    assert {"/fused_scan_2D", "/fused_scan_obstacles", "/fused_scan_slam"} <= names
+    assert not any(n.startswith("/heuristic/") for n in names)
+    out2 = tmp_path / "ns.mcap"
+    fuse(SAMPLES / "fog_room.mcap", out2, algorithms=("model",), namespace="mine")
+    with open_bag(out2) as bag:
+        assert "/mine/fused_scan_slam" in {t.name for t in bag.info.topics}
+
+
+def test_same_input_gives_a_byte_identical_file(tmp_path: Path) -> None:
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    fuse(SAMPLES / "fog_static.mcap", a)
+    fuse(SAMPLES / "fog_static.mcap", b)
+    assert a.read_bytes() == b.read_bytes()
+
+
+@pytest.mark.parametrize("sample", SAMPLE_FILES)
+def test_model_agrees_with_heuristic_at_large_gains(tmp_path: Path, sample: str) -> None:
+    """The document: the model "behaves very similar" to the heuristic. With near-step gains
+    (b, d, a large; p = 0 follows dF) the two give the same source on >= 95 % of beams."""
+    out = tmp_path / "gains.mcap"
+    cfg = load_config(overrides={"b": 1e4, "d": 1e4, "a": 1e4, "p": 0})
+    fuse(SAMPLES / sample, out, config=cfg, algorithms=("heuristic", "model"))
+    same = total = 0
+    with open_bag(out) as bag:
+        codes: dict[tuple[str, int], np.ndarray] = {}
+        for m in bag.messages():
+            if "/fused_scan_" in m.topic:
+                s = scan_from_msg(m.msg)
+                codes[(m.topic, s.stamp_ns)] = s.intensities
+    for (topic, stamp), h in codes.items():
+        if topic.startswith("/heuristic/"):
+            mo = codes[(topic.replace("/heuristic/", "/model/"), stamp)]
+            same += int((h == mo).sum())
+            total += h.size
+    assert total > 0
+    assert same / total >= 0.95, same / total
+
+
+def test_clear_air_gives_almost_no_radar(tmp_path: Path) -> None:
+    """The corridor has no smoke: where LiDAR and radar agree no beam becomes radar, and
+    A_Radar of the heuristic and model SLAM and 2D scans stays low."""
+    out = tmp_path / "c.mcap"
+    res = fuse(SAMPLES / "corridor.bag", out, algorithms=("heuristic", "model"))
+    for row in res.share_table():
+        if row["kind"] in ("2D", "slam"):
+            assert row["mean_a_radar"] < 0.05, row
+    with open_bag(out) as bag:
+        scans: dict[tuple[str, int], Scan] = {}
+        for m in bag.messages():
+            s = scan_from_msg(m.msg)
+            scans[(m.topic, s.stamp_ns)] = s
+    radar_fixed = [s for (t, _), s in scans.items() if t == RADAR_FIXED_TOPIC]
+    assert radar_fixed
+    for (topic, stamp), fused in scans.items():
+        if topic != "/heuristic/fused_scan_2D":
+            continue
+        cut = scans[("/laser_scan_with_ransac_2D_cut", stamp)]
+        # the radar scan of this frame is the nearest in time
+        radar = min(radar_fixed, key=lambda s: abs(s.stamp_ns - stamp))
+        from scanfusion_cli.fusion import resample_nearest
+
+        rr = resample_nearest(radar, len(cut))
+        agree = np.isfinite(cut.ranges) & np.isfinite(rr) & (np.abs(cut.ranges - rr) <= 0.3)
+        assert agree.sum() > 0.5 * len(cut)
+        assert not np.any(fused.intensities[agree] == 2)
+
+
+# ------------------------------------------------------------------------------- pairing
+def _scan(stamp: int) -> Scan:
+    amin, inc = full_circle(8)
+    return Scan(stamp, "radar", amin, inc, np.ones(8, np.float32), np.zeros(8, np.float32))
+
+
+def _pair(lidar: list[int], radar: list[int], order: list[tuple[str, int]], tol_s: float,
+          lag_s: float = 1.0) -> dict[int, int | None]:
+    p = Pairer(int(tol_s * 1e9), int(lag_s * 1e9))
+    out: dict[int, int | None] = {}
+    for kind, t in order:
+        if kind == "l":
+            p.add_lidar(_Pending(t, None))
+        else:
+            p.add_radar(_scan(t))
+        for item, r in p.ready():
+            out[item.stamp_ns] = None if r is None else r.stamp_ns
+    for item, r in p.ready(final=True):
+        out[item.stamp_ns] = None if r is None else r.stamp_ns
+    assert sorted(out) == sorted(lidar)
+    return out
+
+
+def test_pairing_takes_the_nearest_radar_before_or_after() -> None:
+    ms = 1_000_000
+    lidar = [0, 100 * ms, 200 * ms, 300 * ms]
+    radar = [-30 * ms, 130 * ms, 180 * ms]
+    order = sorted([("l", t) for t in lidar] + [("r", t) for t in radar], key=lambda x: x[1])
+    got = _pair(lidar, radar, order, tol_s=0.06)
+    assert got == {0: -30 * ms, 100 * ms: 130 * ms, 200 * ms: 180 * ms, 300 * ms: None}
+
+
+def test_pairing_waits_for_a_radar_logged_late() -> None:
+    """The radar scan stamped 10 ms after a frame may be logged after the next frames."""
+    ms = 1_000_000
+    lidar = [0, 100 * ms, 200 * ms]
+    order = [("l", 0), ("l", 100 * ms), ("r", 10 * ms), ("l", 200 * ms), ("r", 190 * ms)]
+    got = _pair(lidar, [10 * ms, 190 * ms], order, tol_s=0.05)
+    assert got == {0: 10 * ms, 100 * ms: None, 200 * ms: 190 * ms}
+
+
+def test_a_radar_slower_than_the_lidar_pairs_every_frame_at_the_default_tolerance() -> None:
+    """A radar turning at 1 Hz beside a 10 Hz LiDAR: the nearest scan is at most 0.5 s away,
+    within the default sync_tolerance; every frame pairs, reusing the scan."""
+    s = 1_000_000_000
+    lidar = [k * s // 10 for k in range(50)]
+    radar = [k * s + s // 20 for k in range(5)]
+    order = sorted([("l", t) for t in lidar] + [("r", t) for t in radar], key=lambda x: x[1])
+    got = _pair(lidar, radar, order, tol_s=Config().sync.sync_tolerance)
+    for t, r in got.items():
+        assert r is not None
+        assert r == min(radar, key=lambda x: abs(x - t))
+
+
+def _slow_radar_run(frames: int, radar_hz: float) -> Iterator[tuple[str, int, Any]]:
+    rng = np.random.default_rng(3)
+    t_store = ros2_store().types
+    period = 100_000_000
+    next_radar = STAMP0 + 20_000_000
+    for i in range(frames):
+        t = STAMP0 + i * period
+        while next_radar <= t:
+            amin, inc = full_circle(200)
+            scan = t_store["sensor_msgs/msg/LaserScan"](
+                header=t_store["std_msgs/msg/Header"](
+                    stamp=t_store["builtin_interfaces/msg/Time"](
+                        sec=next_radar // 10**9, nanosec=next_radar % 10**9), frame_id="radar"),
+                angle_min=amin, angle_max=amin + 199 * inc, angle_increment=inc,
+                time_increment=0.0, scan_time=1.0, range_min=0.2, range_max=15.0,
+                ranges=rng.uniform(1, 10, 200).astype(np.float32),
+                intensities=np.zeros(200, np.float32))
+            yield "/mpr_scan", next_radar, scan
+            next_radar += int(1e9 / radar_hz)
+        msg, _ = make_cloud(500, rng, "xyzirt", stamp_ns=t)
+        yield "/velodyne_points", t, msg
+
+
+def test_fuse_with_a_1hz_radar_and_unpaired_frames_counted(tmp_path: Path) -> None:
+    bag = write_bag(tmp_path / "slow.bag", "bag", _slow_radar_run(30, 1.0))
+    res = fuse(bag, tmp_path / "a.mcap")
+    assert (res.frames, res.paired, res.unpaired) == (30, 30, 0)
+    assert res.radar_scans == 3
+    assert res.max_pair_dt_s <= 0.5 + 1e-9
+    tight = fuse(bag, tmp_path / "b.mcap", config=load_config(overrides={"sync_tolerance": 0.1}))
+    assert tight.paired + tight.unpaired == 30
+    # frames at 0.0, 0.1 of each second pair with the scan at x.02; the rest are unpaired
+    assert tight.paired == 6 and tight.unpaired == 24
+    with open_bag(tmp_path / "b.mcap") as out:
+        counts = {t.name: t.count for t in out.info.topics}
+    assert counts["/laser_scan_with_ransac"] == 30  # every frame's LiDAR scans are written
+    assert counts["/heuristic/fused_scan_slam"] == 6  # fused only where paired
+
+
+def test_no_radar_fuse_refuses_extract_works(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    msgs = []
+    for i in range(3):
+        t = STAMP0 + i * 100_000_000
+        msgs.append(("/velodyne_points", t, make_cloud(400, rng, stamp_ns=t)[0]))
+    bag = write_bag(tmp_path / "lidar_only.mcap", "mcap", msgs)
+    with pytest.raises(PipelineError, match="no radar topic.*scanfusion extract"):
+        fuse(bag, tmp_path / "f.mcap")
+    assert not (tmp_path / "f.mcap").exists()
+    res = extract(bag, tmp_path / "e.mcap")
+    assert res.frames == 3
+    with open_bag(tmp_path / "e.mcap") as out:
+        assert {t.name for t in out.info.topics} == set(LIDAR_SCAN_TOPICS.values())
+
+
+def _real_rosbag_copy(src: Path, dst: Path, tmp_path: Path, python: str) -> None:
+    """Rewrite a sample bag's clouds and radar scans with the real ROS 1 rosbag API."""
+    from test_io_ros1_real import WRITE_SCRIPT, run
+
+    spec: dict[str, Any] = {"compression": "none", "messages": []}
+    with open_bag(src) as bag:
+        for k, m in enumerate(bag.messages(["/velodyne_points", "/mpr_scan"])):
+            msg = m.msg
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            rec: dict[str, Any] = {"topic": m.topic, "t": m.log_time_ns, "stamp": stamp,
+                                   "frame_id": msg.header.frame_id}
+            if m.msgtype.endswith("PointCloud2"):
+                data = tmp_path / f"c{k}.bin"
+                data.write_bytes(bytes(msg.data))
+                rec.update(kind="cloud", height=msg.height, width=msg.width,
+                           fields=[[f.name, f.offset, f.datatype] for f in msg.fields],
+                           point_step=msg.point_step, row_step=msg.row_step, data=str(data),
+                           is_dense=msg.is_dense)
+            else:
+                rec.update(kind="scan", angle_min=msg.angle_min, angle_max=msg.angle_max,
+                           angle_increment=msg.angle_increment, range_min=msg.range_min,
+                           range_max=msg.range_max,
+                           ranges=[float(x) if np.isfinite(x) else float("inf")
+                                   for x in msg.ranges],
+                           intensities=[float(x) for x in msg.intensities])
+            spec["messages"].append(rec)
+    (tmp_path / "spec.json").write_text(json.dumps(spec))
+    run(python, WRITE_SCRIPT, tmp_path / "spec.json", dst, tmp_path=tmp_path)
+
+
+@pytest.mark.rosbag1
+def test_fuse_a_bag_written_by_the_real_rosbag_api(tmp_path: Path, real_rosbag: str) -> None:
+    real = tmp_path / "real.bag"
+    _real_rosbag_copy(SAMPLES / "fog_room.mcap", real, tmp_path, real_rosbag)
+    out = tmp_path / "real_fused.mcap"
+    res = fuse(real, out)
+    ref = fuse(SAMPLES / "fog_room.mcap", tmp_path / "ref.mcap")
+    assert res.frames == ref.frames > 0 and res.paired == ref.paired
+    got = _decoded(out)
+    want = _decoded(tmp_path / "ref.mcap")
+    for strat in ALL:
+        for kind in FUSED_KINDS:
+            topic = fused_topic(strat, kind, None)
+            assert len(got[topic]) == res.paired
+            for (_, _, a), (_, _, b) in zip(got[topic], want[topic], strict=True):
+                np.testing.assert_array_equal(np.asarray(a.ranges), np.asarray(b.ranges))
+                np.testing.assert_array_equal(np.asarray(a.intensities),
+                                              np.asarray(b.intensities))
