@@ -300,6 +300,89 @@ def make_plots(out: Path) -> list[Path]:
     return written
 
 
+README = ROOT / "experiments" / "README.md"
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+
+def results_markdown(tables: Path) -> str:
+    """The table of our numbers next to the document's, from findings.json."""
+    f = json.loads((tables / "findings.json").read_text())
+    run = json.loads((tables / "run.json").read_text())
+    a2, asl = f["aerosol_2D"], f["aerosol_slam"]
+    pp = sorted(int(v) for v in a2["heuristic"])
+    def row(d: dict[str, dict[str, int]], v: int) -> str:
+        return " | ".join(str(d[s][str(v)]) for s in ("heuristic", "model", "gridbased"))
+    lines = [
+        f"Run: {'reduced' if run['reduced'] else 'full'}, seed {run['seed']}, "
+        f"{run['seconds']:.0f} s on this machine; tables in `figures/tables/`.",
+        "",
+        "| quantity | document (real fog) | scanfusion (simulated) |",
+        "|---|---|---|",
+        f"| aerosol points in A_C, raw 2D cut (/laser_scan_with_ransac_2D_cut) | 7157 | "
+        f"{f['baseline_cut']} |",
+        f"| aerosol points in A_C, virtual scan (/laser_scan_with_ransac) | 5120 "
+        f"(0.72 of the cut) | {f['baseline_slam']} ({f['baseline_slam'] / f['baseline_cut']:.2f}"
+        f" of the cut) |",
+        "| planar_points recommended for /fused_scan_2D | 300 | the count is flat from "
+        f"{_flat_from(a2['heuristic'])} on (its default 30 is in the flat part) |",
+        "| planar_points recommended for /fused_scan_slam | 100 | flat from "
+        f"{_flat_from(asl['heuristic'])} on |",
+        "| model vs heuristic (Fig. 19) | \"very similar\" | equal counts at "
+        f"{sum(a2['heuristic'][str(v)] == a2['model'][str(v)] for v in pp)} of {len(pp)} "
+        "planar_points values |",
+        "| grid-based vs the others (Fig. 19) | worse: cannot handle smoke in front of open "
+        f"areas | {a2['gridbased'][str(pp[-1])]} vs {a2['heuristic'][str(pp[-1])]} "
+        f"(heuristic) at planar_points {pp[-1]} |",
+    ]
+    for s in ("heuristic", "model", "gridbased"):
+        fog = f["fig22"][f"{s}|2D|fog_room"]
+        clear = f["fig22"][f"{s}|2D|clear_room"]
+        lines.append(
+            f"| {s}: radar share inside the fog room / LiDAR+fused in the clear room "
+            f"(Fig. 22, /fused_scan_2D) | only radar inside / mostly LiDAR or fused outside | "
+            f"{fog['radar']:.1%} / {clear['lidar'] + clear['fused']:.1%} |")
+    a = f["fig15_mean_a_radar"]
+    for kind in ("2D", "slam"):
+        lines.append(
+            f"| mean A_Radar of /heuristic/fused_scan_{kind} in the clear corridor, with / "
+            f"without RANSAC (Fig. 15) | lower with RANSAC | "
+            f"{a[f'with RANSAC|heuristic|{kind}']:.4f} / "
+            f"{a[f'without RANSAC|heuristic|{kind}']:.4f} |")
+    sp = f["fig14_spike_share"]
+    lines.append(
+        "| occupied map cells > 10 cm off the true walls: LiDAR / radar / fusion without / "
+        "with RANSAC (Fig. 14) | fusion with RANSAC close to LiDAR, fewer spikes than without | "
+        + " / ".join(f"{sp[k]:.1%}" for k in sp) + " |")
+    lines += ["", "Aerosol points in A_C against planar_points (Fig. 19 / Fig. 20):", "",
+              "| planar_points | 2D: heuristic | model | gridbased | SLAM: heuristic | model | "
+              "gridbased |", "|---|---|---|---|---|---|---|"]
+    for v in pp:
+        lines.append(f"| {v} | {row(a2, v)} | {row(asl, v)} |")
+    return "\n".join(lines)
+
+
+def _flat_from(counts: dict[str, int]) -> int:
+    items = sorted((int(k), c) for k, c in counts.items())
+    last = items[-1][1]
+    flat = items[-1][0]
+    for v, c in reversed(items):
+        if abs(c - last) > 0.05 * max(last, 1):
+            break
+        flat = v
+    return flat
+
+
+def update_readme(tables: Path) -> None:
+    """Write the results table into experiments/README.md between its markers."""
+    text = README.read_text(encoding="utf-8")
+    if BEGIN not in text or END not in text:
+        return
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    README.write_text(f"{head}{BEGIN}\n{results_markdown(tables)}\n{END}{tail}",
+                      encoding="utf-8")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -319,6 +402,10 @@ def main(argv: list[str] | None = None) -> None:
         make_tables(args.out, reduced=args.reduced, jobs=args.jobs, work=args.work)
     for p in make_plots(args.out):
         log(f"wrote {p}")
+    default_out = (ROOT / "experiments" / "figures").resolve()
+    if args.out.resolve() == default_out and not args.reduced:
+        update_readme(args.out / "tables")
+        log(f"updated {README}")
     log(f"done in {time.perf_counter() - t0:.0f} s; findings in {args.out / 'tables'}")
 
 
