@@ -59,14 +59,18 @@ def make_frame(seed: int = 0) -> Cloud:
                  height=16)
 
 
-def _ms(f: Callable[[], object], n: int) -> float:
-    """Best-of-3 mean time (ms) of n calls of f."""
-    best = float("inf")
+def _ms(f: Callable[[], object], n: int, cpu: list[float] | None = None) -> float:
+    """Best-of-3 mean wall time (ms) of n calls of f; the best-of-3 mean CPU time of this
+    process (ms) is appended to ``cpu`` if given (a cross-check on a shared machine)."""
+    best = best_cpu = float("inf")
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(n):
             f()
         best = min(best, (time.perf_counter() - t0) / n)
+        best_cpu = min(best_cpu, (time.process_time() - c0) / n)
+    if cpu is not None:
+        cpu.append(best_cpu * 1e3)
     return best * 1e3
 
 
@@ -74,8 +78,8 @@ def run(n_frames: int = 50) -> dict[str, float]:
     """Time extract_scans on one 28,800-point frame, ``n_frames`` calls per measurement.
 
     Returns ms per frame: ``total_ms`` (all four scans + RANSAC), ``ransac_ms`` (the two line
-    fits and the wall-beam test), ``binning_ms`` (the rest), plus ``points``, ``fps`` and the
-    number of lines found.
+    fits and the wall-beam test), ``binning_ms`` (the rest), ``total_cpu_ms`` (the total in CPU
+    time of this process), plus ``points``, ``fps`` and the number of lines found.
     """
     cloud = make_frame()
     params = ExtractParams()
@@ -104,11 +108,13 @@ def run(n_frames: int = 50) -> dict[str, float]:
 
     cut_lines, slam_lines = scans.cut.extra["lines"], scans.slam.extra["lines"]
     assert isinstance(cut_lines, LineSet) and isinstance(slam_lines, LineSet)
-    total = _ms(lambda: extract_scans(cloud, params), n_frames)
+    cpu: list[float] = []
+    total = _ms(lambda: extract_scans(cloud, params), n_frames, cpu)
     ransac_ms = _ms(ransac, n_frames)
     return {
         "points": float(len(cloud)),
         "total_ms": total,
+        "total_cpu_ms": cpu[0],
         "ransac_ms": ransac_ms,
         "binning_ms": total - ransac_ms,
         "fps": 1e3 / total,

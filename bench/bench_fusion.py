@@ -4,9 +4,9 @@
 median wall time (over ``repeats`` calls, after one warm-up) of each strategy fusing a 720-beam
 scan with a fixed 200-beam radar scan, and of ``fix_radar`` itself, with the default
 parameters. Scene ``"room"``: an 8 x 7 m room with a smoke blob and an absorbed sector (beams
-up to 5.3 m: the grid-based casts ~120 samples a beam); ``"hall"``: a 40 x 30 m hall (beams up
-to the 20 m grid radius and its corners: ~570 samples a beam, the grid-based worst case at the
-default res and grid_radius).
+up to 5.3 m); ``"hall"``: a 40 x 30 m hall (beams up to 25 m at its corners, inside the default
+30 m grid_radius: the grid-based strategy, whose cost grows with the beams' length, has about
+four times as many samples a beam to cast as in the room).
 
     python bench/bench_fusion.py            # prints both scenes
 """

@@ -11,7 +11,8 @@ directory, once per format, and read back with only the LiDAR topic selected:
 (b) ours: ``open_bag(path).messages([topic])`` + ``cloud_from_msg`` (the numpy conversion).
 
 Repetitions are interleaved (a, b, a, b, ...) after one untimed warm-up read, and the best of
-``repeats`` is kept, because the machine is noisy. ``ratio`` = time(b) / time(a) (target <= 1.2).
+``repeats`` is kept, because the machine is noisy. ``ratio`` = time(b) / time(a) (target <= 1.2);
+``ratio_cpu`` is the same ratio of the process's CPU times (a cross-check on a loaded machine).
 
 glibc's malloc adapts its mmap threshold to the sizes freed so far, and the 0.6 MB clouds sit
 on that edge: whichever loop happens to get mmap'd buffers pays a page fault per 4 KB (about
@@ -104,13 +105,15 @@ def steady_malloc() -> bool:
         return False
 
 
-def _timed(fn: Callable[[Path], int], path: Path, frames: int) -> float:
-    t0 = time.perf_counter()
+def _timed(fn: Callable[[Path], int], path: Path, frames: int) -> tuple[float, float]:
+    """(wall, CPU) seconds of one read. The CPU time of this process is the cross-check on a
+    shared machine: it does not count the time other work held the CPU."""
+    t0, c0 = time.perf_counter(), time.process_time()
     n = fn(path)
-    dt = time.perf_counter() - t0
+    dt, dc = time.perf_counter() - t0, time.process_time() - c0
     if n != frames:
         raise RuntimeError(f"{fn.__name__} read {n} clouds of {path}, expected {frames}")
-    return dt
+    return dt, dc
 
 
 def run(frames: int = 300, points: int = 28800, repeats: int = 3) -> dict[str, Any]:
@@ -124,15 +127,18 @@ def run(frames: int = 300, points: int = 28800, repeats: int = 3) -> dict[str, A
                 else path.stat().st_size
             floor = floor_mcap_ros1 if fmt == "mcap-ros1" else floor_anyreader
             _timed(floor, path, frames)  # warm-up: page cache, lazy imports, typestores
-            ta, tb = [], []
+            ta, tb, ca, cb = [], [], [], []
             for _ in range(repeats):
-                ta.append(_timed(floor, path, frames))
-                tb.append(_timed(ours, path, frames))
+                for fn, tt, cc in ((floor, ta, ca), (ours, tb, cb)):
+                    wall, cpu = _timed(fn, path, frames)
+                    tt.append(wall)
+                    cc.append(cpu)
             a, b = min(ta), min(tb)
             out["formats"][fmt] = {
                 "label": label, "size_mb": size / 1e6,
                 "floor_fps": frames / a, "ours_fps": frames / b, "ratio": b / a,
                 "floor_s": ta, "ours_s": tb,
+                "floor_cpu_s": ca, "ours_cpu_s": cb, "ratio_cpu": min(cb) / min(ca),
             }
             if path.is_dir():
                 for p in path.iterdir():

@@ -1,0 +1,639 @@
+"""Run every benchmark in one session and write bench/RESULTS.md and bench/results.json.
+
+Sections (``--only`` takes a comma-separated subset of these names):
+
+- ``reader``:  bench_read.run   — our reader vs a bare rosbags loop, per format;
+- ``extract``: bench_extract.run — four scans + RANSAC from one 28,800-point frame;
+- ``fusion``:  bench_fusion.run — ms per fusion per strategy on 720 beams (room and hall);
+- ``sim``:     bench_sim.run    — VLP-16 simulator frames/s;
+- ``fuse``:    bench_fuse.run_speed  — the whole ``fuse`` vs a bare read of the same bag;
+- ``memory``:  bench_fuse.run_memory — peak RSS of fuse on a 1-minute vs a 10-minute bag.
+
+The process pins itself to one CPU (``--cpu``, default 0) and sets OMP_NUM_THREADS=1 before
+numpy is imported, so every in-process figure is a one-core figure; the fuse and memory
+children pin themselves to the same CPU. The machine is assumed noisy: each benchmark
+interleaves its repetitions and keeps the best, and targets are ratios within this run or
+frames/s on one core. A missed target is reported as MISS; for a MISS of the fuse or fusion
+targets a cProfile of the code in question is added to the section. A section that crashes is
+reported as ERROR and the exit status is 1; a MISS does not change the exit status.
+
+    .venv/bin/python bench/run_bench.py --out bench/RESULTS.md            # `make bench`
+    .venv/bin/python bench/run_bench.py --out /tmp/R.md --quick           # smoke run
+    .venv/bin/python bench/run_bench.py --out /tmp/R.md --only fusion,sim
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import cProfile  # noqa: E402
+import datetime as dt  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import traceback  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from importlib import metadata  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
+
+BENCH = Path(__file__).resolve().parent
+ROOT = BENCH.parent
+sys.path.insert(0, str(BENCH))
+
+SECTIONS = ("reader", "extract", "fusion", "sim", "fuse", "memory")
+TITLES = {"reader": "Reader", "extract": "Extraction", "fusion": "Fusion",
+          "sim": "Simulator", "fuse": "Whole fuse", "memory": "Streaming memory"}
+READ_TARGET = 1.2
+EXTRACT_TARGET_MS = 5.0
+#: "grid-based within a few times the others": read as <= 5x each of the other strategies.
+GRID_FEW_TIMES = 5.0
+PROFILE_TOP = 12
+
+#: benchmark sizes: full run, and --quick (a smoke run of the machinery, not a measurement)
+SIZES: dict[str, dict[str, dict[str, Any]]] = {
+    "full": {
+        "reader": {"frames": 300, "points": 28800, "repeats": 5},
+        "extract": {"n_frames": 50},
+        "fusion": {"repeats": 200},
+        "sim": {"n_frames": 20},
+        "fuse": {"frames": 300, "repeats": 3},
+        "memory": {"short": 600, "long": 6000},
+        "profile": {"frames": 100},
+    },
+    "quick": {
+        "reader": {"frames": 30, "points": 28800, "repeats": 2},
+        "extract": {"n_frames": 5},
+        "fusion": {"repeats": 20},
+        "sim": {"n_frames": 2},
+        "fuse": {"frames": 50, "repeats": 2},
+        "memory": {"short": 60, "long": 600},
+        "profile": {"frames": 20},
+    },
+}
+
+
+# --------------------------------------------------------------------------- run context
+def pin_parent(cpu: int | None) -> list[int]:
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    allowed = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu if cpu in allowed else allowed[0]})
+    return sorted(os.sched_getaffinity(0))
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text(encoding="utf-8").splitlines():
+            if line.lower().startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _version(dist: str) -> str:
+    try:
+        return metadata.version(dist)
+    except metadata.PackageNotFoundError:
+        return "not installed"
+
+
+def _git(*args: str) -> str:
+    try:
+        return subprocess.run(["git", *args], cwd=ROOT, capture_output=True, text=True,
+                              check=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def machine_info(affinity: list[int]) -> dict[str, Any]:
+    import numpy as np
+
+    dirty = [line[3:] for line in _git("status", "--porcelain").splitlines()
+             if line[3:].startswith(("scanfusion_cli/", "pyproject.toml"))]
+    return {
+        "machine": os.uname().machine,
+        "cpu_model": cpu_model(),
+        "cpus": os.cpu_count(),
+        "affinity": affinity,
+        "kernel": f"{os.uname().sysname} {os.uname().release}",
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "rosbags": _version("rosbags"),
+        "mcap": _version("mcap"),
+        "scanfusion": _version("scanfusion"),
+        "git": (_git("rev-parse", "--short", "HEAD") or "unknown")
+        + (" + uncommitted changes to the package" if dirty else ""),
+        "package_changes": dirty,
+    }
+
+
+def command_line() -> str:
+    exe = Path(sys.executable)
+    try:
+        exe_s = str(exe.relative_to(ROOT))
+    except ValueError:
+        exe_s = str(exe)
+    script = Path(sys.argv[0]).resolve()
+    try:
+        script_s = str(script.relative_to(ROOT))
+    except ValueError:
+        script_s = str(script)
+    return " ".join([exe_s, script_s, *sys.argv[1:]])
+
+
+# ------------------------------------------------------------------------------ sections
+def run_reader(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_read
+
+    return bench_read.run(**sz)
+
+
+def run_extract(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_extract
+
+    return bench_extract.run(**sz)
+
+
+def run_fusion(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_fusion
+
+    out: dict[str, Any] = {"beams": bench_fusion.N_BEAMS, "repeats": sz["repeats"], "scenes": {}}
+    for scene in ("room", "hall"):
+        out["scenes"][scene] = bench_fusion.run(scene, **sz)
+    return out
+
+
+def run_sim(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_sim
+
+    return bench_sim.run(**sz)
+
+
+def run_fuse(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_fuse
+
+    return bench_fuse.run_speed(cpu=cpu, **sz)
+
+
+def run_memory(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_fuse
+
+    return bench_fuse.run_memory(cpu=cpu, **sz)
+
+
+RUNNERS: dict[str, Callable[[dict[str, Any], int | None], dict[str, Any]]] = {
+    "reader": run_reader, "extract": run_extract, "fusion": run_fusion, "sim": run_sim,
+    "fuse": run_fuse, "memory": run_memory,
+}
+
+
+def profile_gridbased(repeats: int) -> dict[str, Any]:
+    """cProfile of the grid-based strategy on the hall scene (its worst case)."""
+    import bench_fuse
+    import bench_fusion
+
+    from scanfusion_cli.config import FusionParams
+    from scanfusion_cli.fusion import STRATEGIES, fix_radar
+
+    params = FusionParams()
+    lidar, radar = bench_fusion.scene("hall")
+    fixed = fix_radar(radar, params)
+    fn = STRATEGIES["gridbased"]
+    fn(lidar, fixed, params)
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(repeats):
+        fn(lidar, fixed, params)
+    prof.disable()
+    return {"scene": "hall", "calls": repeats, **bench_fuse.profile_rows(prof, PROFILE_TOP)}
+
+
+# ------------------------------------------------------------------------------ verdicts
+def verdict(ok: bool | None) -> str:
+    return "n/a" if ok is None else ("PASS" if ok else "MISS")
+
+
+def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
+    """The targets of one section: [{"target", "ok", "measured"}]."""
+    if name == "reader":
+        fmts = res["formats"]
+        worst = max(fmts.values(), key=lambda r: r["ratio"])
+        missed = [r["label"] for r in fmts.values() if r["ratio"] > READ_TARGET]
+        worst_cpu = max(r.get("ratio_cpu", float("nan")) for r in fmts.values())
+        return [{"target": f"ours + numpy conversion <= {READ_TARGET:g}x the bare loop "
+                           f"(every format)",
+                 "ok": not missed,
+                 "measured": f"worst {worst['ratio']:.2f}x ({worst['label']})"
+                             + (f"; above target: {', '.join(missed)}" if missed else "")
+                             + f"; in CPU time the worst is {worst_cpu:.2f}x"}]
+    if name == "extract":
+        return [{"target": f"<= {EXTRACT_TARGET_MS:g} ms/frame on one core",
+                 "ok": res["total_ms"] <= EXTRACT_TARGET_MS,
+                 "measured": f"{res['total_ms']:.2f} ms/frame (CPU time "
+                             f"{res.get('total_cpu_ms', float('nan')):.2f} ms)"}]
+    if name == "fusion":
+        out = []
+        for scene, r in res["scenes"].items():
+            others = {k: r[k] for k in ("heuristic", "model")}
+            ratio = r["gridbased"] / min(others.values())
+            out.append({"target": f"{scene}: grid-based within a few times the others "
+                                  f"(read as <= {GRID_FEW_TIMES:g}x the fastest other)",
+                        "ok": ratio <= GRID_FEW_TIMES,
+                        "measured": f"{ratio:.1f}x heuristic, "
+                                    f"{r['gridbased'] / r['model']:.1f}x model"})
+        return out
+    if name == "sim":
+        return [{"target": f">= {res['target_fps']:g} frames/s on one core (every scenario)",
+                 "ok": res["min_frame_fps"] >= res["target_fps"],
+                 "measured": f"slowest {res['min_frame_fps']:.0f} frames/s"}]
+    if name == "fuse":
+        out = []
+        for r in res["formats"].values():
+            out.append({"target": f"{r['label']}: >= {res['target_fps']:g} frames/s on one core",
+                        "ok": r["fps_ok"],
+                        "measured": f"{r['fuse_fps']:.0f} frames/s (in CPU time "
+                                    f"{r['fuse_cpu_fps']:.0f})"})
+            out.append({"target": f"{r['label']}: <= {res['target_read_ratio']:g}x a bare "
+                                  f"AnyReader read",
+                        "ok": r["ratio_ok"],
+                        "measured": f"{r['ratio']:.1f}x (in CPU time {r['ratio_cpu']:.1f}x)"})
+        return out
+    if name == "memory":
+        tgt = (f"peak RSS of the {res['long_frames']}-frame bag within "
+               f"{100 * res['target_growth']:.0f} % of the {res['short_frames']}-frame bag's")
+        if res.get("skipped"):
+            return [{"target": tgt, "ok": None, "measured": f"skipped: {res['skipped']}"}]
+        return [{"target": f"{r['label']}: {tgt}", "ok": r["ok"],
+                 "measured": f"{100 * r['growth']:+.1f} %"} for r in res["formats"].values()]
+    raise KeyError(name)
+
+
+# ------------------------------------------------------------------------------ markdown
+def _mib(b: float) -> str:
+    return f"{b / 2**20:.1f}"
+
+
+def _profile_md(prof: dict[str, Any], what: str) -> list[str]:
+    lines = [f"Profile ({what}; cProfile, total {prof['total_s']:.2f} s of own time), top "
+             f"{len(prof['by_tottime'])} functions by own time:", "",
+             "| function | calls | own s | own share | cumulative s |", "|---|---:|---:|---:|---:|"]
+    for r in prof["by_tottime"]:
+        lines.append(f"| `{r['function']}` | {r['ncalls']} | {r['tottime']:.3f} | "
+                     f"{100 * r['tottime'] / prof['total_s']:.1f} % | {r['cumtime']:.3f} |")
+    lines += ["", "By cumulative time:", "", "| function | calls | cumulative s | share |",
+              "|---|---:|---:|---:|"]
+    for r in prof["by_cumtime"]:
+        lines.append(f"| `{r['function']}` | {r['ncalls']} | {r['cumtime']:.3f} | "
+                     f"{100 * r['cumtime'] / prof['total_s']:.1f} % |")
+    return lines
+
+
+def md_reader(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    lines = [f"{res['frames']} frames x {res['points']:,} XYZIRT points (+ a 200-beam "
+             f"LaserScan after each), written per format with the libraries' own writers "
+             f"(tests/bagfactory.py); only the LiDAR topic is read. (a) floor: a bare rosbags "
+             f"`AnyReader` loop deserialising every cloud (bare mcap ros1: mcap's reader + "
+             f"rosbags' `deserialize_ros1`, as AnyReader refuses that profile); (b) ours: "
+             f"`open_bag().messages()` + `cloud_from_msg`. Best of {res['repeats']} interleaved "
+             f"runs after a warm-up; malloc thresholds fixed: {res['steady_malloc']}.", "",
+             "| format | size (MB) | (a) floor frames/s | (b) ours frames/s | (a) ms/frame | "
+             "(b) ms/frame | ratio b/a | ratio b/a in CPU time | target |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in res["formats"].values():
+        lines.append(f"| {r['label']} | {r['size_mb']:.0f} | {r['floor_fps']:.0f} | "
+                     f"{r['ours_fps']:.0f} | {1e3 / r['floor_fps']:.2f} | "
+                     f"{1e3 / r['ours_fps']:.2f} | {r['ratio']:.2f} | "
+                     f"{r.get('ratio_cpu', float('nan')):.2f} | "
+                     f"{verdict(r['ratio'] <= READ_TARGET)} |")
+    lines += ["", "The target is judged on wall time (best of N); the CPU-time ratio (the "
+              "process's own CPU seconds, best of N) is the cross-check: other work holding "
+              "the CPU inflates the first, hardly the second."]
+    return lines
+
+
+def md_extract(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    lines = [f"`extract_scans` on one synthetic {res['points']:,.0f}-point VLP-16 frame "
+             f"(bench_extract.make_frame: a 12 x 7 m room, a box, a smoke blob), default "
+             f"parameters, one core; mean of a run of calls, best of 3.", "",
+             "| measure | ms/frame |", "|---|---:|",
+             f"| all four scans + RANSAC (total) | {res['total_ms']:.2f} |",
+             f"| the same in CPU time of the process | "
+             f"{res.get('total_cpu_ms', float('nan')):.2f} |",
+             f"| of which RANSAC (two line fits + wall-beam test) | {res['ransac_ms']:.2f} |",
+             f"| of which binning (the rest) | {res['binning_ms']:.2f} |"]
+    rd = all_res.get("reader")
+    if rd and "formats" in rd:
+        for r in rd["formats"].values():
+            lines.append(f"| bare read of a same-size frame, {r['label']}: floor / ours "
+                         f"(read + deserialise + convert) | {1e3 / r['floor_fps']:.2f} / "
+                         f"{1e3 / r['ours_fps']:.2f} |")
+    else:
+        lines.append("| bare read of a same-size frame | n/a (reader section not run) |")
+    fz = all_res.get("fuse")
+    if fz and "formats" in fz:
+        for r in fz["formats"].values():
+            b = r["best"]
+            ms = 1e3 * b["stage_seconds"]["extract"] / b["frames"]
+            lines.append(f"| for comparison: `extract` stage inside fuse, simulated corridor "
+                         f"frames, {r['label']} | {ms:.2f} |")
+    lines += ["", f"Frames/s: {res['fps']:.0f}; lines found: {res['cut_lines']:.0f} (cut), "
+              f"{res['slam_lines']:.0f} (SLAM)."]
+    if fz and "formats" in fz:
+        worst = max(1e3 * r["best"]["stage_seconds"]["extract"] / r["best"]["frames"]
+                    for r in fz["formats"].values())
+        if worst > EXTRACT_TARGET_MS:
+            lines += ["", f"Note: the target is judged on the benchmark frame above, but on the "
+                      f"simulated corridor frames of the whole-fuse run the extract stage takes "
+                      f"{worst:.2f} ms/frame: above {EXTRACT_TARGET_MS:g} ms (realistic geometry "
+                      f"makes RANSAC work harder)."]
+    return lines
+
+
+def md_fusion(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    sc = res["scenes"]
+    names = list(sc)
+    lines = [f"Median ms per call (after a warm-up, {res['repeats']} calls) fusing a "
+             f"{res['beams']}-beam LiDAR scan with a 200-beam radar scan, default parameters, "
+             f"one core. room: 8 x 7 m (beams to 5.3 m); hall: 40 x 30 m (beams to 25 m at its "
+             f"corners, inside the default 30 m grid_radius: the grid-based strategy's cost "
+             f"grows with the beams' length).", "",
+             "| strategy | " + " | ".join(f"{n} (ms)" for n in names) + " |",
+             "|---|" + "---:|" * len(names)]
+    for key in ("heuristic", "model", "gridbased", "fix_radar"):
+        lines.append(f"| {key} | " + " | ".join(f"{sc[n][key]:.3f}" for n in names) + " |")
+    for other in ("heuristic", "model"):
+        lines.append(f"| ratio gridbased / {other} | "
+                     + " | ".join(f"{sc[n]['gridbased'] / sc[n][other]:.1f}x" for n in names)
+                     + " |")
+    return lines
+
+
+def md_sim(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    import bench_sim
+
+    lines = [f"VLP-16 at 0.2 deg ({res['rays']:,.0f} rays a frame), one core. cast: the ray "
+             f"casting alone; frame: one whole LiDAR frame (casting, smoke, noise, intensity, the "
+             f"Cloud), the target's measure; simulate: end to end into an MCAP (radar, /tf, "
+             f"/odom, serialisation, zstd).", "",
+             "| scenario | cast frames/s | frame frames/s | simulate frames/s |",
+             "|---|---:|---:|---:|"]
+    for n in bench_sim.SCENARIOS:
+        lines.append(f"| {n} | {res[f'{n}_cast_fps']:.0f} | {res[f'{n}_frame_fps']:.0f} | "
+                     f"{res[f'{n}_simulate_fps']:.0f} |")
+    return lines
+
+
+def md_fuse(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    lines = [f"`scanfusion_cli.pipeline.fuse` (read, extract, all three strategies, write MCAP "
+             f"zstd, fsync) on {res['frames']} frames of the simulated `{res['scenario']}` "
+             f"scenario from t = {res['start_s']:g} s (28,800-point clouds at 10 Hz, radar "
+             f"LaserScan at 5 Hz, /tf and /odom at 50 Hz), in a child process pinned to CPU "
+             f"{res['cpu']}. Floor: a bare rosbags `AnyReader` loop deserialising every message "
+             f"of the same bag, in the same child, interleaved; best of {res['repeats']} each.",
+             "", "| input | size (MB) | frames | bare read (s) | fuse (s) | bare read frames/s | "
+             "fuse frames/s | fuse / bare | frames/s target | ratio target |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
+    for r in res["formats"].values():
+        lines.append(f"| {r['label']} | {r['bag']['size_bytes'] / 1e6:.0f} | "
+                     f"{r['best']['frames']} | {r['bare_best_s']:.3f} | {r['fuse_best_s']:.3f} | "
+                     f"{r['bare_fps']:.0f} | {r['fuse_fps']:.0f} | {r['ratio']:.1f}x | "
+                     f"{verdict(r['fps_ok'])} | {verdict(r['ratio_ok'])} |")
+    lines += ["", "The same in CPU time of the child (the cross-check on a shared machine; the "
+              "targets are judged on wall time):", "",
+              "| input | bare read CPU (s) | fuse CPU (s) | fuse frames/s (CPU) | fuse / bare "
+              "(CPU) | CPU / wall of the fastest fuse |", "|---|---:|---:|---:|---:|---:|"]
+    for r in res["formats"].values():
+        lines.append(f"| {r['label']} | {min(r['bare_cpu_s']):.3f} | {min(r['fuse_cpu_s']):.3f} "
+                     f"| {r['fuse_cpu_fps']:.0f} | {r['ratio_cpu']:.1f}x | "
+                     f"{100 * r['cpu_share']:.0f} % |")
+    for r in res["formats"].values():
+        b = r["best"]
+        st = b["stage_seconds"]
+        wall = r["fuse_best_s"]
+        rows = sorted(st.items(), key=lambda kv: kv[1], reverse=True)
+        other = wall - sum(st.values())
+        lines += ["", f"Stages of the fastest run, {r['label']} (`RunResult.stage_seconds`; "
+                  f"{b['frames']} frames, {b['paired']} paired, {b['radar_scans']} radar scans, "
+                  f"{b['messages_written']} messages written):", "",
+                  "| stage | s | ms/frame | share of fuse time |", "|---|---:|---:|---:|"]
+        for k, v in rows:
+            lines.append(f"| {k} | {v:.3f} | {1e3 * v / b['frames']:.2f} | "
+                         f"{100 * v / wall:.1f} % |")
+        lines.append(f"| (outside the stages: open, pairing, close) | {other:.3f} | "
+                     f"{1e3 * other / b['frames']:.2f} | {100 * other / wall:.1f} % |")
+        fusing = sum(v for k, v in st.items() if k.startswith("fuse:"))
+        lines += ["", f"Slowest stage: **{rows[0][0]}** ({100 * rows[0][1] / wall:.0f} %); "
+                  f"the three strategies together: {100 * fusing / wall:.0f} %."]
+    met = [t for t in judge("fuse", res) if t["ok"]]
+    lines += ["", "Met: " + ("; ".join(f"{t['target']} ({t['measured']})" for t in met)
+                            if met else "none of the targets") + "."]
+    if "profile" in res:
+        prof = res["profile"]
+        lines += ["", *_profile_md(prof, f"one fuse of {prof['frames']} frames, "
+                                         f"{prof['format']}")]
+    return lines
+
+
+def _first(run: dict[str, Any], key: str) -> str:
+    samples = run.get(key) or []
+    return _mib(samples[0][1]) if samples else "n/a"
+
+
+def md_memory(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    if res.get("skipped"):
+        return [f"Skipped: {res['skipped']}."]
+    f0 = next(iter(res["formats"].values()))
+    how = f0["long"]["peak_how"]
+    lines = [f"Peak RSS of a child process running `fuse` (all three strategies) on a "
+             f"{res['short_frames']}-frame bag ({res['short_frames'] / 600:g} min at 10 Hz) and "
+             f"on a {res['long_frames']}-frame bag ({res['long_frames'] / 600:g} min). Both bags "
+             f"are {res['template_frames']} simulated corridor frames (with their radar, /tf, "
+             f"/odom) repeated with shifted stamps, written with scanfusion's writer into a "
+             f"temporary directory under /tmp and deleted afterwards. Peak: {how}; VmHWM is the "
+             f"child's own /proc figure (a cross-check). Heap (RssAnon) is the anonymous part of "
+             f"the RSS, without the mapped libraries, whose pages the kernel drops and reloads "
+             f"under page-cache pressure (reading a 4 GB bag): growth that is there at the "
+             f"first frame was allocated when the bag was opened (e.g. an index); the slope, a "
+             f"least-squares fit of the heap sampled every {res['sample_every']} frames over "
+             f"the second half of the long run, is growth while streaming.", "",
+             f"| input | peak RSS {res['short_frames']} frames (MiB) | peak RSS "
+             f"{res['long_frames']} frames (MiB) | growth | VmHWM short / long (MiB) | RSS "
+             f"after imports (MiB) | heap at the first frame, short / long (MiB) | heap slope, "
+             f"2nd half (MiB / 1000 frames) | fuse frames/s (long) | bag size long (GB) | "
+             f"target |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in res["formats"].values():
+        s, lg = r["short"], r["long"]
+        slope = r["slope_mib_per_1000"]
+        lines.append(f"| {r['label']} | {_mib(s['peak_rss_bytes'])} | "
+                     f"{_mib(lg['peak_rss_bytes'])} | {100 * r['growth']:+.1f} % | "
+                     f"{_mib(s['vmhwm_bytes'])} / {_mib(lg['vmhwm_bytes'])} | "
+                     f"{_mib(lg['rss_after_imports'])} | {_first(s, 'anon_samples')} / "
+                     f"{_first(lg, 'anon_samples')} | "
+                     f"{'n/a' if slope is None else f'{slope:+.2f}'} | {lg['fps']:.0f} | "
+                     f"{lg['bag']['size_bytes'] / 1e9:.2f} | {verdict(r['ok'])} |")
+    return lines
+
+
+MD: dict[str, Callable[[dict[str, Any], dict[str, Any]], list[str]]] = {
+    "reader": md_reader, "extract": md_extract, "fusion": md_fusion, "sim": md_sim,
+    "fuse": md_fuse, "memory": md_memory,
+}
+
+
+def overall(targets: list[dict[str, Any]]) -> str:
+    oks = [t["ok"] for t in targets]
+    if any(o is False for o in oks):
+        return "MISS"
+    if all(o is None for o in oks):
+        return "n/a"
+    return "PASS"
+
+
+def render(doc: dict[str, Any]) -> str:
+    meta = doc["meta"]
+    res, verdicts, errors = doc["results"], doc["verdicts"], doc["errors"]
+    quick = meta["quick"]
+    lines = ["# scanfusion benchmarks", ""]
+    if quick:
+        lines += ["**Quick smoke run (`--quick`): reduced sizes, the figures are not "
+                  "representative.**", ""]
+    lines += [
+        "Reproduce with `make bench` (it runs `.venv/bin/python bench/run_bench.py --out "
+        "bench/RESULTS.md`, which also writes the raw figures to `bench/results.json`; "
+        "`--quick` is a smoke run, `--only reader,fuse,...` runs some sections). The figures "
+        f"are from this machine: {meta['machine']['cpus']} cores, shared with other work and "
+        "noisy. So the targets are ratios measured within the same run or frames/s on one "
+        "core, repetitions are interleaved and the best of N is kept; the absolute figures "
+        "will differ on another machine. The run is pinned to one CPU "
+        f"({meta['machine']['affinity']}) with OMP_NUM_THREADS=1.", "", "Summary:", ""]
+    for name in doc["sections"]:
+        if name in errors:
+            lines.append(f"- **{TITLES[name]}: ERROR** ({errors[name].splitlines()[-1]})")
+            continue
+        for t in verdicts[name]:
+            lines.append(f"- **{TITLES[name]}: {verdict(t['ok'])}** — {t['target']}: "
+                         f"{t['measured']}")
+    m = meta["machine"]
+    la0, la1 = meta["loadavg_start"], meta["loadavg_end"]
+    lines += [
+        "", "## Run", "",
+        f"- date: {meta['date']}",
+        f"- machine: {m['machine']} (`uname -m`), {m['cpu_model']}, {m['cpus']} CPUs, "
+        f"{m['kernel']}",
+        f"- python {m['python']}, numpy {m['numpy']}, rosbags {m['rosbags']}, mcap {m['mcap']}, "
+        f"scanfusion {m['scanfusion']} (git {m['git']})",
+        "- uncommitted changes to the package at the time of the run: "
+        + (", ".join(f"`{f}`" for f in m["package_changes"]) or "none"),
+        f"- command: `{meta['command']}`",
+        f"- load average (1, 5, 15 min) at start {la0[0]:.2f}, {la0[1]:.2f}, {la0[2]:.2f}; "
+        f"at end {la1[0]:.2f}, {la1[1]:.2f}, {la1[2]:.2f}",
+        f"- wall time: {meta['wall_s']:.0f} s ("
+        + ", ".join(f"{n} {meta['section_s'][n]:.0f} s" for n in doc["sections"]) + ")",
+        "- 1-min load average at the start of each section (other work on the machine): "
+        + ", ".join(f"{n} {meta['section_load'][n]:.2f}" for n in doc["sections"]),
+    ]
+    for name in doc["sections"]:
+        lines += ["", f"## {TITLES[name]}", ""]
+        if name in errors:
+            lines += ["**ERROR**: the benchmark crashed:", "", "```", errors[name].rstrip(),
+                      "```"]
+            continue
+        lines += MD[name](res[name], res)
+        lines += [""]
+        for t in verdicts[name]:
+            lines.append(f"- Target: {t['target']}. Measured: {t['measured']}. "
+                         f"**{verdict(t['ok'])}**")
+        lines += ["", f"**{TITLES[name]}: {overall(verdicts[name])}**"]
+        if name == "fusion" and "profile_gridbased" in doc:
+            p = doc["profile_gridbased"]
+            lines += ["", *_profile_md(p, f"{p['calls']} grid-based fusions, {p['scene']} scene")]
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------- main
+def parse_only(text: str | None) -> tuple[str, ...]:
+    if not text:
+        return SECTIONS
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    bad = [n for n in names if n not in SECTIONS]
+    if bad:
+        raise SystemExit(f"run_bench.py: unknown section(s) {', '.join(bad)}; choose from "
+                         f"{', '.join(SECTIONS)}")
+    return tuple(n for n in SECTIONS if n in names)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description="Run scanfusion's benchmarks; write RESULTS.md "
+                                             "and results.json.")
+    ap.add_argument("--out", type=Path, default=BENCH / "RESULTS.md",
+                    help="the markdown report (default bench/RESULTS.md)")
+    ap.add_argument("--json", type=Path, default=None,
+                    help="the raw figures (default: results.json beside --out)")
+    ap.add_argument("--quick", action="store_true", help="smoke run with small sizes")
+    ap.add_argument("--only", default=None,
+                    help=f"comma-separated sections to run: {','.join(SECTIONS)}")
+    ap.add_argument("--cpu", type=int, default=0, help="the CPU to pin to (default 0)")
+    ap.add_argument("--no-profile", action="store_true",
+                    help="do not profile the code behind a missed fuse/fusion target")
+    args = ap.parse_args(argv)
+    sections = parse_only(args.only)
+    json_path = args.json or args.out.with_name("results.json")
+    sizes = SIZES["quick" if args.quick else "full"]
+
+    affinity = pin_parent(args.cpu)
+    t_start = time.perf_counter()
+    doc: dict[str, Any] = {
+        "meta": {"date": dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+                 "command": command_line(), "quick": args.quick, "cpu": args.cpu,
+                 "machine": machine_info(affinity), "loadavg_start": list(os.getloadavg()),
+                 "section_s": {}, "section_load": {},
+                 "sizes": {k: sizes[k] for k in sections}},
+        "sections": list(sections), "results": {}, "verdicts": {}, "errors": {},
+    }
+    for name in sections:
+        print(f"[run_bench] {name} ...", flush=True)
+        doc["meta"]["section_load"][name] = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        try:
+            res = RUNNERS[name](sizes[name], args.cpu)
+            doc["results"][name] = res
+            doc["verdicts"][name] = judge(name, res)
+            if (name == "fuse" and not args.no_profile
+                    and any(t["ok"] is False for t in doc["verdicts"][name])):
+                import bench_fuse
+
+                res["profile"] = bench_fuse.profile_fuse(cpu=args.cpu, top=PROFILE_TOP,
+                                                         **sizes["profile"])
+            if (name == "fusion" and not args.no_profile
+                    and any(t["ok"] is False for t in doc["verdicts"][name])):
+                doc["profile_gridbased"] = profile_gridbased(sizes["fusion"]["repeats"])
+        except Exception:
+            doc["errors"][name] = traceback.format_exc()
+            print(doc["errors"][name], file=sys.stderr, flush=True)
+        doc["meta"]["section_s"][name] = time.perf_counter() - t0
+        for t in doc["verdicts"].get(name, []):
+            print(f"[run_bench]   {verdict(t['ok'])}: {t['target']}: {t['measured']}",
+                  flush=True)
+    doc["meta"]["wall_s"] = time.perf_counter() - t_start
+    doc["meta"]["loadavg_end"] = list(os.getloadavg())
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(doc, indent=1, default=float) + "\n", encoding="utf-8")
+    args.out.write_text(render(doc), encoding="utf-8")
+    print(f"[run_bench] wrote {args.out} and {json_path} in {doc['meta']['wall_s']:.0f} s",
+          flush=True)
+    return 1 if doc["errors"] else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
