@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import click
 
@@ -26,29 +26,63 @@ EXIT_HELP = f"""
 \b
 Exit codes:
   0    success
-  1    bad input or parameters (one line on stderr says what and what to do)
-  2    bad command line
-  {EXIT_PARTIAL}    partial result: the input is damaged; the output holds everything before
-       the damage and is a valid file
-  {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM)
+  1    bad input or parameters: one line on stderr, "scanfusion: error: ...", says what,
+       where and what to do; nothing is written
+  2    bad command line (click's usage message)
+  {EXIT_PARTIAL}    partial result: the input is damaged; the output is a valid file holding
+       everything before the damage (with --keep-going: everything but the skipped
+       messages); the last stderr line, "scanfusion: partial result: ...", says where
+  {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM): "scanfusion: interrupted: ..." says what is
+       left; see `scanfusion fuse --help`
 """
 
 
 class Group(click.Group):
-    """A click group that turns scanfusion's own errors into one line and an exit code."""
+    """A click group that turns scanfusion's own errors into one line and an exit code.
+
+    Commands of other modules (:data:`LAZY`) are imported only when used (or listed), so that
+    starting the program stays fast and a Ctrl-C at start-up meets no half-done import."""
+
+    LAZY: ClassVar[dict[str, tuple[str, str]]] = {
+        "simulate": ("scanfusion_cli.sim.cli_command", "simulate_cmd")}
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted({*super().list_commands(ctx), *self.LAZY})
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in self.LAZY and cmd_name not in self.commands:
+            import importlib
+
+            module, attr = self.LAZY[cmd_name]
+            self.add_command(getattr(importlib.import_module(module), attr), cmd_name)
+        return super().get_command(ctx, cmd_name)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except ScanfusionError as err:
-            click.echo(f"scanfusion: error: {err}", err=True)
+            click.echo(f"scanfusion: error: {_one_line(err)}", err=True)
             ctx.exit(err.exit_code)
         except KeyboardInterrupt:
-            click.echo("scanfusion: interrupted", err=True)
+            note = ctx.meta.get(INTERRUPT_NOTE, "nothing was written")
+            click.echo(f"scanfusion: interrupted: {note}", err=True)
             ctx.exit(EXIT_INTERRUPTED)
         except BrokenPipeError:  # `scanfusion info x | head`
             sys.stderr.close()
             ctx.exit(0)
+        except OSError as err:  # the environment (a file vanished, a device error): one line
+            where = f"{err.filename}: " if err.filename else ""
+            click.echo(f"scanfusion: error: {where}{err.strerror or err}", err=True)
+            ctx.exit(1)
+
+
+#: ctx.meta key: what a KeyboardInterrupt leaves behind, for the one line that reports it.
+INTERRUPT_NOTE = "scanfusion.interrupt_note"
+
+
+def _one_line(err: object) -> str:
+    """The text of an error (or a message) on one line."""
+    return " ".join(str(err).split()) or type(err).__name__
 
 
 @click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"],
@@ -137,7 +171,7 @@ def _load_config(params: str | None, sets: tuple[str, ...]) -> Any:
 
 
 params_option = click.option(
-    "--params", "params_file", type=click.Path(dir_okay=False), default=None,
+    "--params", "params_file", type=click.Path(readable=False), default=None,
     help="YAML parameter file (plain, rosparam dump, or ROS 2 `node: ros__parameters:`).")
 set_option = click.option(
     "--set", "sets", multiple=True, metavar="NAME=VALUE",
@@ -156,7 +190,7 @@ lidar_model_option = click.option(
 
 # ---------------------------------------------------------------------------------- info
 @main.command()
-@click.argument("path", type=click.Path(path_type=Path))
+@click.argument("path", type=click.Path(path_type=Path, readable=False))
 @click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
 @lidar_model_option
 def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
@@ -273,8 +307,12 @@ def _run_summary(res: Any, verb: str) -> None:
                        f"sync_tolerance: they have LiDAR scans but no fused scans; raise it "
                        f"with --set sync_tolerance=SECONDS if the radar is slow", err=True)
     if res.skipped:
-        click.echo(f"  skipped {res.skipped} undecodable messages (first: {res.skipped_first})",
-                   err=True)
+        what = f"{res.skipped - res.skipped_chunks} undecodable messages"
+        if res.skipped_chunks:
+            what += f" and {res.skipped_chunks} damaged chunks"
+        click.echo(f"  skipped {what} (first: {res.skipped_first})", err=True)
+    for note in res.notes:
+        click.echo(f"  note: {note}", err=True)
     rows = res.share_table()
     if rows:
         click.echo(f"  {'strategy':<10} {'scan':<10} {'frames':>6} {'A_Radar':>8} "
@@ -294,32 +332,52 @@ def _run_summary(res: Any, verb: str) -> None:
                    f"messages)", err=True)
 
 
+ABANDONED = "the output was abandoned: no file (and no temporary) was written"
+
+
 def _finish_run(res: Any) -> None:
     if res.interrupted:
         click.echo(f"scanfusion: interrupted: {res.output} is a valid file holding the "
-                   f"{res.frames} frames processed so far", err=True)
+                   f"{res.frames} frames read so far", err=True)
         sys.exit(EXIT_INTERRUPTED)
     if res.partial:
-        click.echo(f"scanfusion: partial result: {res.partial}; {res.output} holds the "
-                   f"{res.frames} frames before the damage", err=True)
+        click.echo(f"scanfusion: partial result: {_one_line(res.partial)}; {res.output} holds "
+                   f"the {res.frames} frames before the damage", err=True)
+        sys.exit(EXIT_PARTIAL)
+    if res.skipped:
+        what = f"{res.skipped - res.skipped_chunks} undecodable messages"
+        if res.skipped_chunks:
+            what += f" and {res.skipped_chunks} damaged chunks"
+        click.echo(f"scanfusion: partial result: skipped {what} (first: "
+                   f"{_one_line(res.skipped_first or '?')}); {res.output} holds the other "
+                   f"{res.frames} frames", err=True)
         sys.exit(EXIT_PARTIAL)
 
 
 RUN_HELP = f"""
 \b
-Output: written to a temporary file beside OUT and renamed when complete, so OUT is
-either absent or a complete, valid file. An existing OUT is refused without --force.
+Output: written to a temporary file beside OUT (.OUT.tmp-PID) and renamed when complete,
+so OUT is either absent or a complete, valid file, and no temporary is left behind. An
+existing OUT is refused without --force (and only replaced by a complete file). A write
+error (disk full, file too large) is reported in one line and leaves no file at all.
 \b
-Damaged input: a read error in the middle ends the run; OUT then holds every frame before
-the damage and the exit code is {EXIT_PARTIAL}. --keep-going skips undecodable messages instead.
+Damaged input (a bag cut short, a chunk that fails its CRC or cannot be decompressed, a
+message that cannot be decoded): the run ends at the damage; OUT is a valid file holding
+every frame before it and the exit code is {EXIT_PARTIAL} ("scanfusion: partial result: ..." says
+where it stopped). A ROS 1 bag without index and an MCAP without summary are read record by
+record, as `rosbag reindex` / `mcap recover` would. --keep-going skips undecodable messages
+and damaged chunks instead, counts them in the summary, goes on, and also exits {EXIT_PARTIAL}.
+A damaged index or summary alone loses nothing (the line says so) but still exits {EXIT_PARTIAL}.
 \b
-Ctrl-C / SIGTERM: OUT is completed with every frame processed so far (a valid file),
-exit code {EXIT_INTERRUPTED}.
+Ctrl-C / SIGTERM: the run stops after the message in hand; OUT is completed with every
+frame read so far, each with all its scans (a valid file), exit code {EXIT_INTERRUPTED}. A second
+Ctrl-C while that happens abandons the output: no OUT and no temporary are left (exit code
+{EXIT_INTERRUPTED} too).
 """
 
 
 @main.command(epilog=RUN_HELP)
-@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Output file: .mcap (default contract), .bag (ROS 1) or a rosbag2 folder.")
 @click.option("--algorithm", "algorithm",
@@ -337,7 +395,8 @@ exit code {EXIT_INTERRUPTED}.
               help="Output format [default: from OUT's suffix].")
 @force_option
 @click.option("--keep-going", is_flag=True,
-              help="Skip undecodable messages (counted in the summary) instead of stopping.")
+              help="Skip undecodable messages and damaged chunks (counted in the summary; "
+                   "exit code 3) instead of stopping at the first.")
 @lidar_model_option
 def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str | None,
          params_file: str | None, sets: tuple[str, ...], lidar_topic: str | None,
@@ -349,6 +408,7 @@ def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str |
     output's metadata record `scanfusion`."""
     from scanfusion_cli import pipeline
 
+    click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
     cfg = _load_config(params_file, sets)
     algs = None
     if algorithm is not None:
@@ -365,7 +425,7 @@ def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str |
 
 
 @main.command(epilog=RUN_HELP)
-@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="Output file (.mcap, .bag or a rosbag2 folder).")
 @params_option
@@ -374,7 +434,9 @@ def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str |
 @click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
               help="Output format [default: from OUT's suffix].")
 @force_option
-@click.option("--keep-going", is_flag=True, help="Skip undecodable messages.")
+@click.option("--keep-going", is_flag=True,
+              help="Skip undecodable messages and damaged chunks (counted in the summary; "
+                   "exit code 3) instead of stopping at the first.")
 @lidar_model_option
 def extract(input_path: Path, output: Path, params_file: str | None, sets: tuple[str, ...],
             lidar_topic: str | None, fmt: str | None, force: bool, keep_going: bool,
@@ -383,6 +445,7 @@ def extract(input_path: Path, output: Path, params_file: str | None, sets: tuple
     RANSAC line membership in intensities (1.0 on a line). Needs no radar."""
     from scanfusion_cli import pipeline
 
+    click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
     cfg = _load_config(params_file, sets)
     with open_total(input_path, lidar_topic) as total, progress_bar(total, "extracting") as prog, \
             sigterm_as_interrupt():
@@ -433,7 +496,7 @@ def _truth(area_c: str | None, scenario: str | None
 
 
 @main.command()
-@click.argument("path", metavar="FUSED", type=click.Path(path_type=Path))
+@click.argument("path", metavar="FUSED", type=click.Path(path_type=Path, readable=False))
 @area_option
 @scenario_option
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
@@ -472,7 +535,7 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
 
 # --------------------------------------------------------------------------------- sweep
 @main.command()
-@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path))
+@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
 @click.option("--param", required=True, help="The numeric parameter to vary (see `params`).")
 @click.option("--values", "values_text", required=True, metavar="LIST|START:STOP:STEP",
               help="Values: a,b,c or START:STOP:STEP (STOP included when on the grid).")
@@ -497,10 +560,18 @@ def sweep(input_path: Path, param: str, values_text: str, algorithm: str | None,
     """Run fuse + metrics for every value of one parameter, on all cores, resumably: a value
     whose table exists in OUT/runs/ is not recomputed (rerun after Ctrl-C to finish). Writes
     the tidy table OUT/sweep.csv (value, strategy, topic, aerosol count, mean A_Radar, shares)
-    and OUT/sweep.png."""
+    and OUT/sweep.png.
+
+    \b
+    Ctrl-C / SIGTERM stops the workers at once (exit code 130): OUT/runs/ keeps one complete
+    table per value finished so far and no temporary; the same command then computes only
+    the missing values. A value whose input turns out damaged fails the sweep (exit 1)."""
     from scanfusion_cli import sweep as sweep_mod
     from scanfusion_cli.io import open_bag
 
+    click.get_current_context().meta[INTERRUPT_NOTE] = (
+        f"the values finished so far are kept in {out_dir / 'runs'} (one complete table each, "
+        f"no temporaries); run the same command again to compute only the missing ones")
     cfg = _load_config(params_file, sets)
     values = sweep_mod.parse_values(param, values_text)
     algs = None
@@ -537,8 +608,9 @@ def _sweep_summary(table_path: str, has_area: bool) -> None:
 
 # ----------------------------------------------------------------------------------- map
 @main.command("map")
-@click.argument("path", metavar="IN", type=click.Path(path_type=Path))
-@click.option("--topic", required=True, help="The scan topic to map, e.g. /heuristic/fused_scan_slam.")
+@click.argument("path", metavar="IN", type=click.Path(path_type=Path, readable=False))
+@click.option("--topic", required=True,
+              help="The scan topic to map, e.g. /heuristic/fused_scan_slam.")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="The map image (.png; an .svg is written beside it).")
 @click.option("--res", type=float, default=0.05, show_default=True, help="Cell size (m).")
@@ -567,13 +639,6 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     click.echo(f"wrote {output}", err=True)
 
 
-def _register() -> None:
-    from scanfusion_cli.sim.cli_command import simulate_cmd
-
-    main.add_command(simulate_cmd)
-
-
-_register()
 
 if __name__ == "__main__":  # pragma: no cover
     main(prog_name=os.path.basename(sys.argv[0]))

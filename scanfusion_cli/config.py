@@ -83,11 +83,15 @@ PARAMS: tuple[ParamSpec, ...] = (
               "beyond it nothing can be cross-checked).", 0.0, 1000.0, lo_open=True),
     ParamSpec("min_point_range", "extract", float, 0.4, "m",
               "Points nearer than this are dropped from every scan (the VLP-16's minimum range; "
-              "closer returns are the robot itself).", 0.0, 100.0),
-    ParamSpec("planar_points", "extract", int, 30, "points",
+              "closer returns are the robot itself). Must be > 0: a range of 0 reads as no "
+              "return.", 0.0, 100.0, lo_open=True),
+    ParamSpec("planar_points", "extract", int, 10, "points",
               "RANSAC: minimum inliers of a line. Counts scan beams (one point per beam), so it "
-              "scales with scan_size_param: 30 of 720 beams is a 15 deg arc, a 2.6 m wall seen "
-              "from 10 m. The document recommends 300 and 100 for its own (finer) scans.", 2, 100_000),
+              "scales with scan_size_param: 10 of 720 beams is a 5 deg arc, a 2 m wall seen "
+              "square-on from 24 m or a far corridor wall at grazing incidence; nearer than "
+              "2.6 m a line must also span 4 x distanceThreshold across the line of sight (more "
+              "beams: smoke near the sensor makes no lines). The document recommends 300 and 100 "
+              "for its own (finer) scans.", 2, 100_000),
     ParamSpec("maxIterations", "extract", int, 200, "hypotheses",
               "RANSAC: hypotheses drawn per line. 200 finds a line holding 10 % of the points with "
               "probability 1-(1-0.01)^200 = 87 %, 20 % of them with 99.99 %.", 1, 1_000_000),
@@ -96,9 +100,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               "3 cm range noise. Measured on simulated 3 cm noise: 5 cm keeps 94 % of wall "
               "beams and 0 % of smoke 1-1.5 m away; 7.5 cm keeps 99 % but 12 % of the smoke.",
               0.0, 10.0, lo_open=True),
-    ParamSpec("nr_points_factor", "extract", float, 0.1, "fraction",
+    ParamSpec("nr_points_factor", "extract", float, 0.0, "fraction",
               "RANSAC: stop looking for lines once fewer than this fraction of the scan's points "
-              "is left.", 0.0, 1.0),
+              "is left. 0: until no line of planar_points is left (a corridor's scan is all "
+              "walls: 0.1 leaves up to 10 % of its wall beams off lines).", 0.0, 1.0),
     ParamSpec("ransac_seed", "extract", int, 0, "",
               "Seed of the RANSAC sampler: the same input gives the same lines.", 0, 2**32 - 1),
     # --- scan_fusion -----------------------------------------------------------------------

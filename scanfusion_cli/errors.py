@@ -11,7 +11,7 @@ from __future__ import annotations
 EXIT_OK = 0
 EXIT_ERROR = 1  # bad input, bad parameters: nothing (new) was written
 EXIT_USAGE = 2  # click's own code for a bad command line
-EXIT_PARTIAL = 3  # the input was damaged: a valid output of everything before the damage was written
+EXIT_PARTIAL = 3  # damaged input: a valid output of everything before the damage was written
 EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM: see `fuse --help` for what is left on disk
 
 

@@ -15,16 +15,25 @@ Steps per message, in log-time order:
    with it; frames with no partner are counted, their LiDAR scans written, no fused scan;
 4. /tf, /tf_static and /odom pass through, so the output alone can be mapped and evaluated.
 
-A damaged bag (a read error in the middle) stops the stream: the output is completed with
-everything before the damage and the result says where it stopped (``partial``). With
-``keep_going`` undecodable messages are skipped and counted instead. Ctrl-C or SIGTERM
-(KeyboardInterrupt) likewise completes the output with every frame so far (``interrupted``).
+A damaged bag (a read error in the middle, a message that cannot be decoded or processed)
+stops the stream: the output is completed with everything before the damage and the result says
+where it stopped (``partial``). With ``keep_going`` undecodable messages and damaged chunks are
+skipped and counted instead (``skipped``; the result is partial too, since they are missing).
+
+Interrupts (``handle_signals``, on by default in the main thread): the first SIGINT (Ctrl-C) or
+SIGTERM makes the loop stop after the message in hand; the frames still waiting for their radar
+partner are fused with what has been read, and the output is completed: a valid file holding
+every frame read so far, each with all its scans (``interrupted``). A second signal, or a
+KeyboardInterrupt raised some other way, abandons the output: no file is left, neither under its
+name nor as a temporary. An error writing the output (disk full) likewise leaves no file.
 """
 
 from __future__ import annotations
 
 import bisect
 import json
+import signal
+import threading
 import time
 import warnings
 from collections import deque
@@ -46,7 +55,6 @@ from scanfusion_cli.config import (
 )
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import (
-    MessageError,
     ReaderError,
     TopicError,
     cloud_from_msg,
@@ -85,7 +93,8 @@ class ShareStats:
 
     def add(self, codes: np.ndarray) -> None:
         counts = np.bincount(codes.astype(np.int64), minlength=4)
-        n_l, n_r, n_f = int(counts[Source.LIDAR]), int(counts[Source.RADAR]), int(counts[Source.FUSED])
+        n_l, n_r = int(counts[Source.LIDAR]), int(counts[Source.RADAR])
+        n_f = int(counts[Source.FUSED])
         self.frames += 1
         self.lidar += n_l
         self.radar += n_r
@@ -118,8 +127,10 @@ class RunResult:
     paired: int = 0
     unpaired: int = 0
     radar_scans: int = 0
-    skipped: int = 0
+    skipped: int = 0  # messages and chunks left out (keep_going)
+    skipped_chunks: int = 0  # of which damaged chunks (their messages are not counted)
     skipped_first: str | None = None
+    notes: list[str] = field(default_factory=list)  # damage that lost nothing, e.g. an index
     empty_frames: int = 0
     warnings: int = 0
     warning_first: str | None = None
@@ -134,6 +145,11 @@ class RunResult:
     messages_written: int = 0
     partial: str | None = None
     interrupted: bool = False
+
+    @property
+    def complete(self) -> bool:
+        """True when every message of the input made it into the output."""
+        return self.partial is None and not self.interrupted and not self.skipped
 
     def share_table(self) -> list[dict[str, Any]]:
         """Rows (strategy, kind, frames, mean_a_radar, share_lidar, share_radar, share_fused)."""
@@ -224,6 +240,50 @@ class Pairer:
             del self.radar[:k]
 
 
+class _StopRequest:
+    """SIGINT / SIGTERM during a run: the first sets :attr:`signum` (the loop stops at the next
+    message and completes the output), a second raises KeyboardInterrupt (the output is
+    abandoned). Only in the main thread, and never for a signal that is ignored (a worker
+    process of `sweep` ignores SIGINT: the parent handles it)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    old = signal.getsignal(sig)
+                    if old is signal.SIG_IGN or old is None:
+                        continue
+                    signal.signal(sig, self._handler)
+                    self._old[sig] = old
+                except (ValueError, OSError):  # pragma: no cover - not the main interpreter
+                    pass
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+
+class _NoStop:
+    signum: int | None = None
+
+    def __enter__(self) -> _NoStop:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+
 def _stamp(msg: Any, log_time_ns: int) -> int:
     """The header stamp (ns), or the log time for messages stamped 0."""
     hdr = getattr(msg, "header", None)
@@ -270,6 +330,7 @@ def fuse(
     keep_going: bool = False,
     lidar_model: str | None = None,
     progress: Progress | None = None,
+    handle_signals: bool = True,
 ) -> RunResult:
     """Fuse a bag: the four LiDAR scans, /mpr_scan_fixed and three fused scans per strategy.
 
@@ -277,14 +338,16 @@ def fuse(
     prefix of the fused topics; default ``/<strategy>/``, or the plain names of the document
     when a single strategy runs. Raises ScanfusionError subclasses for bad input; a damaged
     bag or an interrupt ends the run early with a complete output (see the result's
-    ``partial`` and ``interrupted``).
+    ``partial`` and ``interrupted``, and the module docstring; ``handle_signals=False`` leaves
+    SIGINT/SIGTERM alone: a KeyboardInterrupt then abandons the output).
     """
     cfg = config or Config()
     algs = _resolve_algorithms(cfg, algorithms)
     if namespace is None and len(algs) == 1:
         namespace = ""
     return _run(Path(input_path), Path(output_path), cfg, algs, lidar_topic, radar_topic,
-                namespace, fmt, force, keep_going, lidar_model, progress, need_radar=True)
+                namespace, fmt, force, keep_going, lidar_model, progress, need_radar=True,
+                handle_signals=handle_signals)
 
 
 def extract(
@@ -298,16 +361,18 @@ def extract(
     keep_going: bool = False,
     lidar_model: str | None = None,
     progress: Progress | None = None,
+    handle_signals: bool = True,
 ) -> RunResult:
     """The LiDAR half only: the four virtual 2D scans of every cloud (no radar needed)."""
     return _run(Path(input_path), Path(output_path), config or Config(), (), lidar_topic, None,
-                None, fmt, force, keep_going, lidar_model, progress, need_radar=False)
+                None, fmt, force, keep_going, lidar_model, progress, need_radar=False,
+                handle_signals=handle_signals)
 
 
 def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: str | None,
          radar_topic: str | None, namespace: str | None, fmt: str | None, force: bool,
          keep_going: bool, lidar_model: str | None, progress: Progress | None,
-         need_radar: bool) -> RunResult:
+         need_radar: bool, handle_signals: bool = True) -> RunResult:
     from scanfusion_cli.extract import extract_scans
     from scanfusion_cli.extract.scans import EmptyScanWarning
     from scanfusion_cli.fusion import STRATEGIES, fix_radar
@@ -341,17 +406,21 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
         is_packets = lidar.msgtype == "velodyne_msgs/msg/VelodyneScan"
         fused_topics = {(a, k): fused_topic(a, k, namespace) for a in algs for k in FUSED_KINDS}
 
-        with open_writer(out, fmt, force=force) as writer:
+        with open_writer(out, fmt, force=force) as writer, \
+                (_StopRequest() if handle_signals else _NoStop()) as stop:
             writer.metadata(METADATA_NAME, _metadata(cfg, inp, lidar.name,
                                                      radar.name if radar else None, algs,
                                                      namespace))
-            for key, topic in LIDAR_SCAN_TOPICS.items():
-                del key
+            for topic in LIDAR_SCAN_TOPICS.values():
                 writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
             if radar:
                 writer.add_topic(RADAR_FIXED_TOPIC, "sensor_msgs/msg/LaserScan")
             for topic in fused_topics.values():
                 writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
+
+            def skip(err: _Bad) -> None:
+                res.skipped += 1
+                res.skipped_first = res.skipped_first or str(err)
 
             def emit(pairs: list[tuple[_Pending, Scan | None]]) -> None:
                 nonlocal dt_sum
@@ -360,112 +429,150 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                         if radar is not None:
                             res.unpaired += 1
                         continue
+                    t0 = time.perf_counter()
+                    fused = {}
+                    try:
+                        for a in algs:
+                            fn = STRATEGIES[a]
+                            try:
+                                fused[a] = {k: fn(getattr(item.scans, src), rscan, cfg.fusion)
+                                            for k, src in FUSED_KINDS.items()}
+                            except ScanfusionError as err:
+                                raise _Bad(f"fusing the frame at t = "
+                                           f"{item.stamp_ns * 1e-9:.3f} s ({a}): {err}"
+                                           ) from err
+                            t0 = timer.add(f"fuse:{a}", t0)
+                    except _Bad as err:
+                        if not keep_going:
+                            raise
+                        skip(err)  # the frame keeps its LiDAR scans, gets no fused ones
+                        continue
                     res.paired += 1
                     dt = abs(rscan.stamp_ns - item.stamp_ns) * 1e-9
                     dt_sum += dt
                     res.max_pair_dt_s = max(res.max_pair_dt_s, dt)
-                    vs = item.scans
                     for a in algs:
-                        t0 = time.perf_counter()
-                        fn = STRATEGIES[a]
-                        fused = {k: fn(getattr(vs, src), rscan, cfg.fusion)
-                                 for k, src in FUSED_KINDS.items()}
-                        t0 = timer.add(f"fuse:{a}", t0)
-                        for k, fs in fused.items():
+                        for k, fs in fused[a].items():
                             res.shares[a][k].add(fs.intensities)
                             writer.write(fused_topics[(a, k)], item.stamp_ns,
                                          scan_to_msg(fs, store))
-                        timer.add("write", t0)
+                    timer.add("write", t0)
+
+            def on_lidar(m: Any) -> None:
+                t0 = time.perf_counter()
+                try:
+                    cloud = (decode_scan_msg(m.msg, model=lidar_model, where=m.topic)
+                             if is_packets else cloud_from_msg(m.msg))
+                except ScanfusionError as err:
+                    raise _Bad(f"LiDAR message at t = {m.log_time_ns * 1e-9:.3f} s: {err}"
+                               ) from err
+                t0 = timer.add("decode", t0)
+                stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else m.log_time_ns
+                try:
+                    with warnings.catch_warnings(record=True) as caught:
+                        warnings.simplefilter("always", EmptyScanWarning)
+                        vs = extract_scans(cloud, cfg.extract)
+                except ScanfusionError as err:
+                    raise _Bad(f"LiDAR cloud at t = {m.log_time_ns * 1e-9:.3f} s: {err}"
+                               ) from err
+                for w in caught:
+                    res.warnings += 1
+                    res.warning_first = res.warning_first or str(w.message)
+                t0 = timer.add("extract", t0)
+                res.frames += 1
+                n_pts = len(cloud)
+                res.points_sum += n_pts
+                if n_pts == 0:
+                    res.empty_frames += 1
+                for key, topic in LIDAR_SCAN_TOPICS.items():
+                    sc = getattr(vs, key)
+                    if sc.stamp_ns != stamp:
+                        sc = _restamp(sc, stamp)
+                    res.beams_sum[key] += int(np.isfinite(sc.ranges).sum())
+                    lines = sc.extra.get("lines")
+                    res.lines_sum[key] += len(lines.lines) if lines is not None else 0
+                    writer.write(topic, stamp, scan_to_msg(sc, store))
+                timer.add("write", t0)
+                if radar is not None:
+                    pairer.add_lidar(_Pending(stamp, _restamp_all(vs, stamp)))
+                if progress is not None:
+                    progress(res.frames, total)
+
+            def on_radar(m: Any) -> None:
+                t0 = time.perf_counter()
+                try:
+                    scan = scan_from_msg(m.msg)
+                    if scan.stamp_ns <= 0:
+                        scan = _restamp(scan, m.log_time_ns)
+                    fixed = fix_radar(scan, cfg.fusion)
+                except ScanfusionError as err:
+                    raise _Bad(f"radar message at t = {m.log_time_ns * 1e-9:.3f} s: {err}"
+                               ) from err
+                t0 = timer.add("radar", t0)
+                res.radar_scans += 1
+                writer.write(RADAR_FIXED_TOPIC, fixed.stamp_ns, scan_to_msg(fixed, store))
+                pairer.add_radar(fixed)
+                timer.add("write", t0)
+
+            def on_other(m: Any) -> None:
+                t0 = time.perf_counter()
+                try:
+                    msg = to_ros2(m.msg, m.msgtype)
+                    stamp = _stamp(m.msg, m.log_time_ns)
+                except Exception as err:  # a damaged bag's own definition of the type
+                    raise _Bad(f"{m.topic} message at t = {m.log_time_ns * 1e-9:.3f} s cannot "
+                               f"be converted ({type(err).__name__})") from err
+                writer.write(m.topic, stamp, msg)
+                timer.add("write", t0)
 
             try:
                 t0 = time.perf_counter()
                 for m in bag.messages(topics, skip_bad=keep_going):
-                    t0 = timer.add("read", t0)
-                    if m.topic == lidar.name:
-                        try:
-                            cloud = (decode_scan_msg(m.msg, model=lidar_model, where=m.topic)
-                                     if is_packets else cloud_from_msg(m.msg))
-                        except (MessageError, ScanfusionError) as err:
-                            if not keep_going:
-                                raise ReaderError(
-                                    f"{inp}: LiDAR message at t = {m.log_time_ns * 1e-9:.3f} s: "
-                                    f"{err}; --keep-going skips such messages"
-                                ) from err
-                            res.skipped += 1
-                            res.skipped_first = res.skipped_first or str(err)
-                            t0 = time.perf_counter()
-                            continue
-                        t0 = timer.add("decode", t0)
-                        stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else m.log_time_ns
-                        with warnings.catch_warnings(record=True) as caught:
-                            warnings.simplefilter("always", EmptyScanWarning)
-                            vs = extract_scans(cloud, cfg.extract)
-                        for w in caught:
-                            res.warnings += 1
-                            res.warning_first = res.warning_first or str(w.message)
-                        t0 = timer.add("extract", t0)
-                        res.frames += 1
-                        n_pts = len(cloud)
-                        res.points_sum += n_pts
-                        if n_pts == 0:
-                            res.empty_frames += 1
-                        for key, topic in LIDAR_SCAN_TOPICS.items():
-                            sc = getattr(vs, key)
-                            if sc.stamp_ns != stamp:
-                                sc = _restamp(sc, stamp)
-                            res.beams_sum[key] += int(np.isfinite(sc.ranges).sum())
-                            lines = sc.extra.get("lines")
-                            res.lines_sum[key] += len(lines.lines) if lines is not None else 0
-                            writer.write(topic, stamp, scan_to_msg(sc, store))
-                        t0 = timer.add("write", t0)
+                    timer.add("read", t0)
+                    try:
+                        if m.topic == lidar.name:
+                            on_lidar(m)
+                        elif radar is not None and m.topic == radar.name:
+                            on_radar(m)
+                        else:
+                            on_other(m)
                         if radar is not None:
-                            pairer.add_lidar(_Pending(stamp, _restamp_all(vs, stamp)))
-                        if progress is not None:
-                            progress(res.frames, total)
-                    elif radar is not None and m.topic == radar.name:
-                        try:
-                            scan = scan_from_msg(m.msg)
-                        except MessageError as err:
-                            if not keep_going:
-                                raise ReaderError(
-                                    f"{inp}: radar message at t = {m.log_time_ns * 1e-9:.3f} s: "
-                                    f"{err}; --keep-going skips such messages"
-                                ) from err
-                            res.skipped += 1
-                            res.skipped_first = res.skipped_first or str(err)
-                            t0 = time.perf_counter()
-                            continue
-                        if scan.stamp_ns <= 0:
-                            scan = _restamp(scan, m.log_time_ns)
-                        fixed = fix_radar(scan, cfg.fusion)
-                        t0 = timer.add("radar", t0)
-                        res.radar_scans += 1
-                        writer.write(RADAR_FIXED_TOPIC, fixed.stamp_ns, scan_to_msg(fixed, store))
-                        pairer.add_radar(fixed)
-                        t0 = timer.add("write", t0)
-                    else:
-                        writer.write(m.topic, _stamp(m.msg, m.log_time_ns),
-                                     to_ros2(m.msg, m.msgtype))
-                        t0 = timer.add("write", t0)
-                    if radar is not None:
-                        emit(pairer.ready())
-                        t0 = time.perf_counter()
+                            emit(pairer.ready())
+                    except _Bad as err:
+                        if not keep_going:
+                            raise ReaderError(f"{inp}: {err}; --keep-going skips such "
+                                              f"messages") from err
+                        skip(err)
+                    if stop.signum is not None:
+                        res.interrupted = True
+                        break
+                    t0 = time.perf_counter()
             except ReaderError as err:
-                if not res.frames:
-                    raise
                 res.partial = str(err)
-            except KeyboardInterrupt:
-                res.interrupted = True
             if res.partial is None and bag.stats.damage:
                 res.partial = f"{inp}: {bag.stats.damage}"
-            if radar is not None and not res.interrupted:
-                emit(pairer.ready(final=True))
+            if res.partial is not None and not res.frames:
+                raise ReaderError(f"{res.partial} (no LiDAR frame could be read before it)")
+            if radar is not None:
+                try:
+                    emit(pairer.ready(final=True))
+                except _Bad as err:  # (with keep_going, emit skips it itself)
+                    res.partial = res.partial or f"{inp}: {err}"
             res.messages_written = writer.count
         res.skipped += bag.stats.skipped
+        res.skipped_chunks = bag.stats.skipped_chunks
         res.skipped_first = res.skipped_first or bag.stats.skipped_first
+        if res.partial is None and bag.info.damage:
+            res.notes.append(bag.info.damage)
+        res.notes.extend(bag.stats.notes)
     res.mean_pair_dt_s = dt_sum / res.paired if res.paired else 0.0
     res.wall_seconds = time.perf_counter() - t_start
     return res
+
+
+class _Bad(Exception):
+    """One message that cannot be decoded or processed (internal: skipped with keep_going,
+    else it ends the run as a partial result)."""
 
 
 def _restamp(scan: Scan, stamp: int) -> Scan:

@@ -8,6 +8,12 @@ file (``runs/<param>=<value>.csv``, atomically), so that
 - the engine that maps tasks is swappable: :class:`SerialExecutor`, :class:`PoolExecutor` (local
   processes, the default) or anything with the same ``map`` (Dask's ``client.map`` fits).
 
+Interrupts: the workers of :class:`PoolExecutor` ignore SIGINT (a Ctrl-C in the terminal reaches
+the whole process group; the parent alone handles it) and die at once on SIGTERM. On
+KeyboardInterrupt the parent terminates and reaps them, then removes the temporaries they left
+in ``runs/``: what stays is one complete table per finished value, and a rerun computes the
+others. A task whose fuse ends early (damaged input) raises SweepError: its value gets no table.
+
 The tidy table ``sweep.csv`` (one row per value, strategy and topic) is assembled from the task
 files; the plot is drawn from that table.
 """
@@ -15,6 +21,7 @@ files; the plot is drawn from that table.
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -47,7 +54,8 @@ def parse_values(name: str, text: str) -> list[Any]:
         try:
             start, stop, step = (float(p) for p in parts)
         except ValueError:
-            raise ConfigError(f"--values expects numbers in START:STOP:STEP, got '{text}'") from None
+            raise ConfigError(f"--values expects numbers in START:STOP:STEP, got '{text}'"
+                              ) from None
         if step <= 0 or stop < start:
             raise ConfigError(f"--values {text}: STEP must be > 0 and STOP >= START")
         n = int(np.floor((stop - start) / step + 1e-9)) + 1
@@ -93,10 +101,18 @@ def run_task(task: SweepTask) -> str:
 
     result = Path(task.result)
     mcap = result.with_suffix(".mcap")
-    tmp_mcap = mcap if task.keep_mcap else result.with_name(f".{result.stem}.work-{os.getpid()}.mcap")
+    tmp_mcap = mcap if task.keep_mcap else \
+        result.with_name(f".{result.stem}.work-{os.getpid()}.mcap")
     try:
-        fuse(task.input, tmp_mcap, config=task.config, algorithms=task.algorithms,
-             lidar_topic=task.lidar_topic, radar_topic=task.radar_topic, force=True)
+        res = fuse(task.input, tmp_mcap, config=task.config, algorithms=task.algorithms,
+                   lidar_topic=task.lidar_topic, radar_topic=task.radar_topic, force=True,
+                   handle_signals=False)
+        if not res.complete:
+            if task.keep_mcap:
+                tmp_mcap.unlink(missing_ok=True)
+            raise SweepError(f"{task.param} = {task.value}: the input is damaged "
+                             f"({res.partial or f'{res.skipped} messages skipped'}); no table "
+                             f"written for this value")
         ev = evaluate(tmp_mcap, area=task.area, windows=task.windows)
     finally:
         if not task.keep_mcap and tmp_mcap.exists():
@@ -122,6 +138,13 @@ class SerialExecutor:
             yield fn(t)
 
 
+def _worker_init() -> None:
+    """In each worker: leave SIGINT to the parent, and die at once on SIGTERM (the parent
+    cleans up). A forked worker would otherwise inherit the parent's Python handlers."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 class PoolExecutor:
     """Local worker processes (one per core by default)."""
 
@@ -132,7 +155,8 @@ class PoolExecutor:
         if self.jobs == 1 or len(tasks) <= 1:
             yield from SerialExecutor().map(fn, tasks)
             return
-        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(tasks)))
+        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(tasks)),
+                                   initializer=_worker_init)
         try:
             pending: set[Future[str]] = {pool.submit(fn, t) for t in tasks}
             while pending:
@@ -140,9 +164,47 @@ class PoolExecutor:
                 for f in done:
                     yield f.result()
         except BaseException:
-            pool.shutdown(wait=False, cancel_futures=True)
+            _stop_pool(pool)
             raise
         pool.shutdown(wait=True)
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started, terminate the running workers and reap them: no orphan
+    keeps computing (or writing) after the parent has given up."""
+    # the worker processes (a private attribute, stable since Python 3.2; without it the
+    # workers finish their current task and exit by themselves)
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, AttributeError):
+            pass
+    for p in procs:
+        try:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+        except (OSError, AttributeError, AssertionError):
+            pass
+
+
+def _remove_temporaries(runs: Path) -> None:
+    """The work files of tasks that did not finish (their fused MCAP and its writer's
+    temporary, a table's temporary): never a finished table."""
+    for pattern in (".*.work-*", ".*.tmp-*"):
+        for p in runs.glob(pattern):
+            try:
+                if p.is_dir() and not p.is_symlink():
+                    import shutil
+
+                    shutil.rmtree(p, ignore_errors=True)
+                else:
+                    p.unlink(missing_ok=True)
+            except OSError:
+                pass
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,11 +255,7 @@ def sweep(
         runs.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise SweepError(f"{out}: cannot create the output directory ({err.strerror})") from err
-    # leftovers of an interrupted run
-    for p in runs.glob(".*.work-*"):
-        p.unlink(missing_ok=True)
-    for p in runs.glob(".*.tmp-*"):
-        p.unlink(missing_ok=True)
+    _remove_temporaries(runs)  # leftovers of a run that was killed
     tasks: list[SweepTask] = []
     files: list[Path] = []
     for v in vals:
@@ -216,10 +274,14 @@ def sweep(
     if progress:
         progress(done, len(vals))
     ex = executor or PoolExecutor()
-    for _ in ex.map(run_task, tasks):
-        done += 1
-        if progress:
-            progress(done, len(vals))
+    try:
+        for _ in ex.map(run_task, tasks):
+            done += 1
+            if progress:
+                progress(done, len(vals))
+    except BaseException:
+        _remove_temporaries(runs)
+        raise
     table = pd.concat([pd.read_csv(f) for f in files], ignore_index=True)
     table_path = write_table(table, out / "sweep.csv", force=True)
     plot_path = None

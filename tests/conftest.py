@@ -62,3 +62,36 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     for item in items:
         if "fuzz" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def check_mcap():
+    """check(path) -> {topic: count}: asserts that ``path`` is a complete, valid MCAP (summary
+    and statistics present, readable by mcap's own reader and by scanfusion's ``open_bag``
+    with the same messages, no damage reported) and that no temporary of it is left beside it.
+    Returns the number of messages per topic."""
+    from collections import Counter
+
+    from mcap.reader import make_reader
+
+    from scanfusion_cli.io import open_bag
+
+    def check(path: str | Path) -> dict[str, int]:
+        path = Path(path)
+        assert path.is_file(), f"{path} is missing"
+        with path.open("rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            assert summary is not None and summary.statistics is not None, f"{path}: no summary"
+            theirs = Counter(ch.topic for _, ch, _ in reader.iter_messages())
+        assert sum(theirs.values()) == summary.statistics.message_count
+        with open_bag(path) as bag:
+            assert bag.info.damage is None, bag.info.damage
+            ours = Counter(m.topic for m in bag.messages())
+            assert bag.stats.damage is None and bag.stats.skipped == 0
+        assert ours == theirs
+        left = sorted(p.name for p in path.parent.glob(f".{path.name}.tmp-*"))
+        assert not left, f"temporaries left: {left}"
+        return dict(theirs)
+
+    return check

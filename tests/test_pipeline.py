@@ -148,6 +148,8 @@ def test_clear_air_gives_almost_no_radar(tmp_path: Path) -> None:
     with open_bag(out) as bag:
         scans: dict[tuple[str, int], Scan] = {}
         for m in bag.messages():
+            if m.msgtype != "sensor_msgs/msg/LaserScan":
+                continue
             s = scan_from_msg(m.msg)
             scans[(m.topic, s.stamp_ns)] = s
     radar_fixed = [s for (t, _), s in scans.items() if t == RADAR_FIXED_TOPIC]
@@ -212,7 +214,7 @@ def test_a_radar_slower_than_the_lidar_pairs_every_frame_at_the_default_toleranc
     within the default sync_tolerance; every frame pairs, reusing the scan."""
     s = 1_000_000_000
     lidar = [k * s // 10 for k in range(50)]
-    radar = [k * s + s // 20 for k in range(5)]
+    radar = [k * s + s // 20 for k in range(6)]  # the last scan after the last frame
     order = sorted([("l", t) for t in lidar] + [("r", t) for t in radar], key=lambda x: x[1])
     got = _pair(lidar, radar, order, tol_s=Config().sync.sync_tolerance)
     for t, r in got.items():
@@ -225,9 +227,9 @@ def _slow_radar_run(frames: int, radar_hz: float) -> Iterator[tuple[str, int, An
     t_store = ros2_store().types
     period = 100_000_000
     next_radar = STAMP0 + 20_000_000
-    for i in range(frames):
+    for i in range(frames + 1):
         t = STAMP0 + i * period
-        while next_radar <= t:
+        while next_radar <= t + (period if i == frames else 0):
             amin, inc = full_circle(200)
             scan = t_store["sensor_msgs/msg/LaserScan"](
                 header=t_store["std_msgs/msg/Header"](
@@ -239,15 +241,16 @@ def _slow_radar_run(frames: int, radar_hz: float) -> Iterator[tuple[str, int, An
                 intensities=np.zeros(200, np.float32))
             yield "/mpr_scan", next_radar, scan
             next_radar += int(1e9 / radar_hz)
-        msg, _ = make_cloud(500, rng, "xyzirt", stamp_ns=t)
-        yield "/velodyne_points", t, msg
+        if i < frames:
+            msg, _ = make_cloud(500, rng, "xyzirt", stamp_ns=t)
+            yield "/velodyne_points", t, msg
 
 
 def test_fuse_with_a_1hz_radar_and_unpaired_frames_counted(tmp_path: Path) -> None:
     bag = write_bag(tmp_path / "slow.bag", "bag", _slow_radar_run(30, 1.0))
     res = fuse(bag, tmp_path / "a.mcap")
     assert (res.frames, res.paired, res.unpaired) == (30, 30, 0)
-    assert res.radar_scans == 3
+    assert res.radar_scans == 4  # at 0.02, 1.02, 2.02 and, after the last frame, 3.02 s
     assert res.max_pair_dt_s <= 0.5 + 1e-9
     tight = fuse(bag, tmp_path / "b.mcap", config=load_config(overrides={"sync_tolerance": 0.1}))
     assert tight.paired + tight.unpaired == 30

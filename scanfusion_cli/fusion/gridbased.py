@@ -331,7 +331,7 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     ok = r_free > 0
     if np.any(ok) and rad_r.size:
         rf, cf, sf = r_free[ok], cos_t[fl][ok], sin_t[fl][ok]
-        t = ray_samples(float(rf.max()), res, rad_r)
+        t = ray_samples(min(float(rf.max()), corner), res, rad_r)
         if t.size:
             use = t[None, :] <= rf[:, None]
             beam, j = np.nonzero(use)

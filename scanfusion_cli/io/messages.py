@@ -23,6 +23,19 @@ class MessageError(ScanfusionError):
     """A message's content cannot be decoded (bad layout, truncated data)."""
 
 
+#: What a malformed message object (a damaged bag's own message definition, fields of the wrong
+#: type, absurd sizes) makes numpy or attribute access raise; the converters turn it into
+#: MessageError.
+_MALFORMED = (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError,
+              MemoryError)
+
+
+def _malformed(kind: str, err: BaseException) -> MessageError:
+    text = str(err).strip().splitlines()
+    return MessageError(f"not a valid {kind} ({type(err).__name__}: "
+                        f"{text[0] if text else 'malformed'})")
+
+
 # sensor_msgs/PointField datatypes -> numpy kind and size
 _PF_TYPES: dict[int, tuple[str, int]] = {
     1: ("i1", 1), 2: ("u1", 1), 3: ("i2", 2), 4: ("u2", 2),
@@ -76,8 +89,18 @@ def cloud_from_msg(msg: Any) -> Cloud:
     """Decode a sensor_msgs/PointCloud2 into a Cloud (views into ``msg.data`` where possible).
 
     Organised clouds (height > 1) keep every point, NaN included, in row-major order.
-    Raises MessageError for a layout that does not fit the data.
+    Raises MessageError for a layout that does not fit the data, and for a message object
+    that is no PointCloud2 at all (a damaged bag's definition).
     """
+    try:
+        return _cloud_from_msg(msg)
+    except MessageError:
+        raise
+    except _MALFORMED as err:
+        raise _malformed("PointCloud2", err) from err
+
+
+def _cloud_from_msg(msg: Any) -> Cloud:
     width, height, step = int(msg.width), int(msg.height), int(msg.point_step)
     n = width * height
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
@@ -171,7 +194,23 @@ def scan_from_msg(msg: Any) -> Scan:
     NaN, +-inf, values below range_min or above range_max (0 and range_max + 1 among them) all
     become +inf (REP 117 "no return"). A scan stored with angle_increment < 0 is reversed so that
     angle_increment > 0. An intensities array of the wrong length is replaced by zeros.
+    Raises MessageError for angles that give no usable grid, and for a message object that is
+    no LaserScan at all (a damaged bag's definition).
     """
+    try:
+        scan = _scan_from_msg(msg)
+    except MessageError:
+        raise
+    except _MALFORMED as err:
+        raise _malformed("LaserScan", err) from err
+    inc = scan.angle_increment
+    if not np.isfinite(inc) or not np.isfinite(scan.angle_min) or (inc <= 0 and len(scan) > 1):
+        raise MessageError(f"LaserScan of {len(scan)} beams without a usable angular grid "
+                           f"(angle_min {scan.angle_min}, angle_increment {inc})")
+    return scan
+
+
+def _scan_from_msg(msg: Any) -> Scan:
     ranges = np.asarray(msg.ranges, dtype=np.float32).copy()
     n = ranges.size
     inten = np.asarray(msg.intensities, dtype=np.float32)
@@ -223,7 +262,8 @@ def scan_to_msg(scan: Scan, typestore: Any) -> Any:
         angle_min=float(scan.angle_min), angle_max=float(scan.angle_max),
         angle_increment=float(scan.angle_increment), time_increment=float(scan.time_increment),
         scan_time=float(scan.scan_time), range_min=float(scan.range_min),
-        range_max=float(scan.range_max) if np.isfinite(scan.range_max) else float(np.finfo(np.float32).max),
+        range_max=(float(scan.range_max) if np.isfinite(scan.range_max)
+                   else float(np.finfo(np.float32).max)),
         ranges=np.ascontiguousarray(scan.ranges, dtype=np.float32),
         intensities=np.ascontiguousarray(scan.intensities, dtype=np.float32),
     )

@@ -13,7 +13,15 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from scanfusion_cli.io.messages import cloud_to_msg
-from scanfusion_cli.io.reader import Bag, BagInfo, Message, ReaderError, ReadStats, TopicInfo
+from scanfusion_cli.io.reader import (
+    Bag,
+    BagInfo,
+    Message,
+    ReaderError,
+    ReadStats,
+    ResumePoint,
+    TopicInfo,
+)
 from scanfusion_cli.io.typestore import ros2_store
 from scanfusion_cli.io.velodyne import PACKET_SIZE, PacketError, read_packet_file
 
@@ -56,8 +64,8 @@ class PacketFileBag(Bag):
             topics=(TopicInfo(TOPIC, "sensor_msgs/msg/PointCloud2", count),) if count else (),
         )
 
-    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
-                 ) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
         if topics is not None and TOPIC not in set(topics):
             return
         store = ros2_store()

@@ -19,13 +19,20 @@ format                 what the path is                            read with
 Files are recognised by their first bytes, not their names. Messages come out time-ordered,
 deserialised into rosbags message objects, one at a time (memory does not grow with the bag).
 Bags that lack the Velodyne packet definitions get them from :mod:`.velodyne`.
+
+Damaged bags (docs/robustness.md): a ROS 1 bag without a usable index is read record by record
+(:mod:`.ros1_recover`), an MCAP (bare, or a rosbag2 folder's) without a usable summary likewise
+(:mod:`.mcap_recover`); both return everything before the damage and say where it is in
+:attr:`BagInfo.damage` / :attr:`ReadStats.damage`. With ``skip_bad`` an indexed read that meets
+a damaged chunk goes on record by record past it. Every failure is a ReaderError.
 """
 
 from __future__ import annotations
 
 import heapq
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -114,11 +121,31 @@ class Message(NamedTuple):
 class ReadStats:
     """What went wrong while reading, for the summary (filled as messages are read)."""
 
-    skipped: int = 0
+    skipped: int = 0  # messages and chunks left out (skip_bad)
+    skipped_chunks: int = 0  # of which whole chunks (their messages are not counted)
     skipped_first: str | None = None
-    damage: str | None = None
+    damage: str | None = None  # set when the read stopped early: what and where
     last_time_ns: int | None = None
     notes: list[str] = field(default_factory=list)
+
+
+class ResumePoint:
+    """Where a time-ordered read stopped: messages up to ``time_ns`` were returned (at that very
+    time, ``at_time[topic]`` of them). A re-read from the start skips what :meth:`seen` says."""
+
+    def __init__(self, time_ns: int | None, at_time: Counter[str] | None = None) -> None:
+        self.time_ns = time_ns
+        self.left: Counter[str] = Counter(at_time or {})
+
+    def seen(self, topic: str, t: int) -> bool:
+        if self.time_ns is None or t > self.time_ns:
+            return False
+        if t < self.time_ns:
+            return True
+        if self.left[topic] > 0:
+            self.left[topic] -= 1
+            return True
+        return False
 
 
 class Bag:
@@ -127,8 +154,14 @@ class Bag:
     info: BagInfo
     stats: ReadStats
 
-    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
-                 ) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
+        """Messages of ``topics`` (all by default), deserialised, in log-time order.
+
+        skip_bad: skip (and count in :attr:`stats`) undecodable messages and, where the format
+        allows, damaged chunks, instead of raising ReaderError. after: only the messages a read
+        stopped at that point had not returned (record-by-record readers only).
+        """
         raise NotImplementedError
 
     def close(self) -> None:
@@ -164,6 +197,9 @@ class Bag:
             if t.name == default:
                 return t
         if not cands:
+            if self.info.message_count == 0 and self.info.damage:
+                raise ReaderError(f"{self.info.path}: damaged, no complete message could be "
+                                  f"read ({self.info.damage})")
             raise TopicError(
                 f"{self.info.path}: no {role} topic (no message of type {' or '.join(types)})"
             )
@@ -176,22 +212,33 @@ class Bag:
 
 def sniff(path: Path) -> tuple[str, str]:
     """(format, storage) of a path, by its content. Raises ReaderError when it is no bag."""
-    if not path.exists():
+    try:
+        exists, is_dir = path.exists(), path.is_dir()
+    except OSError as err:  # e.g. a parent directory that may not be searched
+        raise ReaderError(f"{path}: cannot access ({err.strerror})") from err
+    if not exists:
         raise ReaderError(f"{path}: no such file or directory")
-    if path.is_dir():
+    if is_dir:
         meta = path / "metadata.yaml"
-        if not meta.is_file():
-            inner = sorted(p.name for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
-            hint = f" (pass the file itself: {path / inner[0]})" if inner else ""
-            raise ReaderError(f"{path}: a directory without metadata.yaml is no rosbag2{hint}")
+        try:
+            if not meta.is_file():
+                inner = sorted(p.name for p in path.iterdir() if p.suffix in (".db3", ".mcap"))
+                hint = f" (pass the file itself: {path / inner[0]})" if inner else ""
+                raise ReaderError(f"{path}: a directory without metadata.yaml is no rosbag2"
+                                  f"{hint}")
+            text = meta.read_text(encoding="utf-8")
+        except OSError as err:
+            raise ReaderError(f"{path}: cannot read the directory ({err.strerror})") from err
         try:
             import yaml
 
-            data = yaml.safe_load(meta.read_text(encoding="utf-8"))
+            data = yaml.safe_load(text)
             storage = str(data["rosbag2_bagfile_information"].get("storage_identifier", ""))
         except Exception as err:
             raise ReaderError(f"{meta}: not a valid rosbag2 metadata file ({_msg(err)})") from err
         return "rosbag2", storage or "sqlite3"
+    if not path.is_file():
+        raise ReaderError(f"{path}: not a regular file (a bag is a file or a rosbag2 folder)")
     try:
         with path.open("rb") as f:
             head = f.read(16)
@@ -241,23 +288,73 @@ def open_bag(path: str | Path, *, lidar_model: str | None = None) -> Bag:
     if fmt == "mcap":
         profile = _mcap_profile(path)
         if profile == "ros1":
-            return McapRos1Bag(path)
+            try:
+                return McapRos1Bag(path)
+            except ReaderError as err:
+                return _recovered_mcap([path], path, "mcap-ros1", err)
         if profile not in ("ros2", ""):
             raise ReaderError(f"{path}: MCAP profile '{profile}' is neither ros1 nor ros2")
-        return AnyBag(path, "mcap", "mcap")
+        return _mcap_bag([path], path, "mcap")
     if fmt == "rosbag1":
         from scanfusion_cli.io.ros1_recover import RecoveredRos1Bag, index_is_usable
 
         if not index_is_usable(path):
             return RecoveredRos1Bag(path)
         try:
-            return AnyBag(path, fmt, storage)
+            return AnyBag(path, fmt, storage,
+                          fallback=lambda st: RecoveredRos1Bag(path, stats=st, scan=False))
         except ReaderError as err:  # a damaged index: read the chunks instead
-            bag = RecoveredRos1Bag(path)
+            bag = RecoveredRos1Bag(path, reason=_cause(err))
             if bag.info.message_count == 0:
                 raise err from None
             return bag
+    if fmt == "rosbag2" and storage == "mcap":
+        return _mcap_bag(_storage_files(path, ".mcap"), path, "rosbag2")
     return AnyBag(path, fmt, storage)
+
+
+def _cause(err: BaseException) -> str:
+    return _msg(err.__cause__) if err.__cause__ is not None else _msg(err)
+
+
+def _mcap_bag(files: list[Path], path: Path, fmt: str) -> Bag:
+    """A ros2 MCAP (bare, or a rosbag2 folder's storage files) through AnyReader; when that
+    refuses it (a file cut short has no summary), read record by record."""
+    from scanfusion_cli.io.mcap_recover import McapStreamBag
+
+    try:
+        return AnyBag(path, fmt, "mcap", fallback=lambda st: McapStreamBag(
+            files, shown=path, fmt=fmt, stats=st, scan=False) if files else None)
+    except ReaderError as err:
+        if not files:
+            raise
+        return _recovered_mcap(files, path, fmt, err)
+
+
+def _recovered_mcap(files: list[Path], path: Path, fmt: str, err: ReaderError) -> Bag:
+    from scanfusion_cli.io.mcap_recover import McapStreamBag
+
+    bag = McapStreamBag(files, shown=path, fmt=fmt, reason=_cause(err))
+    if bag.info.message_count == 0:
+        raise ReaderError(f"{path}: damaged MCAP, no complete message could be read "
+                          f"({bag.info.damage})") from err
+    return bag
+
+
+def _storage_files(folder: Path, suffix: str) -> list[Path]:
+    """The storage files of a rosbag2 folder, in recording order."""
+    files: list[Path] = []
+    try:
+        import yaml
+
+        meta = yaml.safe_load((folder / "metadata.yaml").read_text(encoding="utf-8"))
+        for rel in meta["rosbag2_bagfile_information"].get("relative_file_paths") or []:
+            f = folder / str(rel)
+            if f.is_file() and f.suffix == suffix:
+                files.append(f)
+    except Exception:
+        files = []
+    return files or sorted(folder.glob(f"*{suffix}"))
 
 
 def _size(path: Path) -> int:
@@ -276,11 +373,15 @@ def wrap_read_error(path: Path, err: BaseException, stats: ReadStats) -> ReaderE
 class AnyBag(Bag):
     """Every format rosbags' AnyReader opens."""
 
-    def __init__(self, path: Path, fmt: str, storage: str) -> None:
+    def __init__(self, path: Path, fmt: str, storage: str,
+                 fallback: Callable[[ReadStats], Bag | None] | None = None) -> None:
         from rosbags.highlevel import AnyReader
 
         self.path = path
         self.stats = ReadStats()
+        #: a record-by-record reader of the same bag (sharing our stats), to go on after a
+        #: damaged chunk when skip_bad is set
+        self._fallback = fallback
         self._linkdir: tempfile.TemporaryDirectory[str] | None = None
         try:
             self._reader = AnyReader([self._by_suffix(path, fmt)],
@@ -292,29 +393,38 @@ class AnyBag(Bag):
         except Exception as err:
             self._cleanup_link()
             raise ReaderError(f"{path}: cannot open as {fmt} ({_msg(err)})") from err
+        try:
+            self.info = self._info(fmt, storage)
+        except Exception as err:  # a damaged index gives values of the wrong type
+            self.close()
+            raise ReaderError(f"{path}: cannot open as {fmt} ({_msg(err)})") from err
+
+    def _info(self, fmt: str, storage: str) -> BagInfo:
         r = self._reader
         counts: dict[str, int] = {}
         types: dict[str, str] = {}
         for con in r.connections:
-            counts[con.topic] = counts.get(con.topic, 0) + int(con.msgcount)
-            types[con.topic] = con.msgtype
+            topic = str(con.topic)
+            counts[topic] = counts.get(topic, 0) + int(con.msgcount)
+            types[topic] = str(con.msgtype)
         total = sum(counts.values())
         start = int(r.start_time) if total else 0
         end = int(r.end_time) - 1 if total else 0  # rosbags: the ns after the last message
-        self.info = BagInfo(
-            path=str(path), format=fmt, storage=storage, size_bytes=_size(path),
+        return BagInfo(
+            path=str(self.path), format=fmt, storage=storage, size_bytes=_size(self.path),
             start_ns=start, end_ns=end, message_count=total,
             topics=tuple(TopicInfo(t, types[t], counts[t]) for t in sorted(counts)),
         )
 
-    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
-                 ) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
         r = self._reader
         wanted = None if topics is None else set(topics)
         cons = [c for c in r.connections if wanted is None or c.topic in wanted]
         if not cons:
             return
         it = r.messages(connections=cons)
+        at_last: Counter[str] = Counter()  # messages returned at stats.last_time_ns, per topic
         while True:
             try:
                 con, t, raw = next(it)
@@ -323,7 +433,18 @@ class AnyBag(Bag):
             except ImportError:
                 raise
             except Exception as err:
-                raise wrap_read_error(self.path, err, self.stats) from err
+                fallback = self._fallback(self.stats) if skip_bad and self._fallback else None
+                if fallback is None:
+                    raise wrap_read_error(self.path, err, self.stats) from err
+                # go on record by record: the damaged chunk is skipped (and counted) there
+                self.stats.notes.append(f"read error ({type(err).__name__}: {_msg(err)}): "
+                                        f"went on record by record")
+                after = ResumePoint(self.stats.last_time_ns, at_last)
+                try:
+                    yield from fallback.messages(topics, skip_bad=True, after=after)
+                finally:
+                    fallback.close()
+                return
             try:
                 msg = r.deserialize(raw, con.msgtype)
             except ImportError:
@@ -336,6 +457,9 @@ class AnyBag(Bag):
                     f"{self.path}: message on {con.topic} at t = {t * 1e-9:.3f} s cannot be "
                     f"decoded as {con.msgtype} ({_msg(err)}); --keep-going skips such messages"
                 ) from err
+            if self.stats.last_time_ns != int(t):
+                at_last.clear()
+            at_last[con.topic] += 1
             self.stats.last_time_ns = int(t)
             yield Message(con.topic, con.msgtype, int(t), msg)
 
@@ -374,8 +498,9 @@ def _msg(err: BaseException) -> str:
 
 
 class McapRos1Bag(Bag):
-    """A bare MCAP of profile ros1: mcap's reader, rosbags' ROS 1 deserialiser, with types
-    built from the schema text the file carries."""
+    """A bare MCAP of profile ros1 with its summary: mcap's reader, rosbags' ROS 1 deserialiser,
+    with types built from the schema text the file carries. Without a usable summary (a file
+    cut short) :func:`open_bag` reads it record by record (:mod:`.mcap_recover`) instead."""
 
     def __init__(self, path: Path) -> None:
         from mcap.reader import make_reader
@@ -386,29 +511,31 @@ class McapRos1Bag(Bag):
         try:
             self._reader = make_reader(self._file)
             summary = self._reader.get_summary()
+            if summary is None:
+                raise ReaderError("no summary")
+            self._stores: dict[int, tuple[Any, str]] = {}
+            counts: dict[str, int] = {}
+            types: dict[str, str] = {}
+            start = end = 0
+            if summary.statistics is not None:
+                st = summary.statistics
+                for cid, n in st.channel_message_counts.items():
+                    ch = summary.channels[cid]
+                    sch = summary.schemas.get(ch.schema_id)
+                    counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
+                    types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
+                start, end = int(st.message_start_time), int(st.message_end_time)
+            else:  # no statistics: count by reading
+                first = True
+                for sch, ch, m in self._iter_raw(None):
+                    counts[ch.topic] = counts.get(ch.topic, 0) + 1
+                    types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
+                    if first:
+                        start, first = m.log_time, False
+                    start, end = min(start, m.log_time), max(end, m.log_time)
         except Exception as err:
             self._file.close()
             raise ReaderError(f"{path}: cannot open as MCAP ({_msg(err)})") from err
-        self._stores: dict[int, tuple[Any, str]] = {}
-        counts: dict[str, int] = {}
-        types: dict[str, str] = {}
-        start = end = 0
-        if summary is not None and summary.statistics is not None:
-            st = summary.statistics
-            for cid, n in st.channel_message_counts.items():
-                ch = summary.channels[cid]
-                sch = summary.schemas.get(ch.schema_id)
-                counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
-                types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
-            start, end = int(st.message_start_time), int(st.message_end_time)
-        else:  # no summary (a file cut short): count by scanning
-            first = True
-            for sch, ch, m in self._iter_raw(None):
-                counts[ch.topic] = counts.get(ch.topic, 0) + 1
-                types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
-                if first:
-                    start, first = m.log_time, False
-                start, end = min(start, m.log_time), max(end, m.log_time)
         total = sum(counts.values())
         self.info = BagInfo(
             path=str(path), format="mcap-ros1", storage="mcap", size_bytes=_size(path),
@@ -420,7 +547,7 @@ class McapRos1Bag(Bag):
         self._file.seek(0)
         from mcap.reader import make_reader
 
-        reader = make_reader(self._file)
+        reader = make_reader(self._file, validate_crcs=True)  # a flipped bit must not pass
         yield from reader.iter_messages(topics=topics, log_time_order=True)
 
     def _typestore(self, schema: Any) -> tuple[Any, str]:
@@ -445,10 +572,11 @@ class McapRos1Bag(Bag):
             self._stores[schema.id] = hit
         return hit
 
-    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
-                 ) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
         wanted = None if topics is None else sorted(set(topics))
         it = self._iter_raw(wanted)
+        at_last: Counter[str] = Counter()
         while True:
             try:
                 schema, channel, m = next(it)
@@ -457,22 +585,38 @@ class McapRos1Bag(Bag):
             except ImportError:
                 raise
             except Exception as err:
-                raise wrap_read_error(self.path, err, self.stats) from err
-            if schema is None:
-                raise ReaderError(f"{self.path}: channel {channel.topic} has no schema")
-            store, name = self._typestore(schema)
+                if not skip_bad:
+                    raise wrap_read_error(self.path, err, self.stats) from err
+                from scanfusion_cli.io.mcap_recover import McapStreamBag
+
+                self.stats.notes.append(f"read error ({type(err).__name__}: {_msg(err)}): "
+                                        f"went on record by record")
+                fallback = McapStreamBag([self.path], fmt="mcap-ros1", stats=self.stats,
+                                         scan=False)
+                yield from fallback.messages(topics, skip_bad=True,
+                                             after=ResumePoint(self.stats.last_time_ns, at_last))
+                return
             try:
+                if schema is None:
+                    raise ReaderError(f"channel {channel.topic} has no schema")
+                store, name = self._typestore(schema)
                 msg = store.deserialize_ros1(m.data, name)
             except Exception as err:
                 if skip_bad:
                     self.stats.skipped += 1
+                    self.stats.skipped_first = self.stats.skipped_first or (
+                        f"{channel.topic} at t = {m.log_time * 1e-9:.3f} s ({_msg(err)})")
                     continue
                 raise ReaderError(
                     f"{self.path}: message on {channel.topic} at t = {m.log_time * 1e-9:.3f} s "
-                    f"cannot be decoded as {name} ({_msg(err)}); --keep-going skips such messages"
+                    f"cannot be decoded ({_msg(err)}); --keep-going skips such messages"
                 ) from err
-            self.stats.last_time_ns = int(m.log_time)
-            yield Message(channel.topic, name, int(m.log_time), msg)
+            t = int(m.log_time)
+            if self.stats.last_time_ns != t:
+                at_last.clear()
+            at_last[channel.topic] += 1
+            self.stats.last_time_ns = t
+            yield Message(channel.topic, name, t, msg)
 
     def close(self) -> None:
         self._file.close()

@@ -3,9 +3,15 @@
 A recorder that dies (battery, kill -9, full disk) leaves a bag whose header still says
 ``index_pos = 0`` or points past the end, and whose last chunk may be cut short. rosbags refuses
 such a file. This reader walks the records from the start instead: every chunk is decompressed
-(none, bz2 or lz4) and its connection and message records are read, until the file ends or a
-record is incomplete. Everything before the damage is returned; :attr:`BagInfo.damage` says
-where it stopped.
+(none, bz2 or lz4; never to more than its header's size) and its connection and message records
+are read, until the file ends or a record is incomplete; of a chunk cut short, the complete
+messages its prefix holds. Everything before the damage is returned; :attr:`BagInfo.damage` and
+:attr:`ReadStats.damage` say where it stopped (also when nothing was lost: a bag without its
+index, or whose index section alone is cut, is not intact).
+
+A chunk that cannot be decompressed or holds a malformed record stops the walk, or, with
+``skip_bad``, is skipped and counted (:attr:`ReadStats.skipped_chunks`). The same walk lets an
+indexed read that met such a chunk go on (:class:`~scanfusion_cli.io.reader.ResumePoint`).
 
 ROS 1 bag v2.0 records: ``header_len:u32, header, data_len:u32, data``; a header is a sequence of
 ``len:u32 name=value`` fields; op 0x03 bag header, 0x05 chunk, 0x07 connection, 0x02 message,
@@ -28,6 +34,7 @@ from scanfusion_cli.io.reader import (
     Message,
     ReaderError,
     ReadStats,
+    ResumePoint,
     TopicInfo,
 )
 from scanfusion_cli.io.typestore import normalize_typename
@@ -95,109 +102,171 @@ def index_is_usable(path: Path) -> bool:
 
 
 def _decompress(kind: bytes, data: bytes, size: int) -> bytes:
+    """A chunk's records; never more than ``size`` bytes are produced (a damaged chunk header
+    cannot make us allocate what the file does not hold)."""
+    if size > _MAX_RECORD:
+        raise _Truncated(f"the chunk claims {size} uncompressed bytes")
     if kind == b"none":
-        return data
-    if kind == b"bz2":
-        return bz2.decompress(data)
-    if kind == b"lz4":
+        raw = data
+    elif kind == b"bz2":
+        dec = bz2.BZ2Decompressor()
+        raw = dec.decompress(data, max_length=size + 1)
+    elif kind == b"lz4":
         import lz4.frame
 
-        return bytes(lz4.frame.decompress(data))
-    raise _Truncated(f"unknown chunk compression {kind!r}")
+        raw = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
+    else:
+        raise _Truncated(f"unknown chunk compression {kind!r}")
+    if len(raw) != size:
+        raise _Truncated(f"the chunk holds {len(raw)} bytes, its header says {size}")
+    return bytes(raw)
+
+
+def _index_pos(view: memoryview) -> int:
+    """The bag header's index_pos (0 when unknown)."""
+    try:
+        hdr, _, _, _ = _record(view, len(ROS1_MAGIC), len(view))
+        return int(struct.unpack("<Q", hdr["index_pos"])[0])
+    except (KeyError, struct.error, _Truncated):
+        return 0
 
 
 class RecoveredRos1Bag(Bag):
-    """A ROS 1 bag read record by record, without its index (see the module docstring)."""
+    """A ROS 1 bag read record by record, without its index (see the module docstring).
 
-    def __init__(self, path: Path, reason: str = "") -> None:
+    reason: why the index was not used (for :attr:`BagInfo.damage`). stats: share the
+    :class:`ReadStats` of another reader of the same bag (which goes on here after a damaged
+    chunk); scan: count the messages for :attr:`info` (a pass over the whole bag).
+    """
+
+    def __init__(self, path: Path, reason: str = "", *, stats: ReadStats | None = None,
+                 scan: bool = True) -> None:
         self.path = path
-        self.stats = ReadStats()
+        self.stats = stats if stats is not None else ReadStats()
+        self._reason = reason
         self._conns: dict[int, tuple[str, str, str]] = {}  # id -> topic, type, msgdef
         self._stores: dict[int, tuple[Any, str]] = {}
         counts: dict[int, int] = {}
         start, end = None, None
         damage = None
-        for kind, item in self._walk(count_only=True):
-            if kind == "msg":
-                cid, t, _ = item
-                counts[cid] = counts.get(cid, 0) + 1
-                start = t if start is None else min(start, t)
-                end = t if end is None else max(end, t)
-            elif kind == "damage":
-                damage = item
+        if scan:
+            for kind, item in self._walk(count_only=True):
+                if kind == "msg":
+                    cid, t, _ = item
+                    counts[cid] = counts.get(cid, 0) + 1
+                    start = t if start is None else min(start, t)
+                    end = t if end is None else max(end, t)
+                elif kind == "damage":
+                    damage = item
         topics: dict[str, list[Any]] = {}
         for cid, n in counts.items():
             topic, msgtype, _ = self._conns[cid]
             entry = topics.setdefault(topic, [msgtype, 0])
             entry[1] += n
         total = sum(counts.values())
-        note = "no index (the recording was cut short); read as `rosbag reindex` would"
+        why = (f"the index is unusable ({reason}): read as `rosbag reindex` would" if reason
+               else "no index (the recording was cut short): read as `rosbag reindex` would")
+        try:
+            size = path.stat().st_size
+        except OSError:
+            size = 0
         self.info = BagInfo(
             path=str(path), format="rosbag1", storage="rosbag1 (unindexed)",
-            size_bytes=path.stat().st_size, start_ns=start or 0, end_ns=end or 0,
+            size_bytes=size, start_ns=start or 0, end_ns=end or 0,
             message_count=total,
             topics=tuple(TopicInfo(k, v[0], v[1]) for k, v in sorted(topics.items())),
-            damage=f"{note}; {damage}" if damage else note,
+            damage=f"{why}; {damage}" if damage else why,
         )
-        self.stats.damage = damage
+        if scan:
+            self.stats.damage = damage
 
-    def _walk(self, count_only: bool = False) -> Iterator[tuple[str, Any]]:
-        """('conn'|'msg'|'damage', payload) in file order."""
-        with self.path.open("rb") as f:
-            if self.path.stat().st_size == 0:
-                yield "damage", "empty file"
-                return
-            mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+    def _walk(self, count_only: bool = False, skip_bad: bool = False
+              ) -> Iterator[tuple[str, Any]]:
+        """('msg'|'damage'|'skip', payload) in file order."""
         try:
-            yield from self._walk_view(memoryview(mapped), count_only)
+            with self.path.open("rb") as f:
+                if self.path.stat().st_size == 0:
+                    yield "damage", "empty file"
+                    return
+                mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except (OSError, ValueError) as err:
+            yield "damage", f"cannot read the file ({err})"
+            return
+        try:
+            yield from self._walk_view(memoryview(mapped), count_only, skip_bad)
         finally:
             try:
                 mapped.close()
             except BufferError:  # a view still alive elsewhere: the GC closes it
                 pass
 
-    def _walk_view(self, view: memoryview, count_only: bool) -> Iterator[tuple[str, Any]]:
+    def _walk_view(self, view: memoryview, count_only: bool, skip_bad: bool
+                   ) -> Iterator[tuple[str, Any]]:
         end = len(view)
         try:
             hdr, _, _, pos = _record(view, len(ROS1_MAGIC), end)
         except _Truncated as err:
             yield "damage", f"the bag header is incomplete ({err})"
             return
+        index_pos = _index_pos(view)
+        indexed = 0 < index_pos < end
         chunk_no = 0
+        n_msgs = 0
         while pos < end:
             at = pos
             try:
                 hdr, d0, dlen, pos = _record(view, pos, end)
                 op = _op(hdr)
             except _Truncated as err:
+                if indexed and at >= index_pos:
+                    yield "damage", (f"the index section is damaged at byte {at} of {end} "
+                                     f"({err}); all {chunk_no} chunks ({n_msgs} messages) "
+                                     f"before it read: nothing lost")
+                    return
                 partial = self._partial_chunk(view, at, end)
                 n = 0
                 if partial is not None:
-                    for item in self._chunk(partial, count_only):
+                    for item in self._chunk(partial, count_only, lenient=True):
                         n += item[0] == "msg"
                         yield item
                 yield "damage", (f"the record at byte {at} of {end} is incomplete ({err}); "
-                                 f"{chunk_no} complete chunks and {n} messages of a cut chunk "
-                                 f"recovered")
+                                 f"{chunk_no} complete chunks ({n_msgs} messages) and {n} "
+                                 f"messages of a cut chunk recovered")
                 return
             if op == OP_CHUNK:
                 try:
                     (size,) = struct.unpack("<I", hdr["size"])
                     raw = _decompress(hdr.get("compression", b"none"), bytes(view[d0:d0 + dlen]),
                                       size)
+                    items = list(self._chunk(raw, count_only))
                 except Exception as err:
-                    yield "damage", (f"chunk {chunk_no + 1} at byte {at} cannot be decompressed "
-                                     f"({type(err).__name__}); {chunk_no} chunks recovered")
+                    what = f"chunk {chunk_no + 1} at byte {at}"
+                    text = str(err) if isinstance(err, _Truncated) else type(err).__name__
+                    if skip_bad:
+                        yield "skip", f"{what} ({text})"
+                        continue
+                    yield "damage", (f"{what} is damaged ({text}); {chunk_no} chunks "
+                                     f"({n_msgs} messages) before it recovered")
                     return
                 chunk_no += 1
-                yield from self._chunk(raw, count_only)
+                n_msgs += sum(1 for it in items if it[0] == "msg")
+                yield from items
             elif op == OP_CONN:
                 self._conn(hdr, bytes(view[d0:d0 + dlen]))
             elif op == OP_MSG:
-                yield from self._msg(hdr, view[d0:d0 + dlen], count_only)
+                for item in self._msg(hdr, view[d0:d0 + dlen], count_only):
+                    n_msgs += 1
+                    yield item
             elif op == OP_CHUNK_INFO:
                 # the index section begins: everything is read
                 pass
+        if not indexed:
+            yield "damage", (f"the bag has no index (the recording was cut short or not "
+                             f"closed); all {chunk_no} chunks ({n_msgs} messages) in the file "
+                             f"recovered")
+        elif self._reason:
+            yield "damage", (f"the index is unusable ({self._reason}); all {chunk_no} chunks "
+                             f"({n_msgs} messages) read: nothing lost")
 
     @staticmethod
     def _partial_chunk(view: memoryview, at: int, end: int) -> bytes | None:
@@ -207,29 +276,35 @@ class RecoveredRos1Bag(Bag):
             hdr = _fields(bytes(view[at + 4:at + 4 + hlen]))
             if _op(hdr) != OP_CHUNK or at + 8 + hlen > end:
                 return None
+            (size,) = struct.unpack("<I", hdr["size"])
             data = bytes(view[at + 8 + hlen:end])
             kind = hdr.get("compression", b"none")
             if kind == b"none":
-                return data
+                return data[:size]
             if kind == b"bz2":
-                return bz2.BZ2Decompressor().decompress(data)
+                return bz2.BZ2Decompressor().decompress(data, max_length=size)
             if kind == b"lz4":
                 import lz4.frame
 
-                return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data))
+                return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size))
         except Exception:
             return None
         return None
 
-    def _chunk(self, raw: bytes, count_only: bool) -> Iterator[tuple[str, Any]]:
+    def _chunk(self, raw: bytes, count_only: bool, lenient: bool = False
+               ) -> Iterator[tuple[str, Any]]:
+        """The chunk's messages; a record that does not parse raises _Truncated (a cut chunk,
+        ``lenient``, just ends there)."""
         view = memoryview(raw)
         pos, end = 0, len(raw)
         while pos < end:
             try:
                 hdr, d0, dlen, pos = _record(view, pos, end)
                 op = _op(hdr)
-            except _Truncated:
-                return
+            except _Truncated as err:
+                if lenient:
+                    return
+                raise _Truncated(f"a record inside the chunk is malformed ({err})") from err
             if op == OP_CONN:
                 self._conn(hdr, bytes(view[d0:d0 + dlen]))
             elif op == OP_MSG:
@@ -276,15 +351,25 @@ class RecoveredRos1Bag(Bag):
             self._stores[cid] = hit
         return hit
 
-    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False
-                 ) -> Iterator[Message]:
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
         wanted = None if topics is None else set(topics)
-        for kind, item in self._walk():
+        for kind, item in self._walk(skip_bad=skip_bad):
+            if kind == "damage":
+                self.stats.damage = item
+                continue
+            if kind == "skip":
+                self.stats.skipped += 1
+                self.stats.skipped_chunks += 1
+                self.stats.skipped_first = self.stats.skipped_first or item
+                continue
             if kind != "msg":
                 continue
             cid, t, raw = item
             topic, msgtype, _ = self._conns[cid]
             if wanted is not None and topic not in wanted:
+                continue
+            if after is not None and after.seen(topic, t):
                 continue
             try:
                 store, name = self._typestore(cid)
@@ -292,6 +377,8 @@ class RecoveredRos1Bag(Bag):
             except Exception as err:
                 if skip_bad:
                     self.stats.skipped += 1
+                    self.stats.skipped_first = self.stats.skipped_first or (
+                        f"{topic} at t = {t * 1e-9:.3f} s ({type(err).__name__})")
                     continue
                 raise ReaderError(
                     f"{self.path}: message on {topic} at t = {t * 1e-9:.3f} s cannot be "

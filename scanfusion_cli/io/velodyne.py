@@ -32,6 +32,9 @@ from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.types import Cloud
 
 PACKET_SIZE = 1206
+#: The largest record a pcap file can hold (libpcap's greatest snapshot length): a damaged
+#: record header claiming more is refused rather than read into memory.
+MAX_PCAP_RECORD = 262_144
 
 #: Message definitions (ROS 2 form) of the driver's packet types, for bags that lack them.
 VELODYNE_MSGDEFS: dict[str, str] = {
@@ -110,7 +113,20 @@ def _cloud(points: npt.NDArray[Any], stamp_ns: int, frame_id: str) -> Cloud:
 
 
 def decode_scan_msg(msg: Any, *, model: str | None = None, where: str = "VelodyneScan") -> Cloud:
-    """Decode one velodyne_msgs/VelodyneScan message (one revolution) into a Cloud."""
+    """Decode one velodyne_msgs/VelodyneScan message (one revolution) into a Cloud.
+
+    Raises PacketError for packets it cannot decode, and for a message object that is no
+    VelodyneScan at all (a damaged bag's definition)."""
+    try:
+        return _decode_scan_msg(msg, model, where)
+    except PacketError:
+        raise
+    except (AttributeError, TypeError, ValueError, OverflowError, IndexError, KeyError) as err:
+        raise PacketError(f"{where}: not a valid VelodyneScan ({type(err).__name__}: {err})"
+                          ) from err
+
+
+def _decode_scan_msg(msg: Any, model: str | None, where: str) -> Cloud:
     from scanfusion_cli.io.messages import stamp_ns
 
     vd = _vd()
@@ -161,6 +177,9 @@ def _pcap_packets(path: Path) -> Iterator[tuple[float, bytes]]:
             if len(rec) < 16:
                 raise PacketError(f"{path}: truncated pcap record header after {n} packets")
             sec, frac, incl, _ = struct.unpack(endian + "IIII", rec)
+            if incl > MAX_PCAP_RECORD:
+                raise PacketError(f"{path}: a pcap record of {incl} bytes after {n} packets "
+                                  f"(at most {MAX_PCAP_RECORD}): the capture is damaged")
             frame = f.read(incl)
             # Ethernet (14) + IPv4 (20) + UDP (8) + 1206 bytes of data; position packets are 512
             is_data = incl >= PACKET_SIZE + 42 and incl - PACKET_SIZE in (42, 46)
@@ -224,8 +243,8 @@ def decode_packet_stream(packets: Iterator[tuple[float, bytes]] | Sequence[tuple
         except RuntimeError as err:
             raise PacketError(f"{where}: {err}") from err
         if res is not None:
-            yield _cloud(res[1], int(round(res[0].host * 1e9)), frame_id)
+            yield _cloud(res[1], round(res[0].host * 1e9), frame_id)
     if decoder is not None:
         res = decoder.finish(True)
         if res is not None and len(res[1]):
-            yield _cloud(res[1], int(round(res[0].host * 1e9)), frame_id)
+            yield _cloud(res[1], round(res[0].host * 1e9), frame_id)

@@ -55,6 +55,8 @@ def check_output(path: Path, force: bool) -> None:
     """Raise WriterError unless ``path`` can be created (parent exists, writable, not taken)."""
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
+        if parent.exists():
+            raise WriterError(f"{path}: {parent} is not a directory")
         raise WriterError(f"{path}: output directory {parent} does not exist")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise WriterError(f"{path}: output directory {parent} is not writable")
@@ -65,9 +67,14 @@ def check_output(path: Path, force: bool) -> None:
             raise WriterError(f"{path} is a non-empty directory that is no rosbag2; not replacing")
 
 
+#: errno values that mean "no room": a full disk, a quota, a file size limit (RLIMIT_FSIZE).
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+
+
 def _oserror(path: Path, err: OSError) -> WriterError:
-    if err.errno == errno.ENOSPC:
-        return WriterError(f"{path}: disk full while writing; nothing was written")
+    if err.errno in NO_SPACE:
+        return WriterError(f"{path}: no space left while writing ({err.strerror}); nothing was "
+                           f"written, free some space or write elsewhere")
     if err.errno in (errno.EACCES, errno.EROFS, errno.EPERM):
         return WriterError(f"{path}: not writable ({err.strerror})")
     return WriterError(f"{path}: cannot write ({err.strerror or err})")
@@ -81,6 +88,7 @@ class BagWriter:
         check_output(self.path, force)
         self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
         self._cleanup_tmp()
+        _remove_stale_temporaries(self.path)
         self.topics: dict[str, str] = {}
         self.count = 0
         self._closed = False
@@ -165,6 +173,41 @@ class BagWriter:
             self.close()
         else:
             self.abort()
+
+
+def _remove_stale_temporaries(path: Path) -> None:
+    """Remove the temporaries of ``path`` left by runs that were killed (SIGKILL, power loss):
+    those whose process no longer exists."""
+    prefix = f".{path.name}.tmp-"
+    try:
+        entries = list(path.parent.glob(f"{_glob_escape(prefix)}*"))
+    except OSError:
+        return
+    for tmp in entries:
+        pid_text = tmp.name[len(prefix):]
+        if not pid_text.isdigit() or _alive(int(pid_text)):
+            continue
+        try:
+            if tmp.is_dir() and not tmp.is_symlink():
+                shutil.rmtree(tmp, ignore_errors=True)
+            else:
+                tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
+def _glob_escape(text: str) -> str:
+    return "".join(f"[{c}]" if c in "*?[" else c for c in text)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # exists, owned by someone else
+        return True
+    return True
 
 
 def _fsync(path: Path) -> None:
