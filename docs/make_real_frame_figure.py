@@ -19,7 +19,8 @@ from scanfusion_cli.plots import _plt, save
 from scanfusion_cli.types import Cloud
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_REALDATA = Path(os.environ.get("SCANFUSION_REALDATA") or ROOT.parent / "shared" / "realdata")
+DEFAULT_REALDATA = Path(os.environ.get("SCANFUSION_REALDATA")
+                        or ROOT.parent / "shared" / "realdata")
 SOURCES = {
     "einride (indoor, 10 Hz)": "einride_vlp16_recording_1000pkts.bin",
     "nebula (dual return)": "nebula_vlp16_velodynescan_ros2/1673400471837873222",

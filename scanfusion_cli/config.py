@@ -59,7 +59,8 @@ PARAMS: tuple[ParamSpec, ...] = (
     # --- velodyne_to_laserscan -------------------------------------------------------------
     ParamSpec("scan_size_param", "extract", int, 720, "beams",
               "Beams per virtual 2D scan over [-pi, pi). 720 = 0.5 deg bins: coarser than the "
-              "VLP-16's azimuth step at every rate it turns (0.1 deg at 5 Hz ... 0.4 deg at 20 Hz), "
+              "VLP-16's azimuth step at every rate it turns (0.1 deg at 5 Hz ... 0.4 deg at "
+              "20 Hz), "
               "so no bin of a ring is empty for lack of firings (an empty bin would be filled with "
               "radar by the fusion). Finer scans suit only slower LiDARs.", 16, 100_000),
     ParamSpec("cut_ring", "extract", int, -1, "ring",
@@ -297,7 +298,8 @@ def coerce(name: str, value: Any, where: str = "") -> Any:
             raise ConfigError(f"{where}{name} must be {spec.describe_range()}, got {value!r}")
         return norm
     if isinstance(value, bool):
-        raise ConfigError(f"{where}{name} must be a number in {spec.describe_range()}, got {value!r}")
+        raise ConfigError(
+            f"{where}{name} must be a number in {spec.describe_range()}, got {value!r}")
     if isinstance(value, str):
         try:
             value = float(value) if spec.kind is float else _parse_int(value)

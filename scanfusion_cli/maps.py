@@ -171,13 +171,13 @@ def plot_map(m: OccupancyMap, path: str | Path, *, title: str | None = None,
 
     plt = _plt()
     img = np.full(m.hits.shape, 0.6)
+    rows, cols = int(img.shape[0]), int(img.shape[1])
     img[m.free] = 0.95
     img[m.occupied] = 0.0
     own = ax is None
     if own:
-        fig, ax = plt.subplots(figsize=(7, 7 * img.shape[0] / max(img.shape[1], 1) + 0.5))
-    extent = (m.origin[0], m.origin[0] + img.shape[1] * m.res,
-              m.origin[1], m.origin[1] + img.shape[0] * m.res)
+        fig, ax = plt.subplots(figsize=(7, 7 * rows / max(cols, 1) + 0.5))
+    extent = (m.origin[0], m.origin[0] + cols * m.res, m.origin[1], m.origin[1] + rows * m.res)
     ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=extent,  # type: ignore[attr-defined]
               interpolation="nearest")
     if segments is not None:

@@ -169,7 +169,8 @@ def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
     if role.source == "fused":
         codes = np.rint(scan.intensities).astype(np.int64)
         counts = np.bincount(np.clip(codes, 0, 3), minlength=4)
-        n_l, n_r, n_f = int(counts[Source.LIDAR]), int(counts[Source.RADAR]), int(counts[Source.FUSED])
+        n_l, n_r = int(counts[Source.LIDAR]), int(counts[Source.RADAR])
+        n_f = int(counts[Source.FUSED])
         n_line = 0
     elif role.source == "lidar":
         n_l, n_r, n_f = n_return, 0, 0
@@ -182,7 +183,8 @@ def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
         "stamp_ns": scan.stamp_ns, "t_s": (scan.stamp_ns - t0_ns) * 1e-9, "topic": topic,
         "source": role.source, "strategy": role.strategy, "kind": role.kind,
         "n_beams": len(scan), "n_return": n_return, "n_lidar": n_l, "n_radar": n_r,
-        "n_fused": n_f, "n_none": len(scan) - valid if role.source == "fused" else len(scan) - n_return,
+        "n_fused": n_f,
+        "n_none": len(scan) - valid if role.source == "fused" else len(scan) - n_return,
         "a_radar": n_r / valid if valid else 0.0, "n_on_line": n_line,
         "n_in_area": int(pts_area.sum()) if pts_area is not None else 0,
     }

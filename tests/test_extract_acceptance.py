@@ -89,6 +89,26 @@ def test_fog_static_aerosol_beams_are_rarely_on_lines() -> None:
         assert on / n <= 0.10, (key, on, n)
 
 
+def test_fog_room_aerosol_beams_inside_the_fog_are_rarely_on_lines() -> None:
+    """Inside the dense fog the SLAM scan (the furthest point of each column) is a ring of fog
+    returns 0.4-1 m around the sensor: lines seen edge-on through it would hold some 10-25
+    consecutive beams each (the chord rule, ransac module). At most 10 % of the aerosol beams
+    lie on a line, cut and SLAM scan (measured 0 % and 0 %; 84 % of the SLAM scan's without
+    the chord rule, 13 % with the bearing rule alone at planar_points 30)."""
+    clouds, _ = _frames(SAMPLES / "fog_room.mcap")
+    counts = {"cut": [0, 0], "slam": [0, 0]}
+    for c in clouds:
+        vs = extract_scans(c, P)
+        for key in counts:
+            sc = getattr(vs, key)
+            aerosol = _beam_labels(c, sc.extra["points"]) == 1
+            counts[key][0] += int((sc.intensities[sc.extra["beams"]][aerosol] > 0.5).sum())
+            counts[key][1] += int(aerosol.sum())
+    for key, (on, n) in counts.items():
+        assert n >= 20 * len(clouds), f"{key}: the sample must hold aerosol beams ({n})"
+        assert on / n <= 0.10, (key, on, n)
+
+
 def test_fog_static_virtual_scan_has_fewer_aerosol_points_than_the_cut(tmp_path: Path) -> None:
     """As the document's 7157 (2D cut) vs 5120 (virtual scan): fewer points inside A_C."""
     out = tmp_path / "scans.mcap"

@@ -241,6 +241,22 @@ def test_an_obstacle_in_line_with_a_wall_beyond_its_end_is_no_wall() -> None:
                                   scans.obstacles.ranges[on_box])
 
 
+def test_a_wall_behind_a_pillar_is_one_line() -> None:
+    # A floor-to-ceiling pillar 0.4 x 0.4 m, 0.3-0.7 m in front of the wall y = 3, hides it over
+    # about 9 deg (18 bins, far more than RUN_GAP_BEAMS): the SLAM scan holds the pillar there.
+    # The wall is occluded, not transparent: its two sides are one line.
+    pillar = ((0.6, 2.3, -0.5), (1.0, 2.7, 2.5))
+    cloud, *_ = _room_cloud(boxes=(pillar,))
+    slam = _no_warnings(cloud).slam
+    lines, pts = slam.extra["lines"], slam.extra["points"]
+    on_wall = np.abs(pts[:, 1] - 3.0) < 0.01
+    bearing = np.degrees(np.arctan2(pts[:, 1], pts[:, 0]))
+    assert on_wall[bearing < 60.0].sum() > 30 and on_wall[bearing > 80.0].sum() > 30
+    labels = set(lines.labels[on_wall].tolist())
+    assert len(labels) == 1 and labels != {-1}
+    np.testing.assert_allclose(lines.lines[labels.pop()], [0.0, 1.0, 3.0], atol=1e-3)
+
+
 # --- columns, limits, edges -----------------------------------------------------------------
 
 

@@ -239,28 +239,36 @@ def test_radar_arc_samples_span_the_beam_width() -> None:
     assert np.max(np.diff(np.sort(a))) * 10.03 <= 0.05 + 1e-12
 
 
-def test_skipping_empty_annuli_changes_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
-    # Random scans: the result with every res/2 sample equals the one with the skipped samples.
+def test_cone_pairs_are_the_cells_each_ray_crosses() -> None:
+    """Every (cell, beam) meeting, against a brute-force walk along each ray in 1 mm steps."""
     rng = np.random.default_rng(17)
-    for _ in range(5):
-        r = rng.uniform(0.5, 18.0, 720)
-        r[rng.random(720) < 0.2] = np.inf
-        rr = rng.uniform(0.5, 18.0, 200)
-        rr[rng.random(200) < 0.3] = np.inf
-        lidar, radar = make_lidar(r), fixed_radar(rr)
-        p = FusionParams(gridbasedFusion_weight=float(rng.choice([30.0, 50.0, 70.0])))
-        fast = fuse_gridbased(lidar, radar, p)
-
-        def every(t_max: float, res: float, point_ranges: np.ndarray) -> np.ndarray:
-            step = 0.5 * res
-            k = max(1, math.ceil(t_max / step))
-            return ((np.arange(k) + 0.5) * step).astype(np.float32)
-
-        monkeypatch.setattr(gridbased, "ray_samples", every)
-        full = fuse_gridbased(lidar, radar, p)
-        monkeypatch.undo()
-        np.testing.assert_array_equal(fast.intensities, full.intensities)
-        np.testing.assert_array_equal(fast.ranges, full.ranges)
+    grid = gridbased._Grid(0.1, 5.0)
+    n = 97  # no beam runs exactly along a grid line (beam 0 at -pi does, with both cells on it)
+    amin, inc = full_circle(n)
+    ix = rng.integers(1, grid.side + 1, 400)
+    iy = rng.integers(1, grid.side + 1, 400)
+    cells = np.unique(ix * grid.padded + iy)
+    cell, beam, dist = gridbased.cone_pairs(cells, grid, amin, inc, n)
+    got = set(zip(cells[cell].tolist(), beam.tolist(), strict=True))
+    t = np.arange(0.0005, 5.0 * math.sqrt(2.0), 0.001)
+    want = set()
+    members = set(cells.tolist())
+    for b in range(n):
+        th = amin + b * inc
+        x, y = t * math.cos(th), t * math.sin(th)
+        px = np.floor((x + grid.half) / grid.res).astype(np.int64) + 1
+        py = np.floor((y + grid.half) / grid.res).astype(np.int64) + 1
+        ok = (px >= 1) & (px <= grid.side) & (py >= 1) & (py <= grid.side)
+        for k in np.unique(px[ok] * grid.padded + py[ok]).tolist():
+            if k in members:
+                want.add((k, b))
+    # a 1 mm walk can miss only a corner grazed by less than 1 mm, and beam 0 (-pi) runs along
+    # the grid line y = 0, touching the cells on both sides of it
+    assert want <= got
+    extra = {(k, b) for k, b in got - want if b != 0}
+    assert len(extra) <= 0.01 * len(got)
+    px, py = np.divmod(cells, grid.padded)
+    np.testing.assert_allclose(dist, np.hypot((px - 0.5) * 0.1 - 5.0, (py - 0.5) * 0.1 - 5.0))
 
 
 def test_arc_reaches_virtual_beams_just_beyond_the_nearest_bearing_sector() -> None:

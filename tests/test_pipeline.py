@@ -269,7 +269,7 @@ def test_no_radar_fuse_refuses_extract_works(tmp_path: Path) -> None:
         t = STAMP0 + i * 100_000_000
         msgs.append(("/velodyne_points", t, make_cloud(400, rng, stamp_ns=t)[0]))
     bag = write_bag(tmp_path / "lidar_only.mcap", "mcap", msgs)
-    with pytest.raises(PipelineError, match="no radar topic.*scanfusion extract"):
+    with pytest.raises(PipelineError, match=r"no radar topic.*scanfusion extract"):
         fuse(bag, tmp_path / "f.mcap")
     assert not (tmp_path / "f.mcap").exists()
     res = extract(bag, tmp_path / "e.mcap")

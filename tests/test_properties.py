@@ -313,8 +313,7 @@ def extract_params(draw: st.DrawFn) -> ExtractParams:
         room_height_min=lo, room_height_max=lo + draw(st.floats(0.1, 5.0)),
         object_height_min=lo, object_height_max=lo + draw(st.floats(0.1, 3.0)),
         max_point_range=draw(st.floats(1.0, 100.0)),
-        # > 0: with 0 a point at the sensor gives a 0 m range (see the xfail test below)
-        min_point_range=draw(st.floats(0.01, 0.9)),
+        min_point_range=draw(st.floats(0.0, 0.9)),
         planar_points=draw(st.integers(2, 60)),
         maxIterations=draw(st.integers(1, 60)),
         distanceThreshold=draw(st.floats(0.005, 0.5)),
@@ -350,10 +349,6 @@ def test_extract_scans_properties(cloud: Cloud, params: ExtractParams) -> None:
     assert (obst <= params.max_point_range * (1 + 1e-6)).all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "extract_scans keeps a point at the sensor (horizontal range 0) when min_point_range = 0 "
-    "(a valid value): the scans then hold a 0 m range, which scan_from_msg and ROS consumers "
-    "read as no return; minimal input: one point (0, 0, 0), min_point_range = 0"))
 def test_extract_point_at_the_sensor_gives_no_zero_range() -> None:
     cloud = Cloud(stamp_ns=5, frame_id="velodyne", xyz=np.zeros((1, 3), np.float32), width=1)
     params = ExtractParams(scan_size_param=16, min_point_range=0.0, max_point_range=1.0,

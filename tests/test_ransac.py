@@ -8,8 +8,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from scanfusion_cli.config import ExtractParams
 from scanfusion_cli.extract import LineSet, fit_lines, tls_line
-from scanfusion_cli.extract.scans import RUN_GAP_BEAMS
+from scanfusion_cli.extract.ransac import AMBIGUOUS_PER_GAP, CLEAR_FACTOR
+from scanfusion_cli.extract.scans import MIN_CHORD_FACTOR, RUN_GAP_BEAMS
 
 INC_720 = 2.0 * math.pi / 720  # angle increment of a 720-beam scan
 GAP_720 = (RUN_GAP_BEAMS + 1) * INC_720  # the gap rule extract_scans uses at 720 beams
@@ -210,6 +212,194 @@ def test_two_collinear_walls_with_a_doorway_are_two_lines() -> None:
     assert res.labels[0] != res.labels[-1]
     one = fit_lines(np.concatenate([a, b]), **KW)
     assert len(one) == 1
+
+
+# --- the occlusion rule and the chord rule (what extract_scans uses) -------------------------
+
+THR = 0.05
+# extract_scans' rules at 720 beams (planar_points etc. from KW)
+SCAN: dict[str, Any] = {"max_gap_angle": GAP_720, "occlusion": True,
+                        "min_chord": MIN_CHORD_FACTOR * 2.0 * THR}
+BEAM = -math.pi + INC_720 * np.arange(720)  # beam i's bearing
+DEG = np.degrees(BEAM)
+
+
+def _scan(ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A 720-beam scan from per-beam ranges (inf: no return): its points, the bearings of its
+    empty beams (open rays) and the beam index of each point."""
+    hit = np.isfinite(ranges)
+    with np.errstate(invalid="ignore"):
+        pts = np.column_stack((ranges * np.cos(BEAM), ranges * np.sin(BEAM)))
+    return pts[hit], BEAM[~hit], np.flatnonzero(hit)
+
+
+def _wall_ranges(y_wall: float, lo_deg: float = 45.0, hi_deg: float = 135.0) -> np.ndarray:
+    """Per-beam range to the wall y = y_wall (> 0) between the bearings lo..hi deg, else inf."""
+    with np.errstate(divide="ignore"):
+        r = y_wall / np.sin(BEAM)
+    r[(r <= 0) | (DEG < lo_deg) | (DEG >= hi_deg)] = np.inf
+    return r
+
+
+GAP_DEG = (DEG >= 80.0) & (DEG < 95.0)  # 30 beams (15 deg): 0.8 m of the wall y = 3
+
+
+def test_an_occluded_wall_is_one_line() -> None:
+    # The wall y = 3 over bearings 45..135 deg (180 beams); over 30 of them (far more than
+    # RUN_GAP_BEAMS) an occluder 0.3 m in front of it, y = 2.7: the sensor sees the occluder.
+    r = _wall_ranges(3.0)
+    r[GAP_DEG] = _wall_ranges(2.7)[GAP_DEG]
+    pts, open_rays, beams = _scan(r)
+    wall = ~GAP_DEG[beams]
+    res = fit_lines(pts, **KW, **SCAN, open_bearings=open_rays)
+    assert len(set(res.labels[wall].tolist())) == 1 and res.labels[wall][0] >= 0
+    k = res.labels[wall][0]
+    np.testing.assert_allclose(res.lines[k], [0.0, 1.0, 3.0], atol=1e-9)
+    assert np.all(res.labels[~wall] != k)  # the occluder is not on the wall's line
+    # without the occlusion rule the gap splits the wall into two lines
+    plain = fit_lines(pts, **KW, max_gap_angle=GAP_720)
+    assert len(set(plain.labels[wall].tolist())) == 2
+
+
+def test_an_occluded_noisy_wall_is_one_line() -> None:
+    # 3 cm range noise: a wall's own points never lie clearly (CLEAR_FACTOR x 5 cm) off it
+    assert CLEAR_FACTOR * THR >= 5 * 0.03
+    rng = np.random.default_rng(11)
+    r = _wall_ranges(3.0) + rng.normal(0.0, 0.03, 720)
+    r[GAP_DEG] = _wall_ranges(2.7)[GAP_DEG]
+    pts, open_rays, beams = _scan(r)
+    res = fit_lines(pts, **KW, **SCAN, open_bearings=open_rays)
+    wall = ~GAP_DEG[beams] & (res.labels >= 0)
+    assert len(set(res.labels[wall].tolist())) == 1
+    assert np.count_nonzero(wall) > 0.85 * np.count_nonzero(~GAP_DEG[beams])
+
+
+@pytest.mark.parametrize("behind", ["points", "open rays", "nothing"])
+def test_a_transparent_gap_splits_the_wall(behind: str) -> None:
+    # The same gap, but the sensor sees through the wall there: points of a wall 1 m behind it
+    # (a doorway), rays that return nothing (open rays), or no entry at all in the scan (a hole:
+    # fit_lines then cannot know the gap is occluded).
+    r = _wall_ranges(3.0)
+    r[GAP_DEG] = _wall_ranges(4.0)[GAP_DEG] if behind == "points" else np.inf
+    pts, open_rays, beams = _scan(r)
+    wall = ~GAP_DEG[beams]
+    kw = {"open_bearings": open_rays} if behind == "open rays" else {}
+    res = fit_lines(pts, **KW, **SCAN, **kw)
+    left, right = wall & (DEG[beams] < 80.0), wall & (DEG[beams] >= 95.0)
+    assert len(set(res.labels[left].tolist())) == 1 and res.labels[left][0] >= 0
+    assert len(set(res.labels[right].tolist())) == 1 and res.labels[right][0] >= 0
+    assert res.labels[left][0] != res.labels[right][0]
+
+
+def test_a_short_gap_splits_where_the_sensor_sees_through() -> None:
+    # One beam in the middle of the wall returns from 0.5 m behind it: within RUN_GAP_BEAMS,
+    # which the bearing rule alone bridges, but clearly behind the wall: two lines.
+    r = _wall_ranges(3.0)
+    i = int(np.flatnonzero(DEG >= 90.0)[0])
+    r[i] = _wall_ranges(3.5)[i]
+    pts, open_rays, beams = _scan(r)
+    res = fit_lines(pts, **KW, **SCAN, open_bearings=open_rays)
+    assert len(res) == 2 and res.labels[beams == i - 1] != res.labels[beams == i + 1]
+    assert len(fit_lines(pts, **KW, max_gap_angle=GAP_720)) == 1
+
+
+def test_a_short_gap_holds_at_most_one_ambiguous_entry() -> None:
+    # Points near the wall but beyond the threshold (8 cm off it: a noise outlier) are
+    # ambiguous: one in a gap joins (AMBIGUOUS_PER_GAP), two split; an occluder clearly in front
+    # does not count.
+    assert AMBIGUOUS_PER_GAP == 1
+    i = int(np.flatnonzero(DEG >= 90.0)[0])
+    for second, lines in ((None, 1), (2.92, 2), (2.6, 1)):
+        r = _wall_ranges(3.0)
+        r[i] = _wall_ranges(3.08)[i]
+        if second is not None:
+            r[i + 1] = _wall_ranges(second)[i + 1]
+        pts, open_rays, _ = _scan(r)
+        assert len(fit_lines(pts, **KW, **SCAN, open_bearings=open_rays)) == lines, second
+
+
+def test_smoke_with_points_behind_a_hypothesised_line_is_not_a_line() -> None:
+    # Every third beam over 60..120 deg lies exactly on y = 2 (40 points, 3 increments apart:
+    # runs by the bearing rule), the beams between return from smoke 0.2-0.4 m in front of or
+    # behind that line. Smoke scatters on both sides of any line: the points behind it split it.
+    rng = np.random.default_rng(3)
+    idx = np.flatnonzero((DEG >= 60.0) & (DEG < 120.0))
+    y = np.full(idx.size, 2.0)
+    off = np.arange(idx.size) % 3 != 0
+    y[off] += rng.choice([-1.0, 1.0], off.sum()) * rng.uniform(0.2, 0.4, off.sum())
+    r = np.full(720, np.inf)
+    r[idx] = y / np.sin(BEAM[idx])
+    pts, open_rays, _ = _scan(r)
+    assert len(fit_lines(pts, **KW, max_gap_angle=GAP_720)) == 1  # the bearing rule: a line
+    assert len(fit_lines(pts, **KW, **SCAN, open_bearings=open_rays)) == 0
+
+
+def test_an_occluded_wall_across_the_seam_is_one_line() -> None:
+    # The wall x = -3 seen over bearings 140..180 and -180..-140 deg, occluded 0.3 m in front
+    # over the 20 beams around the +-pi seam
+    with np.errstate(divide="ignore"):
+        r = -3.0 / np.cos(BEAM)
+    r[(r <= 0) | (np.abs(DEG) < 140.0)] = np.inf
+    seam = np.abs(DEG) >= 175.0
+    r[seam] = -2.7 / np.cos(BEAM[seam])
+    pts, open_rays, beams = _scan(r)
+    wall = ~seam[beams]
+    res = fit_lines(pts, **KW, **SCAN, open_bearings=open_rays)
+    assert len(set(res.labels[wall].tolist())) == 1 and res.labels[wall][0] >= 0
+    assert len(set(fit_lines(pts, **KW, max_gap_angle=GAP_720).labels[wall].tolist())) == 2
+
+
+def _extract_kw() -> dict[str, Any]:
+    """extract_scans' RANSAC parameters at their defaults."""
+    p = ExtractParams()
+    return {"planar_points": p.planar_points, "max_iterations": p.maxIterations,
+            "distance_threshold": p.distanceThreshold, "nr_points_factor": p.nr_points_factor,
+            "seed": p.ransac_seed, "max_gap_angle": GAP_720, "occlusion": True,
+            "min_chord": MIN_CHORD_FACTOR * 2.0 * p.distanceThreshold}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_smoke_near_the_sensor_makes_no_lines_at_the_defaults(seed: int) -> None:
+    # A ring of smoke 0.4-0.8 m around the sensor (inside a fog cloud). A line through the
+    # sensor's neighbourhood seen edge-on holds every beam its 2 x 5 cm band subtends, about
+    # 0.1 / (0.6 m x 0.0087) = 19 consecutive beams at 0.6 m, whatever the ranges: more than
+    # planar_points = 10. The chord rule asks 4 x 5 cm across the line of sight at the nearest
+    # point, which such a band never spans.
+    kw = _extract_kw()
+    assert kw["planar_points"] < 0.1 / (0.6 * INC_720)
+    rng = np.random.default_rng(200 + seed)
+    pts = _smoke_blob(rng, -180.0, 180.0, 0.4, 0.4)
+    assert np.mean(fit_lines(pts, **kw).on_line) <= 0.03
+    assert np.mean(fit_lines(pts, **{**kw, "min_chord": 0.0}).on_line) > 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_smoke_gives_few_line_points_at_the_defaults(seed: int) -> None:
+    # test_smoke_gives_almost_no_line_points at extract_scans' defaults (planar_points 10, not
+    # 30): measured 0-3.9 % over seeds 0-9 (lines of 10-21 points along the back of the ring,
+    # where nothing lies behind them), 37-67 % without the chord rule, 58-66 % with the
+    # bearing rule alone.
+    rng = np.random.default_rng(100 + seed)
+    pts = np.concatenate([
+        _smoke_blob(rng, -180.0, 180.0, 1.0, 0.5),
+        _smoke_blob(rng, 30.0, 90.0, 2.0, 0.5),
+    ])
+    assert np.mean(fit_lines(pts, **_extract_kw()).on_line) <= 0.05
+
+
+def test_a_near_wall_keeps_its_line_under_the_chord_rule() -> None:
+    # A wall 0.6 m away seen over 30..150 deg spans far more than 4 x 5 cm across the line of
+    # sight, and a 3 m wall seen square-on over exactly planar_points beams at 10 m does too.
+    kw = _extract_kw()
+    pts, open_rays, _ = _scan(_wall_ranges(0.6, 30.0, 150.0))
+    res = fit_lines(pts, **kw, open_bearings=open_rays)
+    assert len(res) == 1 and np.all(res.on_line)
+    n = kw["planar_points"]
+    far = _wall_ranges(10.0, 90.0 - n / 4.0, 90.0 + n / 4.0)  # n beams of 0.5 deg
+    pts, open_rays, _ = _scan(far)
+    assert len(pts) == n
+    res = fit_lines(pts, **kw, open_bearings=open_rays)
+    assert len(res) == 1 and np.all(res.on_line)
 
 
 def test_degenerate_inputs() -> None:

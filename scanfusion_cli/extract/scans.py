@@ -7,9 +7,9 @@ within ``max_point_range``) and the obstacle scan without the beams on walls. Ev
 distances ``sqrt(x^2 + y^2)``, +inf where a bin has no point; intensities are 1.0 on a RANSAC
 line, else 0.0. Choices, and why:
 
-Points. Non-finite points (an organised cloud's no-returns) and points with a horizontal range
-below ``min_point_range`` or above :data:`LIDAR_RANGE_MAX` (100 m, the farthest a VLP-16 reports,
-which is the cut and SLAM scans' ``range_max``: a LaserScan must not carry ranges above its
+Points. Non-finite points (an organised cloud's no-returns), points at the sensor (horizontal
+range 0) and points with a horizontal range below ``min_point_range`` or above
+:data:`LIDAR_RANGE_MAX` (100 m, the farthest a VLP-16 reports, which is the cut and SLAM scans' ``range_max``: a LaserScan must not carry ranges above its
 range_max) are dropped from every scan.
 
 Bins. Beam i points at ``-pi + i * inc`` (``inc = 2 pi / n``) and collects the azimuths
@@ -36,8 +36,21 @@ default size a ring has one point per bin; nearest is the safe choice when it ha
 Lines. RANSAC (:func:`scanfusion_cli.extract.ransac.fit_lines`) runs on the actual (x, y) of
 each finite beam's point, not on ``range`` at the beam's angle (that would move points by up to
 half a bin: 4 cm at 10 m, the size of the inlier threshold), separately on the cut and on the
-SLAM scan. Lines are runs of inliers with bearing gaps of at most :data:`RUN_GAP_BEAMS` bins (see
-the ransac module: smoke that happens to be collinear with a far wall does not count as wall).
+SLAM scan, with the scan's empty beams as open rays. Lines are runs of inliers (see the ransac
+module): with bearing gaps of at most :data:`RUN_GAP_BEAMS` bins (smoke that happens to be
+collinear with a far wall does not count as wall), or longer where every beam of the gap shows
+something in front of the line (an occluded wall stays one line); never across a beam that sees
+behind the line, and a short gap holds at most one beam the line does not explain. A run must
+also span :data:`MIN_CHORD_FACTOR` x 2 x ``distanceThreshold`` across the line of sight at its
+nearest point (smoke near the sensor, seen edge-on, makes no lines). Measured at the defaults
+(planar_points 10, nr_points_factor 0; before: 30, 0.1 and the bearing rule alone): the
+corridor sample, 95.2 % of the SLAM scan's wall beams on lines (94.2 %; 94.5-97.0 % over nine
+other 0.8 s windows of the run and a 4 s one, before 79-96 %); fog_static, 7.0 % of the cut's
+aerosol beams on lines and 1.5 % of the SLAM scan's (0 %, 0 %; 2.8-11.3 % and 0-4.3 % over four
+other windows and seeds); fog_room, 0 % of the cut's and the SLAM scan's (2.7 %, 13 %); the real
+VLP-16 recordings, median share of the SLAM beams on lines nebula 60 %, einride 82 %,
+scanparser 84 % (38 %, 64 %, 59 %). planar_points trades the corridor against the fog: at 12,
+94.2 % and 3.4 %; at 8, 96.7 % and 12.9 %.
 The obstacle scan does not get lines of its own: its intensities mark *wall beams*, whose point
 lies within ``distanceThreshold`` of one of the SLAM scan's lines and within that line's segment
 extended by :data:`WALL_MARGIN_FACTOR` x ``distanceThreshold`` at both ends. The SLAM scan holds
@@ -73,11 +86,26 @@ LIDAR_RANGE_MAX = 100.0
 """m: the farthest range a VLP-16 reports; ``range_max`` of the cut and SLAM scans."""
 
 RUN_GAP_BEAMS = 4
-"""Largest gap, in bins, between consecutive points of one line (3 empty or off-line bins).
+"""Largest gap, in bins, between consecutive points of one line (3 empty or off-line bins),
+unless every bin of the gap shows an occluder (the ransac module, "Occlusion").
 
-Measured on 720-beam scans (40 seeds each): a ring of smoke 1.0-1.5 m away all round gives no
-line points at 3 or 4 (0.7 % at 5, 2.6 % at 6, 15 % at 8, 55 % without runs), while walls with
-4 cm range noise keep as many line points as without runs at 4 (at 3 they begin to split)."""
+Measured with the bearing rule alone at planar_points 30 on 720-beam scans (40 seeds each): a
+ring of smoke 1.0-1.5 m away all round gives no line points at 3 or 4 (0.7 % at 5, 2.6 % at 6,
+15 % at 8, 55 % without runs), while walls with 4 cm range noise keep as many line points as
+without runs at 4 (at 3 they begin to split). With the occlusion rule such a gap holds at most
+:data:`~scanfusion_cli.extract.ransac.AMBIGUOUS_PER_GAP` = 1 bin the line does not explain
+(at the defaults, 0 / 1 / 2 of them: corridor sample 94.6 / 95.2 / 95.7 % of its wall beams
+on lines, fog_static cut 0 / 7.0 / 11.1 % of its aerosol beams)."""
+
+MIN_CHORD_FACTOR = 2.0
+"""A line's run must subtend, at its nearest point, a chord of at least this many thicknesses of
+its inlier band (2 x distanceThreshold each; the ransac module, "Chords"): 20 cm at 5 cm; a
+run needs 47 beams at 0.5 m, 24 at 1 m and planar_points = 10 from 2.6 m on (at 720 beams). At
+one thickness a line's direction is not determined by its points (any direction within +-45 deg
+fits them), at two to +-27 deg. Measured at the defaults, 0 / 1 / 2 / 3: fog_room SLAM scan
+84 / 25 / 0 / 0 % of its aerosol beams on lines; a ring of smoke 1.0-1.5 m away 58 / 43 / 2.0 /
+0.3 % (40 seeds); nebula 78 / 71 / 60 / 59 % of the SLAM beams; corridor sample 95.2 / 95.2 /
+95.2 / 95.0 % of its wall beams."""
 
 WALL_MARGIN_FACTOR = 2.0
 """A wall beam may lie this many ``distanceThreshold`` beyond the end of a SLAM line's segment."""
@@ -294,17 +322,25 @@ def _scan(
     )
 
 
-def _fit(xy: F64, params: ExtractParams, n: int) -> LineSet:
-    """RANSAC lines of one scan's points: runs with gaps of at most RUN_GAP_BEAMS bins. Two
-    points k bins apart are (k - 1) to (k + 1) increments apart in bearing, hence the + 1."""
+def _fit(b: _Beams, params: ExtractParams, n: int) -> LineSet:
+    """RANSAC lines of one scan's points (module doc, "Lines"): runs with gaps of at most
+    RUN_GAP_BEAMS bins, or longer where occluded (the empty beams are open rays), spanning
+    MIN_CHORD_FACTOR band thicknesses. Two points k bins apart are (k - 1) to (k + 1) increments
+    apart in bearing, hence the + 1."""
+    inc = 2.0 * math.pi / n
+    empty = np.ones(n, dtype=bool)
+    empty[b.beams] = False
     return fit_lines(
-        xy,
+        b.xy,
         planar_points=params.planar_points,
         max_iterations=params.maxIterations,
         distance_threshold=params.distanceThreshold,
         nr_points_factor=params.nr_points_factor,
         seed=params.ransac_seed,
-        max_gap_angle=(RUN_GAP_BEAMS + 1) * 2.0 * math.pi / n,
+        max_gap_angle=(RUN_GAP_BEAMS + 1) * inc,
+        occlusion=True,
+        min_chord=MIN_CHORD_FACTOR * 2.0 * params.distanceThreshold,
+        open_bearings=-math.pi + inc * np.flatnonzero(empty),
     )
 
 
@@ -330,7 +366,8 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
     z = xyz[:, 2].astype(np.float32)
     with np.errstate(invalid="ignore", over="ignore"):
         r2 = x * x + y * y
-        valid = (r2 >= np.float32(params.min_point_range) ** 2) & (
+        # r2 > 0 too: a point at the sensor has no bearing, and a 0 m range reads as no return
+        valid = (r2 >= np.float32(params.min_point_range) ** 2) & (r2 > 0) & (
             r2 <= np.float32(LIDAR_RANGE_MAX**2)
         )
     valid &= np.isfinite(z)
@@ -363,8 +400,8 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
             stacklevel=2,
         )
 
-    cut_lines = _fit(cut.xy, params, n)
-    slam_lines = _fit(slam.xy, params, n)
+    cut_lines = _fit(cut, params, n)
+    slam_lines = _fit(slam, params, n)
     wall_at = slam_lines.near(
         obst.xy, params.distanceThreshold, WALL_MARGIN_FACTOR * params.distanceThreshold
     )

@@ -29,12 +29,12 @@
      beam, it cannot lengthen it. Such cells count for nothing. Behind smoke (Type I) no LiDAR
      beam passes, so the radar's wall there stands; the document's properties below hold.
 3. **Cast.** Every virtual beam of the LiDAR grid (n beams, its own bearings) is cast from the
-   sensor outward in steps of res/2, up to the farthest finite endpoint (+ res) or the grid's
-   corner, whichever is nearer; the beam's own LiDAR endpoint and the radar endpoint at its
-   bearing are added as samples (the beam always meets its own cells). Of all cells the beam
-   meets, the maximum value wins; the beam's range is the distance from the sensor to the
-   centre of the FIRST cell along the beam that attains that maximum (so the output is
-   quantised to the grid, +-res/sqrt(2)). First, because a beam physically stops at the
+   sensor through the grids exactly: a ray meets a square cell exactly when its bearing lies in
+   the cone the cell's corners subtend (:func:`cone_pairs`), so every (cell, beam) meeting is
+   enumerated from the occupied cells, none sampled and none missed by a corner. Of all cells
+   the beam meets, the maximum value wins; the beam's range is the distance from the sensor to
+   the centre of the NEAREST cell along the beam that attains that maximum (so the output is
+   quantised to the grid, +-res/sqrt(2)). Nearest, because a beam physically stops at the
    nearest reflector: several cells can share the maximum (the LiDAR wall seen by neighbouring
    beams, a radar arc behind another one), and a later one would let the beam pass through the
    nearer obstacle. With a = 50 a LiDAR and a radar cell tie, and the nearer one wins.
@@ -51,13 +51,10 @@ alone. Type II (LiDAR no return, radar return) gives the radar for every a > 0.
 R_F is not used by this strategy (the LiDAR beyond the radar's reach wins because nothing
 outweighs it there); it is still computed and reported in ``extra["R_F"]``.
 
-Cost: O(n * L / res) samples for n beams of length L, built as one (beams, samples) index array,
-chunked over beams to bound memory. Samples whose distance from the sensor is farther than a
-cell diagonal from the range of every rasterised point are skipped: they can only fall into
-empty cells, so the result is the same (empty annuli, e.g. the free space in front of the
-nearest return, cost nothing). The grids are dense uint8 arrays while they have at most
-2^24 cells (400 x 400 at the defaults); beyond that (a fine res over a large radius) the occupied
-cells are kept as a sorted key array and looked up with searchsorted.
+Cost: proportional to the occupied cells and the beams each subtends (a cell at distance d
+spans about res / (d inc) beams), not to the beams' length. The grids are dense uint8 arrays
+while they have at most 2^24 cells (602 x 602 at the defaults); beyond that (a fine res over a
+large radius) the occupied cells are kept as a sorted key array and looked up with searchsorted.
 """
 
 from __future__ import annotations
@@ -89,7 +86,6 @@ BAND_BIT = 4  # within dF in range of a radar return (the radar's range uncertai
 FREE_BIT = 8  # a LiDAR beam passed through (more than the band before its own return)
 BAND_SIGMAS = 3.0  # the radar's range uncertainty band: +- 3 sigma_radar
 DENSE_MAX_CELLS = 1 << 24  # 16 Mi cells = 16 MB of uint8: above that, a sparse key set
-_CHUNK_SAMPLES = 1 << 20  # samples per chunk of beams (bounds the temporaries to ~100 MB)
 
 
 class _Grid:
@@ -124,9 +120,9 @@ class _Grid:
         v += off
         return u, v
 
-    def add(self, r: F64, cos_t: F64, sin_t: F64, bit: int) -> None:
+    def add(self, r: F64, cos_t: F64, sin_t: F64, bit: int) -> I64:
         """Mark the cells of the points at ranges r (m) along bearings with the given cos/sin
-        (all (m,)); points outside the grid are dropped."""
+        (all (m,)); points outside the grid are dropped. Returns the keys marked."""
         u, v = self._coords(r, cos_t, sin_t)
         hi = self.side + 1
         ok = (u >= 1.0) & (u < hi) & (v >= 1.0) & (v < hi)
@@ -135,6 +131,7 @@ class _Grid:
             self._cells[k] |= np.uint8(bit)  # duplicates all write the same value
         else:
             self._parts.append((np.unique(k), bit))
+        return k
 
     def freeze(self) -> None:
         """Build the sparse lookup table (a no-op for a dense grid)."""
@@ -146,25 +143,6 @@ class _Grid:
             bits[np.searchsorted(keys, k)] |= np.uint8(bit)
         self._keys, self._bits = keys, bits
 
-    def ray_keys(self, t: F32, cos_t: F64, sin_t: F64) -> npt.NDArray[np.signedinteger]:
-        """Keys of the cells of the samples at distances t (beams, samples) along bearings
-        whose cos/sin are (beams, 1); samples outside the grid land on the border."""
-        hi = float(self.side + 1)
-        u, v = self._coords(t, cos_t, sin_t)
-        np.clip(u, 0.0, hi, out=u)
-        np.clip(v, 0.0, hi, out=v)
-        # truncation = floor, as u, v >= 0; int32 keys suffice for a dense grid (< 2^24 cells)
-        k: npt.NDArray[np.signedinteger]
-        if self.dense:
-            k = u.astype(np.int32)
-            k *= np.int32(self.padded)
-            k += v.astype(np.int32)
-        else:
-            k = u.astype(np.int64)
-            k *= np.int64(self.padded)
-            k += v.astype(np.int64)
-        return k
-
     def lookup(self, k: npt.NDArray[np.signedinteger]) -> U8:
         """Bits of the cells with keys k (any shape)."""
         if self.dense:
@@ -173,13 +151,6 @@ class _Grid:
             return np.zeros(k.shape, dtype=np.uint8)
         pos = np.minimum(np.searchsorted(self._keys, k), self._keys.size - 1)
         return np.where(self._keys[pos] == k, self._bits[pos], np.uint8(0)).astype(np.uint8)
-
-    def centre_distance(self, k: npt.NDArray[np.signedinteger]) -> F64:
-        """Distance (m) from the sensor to the centre of the cells with keys k."""
-        px, py = np.divmod(k.astype(np.int64), self.padded)
-        cx = (px - 0.5) * self.res - self.half
-        cy = (py - 0.5) * self.res - self.half
-        return np.asarray(np.hypot(cx, cy), dtype=np.float64)
 
 
 def _radar_arcs(radar_fixed: Scan, res: float, reach: float) -> tuple[F64, F64]:
@@ -220,73 +191,58 @@ def _weights(a: float) -> tuple[F64, I8]:
     return value, codes
 
 
-def ray_samples(t_max: float, res: float, point_ranges: F64) -> F32:
-    """Distances (m) of the regular samples of every virtual beam: steps of res/2 from res/4
-    up to t_max, keeping only those within res sqrt(2) of the range of some rasterised point.
+def cone_pairs(cells: I64, grid: _Grid, amin: float, inc: float, n: int
+               ) -> tuple[I64, I64, F64]:
+    """Every (cell, beam) meeting of the n virtual beams (bearing amin + i inc) with the cells
+    ``keys``: (cell index (m,), beam (m,), distance of each cell's centre (cells,) m).
 
-    Dropping the others changes nothing: a sample and a point in the same cell are at most a
-    cell diagonal (res sqrt(2)) apart, so their ranges differ by at most that; a sample farther
-    than that in range from every point lies in an empty cell. It spares the empty annuli (the
-    free space between the sensor and the nearest return, between smoke and walls).
+    A ray from the sensor meets a square cell that does not contain the sensor exactly when its
+    bearing lies within the cone the cell's corners subtend, so the meetings are enumerated from
+    the occupied cells, not sampled along the rays: no cell is missed by a corner, and the cost
+    grows with the occupied cells, not with the beams' length.
     """
-    step = 0.5 * res
-    steps = max(1, math.ceil(t_max / step))
-    t = (np.arange(steps, dtype=np.float64) + 0.5) * step
-    pr = np.unique(point_ranges[np.isfinite(point_ranges)])
-    if pr.size == 0:
-        return np.zeros(0, dtype=np.float32)
-    j = np.clip(np.searchsorted(pr, t), 1, pr.size)
-    near = np.minimum(np.abs(t - pr[j - 1]), np.abs(t - pr[np.minimum(j, pr.size - 1)]))
-    return t[near <= res * math.sqrt(2.0) + 1e-6].astype(np.float32)
+    px, py = np.divmod(cells, grid.padded)
+    x0 = (px - 1) * grid.res - grid.half
+    y0 = (py - 1) * grid.res - grid.half
+    x1, y1 = x0 + grid.res, y0 + grid.res
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    dist = np.hypot(cx, cy)
+    phi = np.arctan2(cy, cx)
+    corners = np.stack([np.where((xx == 0) & (yy == 0), phi, np.arctan2(yy, xx))
+                        for xx, yy in ((x0, y0), (x0, y1), (x1, y0), (x1, y1))], axis=1)
+    # (a corner at the sensor itself has no bearing: it spans nothing beyond the others)
+    rel = np.mod(corners - phi[:, None] + np.pi, 2.0 * np.pi) - np.pi
+    i_lo = np.ceil((phi + rel.min(axis=1) - amin) / inc - 1e-9).astype(np.int64)
+    i_hi = np.floor((phi + rel.max(axis=1) - amin) / inc + 1e-9).astype(np.int64)
+    inside = (x0 < 0) & (x1 > 0) & (y0 < 0) & (y1 > 0)  # the sensor strictly inside
+    i_lo[inside], i_hi[inside] = 0, n - 1
+    count = np.clip(i_hi - i_lo + 1, 0, n)
+    total = int(count.sum())
+    cell = np.repeat(np.arange(cells.size), count)
+    beam = (np.repeat(i_lo, count) + np.arange(total)
+            - np.repeat(np.cumsum(count) - count, count)) % n
+    return cell, beam, dist
 
 
-def cast(
-    cos_t: F64,
-    sin_t: F64,
-    r_lidar: F64,
-    r_radar: F64,
-    grid: _Grid,
-    t_reg: F32,
-    value: F64,
-    code: I8,
-) -> tuple[F64, I8]:
-    """Cast the virtual beams: (ranges (n,) float64 m, codes (n,) int8).
-
-    cos_t, sin_t: (n,) cos and sin of the beams' bearings; r_lidar, r_radar: (n,) the endpoints
-    on each beam (m, +inf none), added as samples; t_reg: (k,) the regular sample distances (m)
-    of every beam (:func:`ray_samples`); value, code: (4,) per bit pattern.
-    The first sample of maximum value is found by one argmax over the score
-    rank(value) * big - t (ranks make equal values tie; -t prefers the nearer sample).
-    """
-    n = cos_t.size
-    steps = t_reg.size
-    t_lim = grid.half * math.sqrt(2.0) + grid.res  # beyond: outside the grid
-    t_first = float(t_reg[0]) if steps else 0.0
-    big = 4.0 * t_lim + 1.0  # > any sample distance
-    rank = (np.unique(value, return_inverse=True)[1] * big).astype(np.float32)
+def cast_exact(cell: I64, beam: I64, dist: F64, val: F64, codes: I8, n: int
+               ) -> tuple[F64, I8]:
+    """Of the cells each beam meets (:func:`cone_pairs`), the one of maximum value wins, the
+    nearest of them on ties: (ranges (n,) float64 m, the distance of its centre; codes (n,))."""
     out_r = np.full(n, np.inf, dtype=np.float64)
     out_c = np.zeros(n, dtype=np.int8)
-    chunk = max(1, _CHUNK_SAMPLES // (steps + 2))
-    for s in range(0, n, chunk):  # chunks of beams, not beams: one iteration up to ~8000 beams
-        e = min(n, s + chunk)
-        t = np.empty((e - s, steps + 2), dtype=np.float32)
-        t[:, :steps] = t_reg
-        t[:, steps] = r_lidar[s:e]
-        t[:, steps + 1] = r_radar[s:e]
-        own = t[:, steps:]
-        own[~(own <= t_lim)] = t_first  # none, or outside the grid: a harmless duplicate
-        keys = grid.ray_keys(t, cos_t[s:e, None], sin_t[s:e, None])
-        bits = grid.lookup(keys)
-        score = rank[bits]
-        score -= t
-        j = np.argmax(score, axis=1)
-        rows = np.arange(e - s)
-        kb = keys[rows, j]
-        bj = bits[rows, j]
-        hit = value[bj] > 0
-        out_r[s:e] = np.where(hit, grid.centre_distance(kb), np.inf)
-        out_c[s:e] = np.where(hit, code[bj], Source.NONE)
-    out_r[out_c == Source.NONE] = np.inf
+    use = val[cell] > 0
+    cell, beam = cell[use], beam[use]
+    if cell.size == 0:
+        return out_r, out_c
+    levels, rank = np.unique(val, return_inverse=True)
+    far = float(dist.max()) + 1.0
+    top = float(levels.size)
+    key = beam * (far * (top + 1.0)) + (top - rank[cell]) * far + dist[cell]
+    order = np.argsort(key, kind="stable")
+    b_sorted = beam[order]
+    win = order[np.flatnonzero(np.r_[True, b_sorted[1:] != b_sorted[:-1]])]
+    out_r[beam[win]] = dist[cell[win]]
+    out_c[beam[win]] = codes[cell[win]]
     return out_r, out_c
 
 
@@ -309,10 +265,10 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     cos_t, sin_t = np.cos(theta), np.sin(theta)  # shared by rasterising and casting
     fl = np.isfinite(rl)
     fr = np.isfinite(rr)
-    grid.add(rl[fl], cos_t[fl], sin_t[fl], LIDAR_BIT)
+    k_lidar = grid.add(rl[fl], cos_t[fl], sin_t[fl], LIDAR_BIT)
     arc_r, arc_a = _radar_arcs(radar_fixed, res, corner + res)
-    grid.add(arc_r, np.cos(arc_a), np.sin(arc_a), RADAR_BIT)
-    grid.add(rr[fr], cos_t[fr], sin_t[fr], RADAR_BIT)  # the arcs at the LiDAR's bearings
+    k_arc = grid.add(arc_r, np.cos(arc_a), np.sin(arc_a), RADAR_BIT)
+    k_own = grid.add(rr[fr], cos_t[fr], sin_t[fr], RADAR_BIT)  # the arcs at the LiDAR bearings
     # the radar's range uncertainty: cells within the band in range of a radar return
     band = BAND_SIGMAS * float(params.sigma_radar)
     rad_r = np.concatenate((arc_r, rr[fr]))
@@ -325,26 +281,21 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
         keep = rb > 0
         grid.add(rb[keep], np.tile(rad_c, offsets.size)[keep],
                  np.tile(rad_s, offsets.size)[keep], BAND_BIT)
-    # LiDAR free space: the cells each LiDAR beam crossed, up to the band before its return;
-    # only where radar cells can be (free bits matter nowhere else)
-    r_free = rl[fl] - band
-    ok = r_free > 0
-    if np.any(ok) and rad_r.size:
-        rf, cf, sf = r_free[ok], cos_t[fl][ok], sin_t[fl][ok]
-        t = ray_samples(min(float(rf.max()), corner), res, rad_r)
-        if t.size:
-            use = t[None, :] <= rf[:, None]
-            beam, j = np.nonzero(use)
-            grid.add(t[j].astype(np.float64), cf[beam], sf[beam], FREE_BIT)
     grid.freeze()
-
-    finite = np.concatenate((rl[fl], rr[fr], arc_r))
-    far = float(np.max(finite)) + res if finite.size else 0.0
     value, code = _weights(float(params.gridbasedFusion_weight))
-    if finite.size == 0 or len(lidar) == 0:
-        ranges = np.full(len(lidar), np.inf)
-        codes = np.zeros(len(lidar), dtype=np.int8)
-    else:
-        t_reg = ray_samples(min(far, corner), res, finite)
-        ranges, codes = cast(cos_t, sin_t, rl, rr, grid, t_reg, value, code)
+    n = len(lidar)
+    keys = np.concatenate((k_lidar, k_arc, k_own))
+    if keys.size == 0 or n == 0:
+        return fused_scan(lidar, radar_fixed, np.full(n, np.inf), np.zeros(n, np.int8), r_f)
+    cells = np.unique(keys)
+    bits = grid.lookup(cells).astype(np.int64)
+    cell, beam, dist = cone_pairs(cells, grid, float(lidar.angle_min),
+                                  float(lidar.angle_increment), n)
+    # LiDAR free space: a radar cell that a LiDAR beam crossed, more than the band before its
+    # own return, is no obstacle
+    r_free = np.where(fl, rl - band, -np.inf)
+    radar_only = (bits & RADAR_BIT).astype(bool) & ~(bits & LIDAR_BIT).astype(bool)
+    crossed = radar_only[cell] & (r_free[beam] >= dist[cell])
+    bits[np.unique(cell[crossed])] |= FREE_BIT
+    ranges, codes = cast_exact(cell, beam, dist, value[bits], code[bits], n)
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)

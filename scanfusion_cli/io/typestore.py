@@ -81,7 +81,7 @@ def _convert(value: Any, msgtype: str, store: Any) -> Any:
 
 def _convert_field(src: Any, store: Any) -> Any:
     if is_dataclass(src) and not isinstance(src, type):
-        return _convert(src, src.__msgtype__, store)
+        return _convert(src, getattr(src, "__msgtype__"), store)  # noqa: B009
     if isinstance(src, list):
         return [_convert_field(x, store) for x in src]
     if isinstance(src, np.ndarray):
