@@ -9,8 +9,9 @@ line, else 0.0. Choices, and why:
 
 Points. Non-finite points (an organised cloud's no-returns), points at the sensor (horizontal
 range 0) and points with a horizontal range below ``min_point_range`` or above
-:data:`LIDAR_RANGE_MAX` (100 m, the farthest a VLP-16 reports, which is the cut and SLAM scans' ``range_max``: a LaserScan must not carry ranges above its
-range_max) are dropped from every scan.
+:data:`LIDAR_RANGE_MAX` (100 m, the farthest a VLP-16 reports, which is the cut and SLAM
+scans' ``range_max``: a LaserScan must not carry ranges above its range_max) are dropped from
+every scan.
 
 Bins. Beam i points at ``-pi + i * inc`` (``inc = 2 pi / n``) and collects the azimuths
 ``atan2(y, x)`` within half an increment of it: ``[-pi + (i - 1/2) inc, -pi + (i + 1/2) inc)``.
