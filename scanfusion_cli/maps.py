@@ -170,8 +170,8 @@ def plot_map(m: OccupancyMap, path: str | Path, *, title: str | None = None,
     from scanfusion_cli.plots import _plt, save
 
     plt = _plt()
-    img = np.full(m.hits.shape, 0.6)
-    rows, cols = int(img.shape[0]), int(img.shape[1])
+    rows, cols = (int(v) for v in m.hits.shape[:2])
+    img = np.full((rows, cols), 0.6)
     img[m.free] = 0.95
     img[m.occupied] = 0.0
     own = ax is None
