@@ -82,9 +82,15 @@ def test_type_i_needs_a_above_50(res: float, radius: float) -> None:
     np.testing.assert_allclose(lo.ranges[inner], 1.5, atol=tol)
 
 
-def test_sparse_grid_is_used_for_huge_grids() -> None:
-    assert _Grid(0.1, 20.0).dense
-    assert not _Grid(0.01, 250.0).dense
+def test_a_huge_grid_costs_only_its_occupied_cells() -> None:
+    # 50,000 x 50,000 cells (res 1 cm, radius 250 m): the grids are sets of occupied cells
+    grid = _Grid(0.01, 250.0)
+    assert grid.side == 50_000
+    th, lidar, radar = sector_pair(3.03, 3.03)
+    out = fuse_gridbased(lidar, radar, FusionParams(res=0.01, grid_radius=250.0))
+    inner = (th > 33 * DEG) & (th < 47 * DEG)
+    assert np.all(out.intensities[inner] == Source.FUSED)
+    np.testing.assert_allclose(out.ranges[inner], 3.03, atol=0.01)
 
 
 def test_smoke_in_front_of_an_open_area_stays_even_with_a_above_50() -> None:

@@ -52,14 +52,15 @@ R_F is not used by this strategy (the LiDAR beyond the radar's reach wins becaus
 outweighs it there); it is still computed and reported in ``extra["R_F"]``.
 
 Cost: proportional to the occupied cells and the beams each subtends (a cell at distance d
-spans about res / (d inc) beams), not to the beams' length. The grids are dense uint8 arrays
-while they have at most 2^24 cells (602 x 602 at the defaults); beyond that (a fine res over a
-large radius) the occupied cells are kept as a sorted key array and looked up with searchsorted.
+spans about res / (d inc) beams), not to the beams' length or the grid's area: the grids are
+sets of occupied cell keys. The radar's layers (returns, arcs, band) are built once per radar
+scan and LiDAR grid and cached in the radar scan's ``extra`` (a frame's three scans share them).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -76,7 +77,6 @@ from scanfusion_cli.fusion.common import (
 )
 from scanfusion_cli.types import Scan, Source
 
-U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
 I8 = npt.NDArray[np.int8]
 
@@ -85,15 +85,14 @@ RADAR_BIT = 2
 BAND_BIT = 4  # within dF in range of a radar return (the radar's range uncertainty)
 FREE_BIT = 8  # a LiDAR beam passed through (more than the band before its own return)
 BAND_SIGMAS = 3.0  # the radar's range uncertainty band: +- 3 sigma_radar
-DENSE_MAX_CELLS = 1 << 24  # 16 Mi cells = 16 MB of uint8: above that, a sparse key set
 
 
 class _Grid:
-    """The two occupancy grids, stored as one array of bits (1 LiDAR, 2 radar) per cell.
-
-    Cells are indexed with a one-cell border: padded index (ix + 1, iy + 1), key
-    (ix + 1) * (side + 2) + (iy + 1). The border cells are never occupied, so a ray sample
-    outside the grid can be clamped onto the border instead of being masked out.
+    """The geometry of the square grids: cell size ``res``, half-side ``half``, centred on the
+    sensor. Cells are named by keys: padded index (ix + 1, iy + 1) -> (ix + 1) * padded +
+    (iy + 1). The grids themselves are sets of keys (sorted unique int64 arrays), one per layer
+    (LiDAR endpoints, radar returns, the radar's band): only occupied cells cost anything, so
+    any res and radius work without a dense array.
     """
 
     def __init__(self, res: float, half: float) -> None:
@@ -101,17 +100,11 @@ class _Grid:
         self.half = float(half)
         self.side = max(1, math.ceil(2.0 * self.half / self.res - 1e-9))
         self.padded = self.side + 2
-        self.dense = self.padded * self.padded <= DENSE_MAX_CELLS
-        self._cells: U8 = np.zeros(self.padded**2 if self.dense else 0, dtype=np.uint8)
-        self._parts: list[tuple[I64, int]] = []
-        self._keys: I64 = np.zeros(0, dtype=np.int64)
-        self._bits: U8 = np.zeros(0, dtype=np.uint8)
 
     def _coords(self, r: npt.ArrayLike, cos_t: F64, sin_t: F64) -> tuple[F32, F32]:
         """Padded cell coordinates (float32; floor = index) of points at range r (m) along
-        bearings with the given cos/sin. One formula for rasterising and for casting, so a
-        beam's own endpoint always falls into the cell it was rasterised into. float32 is
-        exact enough (a 4096-cell side resolves 1/2000 of a cell) and halves the traffic."""
+        bearings with the given cos/sin. float32 is exact enough (a 4096-cell side resolves
+        1/2000 of a cell) and halves the traffic."""
         off = np.float32(self.half / self.res + 1.0)
         inv = np.float32(1.0 / self.res)
         u = np.asarray(r, dtype=np.float32) * (np.asarray(cos_t, dtype=np.float32) * inv)
@@ -120,37 +113,55 @@ class _Grid:
         v += off
         return u, v
 
-    def add(self, r: F64, cos_t: F64, sin_t: F64, bit: int) -> I64:
-        """Mark the cells of the points at ranges r (m) along bearings with the given cos/sin
-        (all (m,)); points outside the grid are dropped. Returns the keys marked."""
+    def keys(self, r: F64, cos_t: F64, sin_t: F64) -> I64:
+        """Sorted unique keys of the cells of the points at ranges r (m) along bearings with the
+        given cos/sin (all (m,)); points outside the grid are dropped."""
         u, v = self._coords(r, cos_t, sin_t)
         hi = self.side + 1
         ok = (u >= 1.0) & (u < hi) & (v >= 1.0) & (v < hi)
-        k = u[ok].astype(np.int64) * self.padded + v[ok].astype(np.int64)
-        if self.dense:
-            self._cells[k] |= np.uint8(bit)  # duplicates all write the same value
-        else:
-            self._parts.append((np.unique(k), bit))
-        return k
+        return np.unique(u[ok].astype(np.int64) * self.padded + v[ok].astype(np.int64))
 
-    def freeze(self) -> None:
-        """Build the sparse lookup table (a no-op for a dense grid)."""
-        if self.dense or not self._parts:
-            return
-        keys = np.unique(np.concatenate([k for k, _ in self._parts]))
-        bits = np.zeros(keys.size, dtype=np.uint8)
-        for k, bit in self._parts:
-            bits[np.searchsorted(keys, k)] |= np.uint8(bit)
-        self._keys, self._bits = keys, bits
 
-    def lookup(self, k: npt.NDArray[np.signedinteger]) -> U8:
-        """Bits of the cells with keys k (any shape)."""
-        if self.dense:
-            return self._cells[k]
-        if self._keys.size == 0:
-            return np.zeros(k.shape, dtype=np.uint8)
-        pos = np.minimum(np.searchsorted(self._keys, k), self._keys.size - 1)
-        return np.where(self._keys[pos] == k, self._bits[pos], np.uint8(0)).astype(np.uint8)
+def _member(sorted_keys: I64, k: I64) -> npt.NDArray[np.bool_]:
+    """(m,) bool: which of the keys ``k`` are in the sorted unique array ``sorted_keys``."""
+    if sorted_keys.size == 0:
+        return np.zeros(k.shape, dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_keys, k), sorted_keys.size - 1)
+    return np.asarray(sorted_keys[pos] == k)
+
+
+def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float
+                 ) -> tuple[F64, I64, I64]:
+    """(S*_Radar on the LiDAR's beams (n,) m, radar cell keys, band cell keys), computed once
+    per radar scan and LiDAR grid (a frame's three scans share it, and a slow radar's scan
+    serves several frames): cached in ``radar_fixed.extra``."""
+    tag = ("gridbased", grid.res, grid.half, band, len(lidar), float(lidar.angle_min),
+           float(lidar.angle_increment))
+    hit: Any = radar_fixed.extra.get("_gridbased_layer")
+    if hit is not None and hit[0] == tag:
+        return cast(tuple[F64, I64, I64], hit[1])
+    rr = radar_on_lidar_grid(lidar, radar_fixed)
+    theta = lidar.angles
+    fr = np.isfinite(rr)
+    corner = grid.half * math.sqrt(2.0)
+    arc_r, arc_a = _radar_arcs(radar_fixed, grid.res, corner + grid.res)
+    # the arcs, and the radar's return at every LiDAR bearing whose nearest radar beam it is
+    rad_r = np.concatenate((arc_r, rr[fr]))
+    rad_c = np.concatenate((np.cos(arc_a), np.cos(theta[fr])))
+    rad_s = np.concatenate((np.sin(arc_a), np.sin(theta[fr])))
+    k_radar = grid.keys(rad_r, rad_c, rad_s)
+    # the radar's range uncertainty: cells within the band in range of a radar return
+    half_steps = np.arange(0.5 * grid.res, band + 1e-9, 0.5 * grid.res)
+    offsets = np.concatenate((-half_steps, half_steps))
+    k_band = np.zeros(0, dtype=np.int64)
+    if offsets.size and rad_r.size:
+        rb = (rad_r[None, :] + offsets[:, None]).ravel()
+        keep = rb > 0
+        k_band = grid.keys(rb[keep], np.tile(rad_c, offsets.size)[keep],
+                           np.tile(rad_s, offsets.size)[keep])
+    layer = (rr, k_radar, k_band)
+    radar_fixed.extra["_gridbased_layer"] = (tag, layer)
+    return layer
 
 
 def _radar_arcs(radar_fixed: Scan, res: float, reach: float) -> tuple[F64, F64]:
@@ -250,52 +261,33 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     """Grid-based ("virtual sensor") fusion of one LiDAR scan with /mpr_scan_fixed.
 
     lidar: n beams; radar_fixed: the output of :func:`~scanfusion_cli.fusion.radar.fix_radar`.
-    Uses gridbasedFusion_weight (a, %), res (m), grid_radius (m) and alpha (for R_F only).
-    Returns the fused scan on the LiDAR's grid: ranges float32 metres (quantised to the cells),
-    intensities the source codes, ``extra["R_F"]`` the fusion range in metres.
+    Uses gridbasedFusion_weight (a, %), res (m), grid_radius (m), sigma_radar (the band) and
+    alpha (for R_F only). Returns the fused scan on the LiDAR's grid: ranges float32 metres
+    (quantised to the cells), intensities the source codes, ``extra["R_F"]`` the fusion range
+    in metres.
     """
     rl, _ = lidar_inputs(lidar)
-    theta = lidar.angles
-    rr = radar_on_lidar_grid(lidar, radar_fixed)
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
-    res, half = float(params.res), float(params.grid_radius)
-    corner = half * math.sqrt(2.0)
-    grid = _Grid(res, half)
-
-    cos_t, sin_t = np.cos(theta), np.sin(theta)  # shared by rasterising and casting
-    fl = np.isfinite(rl)
-    fr = np.isfinite(rr)
-    k_lidar = grid.add(rl[fl], cos_t[fl], sin_t[fl], LIDAR_BIT)
-    arc_r, arc_a = _radar_arcs(radar_fixed, res, corner + res)
-    k_arc = grid.add(arc_r, np.cos(arc_a), np.sin(arc_a), RADAR_BIT)
-    k_own = grid.add(rr[fr], cos_t[fr], sin_t[fr], RADAR_BIT)  # the arcs at the LiDAR bearings
-    # the radar's range uncertainty: cells within the band in range of a radar return
+    grid = _Grid(float(params.res), float(params.grid_radius))
     band = BAND_SIGMAS * float(params.sigma_radar)
-    rad_r = np.concatenate((arc_r, rr[fr]))
-    rad_c = np.concatenate((np.cos(arc_a), cos_t[fr]))
-    rad_s = np.concatenate((np.sin(arc_a), sin_t[fr]))
-    half_steps = np.arange(0.5 * res, band + 1e-9, 0.5 * res)
-    offsets = np.concatenate((-half_steps, half_steps))
-    if offsets.size and rad_r.size:
-        rb = (rad_r[None, :] + offsets[:, None]).ravel()
-        keep = rb > 0
-        grid.add(rb[keep], np.tile(rad_c, offsets.size)[keep],
-                 np.tile(rad_s, offsets.size)[keep], BAND_BIT)
-    grid.freeze()
-    value, code = _weights(float(params.gridbasedFusion_weight))
+    _, k_radar, k_band = _radar_layer(radar_fixed, lidar, grid, band)
+    theta = lidar.angles
+    fl = np.isfinite(rl)
+    k_lidar = grid.keys(rl[fl], np.cos(theta[fl]), np.sin(theta[fl]))
     n = len(lidar)
-    keys = np.concatenate((k_lidar, k_arc, k_own))
-    if keys.size == 0 or n == 0:
+    cells = np.union1d(k_lidar, k_radar)
+    if cells.size == 0 or n == 0:
         return fused_scan(lidar, radar_fixed, np.full(n, np.inf), np.zeros(n, np.int8), r_f)
-    cells = np.unique(keys)
-    bits = grid.lookup(cells).astype(np.int64)
+    is_l = _member(k_lidar, cells)
+    is_r = _member(k_radar, cells)
+    bits = (is_l * LIDAR_BIT) | (is_r * RADAR_BIT) | (_member(k_band, cells) * BAND_BIT)
     cell, beam, dist = cone_pairs(cells, grid, float(lidar.angle_min),
                                   float(lidar.angle_increment), n)
     # LiDAR free space: a radar cell that a LiDAR beam crossed, more than the band before its
     # own return, is no obstacle
     r_free = np.where(fl, rl - band, -np.inf)
-    radar_only = (bits & RADAR_BIT).astype(bool) & ~(bits & LIDAR_BIT).astype(bool)
-    crossed = radar_only[cell] & (r_free[beam] >= dist[cell])
+    crossed = (is_r & ~is_l)[cell] & (r_free[beam] >= dist[cell])
     bits[np.unique(cell[crossed])] |= FREE_BIT
+    value, code = _weights(float(params.gridbasedFusion_weight))
     ranges, codes = cast_exact(cell, beam, dist, value[bits], code[bits], n)
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)
