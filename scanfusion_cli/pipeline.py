@@ -57,6 +57,7 @@ from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import (
     ReaderError,
     TopicError,
+    WriterError,
     cloud_from_msg,
     decode_scan_msg,
     open_bag,
@@ -517,12 +518,23 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
             def on_other(m: Any) -> None:
                 t0 = time.perf_counter()
                 try:
-                    msg = to_ros2(m.msg, m.msgtype)
                     stamp = _stamp(m.msg, m.log_time_ns)
                 except Exception as err:  # a damaged bag's own definition of the type
-                    raise _Bad(f"{m.topic} message at t = {m.log_time_ns * 1e-9:.3f} s cannot "
-                               f"be converted ({type(err).__name__})") from err
-                writer.write(m.topic, stamp, msg)
+                    raise _Bad(f"{m.topic} message at t = {m.log_time_ns * 1e-9:.3f} s has no "
+                               f"usable header ({type(err).__name__})") from err
+                try:
+                    # the serialisers read fields by name: a message of the bag's own typestore
+                    # (ROS 1 or 2) with the same fields is written as it is
+                    writer.write(m.topic, stamp, m.msg)
+                except WriterError:
+                    raise
+                except Exception:  # other fields: convert them
+                    try:
+                        msg = to_ros2(m.msg, m.msgtype)
+                    except Exception as err:  # a damaged bag's own definition of the type
+                        raise _Bad(f"{m.topic} message at t = {m.log_time_ns * 1e-9:.3f} s "
+                                   f"cannot be converted ({type(err).__name__})") from err
+                    writer.write(m.topic, stamp, msg)
                 timer.add("write", t0)
 
             try:
