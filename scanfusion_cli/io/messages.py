@@ -10,6 +10,7 @@ x/y/z that are three consecutive native float32 become a strided (N, 3) view: no
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -54,7 +55,21 @@ def stamp_ns(header: Any) -> int:
 
 
 def cloud_dtype(fields: Any, point_step: int, bigendian: bool) -> np.dtype[Any]:
-    """The structured dtype of one point, from a PointCloud2's ``fields``."""
+    """The structured dtype of one point, from a PointCloud2's ``fields`` (cached: a bag's
+    clouds share their layout)."""
+    try:
+        key = (tuple((str(f.name), int(f.offset), int(f.datatype), int(f.count))
+                     for f in fields), int(point_step), bool(bigendian))
+    except (TypeError, ValueError, AttributeError) as err:
+        raise MessageError(f"PointCloud2 with malformed fields ({type(err).__name__})") from err
+    return _cloud_dtype(key)
+
+
+@functools.lru_cache(maxsize=64)
+def _cloud_dtype(key: tuple[tuple[tuple[str, int, int, int], ...], int, bool]
+                 ) -> np.dtype[Any]:
+    field_keys, point_step, bigendian = key
+    fields = [_PF(name, off, dt, count) for name, off, dt, count in field_keys]
     names: list[str] = []
     formats: list[str] = []
     offsets: list[int] = []
@@ -324,5 +339,5 @@ def cloud_to_msg(cloud: Cloud, typestore: Any, *, with_label: bool = False,
 class _PF:
     __slots__ = ("count", "datatype", "name", "offset")
 
-    def __init__(self, name: str, offset: int, datatype: int) -> None:
-        self.name, self.offset, self.datatype, self.count = name, offset, datatype, 1
+    def __init__(self, name: str, offset: int, datatype: int, count: int = 1) -> None:
+        self.name, self.offset, self.datatype, self.count = name, offset, datatype, count
