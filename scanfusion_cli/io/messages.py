@@ -11,7 +11,7 @@ x/y/z that are three consecutive native float32 become a strided (N, 3) view: no
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -57,12 +57,16 @@ def stamp_ns(header: Any) -> int:
 def cloud_dtype(fields: Any, point_step: int, bigendian: bool) -> np.dtype[Any]:
     """The structured dtype of one point, from a PointCloud2's ``fields`` (cached: a bag's
     clouds share their layout)."""
+    return _cloud_dtype(_layout_key(fields, point_step, bigendian))
+
+
+def _layout_key(fields: Any, point_step: int, bigendian: bool
+                ) -> tuple[tuple[tuple[str, int, int, int], ...], int, bool]:
     try:
-        key = (tuple((str(f.name), int(f.offset), int(f.datatype), int(f.count))
-                     for f in fields), int(point_step), bool(bigendian))
+        return (tuple((str(f.name), int(f.offset), int(f.datatype), int(f.count))
+                      for f in fields), int(point_step), bool(bigendian))
     except (TypeError, ValueError, AttributeError) as err:
         raise MessageError(f"PointCloud2 with malformed fields ({type(err).__name__})") from err
-    return _cloud_dtype(key)
 
 
 @functools.lru_cache(maxsize=64)
@@ -115,20 +119,52 @@ def cloud_from_msg(msg: Any) -> Cloud:
         raise _malformed("PointCloud2", err) from err
 
 
+class _Layout(NamedTuple):
+    """What a PointCloud2 layout gives, worked out once per layout (see :func:`_layout`)."""
+
+    dtype: np.dtype[Any]
+    intensity: str | None
+    ring: str | None
+    time: str | None
+    time_ns: bool  # an integer `t` field: nanoseconds (Ouster)
+    label: str | None
+    xyz_offset: int | None  # x, y, z consecutive native float32 from here: a strided view
+
+
+@functools.lru_cache(maxsize=64)
+def _layout_of(key: tuple[tuple[tuple[str, int, int, int], ...], int, bool]) -> _Layout:
+    dtype = _cloud_dtype(key)
+    names = dtype.names or ()
+    for axis in "xyz":
+        if axis not in names:
+            raise MessageError(f"PointCloud2 has no '{axis}' field (fields: {', '.join(names)})")
+    assert dtype.fields is not None
+    fx, fy, fz = (dtype.fields[a] for a in "xyz")
+    native_f4 = all(np.dtype(f[0]) == np.dtype("=f4") for f in (fx, fy, fz))
+    consecutive = fy[1] == fx[1] + 4 and fz[1] == fx[1] + 8
+    time_name = _first(_TIME_NAMES, names)
+    time_ns = time_name == "t" and np.dtype(dtype.fields["t"][0]).kind in "iu"
+    return _Layout(dtype, _first(_INTENSITY_NAMES, names), _first(_RING_NAMES, names),
+                   time_name, time_ns, "label" if "label" in names else None,
+                   int(fx[1]) if native_f4 and consecutive else None)
+
+
 def _cloud_from_msg(msg: Any) -> Cloud:
     width, height, step = int(msg.width), int(msg.height), int(msg.point_step)
     n = width * height
     data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
-    names = [f.name for f in msg.fields]
-    for axis in "xyz":
-        if axis not in names:
-            raise MessageError(f"PointCloud2 has no '{axis}' field (fields: {', '.join(names)})")
     if step <= 0:
+        names = [f.name for f in msg.fields]
+        for axis in "xyz":
+            if axis not in names:
+                raise MessageError(
+                    f"PointCloud2 has no '{axis}' field (fields: {', '.join(names)})")
         if n == 0:
             return Cloud(stamp_ns(msg.header), msg.header.frame_id,
                          np.empty((0, 3), np.float32), width=width, height=height)
         raise MessageError(f"PointCloud2 point_step is {step}")
-    dtype = cloud_dtype(msg.fields, step, bool(msg.is_bigendian))
+    lay = _layout_of(_layout_key(msg.fields, step, bool(msg.is_bigendian)))
+    dtype = lay.dtype
     row_step = int(msg.row_step) if msg.row_step else width * step
     if row_step < width * step:
         raise MessageError(f"PointCloud2 row_step {row_step} < width*point_step {width * step}")
@@ -148,37 +184,21 @@ def _cloud_from_msg(msg: Any) -> Cloud:
         )
         pts = np.frombuffer(np.ascontiguousarray(rows).reshape(-1), dtype=dtype)
 
-    xyz = _xyz(pts, dtype, data, n, step)
-    inten_name = _first(_INTENSITY_NAMES, dtype.names)
-    ring_name = _first(_RING_NAMES, dtype.names)
-    time_name = _first(_TIME_NAMES, dtype.names)
-    intensity = _scalar(pts, inten_name, np.float32)
-    ring = _scalar(pts, ring_name, np.uint16)
-    time = _scalar(pts, time_name, np.float32)
-    if time is not None and time_name in ("t",) and dtype.fields is not None:
-        # Ouster-style `t` is uint32 nanoseconds
-        if np.dtype(dtype.fields["t"][0]).kind in "iu":
-            time = (time.astype(np.float64) * 1e-9).astype(np.float32)
-    label = _scalar(pts, "label", np.uint8) if "label" in (dtype.names or ()) else None
+    if lay.xyz_offset is not None and n and pts.flags.c_contiguous:
+        xyz = _strided_f32(pts.view(np.uint8).reshape(-1), lay.xyz_offset, n, step)
+    else:
+        xyz = np.empty((n, 3), dtype=np.float32)
+        for i, a in enumerate("xyz"):
+            xyz[:, i] = pts[a]
+    time = _scalar(pts, lay.time, np.float32)
+    if lay.time_ns and time is not None:
+        time = (pts[lay.time].astype(np.float64) * 1e-9).astype(np.float32)
     return Cloud(
         stamp_ns=stamp_ns(msg.header), frame_id=str(msg.header.frame_id), xyz=xyz,
-        intensity=intensity, ring=ring, time=time, label=label, width=width, height=height,
+        intensity=_scalar(pts, lay.intensity, np.float32),
+        ring=_scalar(pts, lay.ring, np.uint16), time=time,
+        label=_scalar(pts, lay.label, np.uint8), width=width, height=height,
     )
-
-
-def _xyz(pts: npt.NDArray[Any], dtype: np.dtype[Any], data: npt.NDArray[np.uint8],
-         n: int, step: int) -> npt.NDArray[np.float32]:
-    """(n, 3) float32 x, y, z: a strided view when they are consecutive native float32."""
-    assert dtype.fields is not None
-    fx, fy, fz = (dtype.fields[a] for a in "xyz")
-    native_f4 = all(np.dtype(f[0]) == np.dtype("=f4") for f in (fx, fy, fz))
-    consecutive = fy[1] == fx[1] + 4 and fz[1] == fx[1] + 8
-    if native_f4 and consecutive and n and pts.flags.c_contiguous:
-        return _strided_f32(pts.view(np.uint8).reshape(-1), int(fx[1]), n, step)
-    out = np.empty((n, 3), dtype=np.float32)
-    for i, a in enumerate("xyz"):
-        out[:, i] = pts[a]
-    return out
 
 
 def _strided_f32(base: npt.NDArray[np.uint8], start: int, n: int, step: int
