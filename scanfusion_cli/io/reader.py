@@ -300,6 +300,12 @@ def open_bag(path: str | Path, *, lidar_model: str | None = None) -> Bag:
 
         if not index_is_usable(path):
             return RecoveredRos1Bag(path)
+        from scanfusion_cli.io.ros1_stream import IndexedRos1Bag, IndexUnusable
+
+        try:  # bounded memory: chunk by chunk from the index (see ros1_stream)
+            return IndexedRos1Bag(path)
+        except IndexUnusable:
+            pass
         try:
             return AnyBag(path, fmt, storage,
                           fallback=lambda st: RecoveredRos1Bag(path, stats=st, scan=False))

@@ -1,0 +1,217 @@
+"""Indexed ROS 1 bags read chunk by chunk, in time order, in memory that does not grow with
+the bag.
+
+rosbags' ROS 1 reader loads an index entry for every message of every topic when it opens a
+bag (about 175 bytes a message: 70 MB for an hour of LiDAR, radar, /tf and /odom). This reader
+keeps only the bag's own summary, its connection records and one chunk-info record per chunk
+(start and end time, message count per connection): :attr:`Bag.info` comes from those alone.
+:meth:`messages` visits the chunks in order of their start time and merges their messages by
+time with a heap; a chunk is loaded when the next message to return could come from it (its
+start time is not after the earliest message held), so only the chunks whose time ranges
+overlap are in memory at once.
+
+Any problem with the index section raises :class:`IndexUnusable`; the caller then falls back to
+rosbags' reader or to the record walk of :mod:`.ros1_recover`. A chunk that cannot be read
+mid-way ends the read (ReaderError: the caller reports a partial result) or, with
+``skip_bad``, is skipped and counted.
+"""
+
+from __future__ import annotations
+
+import heapq
+import mmap
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from scanfusion_cli.io.reader import (
+    ROS1_MAGIC,
+    BagInfo,
+    Message,
+    ReaderError,
+    ReadStats,
+    ResumePoint,
+    TopicInfo,
+)
+from scanfusion_cli.io.ros1_recover import (
+    OP_CHUNK,
+    OP_CHUNK_INFO,
+    OP_CONN,
+    RecoveredRos1Bag,
+    _decompress,
+    _op,
+    _record,
+    _Truncated,
+)
+
+
+class IndexUnusable(Exception):
+    """The bag's index section cannot be used (the caller falls back to another reader)."""
+
+
+@dataclass(frozen=True, slots=True)
+class _ChunkInfo:
+    start_ns: int
+    end_ns: int
+    pos: int
+    counts: dict[int, int]
+
+
+def _time(b: bytes) -> int:
+    sec, nsec = struct.unpack("<II", b)
+    return sec * 1_000_000_000 + nsec
+
+
+class IndexedRos1Bag(RecoveredRos1Bag):
+    """See the module docstring."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.stats = ReadStats()
+        self._reason = ""
+        self._conns: dict[int, tuple[str, str, str]] = {}
+        self._stores: dict[int, tuple[Any, str]] = {}
+        self._chunks: list[_ChunkInfo] = []
+        try:
+            with path.open("rb") as f:
+                size = path.stat().st_size
+                mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        except (OSError, ValueError) as err:
+            raise IndexUnusable(str(err)) from err
+        try:
+            view = memoryview(mapped)
+            try:
+                self._read_index(view, size)
+            finally:
+                view.release()
+        except (_Truncated, KeyError, struct.error, UnicodeDecodeError) as err:
+            raise IndexUnusable(f"{type(err).__name__}: {err}") from err
+        finally:
+            mapped.close()
+        counts: dict[str, list[Any]] = {}
+        for ch in self._chunks:
+            for cid, n in ch.counts.items():
+                if cid not in self._conns:
+                    raise IndexUnusable(f"chunk info names unknown connection {cid}")
+                topic, msgtype, _ = self._conns[cid]
+                entry = counts.setdefault(topic, [msgtype, 0])
+                entry[1] += n
+        total = sum(v[1] for v in counts.values())
+        self.info = BagInfo(
+            path=str(path), format="rosbag1", storage="rosbag1", size_bytes=size,
+            start_ns=min((c.start_ns for c in self._chunks), default=0) if total else 0,
+            end_ns=max((c.end_ns for c in self._chunks), default=0) if total else 0,
+            message_count=total,
+            topics=tuple(TopicInfo(k, v[0], v[1]) for k, v in sorted(counts.items())),
+        )
+
+    def _read_index(self, view: memoryview, size: int) -> None:
+        if bytes(view[:len(ROS1_MAGIC)]) != ROS1_MAGIC:
+            raise IndexUnusable("not a ROS 1 bag v2.0")
+        hdr, _, _, _ = _record(view, len(ROS1_MAGIC), size)
+        (index_pos,) = struct.unpack("<Q", hdr["index_pos"])
+        (conn_count,) = struct.unpack("<I", hdr["conn_count"])
+        (chunk_count,) = struct.unpack("<I", hdr["chunk_count"])
+        if not 0 < index_pos < size:
+            raise IndexUnusable("no index")
+        pos = index_pos
+        while pos < size:
+            rec, d0, dlen, pos = _record(view, pos, size)
+            op = _op(rec)
+            if op == OP_CONN:
+                self._conn(rec, bytes(view[d0:d0 + dlen]))
+            elif op == OP_CHUNK_INFO:
+                (ver,) = struct.unpack("<I", rec["ver"])
+                if ver != 1:
+                    raise IndexUnusable(f"chunk info version {ver}")
+                (chunk_pos,) = struct.unpack("<Q", rec["chunk_pos"])
+                (n,) = struct.unpack("<I", rec["count"])
+                data = bytes(view[d0:d0 + dlen])
+                if len(data) != 8 * n or not 0 < chunk_pos < index_pos:
+                    raise IndexUnusable("malformed chunk info")
+                pairs = struct.unpack(f"<{2 * n}I", data)
+                self._chunks.append(_ChunkInfo(_time(rec["start_time"]), _time(rec["end_time"]),
+                                               int(chunk_pos),
+                                               dict(zip(pairs[::2], pairs[1::2], strict=True))))
+        if len(self._conns) != conn_count or len(self._chunks) != chunk_count:
+            raise IndexUnusable(f"the index lists {len(self._conns)} of {conn_count} "
+                                f"connections and {len(self._chunks)} of {chunk_count} chunks")
+        self._chunks.sort(key=lambda c: (c.start_ns, c.pos))
+
+    def _load(self, view: memoryview, ch: _ChunkInfo, wanted: set[int]
+              ) -> list[tuple[int, int, int, bytes]]:
+        """(time, position, connection, payload) of the chunk's messages on ``wanted``."""
+        rec, d0, dlen, _ = _record(view, ch.pos, len(view))
+        if _op(rec) != OP_CHUNK:
+            raise _Truncated(f"no chunk at byte {ch.pos}")
+        (size,) = struct.unpack("<I", rec["size"])
+        raw = _decompress(rec.get("compression", b"none"), bytes(view[d0:d0 + dlen]), size)
+        out = []
+        for k, (kind, item) in enumerate(self._chunk(raw, count_only=False)):
+            if kind == "msg":
+                cid, t, payload = item
+                if cid in wanted:
+                    out.append((t, ch.pos, k, cid, payload))
+        return [(t, pos * 1_000_000 + k, cid, payload) for t, pos, k, cid, payload in out]
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
+        want_topics = None if topics is None else set(topics)
+        wanted = {cid for cid, (topic, _, _) in self._conns.items()
+                  if want_topics is None or topic in want_topics}
+        chunks = [c for c in self._chunks if any(cid in wanted for cid in c.counts)]
+        with self.path.open("rb") as f:
+            mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+        view = memoryview(mapped)
+        try:
+            heap: list[tuple[int, int, int, bytes]] = []
+            i = 0
+            while i < len(chunks) or heap:
+                while i < len(chunks) and (not heap or chunks[i].start_ns <= heap[0][0]):
+                    ch = chunks[i]
+                    i += 1
+                    try:
+                        for item in self._load(view, ch, wanted):
+                            heapq.heappush(heap, item)
+                    except (_Truncated, KeyError, struct.error, OSError, ValueError) as err:
+                        where = (f"the chunk at byte {ch.pos} (t = {ch.start_ns * 1e-9:.3f} s) "
+                                 f"cannot be read ({err})")
+                        if skip_bad:
+                            self.stats.skipped += 1
+                            self.stats.skipped_chunks += 1
+                            self.stats.skipped_first = self.stats.skipped_first or where
+                            continue
+                        raise ReaderError(f"{self.path}: {where}; --keep-going skips it"
+                                          ) from err
+                if not heap:
+                    continue
+                t, _, cid, payload = heapq.heappop(heap)
+                topic, msgtype, _ = self._conns[cid]
+                if after is not None and after.seen(topic, t):
+                    continue
+                try:
+                    store, name = self._typestore(cid)
+                    msg = store.deserialize_ros1(payload, name)
+                except Exception as err:
+                    if skip_bad:
+                        self.stats.skipped += 1
+                        self.stats.skipped_first = self.stats.skipped_first or (
+                            f"{topic} at t = {t * 1e-9:.3f} s ({type(err).__name__})")
+                        continue
+                    raise ReaderError(
+                        f"{self.path}: message on {topic} at t = {t * 1e-9:.3f} s cannot be "
+                        f"decoded as {msgtype}; --keep-going skips such messages"
+                    ) from err
+                self.stats.last_time_ns = t
+                yield Message(topic, msgtype, t, msg)
+        finally:
+            view.release()
+            try:
+                mapped.close()
+            except BufferError:  # a payload view still alive elsewhere: the GC closes it
+                pass
+
+
+__all__ = ["IndexUnusable", "IndexedRos1Bag"]
