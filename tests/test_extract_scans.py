@@ -500,3 +500,13 @@ def test_real_vlp16_rings_are_inferred_and_the_cut_is_the_plus_one_degree_laser(
         for i, ri in zip(b.tolist(), r[keep].tolist(), strict=True):
             exp[i] = min(exp[i], ri)
         np.testing.assert_allclose(with_ring.cut.ranges, exp, rtol=1e-6)
+
+
+def test_ring_medians_are_numpys() -> None:
+    # the cut ring's medians skip np.median's overhead, not its result (odd and even counts)
+    from scanfusion_cli.extract.scans import _median
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 4, 1799, 1800):
+        a = rng.normal(0.0, 0.5, n).astype(np.float32)
+        assert _median(a) == float(np.median(a))

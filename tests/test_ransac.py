@@ -450,3 +450,59 @@ def test_chunked_scoring_finds_the_same_lines(monkeypatch: pytest.MonkeyPatch) -
     assert len(chunked) == len(whole) == 3
     np.testing.assert_allclose(chunked.lines, whole.lines, atol=1e-3)
     assert np.mean(chunked.labels == whole.labels) > 0.98
+
+
+def _cluttered_scan() -> tuple[np.ndarray, np.ndarray]:
+    """A room seen through furniture and smoke: walls y = 3 and x = 4 (occluded over 15 deg by
+    a board 0.3 m in front), a smoke ring 1.0-1.5 m away over 200..260 deg, empty beams."""
+    r = _wall_ranges(3.0, 20.0, 160.0)
+    with np.errstate(divide="ignore"):
+        rx = 4.0 / np.cos(BEAM)
+    rx[(rx <= 0) | (DEG < -60.0) | (DEG >= 35.0)] = np.inf
+    r = np.minimum(r, rx)
+    r[GAP_DEG] = _wall_ranges(2.7)[GAP_DEG]
+    rng = np.random.default_rng(7)
+    smoke = (DEG >= -160.0) & (DEG < -100.0)
+    r[smoke] = 1.0 + rng.uniform(0.0, 0.5, int(smoke.sum()))
+    r = r + rng.normal(0.0, 0.02, r.shape)
+    pts, open_rays, _ = _scan(r)
+    return pts, open_rays
+
+
+@pytest.mark.parametrize(("first", "growth"), [(1, 1), (32, 1), (10**6, 8)])
+def test_scoring_in_batches_is_exact(monkeypatch: pytest.MonkeyPatch, first: int,
+                                     growth: int) -> None:
+    # The runs are scored for batches of rows by decreasing inlier count until no row left
+    # could win: one row at a time, 32 at a time (codes with padded columns) or all at once
+    # pick the same hypotheses, hence the same lines.
+    from scanfusion_cli.extract import ransac
+
+    pts, open_rays = _cluttered_scan()
+    kw = {**_extract_kw(), "open_bearings": open_rays}
+    ref = fit_lines(pts, **kw)
+    assert len(ref) >= 2
+    monkeypatch.setattr(ransac, "_BATCH", first)
+    monkeypatch.setattr(ransac, "_GROWTH", growth)
+    res = fit_lines(pts, **kw)
+    np.testing.assert_array_equal(res.labels, ref.labels)
+    np.testing.assert_array_equal(res.inlier_counts, ref.inlier_counts)
+    np.testing.assert_allclose(res.lines, ref.lines, rtol=0, atol=1e-12)
+
+
+def test_coordinates_too_large_for_float32_are_checked_in_float64() -> None:
+    # Hypotheses are scored in float32 on coordinates centred on their mean; a point 1e20 m
+    # away puts the others 2e18 m from the mean, where float32 (and float64) lose the metres:
+    # the accepted run is taken again from the float64 inliers, and no point lies on a line
+    # farther than the threshold from it (a property-test case).
+    pts = np.zeros((62, 2))
+    pts[3] = (-1.0, 2.0)
+    pts[[4, 6, 17, 19], 0] = -0.0
+    pts[[5, 15, 16, *range(52, 61)], 1] = np.nan
+    pts[61] = (0.0, 1e20)
+    res = fit_lines(pts, planar_points=2, max_iterations=1, distance_threshold=1.0,
+                    nr_points_factor=0.0, seed=0)
+    on = res.labels >= 0
+    if len(res):
+        ln = res.lines[res.labels[on]]
+        dist = np.abs(pts[on, 0] * ln[:, 0] + pts[on, 1] * ln[:, 1] - ln[:, 2])
+        assert (dist <= 1.0 + 1e-6 * np.abs(pts[on]).max(axis=1)).all()

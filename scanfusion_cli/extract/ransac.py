@@ -20,7 +20,9 @@ Lines are extracted one after another, as in velodyne_to_laserscan, made exact:
    over hypotheses. The score is the number of inliers within ``distance_threshold`` (or the
    longest qualifying run of them, below). Ties go to the hypothesis with more inliers, then the
    first drawn.
-3. The best hypothesis's run is refit by total least squares and replaced by the run of the
+3. The best hypothesis's run (as scored; its points are checked against the hypothesis in
+   float64, and taken again from the float64 inliers should float32 have been too coarse for
+   the coordinates) is refit by total least squares and replaced by the run of the
    inliers of the TLS line (if that still has ``planar_points``), refitting until the TLS line
    of the run holds ``planar_points`` of its points within the threshold (one refit almost
    always; at most ``_REFITS``). The line is stored as the TLS fit of exactly the points it
@@ -43,10 +45,10 @@ fits a near wall seen square-on and a far one seen obliquely. Smoke puts only a 
 beams within the threshold of any line (about 2 d / depth: 20 % for a 5 cm threshold and 0.5 m of
 depth), so its inliers break into short runs. Measured on a 720-beam ring of smoke 1.0-1.5 m away:
 infinite lines label 55 % of it as lines at planar_points = 30, runs with gaps of at most 5
-increments none. Runs cost a per-row run-length pass over the inlier matrix; it is done only for
+increments none. Runs cost a run-length pass over the inliers of a row; it is done only for
 the rows that can still win (by decreasing inlier count, a run never being longer than its row's
-count). The other runs of an accepted line stay unlabelled and may become lines of their own
-later. With ``max_gap_angle=None`` the lines are infinite, as the document's.
+count; see "Speed"). The other runs of an accepted line stay unlabelled and may become lines of
+their own later. With ``max_gap_angle=None`` the lines are infinite, as the document's.
 
 Occlusion (``occlusion=True``, with runs): a wall is occluded, never transparent. The bearing rule
 alone splits a wall wherever something in front of it hides it for more than ``max_gap_angle``
@@ -70,9 +72,9 @@ ray between them cross the line between them). An occluded gap may be as long as
 every beam of it shows an occluder. Smoke scatters on both sides of any line through it, so its
 gaps hold points behind the line, or more than one ambiguous point, and keep splitting. The same
 rule scores the hypotheses and takes the accepted line's members: per row, a cumulative sum of
-the entries' codes along the bearing order (0 in front, 1 ambiguous, more than all the others
-together behind) gives the sum over the gap between any two inliers in O(1); it is computed for
-the rows whose runs are computed.
+the entries' codes along the bearing order (0 in front, 1 ambiguous, ``AMBIGUOUS_PER_GAP + 1``
+behind: a gap holding one can then never join) gives the sum over the gap between any two
+inliers in O(1); it is computed for the rows whose runs are computed.
 
 Chords (``min_chord``, with runs). A line seen edge-on, nearly through the sensor, holds every
 point within its band over the bearings the band's thickness (2 ``distance_threshold``)
@@ -82,6 +84,42 @@ VLP-16's minimum range; at 10, smoke within 1.15 m of the sensor makes lines wha
 above. So a run counts only if it subtends, at its nearest point (range r_min), a chord
 r_min x (its bearing span) of at least ``min_chord``: a run of n beams then needs
 n - 1 >= min_chord / (r_min dtheta) near the sensor and planar_points further away.
+
+Speed. At scan sizes (~720 points) a numpy call costs more than its arithmetic (0.5-3 us each),
+so a search step is a few hundred of them and they are what costs; the scoring of runs is written
+as few calls over whole batches of rows, and nothing is computed twice:
+
+- Runs are scored for a batch of rows at once, on one flat list of their inliers (see
+  _run_scores): each gap between consecutive inliers costs one lookup of its limit by the
+  summed codes in it (_limits) and one compare; only runs longer than ``planar_points - 1``
+  (no shorter one can be accepted) and the rows that may cross the seam are measured for the
+  chord rule. Rows are scored by decreasing count, 16 first, then up to 8 times as many as the
+  batch before that could still win (see _best): a batch costs about 22 us whatever its size.
+  Rows with fewer than ``planar_points`` inliers are never scored, so the last, failing search
+  step stops as soon as no row has that many.
+- A point seen through the line codes ``AMBIGUOUS_PER_GAP + 1``, not more than all the others
+  together: that is enough to keep any gap holding it from joining, and the codes are a uint8
+  sum and one int32 cast; the cumulative sum is np.add.accumulate (np.cumsum's Python wrapper
+  costs 1 us a call) over columns padded off multiples of 128 bytes (3-4x slower: cache
+  aliasing); the normals are turned away from the sensor once a step for all hypotheses.
+- The accepted hypothesis's run is the one scored (its points are checked in float64, and taken
+  again from the float64 inliers only should float32 have been too coarse), not scored again.
+- ufunc methods instead of numpy's Python-level wrappers (np.cumsum, np.repeat, ndarray.min,
+  ...), and the TLS sums as products with ones (a reduction down the columns of an (M, 2) array
+  is 5x slower).
+
+Measured on one core (numpy 2.4), fit_lines per call over the samples' cut and SLAM scans, before
+and after: corridor 3.1 -> 2.0 ms, fog_static 2.4 -> 1.6 ms, fog_room 2.8 -> 1.7 ms, the real
+nebula and einride recordings 9.3 -> 5.4 ms and 6.3 -> 3.6 ms; extract_scans per frame: corridor
+7.5-8.0 -> 5.0-5.6 ms, fog_static 5.8-6.4 -> 4.2-4.5 ms, fog_room 5.9-6.1 -> 4.0-4.1 ms.
+Every scan of the samples (38 frames), of 220 more simulated frames, of the recordings (18
+revolutions) and of the test suite's 201 fits gets the same labels as before (the lines differ
+in their last bits: the TLS sums are added in another order). A search step costs 300 us at
+720 points and 160 us at 70: half of it the scoring of runs, a fifth the refits. Fewer
+hypotheses would save little and cost lines: max_iterations 120 (150) instead of 200 makes the
+corridor sample's fits 16 % (10 %) faster but puts 1.1 (0.7) percentage points fewer of the
+nebula recording's SLAM beams on lines (median share 58.7 % and 59.1 % against 59.8 %, means
+over seeds 0-3); the corridor and fog numbers do not move beyond their seed-to-seed spread.
 
 The line representation (:class:`LineSet`) is the Hessian normal form ``n . p = c`` with a unit
 normal and ``c >= 0`` (the normal points away from the origin), plus the segment of the inliers:
@@ -174,13 +212,18 @@ class LineSet:
         return np.asarray(hit.any(axis=1))
 
 
+_ONES = np.ones(4096)
+
+
 def tls_line(points: F64) -> tuple[float, float, float]:
     """Total-least-squares line ``(nx, ny, c)`` through (M, 2) points, M >= 2, with c >= 0.
 
     The normal is the direction of least spread of the points (closed-form principal axis of
     their 2x2 scatter matrix).
     """
-    centre = np.add.reduce(points, axis=0) / points.shape[0]
+    k = points.shape[0]
+    # the sums as a product with ones: 5x faster than a reduction down the columns
+    centre = (_ONES[:k] @ points if k <= _ONES.size else np.add.reduce(points, axis=0)) / k
     q = points - centre
     (sxx, sxy), (_, syy) = (q.T @ q).tolist()
     phi = 0.5 * math.atan2(2.0 * sxy, sxx - syy)  # direction of the major axis
@@ -203,6 +246,8 @@ AMBIGUOUS_PER_GAP = 1
 scan entries that are neither clearly in front of the line nor inliers (a point near the line
 but beyond the threshold, or an open ray), besides any number of occluders."""
 
+Codes = npt.NDArray[np.int32]
+
 
 class _Scan(NamedTuple):
     """The scan as the sensor saw it, for the occlusion rule: every finite point and every open
@@ -210,10 +255,11 @@ class _Scan(NamedTuple):
 
     qt: F32  # (S + 1, 3) homogeneous centred coordinates of the entries (open rays (0, 0, 0):
     #          near every line), then of the sensor
+    sensor: F32  # (3,) those of the sensor
+    sensor_xy: tuple[float, float]  # the same, as floats
     holes: npt.NDArray[np.int32] | None  # (S, 1) 1 where the bearing gap before the entry (from
     #                                      the last one for the first) exceeds max_gap; None: none
-    off: float  # m: CLEAR_FACTOR * distance_threshold
-    through: int  # code of an entry seen through a line: more than S + S holes (see _codes)
+    off: np.float32  # m: CLEAR_FACTOR * distance_threshold
 
 
 class _Runs(NamedTuple):
@@ -226,176 +272,278 @@ class _Runs(NamedTuple):
     max_gap: float  # rad
     chord: float  # m: least chord of a run at its nearest point (0: any)
     scan: _Scan | None  # None: no occlusion rule, gaps are judged by their bearing only
+    limits: F64  # (AMBIGUOUS_PER_GAP + 3,) see _limits
+    floor: int  # runs of at most this many points do not count (planar_points - 1)
 
 
-Codes = npt.NDArray[np.int32] | npt.NDArray[np.int64]
+def _limits(max_gap: float) -> F64:
+    """Bearing gaps below which two consecutive inliers join, by ``d`` = the summed codes of the
+    scan entries between them + 1 (see _codes; d >= 1 between inliers of one line): d = 1
+    (nothing in the gap but occluders): under pi, or up to max_gap; 1 < d <= 1 +
+    AMBIGUOUS_PER_GAP: up to max_gap; more: never. ``limits.take(d, mode="clip")`` is the limit
+    for any d (0 or less, across rows: never). One gather and one compare per gap."""
+    short = float(np.nextafter(max_gap, np.inf))  # dth < short  <=>  dth <= max_gap
+    lim = np.full(AMBIGUOUS_PER_GAP + 3, -np.inf)
+    lim[1] = max(math.pi, short)
+    lim[2 : AMBIGUOUS_PER_GAP + 2] = short
+    return lim
 
 
-def _codes(lines: npt.NDArray[np.floating], scan: _Scan) -> Codes:
-    """(S + 1, b) cumulative codes of the scan entries for each line of ``lines`` (b, 3): rows
-    ``(nx, ny, e)``, signed distance ``nx qx + ny qy + e`` in centred coordinates, unit normals
-    of either sign. An entry codes 0 when it lies clearly in front of the line (it occludes it),
-    ``scan.through`` when it lies clearly behind it (seen through it), else 1 (near the line, or
-    an open ray: ambiguous); a hole in the scan before it adds 1. [j, h] sums entries 0..j-1
+def _classify(s: F32, scan: _Scan, out: Codes) -> None:
+    """``out`` = the codes of entries at signed distances ``s`` (> 0 behind the line), then
+    their cumulative sum along the first axis (see _codes)."""
+    # a uint8 sum (AMBIGUOUS_PER_GAP + 1 < 256), then one cast: 1.5x faster than int32 sums
+    code = (s >= -scan.off).view(np.uint8)
+    behind = (s > scan.off).view(np.uint8)
+    if AMBIGUOUS_PER_GAP != 1:
+        behind *= AMBIGUOUS_PER_GAP
+    code += behind
+    out[...] = code
+    if scan.holes is not None:
+        out += scan.holes if out.ndim == 2 else scan.holes[:, 0]
+    np.add.accumulate(out, axis=0, out=out)  # the ufunc: np.cumsum's wrapper costs 1 us
+
+
+def _codes(lines: F32, scan: _Scan) -> Codes:
+    """(S + 1, w) cumulative codes of the scan entries for each line of ``lines`` (b, 3), w >= b
+    (columns b.. are padding): rows ``(nx, ny, e)``, signed distance ``nx qx + ny qy + e`` in
+    centred coordinates, unit normals pointing away from the sensor (> 0 behind the line). An
+    entry codes 0 when it lies clearly in front of the line (it occludes it),
+    ``AMBIGUOUS_PER_GAP + 1`` when it lies clearly behind it (seen through it: no gap that holds
+    it joins, see _limits), else 1 (near the line, or an open ray: ambiguous); a hole in the
+    scan before it adds 1. [j, h] sums entries 0..j-1
     (entries along the first axis: a cumulative sum down columns is 3x faster than along rows).
 
     The entries strictly between scan positions i < j that are both inliers (code 1, as near
     the line) sum to ``cum[j + 1] - cum[i + 1] - 1``."""
-    s = scan.qt @ np.asarray(lines, dtype=np.float32).T  # (S + 1, b), the sensor last
-    s *= -np.sign(s[-1:])  # > 0: the far side of each line from the sensor
-    n = s.shape[0] - 1
-    cum = np.empty((n + 1, s.shape[1]), dtype=np.int32 if scan.through < 2**31 // (n + 1)
-                   else np.int64)
+    s = scan.qt @ lines.T  # (S + 1, b), the sensor last
+    n, b = s.shape[0] - 1, s.shape[1]
+    # rows of a multiple of 128 bytes make the cumulative sum 3-4x slower (cache aliasing)
+    cum = np.empty((n + 1, b + 2 if b % 32 == 0 else b), dtype=np.int32)
     cum[0] = 0
-    x = cum[1:]
-    np.greater_equal(s[:n], np.float32(-scan.off), out=x, casting="unsafe")
-    if scan.holes is not None:
-        x += scan.holes
-    np.putmask(x, s[:n] > np.float32(scan.off), scan.through)
-    np.cumsum(x, axis=0, out=x)
+    _classify(s[:n], scan, cum[1:, :b])
     return cum
 
 
-def _joins(dth: F64, between: Codes | None, runs: _Runs) -> B8:
-    """Whether consecutive inliers ``dth`` (rad) apart in bearing belong to one run,
-    ``between`` the summed codes of the scan entries between them (None without the occlusion
-    rule: by the bearing gap alone)."""
-    short = dth <= runs.max_gap
-    if between is None:
-        return np.asarray(short)
-    # an occluded gap: every entry clearly in front of the line, no hole in the scan; only for
-    # points less than pi apart do all rays between them cross the line between them
-    return np.asarray((short & (between <= AMBIGUOUS_PER_GAP)) | ((between == 0) & (dth < np.pi)))
+def _line_codes(nx: float, ny: float, e: float, scan: _Scan) -> Codes:
+    """(S + 1,) the cumulative codes (see _codes) of the line of signed distance
+    ``nx qx + ny qy + e``."""
+    line = np.array([[nx, ny, e]], dtype=np.float32)
+    sx, sy = scan.sensor_xy
+    fx, fy, fe = line[0].tolist()
+    side = fx * sx + fy * sy + fe
+    if side != 0.0:
+        line = line if side < 0.0 else -line
+    else:
+        line = 0.0 * line
+    s = scan.qt @ line.T  # (S + 1, 1)
+    cum = np.empty(s.shape[0], dtype=np.int32)
+    cum[0] = 0
+    _classify(s[:-1, 0], scan, cum[1:])
+    return cum
 
 
 def _longest_run(members: I64, runs: _Runs | None, codes: Codes | None) -> I64:
     """The longest run of ``members`` (indices of working points, sorted by bearing) of those
     that subtend at least ``runs.chord``, under the line whose cumulative codes are ``codes``
     (S + 1,) (None without the occlusion rule); a run crossing the +-pi seam first on ties, then
-    the earliest; none (empty) if no run qualifies. Without ``runs``: all of them."""
-    if runs is None or members.size < 2:
+    the earliest; none (empty) if no run qualifies, or none longer than ``runs.floor`` (the
+    caller wants no shorter one). Without ``runs``: all of them."""
+    n = members.size
+    if runs is None or n < 2:
         return members
     th = runs.theta[members]
-    between = seam = None
-    if codes is not None:
+    brk = np.empty(n, dtype=bool)  # a run starts at the member
+    brk[0] = True
+    dth = th[1:] - th[:-1]
+    if codes is None:
+        np.greater(dth, runs.max_gap, out=brk[1:])
+    else:
         kc = codes[runs.key[members]]
-        between = kc[1:] - kc[:-1] - 1
-        seam = codes[-1:] - kc[-1:] + kc[:1] - 1
-    starts = np.flatnonzero(~_joins(th[1:] - th[:-1], between, runs)) + 1
-    bounds = np.concatenate(([0], starts, [members.size]))
-    first, last = bounds[:-1], bounds[1:] - 1
-    lengths = bounds[1:] - bounds[:-1]
-    near = np.minimum.reduceat(runs.rng[members], first)
-    span = th[last] - th[first]
-    wraps = starts.size > 0 and bool(_joins(th[:1] + 2.0 * np.pi - th[-1:], seam, runs)[0])
+        np.greater_equal(dth, runs.limits.take(kc[1:] - kc[:-1], mode="clip"), out=brk[1:])
+    starts = brk.nonzero()[0]
+    r = runs.rng[members]
+    th0, th1 = th[[0, -1]].tolist()
+    if starts.size == 1:  # one run: it cannot wrap
+        return members if (th1 - th0) * float(np.minimum.reduce(r)) >= runs.chord else members[:0]
+    ends = np.empty_like(starts)  # exclusive
+    ends[:-1] = starts[1:]
+    ends[-1] = n
+    lengths = ends - starts
+    seam = th0 + 2.0 * np.pi - th1
+    if codes is None:
+        wraps = seam <= runs.max_gap
+    else:
+        d = int(codes[-1]) - int(kc[-1]) + int(kc[0])
+        wraps = seam < float(runs.limits.take(d, mode="clip"))
     if wraps:  # the last run continues into the first: one run, at index 0
         lengths[0] += lengths[-1]
-        near[0] = min(near[0], near[-1])
-        span[0] = th[last[0]] + 2.0 * np.pi - th[first[-1]]
         lengths[-1] = 0
+    cand = (lengths > runs.floor).nonzero()[0]  # only these can be returned
+    if cand.size == 0:
+        return members[:0]
+    near = np.minimum.reduceat(r, starts)[cand]
+    s0, e0 = starts[cand], ends[cand]
+    span = th[e0 - 1] - th[s0]
+    if wraps and cand[0] == 0:
+        near[0] = min(near[0], np.minimum.reduce(r[starts[-1] :]))
+        span[0] = th[ends[0] - 1] + 2.0 * np.pi - th[starts[-1]]
+    lengths = lengths[cand]
     lengths[span * near < runs.chord] = 0
-    k = int(np.argmax(lengths))
+    k = int(lengths.argmax())
     if lengths[k] == 0:
         return members[:0]
-    if wraps and k == 0:
-        return np.concatenate((members[first[-1] :], members[: last[0] + 1]))
-    return members[first[k] : last[k] + 1]
+    if wraps and cand[k] == 0:
+        return np.concatenate((members[starts[-1] :], members[: ends[0]]))
+    return members[s0[k] : e0[k]]
 
 
 def _count(inl: B8) -> I64:
     """(H,) inliers per row of an (H, M) bool matrix (a uint8 sum: 4x faster than count_nonzero)."""
     acc = np.uint16 if inl.shape[1] < 65536 else np.int64
-    return inl.view(np.uint8).sum(axis=1, dtype=acc).astype(np.int64)
+    return np.add.reduce(inl.view(np.uint8), axis=1, dtype=acc).astype(np.int64)
 
 
-def _run_scores(inl: B8, runs: _Runs, codes: Codes | None) -> I64:
-    """(H,) longest qualifying run (see _longest_run) of the inliers of each row of ``inl``
-    (H, M), points sorted by bearing; ``codes`` (S + 1, H) the rows' cumulative codes (None
-    without the occlusion rule)."""
-    h, m = inl.shape
-    flat = np.flatnonzero(inl)  # sorted by row, then by bearing (faster than a 2D nonzero)
-    score = np.zeros(h, dtype=np.int64)
-    if flat.size == 0:
-        return score
-    hh = flat // m
+class _Scored(NamedTuple):
+    """The runs of a batch of rows (see _run_scores), to take one row's best run from."""
+
+    mm: I64  # (nnz,) working point of each inlier, row by row, by bearing
+    rs: I64  # (k,) first inlier (into mm) of each run
+    run_len: I64  # (k,) its points
+    rows: I64  # (k,) its row
+    good: B8  # (k,) it qualifies (and is longer than runs.floor)
+    wraps: tuple[I64, I64, I64]  # rows whose seam-crossing run qualifies; their last and first
+    #                              runs
+
+    def members(self, row: int) -> I64:
+        """The longest qualifying run of a row (as _longest_run: a seam-crossing one first on
+        ties, then the earliest) as working points; empty if it has none."""
+        rs, ln = self.rs, self.run_len
+        w, rl, rf = self.wraps
+        mine = (self.good & (self.rows == row)).nonzero()[0]
+        at = (w == row).nonzero()[0]
+        if at.size:
+            a, b = int(rl[at[0]]), int(rf[at[0]])
+            if mine.size == 0 or int(ln[a] + ln[b]) >= int(np.maximum.reduce(ln[mine])):
+                return np.concatenate((self.mm[rs[a] : rs[a] + ln[a]],
+                                       self.mm[rs[b] : rs[b] + ln[b]]))
+        if mine.size == 0:
+            return self.mm[:0]
+        k = int(mine[ln[mine].argmax()])
+        return self.mm[rs[k] : rs[k] + ln[k]]
+
+
+def _run_scores(inl: B8, counts: I64, runs: _Runs, codes: Codes | None
+                ) -> tuple[I64, _Scored]:
+    """(R,) longest qualifying run (see _longest_run) of the inliers of each row of ``inl``
+    (R, M), points sorted by bearing, or 0 if none is longer than ``runs.floor``, and the runs;
+    ``counts`` (R,) >= 1 the rows' inlier counts; ``codes`` (S + 1, >= R) the rows' cumulative
+    codes (None without the occlusion rule).
+
+    All rows at once, on the flat list of their inliers (row by row, by bearing): a run starts
+    at each row's first inlier and wherever two consecutive inliers do not join; only the runs
+    longer than ``runs.floor`` (and the seam-crossing ones) are measured for the chord rule."""
+    r, m = inl.shape
+    flat = inl.ravel().nonzero()[0]  # sorted by row, then by bearing
+    hh = (_ROWS[:r] if r <= _ROWS.size else np.arange(r)).repeat(counts)
     mm = flat - hh * m
     th = runs.theta[mm]
-    between = kc = None
-    if codes is not None:  # garbage across rows, which split anyway
-        kc = codes.ravel()[runs.key[mm] * h + hh]
-        between = kc[1:] - kc[:-1] - 1
-    new_run = np.empty(hh.size, dtype=bool)
-    new_run[0] = True
-    np.not_equal(hh[1:], hh[:-1], out=new_run[1:])
-    new_run[1:] |= ~_joins(th[1:] - th[:-1], between, runs)
-    run_start = np.flatnonzero(new_run)
-    run_end = np.empty_like(run_start)
-    run_end[:-1] = run_start[1:] - 1
-    run_end[-1] = hh.size - 1
-    run_len = run_end - run_start + 1
-    near = np.minimum.reduceat(runs.rng[mm], run_start)
-    wide = (th[run_end] - th[run_start]) * near >= runs.chord
-    run_h = hh[run_start]
-    # the runs of one row are consecutive: group them
-    grp = np.empty(run_h.size, dtype=bool)
-    grp[0] = True
-    np.not_equal(run_h[1:], run_h[:-1], out=grp[1:])
-    rf = np.flatnonzero(grp)  # each row's first run
-    rl = np.empty_like(rf)  # and last
-    rl[:-1] = rf[1:] - 1
-    rl[-1] = run_h.size - 1
-    best = np.maximum.reduceat(np.where(wide, run_len, 0), rf)
+    nnz = flat.size
+    brk = np.empty(nnz, dtype=bool)  # a run starts at the inlier
+    dth = th[1:] - th[:-1]
+    kc = None
+    if codes is None:
+        np.greater(dth, runs.max_gap, out=brk[1:])
+    else:  # garbage across rows, which split anyway
+        kc = codes.ravel()[runs.key[mm] * codes.shape[1] + hh]
+        np.greater_equal(dth, runs.limits.take(kc[1:] - kc[:-1], mode="clip"), out=brk[1:])
+    row_end = np.add.accumulate(counts)  # exclusive
+    row_first = row_end - counts
+    brk[row_first] = True
+    rs = brk.nonzero()[0]  # run starts
+    run_len = np.empty_like(rs)
+    run_len[:-1] = rs[1:] - rs[:-1]
+    run_len[-1] = nnz - rs[-1]
+    run_h = hh[rs]
+    score = np.zeros(r, dtype=np.int64)
+    good = run_len > runs.floor
+    near = None
+    if np.count_nonzero(good):
+        near = np.minimum.reduceat(runs.rng[mm], rs)
+        good &= (th[rs + run_len - 1] - th[rs]) * near >= runs.chord
+        np.maximum.at(score, run_h[good], run_len[good])
     # a run crossing the +-pi seam appears as the row's last and first runs: merge them
-    fe, le = run_start[rf], run_end[rl]
-    seam = None
-    if codes is not None and kc is not None:
-        seam = codes[-1, run_h[rf]] - kc[le] + kc[fe] - 1
-    wraps = (rf != rl) & _joins(th[fe] + 2.0 * np.pi - th[le], seam, runs)
-    m_span = th[run_end[rf]] + 2.0 * np.pi - th[run_start[rl]]
-    wraps &= m_span * np.minimum(near[rf], near[rl]) >= runs.chord
-    merged = run_len[rf] + run_len[rl]
-    score[run_h[rf]] = np.where(wraps, np.maximum(best, merged), best)
-    return score
+    seam = th[row_first] + 2.0 * np.pi - th[row_end - 1]
+    w = (seam < runs.limits[1]).nonzero()[0]  # rows that may wrap
+    rl = rf = w
+    if w.size:  # only the rows whose first and last runs together could score as high
+        rf = rs.searchsorted(row_first[w])  # the row's first run
+        rl = rs.searchsorted(row_end[w] - 1, side="right") - 1  # and last
+        merged = run_len[rf] + run_len[rl]
+        ok = (rf != rl) & (merged > runs.floor) & (merged >= score[w])  # ties: the merged
+        w, rl, rf, merged = w[ok], rl[ok], rf[ok], merged[ok]
+    if w.size:
+        if kc is not None and codes is not None:
+            d = codes[-1, w] - kc[row_end[w] - 1] + kc[row_first[w]]
+            ok = seam[w] < runs.limits.take(d, mode="clip")
+        else:
+            ok = seam[w] <= runs.max_gap
+        if near is None:
+            near = np.minimum.reduceat(runs.rng[mm], rs)
+        m_span = th[rs[rf] + run_len[rf] - 1] + 2.0 * np.pi - th[rs[rl]]
+        ok &= m_span * np.minimum(near[rf], near[rl]) >= runs.chord
+        w, rl, rf = w[ok], rl[ok], rf[ok]
+        np.maximum.at(score, w, merged[ok])
+    return score, _Scored(mm, rs, run_len, run_h, good, (w, rl, rf))
 
 
-# Hypotheses whose runs are scored at once first, in order of decreasing inlier count.
-_BATCH = 8
+# Hypotheses whose runs are scored at once first, in order of decreasing inlier count; each
+# further batch takes up to _GROWTH times as many of those that could still win.
+_BATCH = 16
+_GROWTH = 8
+_ROWS = np.arange(4096)  # row numbers, for the rows' inlier lists
 
 
-def _best(inl: B8, lines: F32, runs: _Runs | None, floor: int = 0
-          ) -> tuple[int, int, Codes | None]:
-    """(row, score, codes) of the best hypothesis of an (H, M) inlier matrix ``inl``: score -1
-    when no row has more than ``floor`` inliers; codes (S + 1,) the row's cumulative codes with
-    the occlusion rule, else None.
+def _best(inl: B8, lines: F32, runs: _Runs | None) -> tuple[int, int, I64 | None]:
+    """(row, score, members) of the best hypothesis of an (H, M) inlier matrix ``inl``: score -1
+    when no row has more than ``runs.floor`` inliers, 0 when none has a qualifying run longer
+    than that; members, with ``runs``, the working points of the row's run (None: its
+    inliers).
 
     The score is the inlier count, or with ``runs`` the longest qualifying run of inliers
-    (points sorted by bearing; ``lines`` (H, 3) the hypotheses as signed-distance rows, for the
-    occlusion rule). Ties go to the row with more inliers, then to the lower row. A run is never
-    longer than its row's count, so runs are computed in batches of rows by decreasing count
-    (doubling in size), until no row left could score higher than the best run found (or than
-    ``floor``).
+    (points sorted by bearing; ``lines`` (H, 3) the hypotheses as signed-distance rows, normals
+    away from the sensor, for the occlusion rule). Ties go to the row with more inliers, then to
+    the lower row. A run is never longer than its row's count, so runs are computed in batches
+    of rows by decreasing count, :data:`_BATCH` rows first, then up to :data:`_GROWTH` times as
+    many as the batch before, until no row left could score higher than the best run found (or
+    than ``runs.floor``). A batch costs about 22 us (some 50 numpy calls) whatever its size, plus
+    0.6 us a row and 8 ns an inlier: a first batch of 16 settles two thirds of the corridor
+    sample's steps and 84 % of fog_static's, a second one of up to 128 nearly all the others;
+    in dense smoke many hypotheses hold many scattered inliers, and the pruning by the second
+    batch's best run pays (fog_room 14 % faster than scoring all the rest at once).
     """
     counts = _count(inl)
     if runs is None:
-        row = int(np.argmax(counts))
+        row = int(counts.argmax())
         return row, int(counts[row]), None
-    by_count = np.argsort(-counts, kind="stable")
-    best_row, best, best_codes = int(by_count[0]), -1, None
-    start, size = 0, _BATCH
-    while start < by_count.size:
-        rows = by_count[start : start + size]
-        rows = rows[counts[rows] > max(best, floor)]
-        if rows.size == 0:
+    by_count = (-counts).argsort(kind="stable")
+    sorted_counts = counts[by_count]
+    neg = -sorted_counts  # non-decreasing: searchsorted finds the rows above a count
+    best_row, best, found = int(by_count[0]), -1, None
+    start, stop = 0, _BATCH
+    while True:
+        stop = min(stop, int(neg.searchsorted(-max(best, runs.floor))))
+        if stop <= start:
             break
+        rows = by_count[start:stop]
         codes = _codes(lines[rows], runs.scan) if runs.scan is not None else None
-        scores = _run_scores(inl[rows], runs, codes)
-        k = int(np.argmax(scores))
+        scores, scored = _run_scores(inl[rows], sorted_counts[start:stop], runs, codes)
+        k = int(scores.argmax())
         if scores[k] > best:
-            best_row, best = int(rows[k]), int(scores[k])
-            best_codes = None if codes is None else codes[:, k]
-        start += size
-        size *= 2
-    return best_row, best, best_codes
+            best_row, best, found = int(rows[k]), int(scores[k]), (scored, k)
+        start, stop = stop, stop + _GROWTH * (stop - start)
+    members = None if found is None else found[0].members(found[1])
+    return best_row, best, members
 
 
 # TLS refits of an accepted line's members, at most (one is almost always enough).
@@ -454,18 +602,20 @@ def fit_lines(
     seq_theta = np.concatenate((theta_all, ob))
     seq_order = np.argsort(seq_theta, kind="stable")
     is_pt = seq_order < n0
-    spos = np.flatnonzero(is_pt)
+    spos = is_pt.nonzero()[0]
     order = seq_order[is_pt]
     idx = finite_idx[order]  # input index of every working point
     theta = theta_all[order]
     p = pts[idx]
     rng_all = np.hypot(p[:, 0], p[:, 1])
     centre = p.mean(axis=0) if n0 else np.zeros(2)
+    cx, cy = centre.tolist()
     q = p - centre
     # (3, M) homogeneous float32 coordinates: one matmul gives n.q - c + thr for every pair
     q32 = np.ones((3, n0), dtype=np.float32)
     q32[:2] = q.T
     band = np.float32(2.0 * thr).view(np.uint32)
+    thr32 = np.float32(thr)
     scan = None
     if occluding and max_gap_angle is not None and n0:
         s_th = seq_theta[seq_order]
@@ -477,17 +627,17 @@ def fit_lines(
         before[1:] = s_th[1:] - s_th[:-1]
         before[0] = s_th[0] + 2.0 * np.pi - s_th[-1]
         holes = (before > max_gap_angle).astype(np.int32)[:, None]
-        scan = _Scan(qt=s_q, holes=holes if holes.any() else None, off=CLEAR_FACTOR * thr,
-                     through=2 * s_th.size + 1)
-
-    def codes_of(nx: float, ny: float, e: float) -> Codes | None:
-        """The cumulative codes of one line (signed distance nx qx + ny qy + e)."""
-        return None if scan is None else _codes(np.array([[nx, ny, e]]), scan)[:, 0]
+        sensor = s_q[-1].copy()
+        scan = _Scan(qt=s_q, sensor=sensor, sensor_xy=(float(sensor[0]), float(sensor[1])),
+                     holes=holes if holes.any() else None, off=np.float32(CLEAR_FACTOR * thr))
+    key_all = spos + 1
+    limits = _limits(float(max_gap_angle)) if max_gap_angle is not None else np.zeros(0)
 
     rng = np.random.default_rng(seed)
-    alive = np.arange(n0)  # positions (into p) of the points not on a line yet, bearing order
+    free = np.ones(n0, dtype=bool)  # the points not on a line yet
+    alive = np.arange(n0)  # their positions (into p), bearing order
     lines: list[tuple[float, float, float]] = []
-    segments: list[F64] = []
+    segments: list[tuple[float, float, float, float]] = []
     counts: list[int] = []
 
     while alive.size >= min_left and alive.size >= 2:
@@ -495,75 +645,102 @@ def fit_lines(
         qa = q32[:, alive]
         runs = None
         if max_gap_angle is not None:
-            runs = _Runs(theta=theta[alive], rng=rng_all[alive], key=spos[alive] + 1,
-                         max_gap=float(max_gap_angle), chord=float(min_chord), scan=scan)
+            runs = _Runs(theta=theta[alive], rng=rng_all[alive], key=key_all[alive],
+                         max_gap=float(max_gap_angle), chord=float(min_chord), scan=scan,
+                         limits=limits, floor=need - 1)
         # pairs of distinct points: the first uniform, the second 1 to m - 1 on (uniform
         # pairs), or with runs planar_points / 4 to planar_points on in bearing (local pairs)
         lo, hi = 1, m - 1
         if runs is not None and m > 2:
             hi = min(need, m - 1)
             lo = max(1, hi // 4)
-        u = rng.random((2, h_count)) * np.array([[m], [hi - lo + 1]])
+        u = rng.random((2, h_count))
+        u[0] *= m
+        u[1] *= hi - lo + 1
         pair = u.astype(np.intp)
-        pair[1] += pair[0] + lo
+        pair[1] += pair[0]
+        pair[1] += lo
         pair[1] %= m
-        ab = qa[:2, pair.ravel()].reshape(2, 2, h_count)  # (coordinate, point, hypothesis)
+        (xa, xb), (ya, yb) = qa[0].take(pair), qa[1].take(pair)
         sd = np.empty((h_count, 3), dtype=np.float32)  # rows (nx, ny, -c): signed distances
-        sd[:, 0] = ab[1, 0] - ab[1, 1]
-        sd[:, 1] = ab[0, 1] - ab[0, 0]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            sd[:, :2] /= np.hypot(sd[:, 0], sd[:, 1])[:, None]  # coincident pair: NaN
-        sd[:, 2] = -(sd[:, 0] * ab[0, 0] + sd[:, 1] * ab[1, 0])
+        nx32, ny32 = ya - yb, xb - xa
+        norm = np.hypot(nx32, ny32)
+        norm[norm == 0.0] = np.nan  # a coincident pair: a NaN line, inlier of nothing
+        nx32 /= norm
+        ny32 /= norm
+        sd[:, 0] = nx32
+        sd[:, 1] = ny32
+        nx32 *= xa
+        ny32 *= ya
+        nx32 += ny32
+        np.negative(nx32, out=sd[:, 2])
         hyp = sd.copy()  # rows (nx, ny, thr - c), for the inlier test
-        hyp[:, 2] += np.float32(thr)
+        hyp[:, 2] += thr32
+        away = sd  # the hypotheses with normals away from the sensor, for the occlusion rule
+        if scan is not None:
+            away = sd * -np.sign(sd @ scan.sensor)[:, None]
         step = max(1, _CHUNK_ELEMENTS // m)
-        best, score, best_codes = 0, -1, None
+        best, score, members = 0, -1, None
         for s in range(0, h_count, step):
             # |n.q - c| <= thr  <=>  0 <= n.q - c + thr <= 2 thr. Non-negative float32 sort like
             # their bit patterns, negatives and NaN have higher patterns: one uint32 compare.
-            shifted = hyp[s : s + step] @ qa
-            row, sc, cds = _best(shifted.view(np.uint32) <= band, sd[s : s + step], runs,
-                                 need - 1)
+            inl = (hyp[s : s + step] @ qa).view(np.uint32) <= band
+            row, sc, run = _best(inl, away[s : s + step], runs)
             if sc > score:
-                best, score, best_codes = s + row, sc, cds
-        if score < need:
+                best, score, members = s + row, sc, run
+                if run is None:
+                    members = inl[row].nonzero()[0]
+        if score < need or members is None:
             break
-        # the best hypothesis's run (float64, centred)
         qa64 = q[alive]
+        # the best hypothesis's run as scored (float32), unless one of its points lies beyond
+        # the threshold in float64 (coordinates so large that float32 is not enough): then its
+        # run among the float64 inliers
+        qx, qy = qa64[:, 0], qa64[:, 1]
         nx, ny, e = sd[best].astype(np.float64).tolist()
-        d = np.abs(qa64[:, 0] * nx + qa64[:, 1] * ny + e)
-        members = _longest_run(np.flatnonzero(d <= thr), runs, best_codes)
-        if members.size < need:
-            break
+        pm = qa64[members]
+        if np.count_nonzero(np.abs(pm[:, 0] * nx + pm[:, 1] * ny + e) > thr):
+            members = (np.abs(qx * nx + qy * ny + e) <= thr).nonzero()[0]
+            if runs is not None:
+                members = _longest_run(members, runs,
+                                       None if scan is None else _line_codes(nx, ny, e, scan))
+            if members.size < need:
+                break
+            pm = qa64[members]
         # TLS refits: the run of the inliers of the TLS line of the members, until the TLS line
         # of the members holds planar_points of them within the threshold
-        nx, ny, c = tls_line(qa64[members])  # invariant: the TLS line of the members
+        nx, ny, c = tls_line(pm)  # invariant: the TLS line of the members
+        held = None
         for _ in range(_REFITS):
-            d = np.abs(qa64[:, 0] * nx + qa64[:, 1] * ny - c)
-            refined = _longest_run(np.flatnonzero(d <= thr), runs, codes_of(nx, ny, -c))
+            d = np.abs(qx * nx + qy * ny - c)
+            refined = _longest_run((d <= thr).nonzero()[0], runs,
+                                   None if scan is None else _line_codes(nx, ny, -c, scan))
             if refined.size < need:
+                held = None
                 break
             members = refined
-            nx, ny, c = tls_line(qa64[members])
-            if _holds(qa64[members], nx, ny, c, thr, need):
+            pm = qa64[members]
+            nx, ny, c = tls_line(pm)
+            held = _holds(pm, nx, ny, c, thr, need)
+            if held:
                 break
-        if not _holds(qa64[members], nx, ny, c, thr, need):
+        if held is None:
+            held = _holds(pm, nx, ny, c, thr, need)
+        if not held:
             break
         sel = alive[members]
-        pm = p[sel]
-        c += nx * centre[0] + ny * centre[1]  # the TLS line of the members, uncentred
+        c += nx * cx + ny * cy  # the TLS line of the members, uncentred
         if c < 0.0:
             nx, ny, c = -nx, -ny, -c
-        dvec = np.array([-ny, nx])
-        t = pm @ dvec
-        foot = c * np.array([nx, ny])
-        segments.append(np.stack((foot + t.min() * dvec, foot + t.max() * dvec)))
+        t = p[sel] @ np.array([-ny, nx])
+        t0, t1 = float(np.minimum.reduce(t)), float(np.maximum.reduce(t))
+        fx, fy = c * nx, c * ny
+        segments.append((fx + t0 * -ny, fy + t0 * nx, fx + t1 * -ny, fy + t1 * nx))
         lines.append((nx, ny, c))
         counts.append(int(sel.size))
         labels[idx[sel]] = len(lines) - 1
-        keep = np.ones(m, dtype=bool)
-        keep[members] = False
-        alive = alive[keep]
+        free[sel] = False
+        alive = free.nonzero()[0]
 
     if not lines:
         return LineSet.empty(n_in)

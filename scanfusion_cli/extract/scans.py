@@ -220,6 +220,15 @@ def infer_rings(elevation: npt.ArrayLike, bin_deg: float = RING_BIN_DEG) -> npt.
     return out
 
 
+def _median(a: F32) -> float:
+    """``float(np.median(a))`` of a non-empty array without NaN, without np.median's overhead."""
+    k = a.size // 2
+    if a.size % 2:
+        return float(np.partition(a, k)[k])
+    part = np.partition(a, (k - 1, k))
+    return float(np.mean(part[k - 1 : k + 1]))
+
+
 def _nearest_horizontal_ring(ring_vals: npt.NDArray[np.integer], el_deg: F32) -> int:
     """The ring (a value of ``ring_vals``, >= 0) whose median elevation is nearest 0 deg; of
     rings within RING_TIE_DEG of that, the highest (see the module doc).
@@ -233,7 +242,10 @@ def _nearest_horizontal_ring(ring_vals: npt.NDArray[np.integer], el_deg: F32) ->
     mean = np.bincount(v, weights=el_deg)[present] / cnt[present]
     mag = np.abs(mean)
     cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG]
-    med = np.array([float(np.median(el_deg[v == k])) for k in cand])
+    # the candidates' points first (one pass over the cloud instead of one per candidate)
+    sub = np.flatnonzero((v >= cand[0]) & (v <= cand[-1]))
+    v_sub, el_sub = v[sub], el_deg[sub]
+    med = np.array([_median(el_sub[v_sub == k]) for k in cand])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
     return int(cand[tied[np.argmax(med[tied])]])
@@ -282,7 +294,9 @@ def _cut_points(
         return keep, None
     ring_vals: npt.NDArray[np.integer]
     if cloud.ring is not None:
-        ring_vals = np.asarray(cloud.ring).reshape(-1)[keep]
+        ring_vals = np.asarray(cloud.ring).reshape(-1)
+        if keep.size < ring_vals.size:
+            ring_vals = ring_vals[keep]
         source = "ring field"
     else:
         ring_vals = infer_rings(np.arctan2(z, r))  # all finite here
@@ -373,8 +387,9 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
         )
     valid &= np.isfinite(z)
     keep = np.flatnonzero(valid)
-    x, y, z = x[keep], y[keep], z[keep]
-    r = np.sqrt(r2[keep])
+    if keep.size < valid.size:  # (an organised cloud's no-returns; often there are none)
+        x, y, z, r2 = x[keep], y[keep], z[keep], r2[keep]
+    r = np.sqrt(r2)
     bins = azimuth_bins(x, y, n)
 
     cut_sel, cut_problem = _cut_points(cloud, keep, x, y, z, r, params.cut_ring)
