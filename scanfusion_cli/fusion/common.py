@@ -160,9 +160,19 @@ def lidar_inputs(lidar: Scan) -> tuple[F64, B]:
 
 
 def radar_on_lidar_grid(lidar: Scan, radar_fixed: Scan) -> F64:
-    """S*_Radar on the LiDAR scan's own bearings: (n,) float64 metres, +inf = no return."""
+    """S*_Radar on the LiDAR scan's own bearings: (n,) float64 metres, +inf = no return.
+
+    Cached in ``radar_fixed.extra`` per LiDAR grid: a frame's three scans and the frames a slow
+    radar's scan serves share it (read-only)."""
     inc = check_increment(lidar, "LiDAR")
-    return resample_to(radar_fixed, lidar.angles, inc)[0]
+    tag = (len(lidar), float(lidar.angle_min), inc)
+    hit = radar_fixed.extra.get("_on_lidar_grid")
+    if isinstance(hit, tuple) and hit[0] == tag:
+        return hit[1]
+    out = resample_to(radar_fixed, lidar.angles, inc)[0]
+    out.flags.writeable = False
+    radar_fixed.extra["_on_lidar_grid"] = (tag, out)
+    return out
 
 
 def fused_scan(
