@@ -131,15 +131,15 @@ def _member(sorted_keys: I64, k: I64) -> npt.NDArray[np.bool_]:
 
 
 def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float
-                 ) -> tuple[F64, I64, I64]:
-    """(S*_Radar on the LiDAR's beams (n,) m, radar cell keys, band cell keys), computed once
-    per radar scan and LiDAR grid (a frame's three scans share it, and a slow radar's scan
-    serves several frames): cached in ``radar_fixed.extra``."""
+                 ) -> tuple[F64, I64, I64, tuple[I64, I64, F64]]:
+    """(S*_Radar on the LiDAR's beams (n,) m, radar cell keys, band cell keys, the radar cells'
+    :func:`cone_pairs`), computed once per radar scan and LiDAR grid (a frame's three scans
+    share it, and a slow radar's scan serves several frames): cached in ``radar_fixed.extra``."""
     tag = ("gridbased", grid.res, grid.half, band, len(lidar), float(lidar.angle_min),
            float(lidar.angle_increment))
     hit: Any = radar_fixed.extra.get("_gridbased_layer")
     if hit is not None and hit[0] == tag:
-        return cast(tuple[F64, I64, I64], hit[1])
+        return cast(tuple[F64, I64, I64, tuple[I64, I64, F64]], hit[1])
     rr = radar_on_lidar_grid(lidar, radar_fixed)
     theta = lidar.angles
     fr = np.isfinite(rr)
@@ -159,7 +159,9 @@ def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float
         keep = rb > 0
         k_band = grid.keys(rb[keep], np.tile(rad_c, offsets.size)[keep],
                            np.tile(rad_s, offsets.size)[keep])
-    layer = (rr, k_radar, k_band)
+    pairs = cone_pairs(k_radar, grid, float(lidar.angle_min), float(lidar.angle_increment),
+                       len(lidar))
+    layer = (rr, k_radar, k_band, pairs)
     radar_fixed.extra["_gridbased_layer"] = (tag, layer)
     return layer
 
@@ -270,19 +272,25 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
     grid = _Grid(float(params.res), float(params.grid_radius))
     band = BAND_SIGMAS * float(params.sigma_radar)
-    _, k_radar, k_band = _radar_layer(radar_fixed, lidar, grid, band)
+    _, k_radar, k_band, (r_cell, r_beam, r_dist) = _radar_layer(radar_fixed, lidar, grid,
+                                                                 band)
     theta = lidar.angles
     fl = np.isfinite(rl)
     k_lidar = grid.keys(rl[fl], np.cos(theta[fl]), np.sin(theta[fl]))
     n = len(lidar)
-    cells = np.union1d(k_lidar, k_radar)
+    # the radar's cells (their beam meetings cached), then the LiDAR's other cells
+    k_new = k_lidar[~_member(k_radar, k_lidar)]
+    cells = np.concatenate((k_radar, k_new))
     if cells.size == 0 or n == 0:
         return fused_scan(lidar, radar_fixed, np.full(n, np.inf), np.zeros(n, np.int8), r_f)
     is_l = _member(k_lidar, cells)
-    is_r = _member(k_radar, cells)
+    is_r = np.arange(cells.size) < k_radar.size
     bits = (is_l * LIDAR_BIT) | (is_r * RADAR_BIT) | (_member(k_band, cells) * BAND_BIT)
-    cell, beam, dist = cone_pairs(cells, grid, float(lidar.angle_min),
-                                  float(lidar.angle_increment), n)
+    n_cell, n_beam, n_dist = cone_pairs(k_new, grid, float(lidar.angle_min),
+                                        float(lidar.angle_increment), n)
+    cell = np.concatenate((r_cell, n_cell + k_radar.size))
+    beam = np.concatenate((r_beam, n_beam))
+    dist = np.concatenate((r_dist, n_dist))
     # LiDAR free space: a radar cell that a LiDAR beam crossed, more than the band before its
     # own return, is no obstacle
     r_free = np.where(fl, rl - band, -np.inf)
