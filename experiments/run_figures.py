@@ -53,9 +53,9 @@ class Plan:
 
 
 FULL = Plan(fog_static=(None, 0.0), corridor=(None, 0.0), fog_room=(None, 0.0),
-            planar_points=(15, 20, 30, 50, 75, 100, 150, 200, 300))
+            planar_points=(5, 8, 10, 15, 20, 30, 50, 100, 200, 300))
 REDUCED = Plan(fog_static=(80, 30.0), corridor=(160, 0.0), fog_room=(160, 16.0),
-               planar_points=(15, 30, 100, 300))
+               planar_points=(5, 10, 30, 300))
 
 
 def log(msg: str) -> None:
@@ -310,6 +310,7 @@ def results_markdown(tables: Path) -> str:
     run = json.loads((tables / "run.json").read_text())
     a2, asl = f["aerosol_2D"], f["aerosol_slam"]
     pp = sorted(int(v) for v in a2["heuristic"])
+    default_pp = int(run["config"]["planar_points"])
     def row(d: dict[str, dict[str, int]], v: int) -> str:
         return " | ".join(str(d[s][str(v)]) for s in ("heuristic", "model", "gridbased"))
     lines = [
@@ -324,9 +325,11 @@ def results_markdown(tables: Path) -> str:
         f"(0.72 of the cut) | {f['baseline_slam']} ({f['baseline_slam'] / f['baseline_cut']:.2f}"
         f" of the cut) |",
         "| planar_points recommended for /fused_scan_2D | 300 | the count is flat from "
-        f"{_flat_from(a2['heuristic'])} on (its default 30 is in the flat part) |",
+        f"{_flat_from(a2['heuristic'])} on (default {default_pp}: "
+        f"{a2['heuristic'].get(str(default_pp), 'not swept')}) |",
         "| planar_points recommended for /fused_scan_slam | 100 | flat from "
-        f"{_flat_from(asl['heuristic'])} on |",
+        f"{_flat_from(asl['heuristic'])} on (default {default_pp}: "
+        f"{asl['heuristic'].get(str(default_pp), 'not swept')}) |",
         "| model vs heuristic (Fig. 19) | \"very similar\" | equal counts at "
         f"{sum(a2['heuristic'][str(v)] == a2['model'][str(v)] for v in pp)} of {len(pp)} "
         "planar_points values |",
