@@ -7,6 +7,7 @@ just that a PNG exists. Each test names the figure and the document's claim.
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -19,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from experiments import run_figures  # noqa: E402
+from scanfusion_cli.config import ExtractParams  # noqa: E402
 
 STRATEGIES = ("heuristic", "model", "gridbased")
 
@@ -47,20 +49,26 @@ def test_all_figures_are_drawn_from_the_tables(run: tuple[Path, dict[str, Any]])
 
 def test_fig19_model_and_heuristic_alike_far_below_the_cut_gridbased_above(
         run: tuple[Path, dict[str, Any]]) -> None:
-    """Fig. 19: model and heuristic behave "very similar" (within 15 %) at every planar_points,
-    both far below the raw 2D cut (7157 in the document), the grid-based one above both (it
-    cannot handle smoke in front of open areas)."""
+    """Fig. 19: model and heuristic behave "very similar" (within 15 %) at every planar_points;
+    from the default planar_points on (lines of at least that many beams; below it a handful of
+    smoke points passes for a line) both are far below the raw 2D cut (7157 in the document)
+    and the grid-based one is above both (it cannot handle smoke in front of open areas)."""
     _, f = run
     counts = f["aerosol_2D"]
     base = f["baseline_cut"]
     assert base > 500  # the fog shows in the raw cut
-    values = counts["heuristic"].keys()
-    assert len(values) >= 4
+    values = sorted(int(v) for v in counts["heuristic"])
+    default = ExtractParams().planar_points
+    assert min(values) < default and sum(v >= default for v in values) >= 3
     for v in values:
-        h, m, g = (counts[s][v] for s in STRATEGIES)
+        h, m, g = (counts[s][str(v)] for s in STRATEGIES)
         assert abs(h - m) <= 0.15 * max(h, m, 1), (v, h, m)
-        assert max(h, m) < 0.25 * base, (v, h, m, base)
-        assert g > max(h, m), (v, g, h, m)
+        if v >= default:
+            assert max(h, m) < 0.25 * base, (v, h, m, base)
+            assert g > max(h, m), (v, g, h, m)
+    # fewer lines, fewer smoke points kept as LiDAR: the count does not rise with planar_points
+    h = [counts["heuristic"][str(v)] for v in values]
+    assert all(b <= a for a, b in itertools.pairwise(h)), h
 
 
 def test_fig20_virtual_scan_has_fewer_aerosol_points_than_the_cut(

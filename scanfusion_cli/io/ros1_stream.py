@@ -8,7 +8,9 @@ keeps only the bag's own summary, its connection records and one chunk-info reco
 :meth:`messages` visits the chunks in order of their start time and merges their messages by
 time with a heap; a chunk is loaded when the next message to return could come from it (its
 start time is not after the earliest message held), so only the chunks whose time ranges
-overlap are in memory at once.
+overlap are in memory at once. Chunks are read with ``pread``, not memory-mapped: the pages of a
+mapping stay in the process's resident set once touched, so a mapped 4 GB bag would show 4 GB
+of RSS by its end.
 
 Any problem with the index section raises :class:`IndexUnusable`; the caller then falls back to
 rosbags' reader or to the record walk of :mod:`.ros1_recover`. A chunk that cannot be read
@@ -19,7 +21,7 @@ mid-way ends the read (ReaderError: the caller reports a partial result) or, wit
 from __future__ import annotations
 
 import heapq
-import mmap
+import os
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -41,10 +43,13 @@ from scanfusion_cli.io.ros1_recover import (
     OP_CONN,
     RecoveredRos1Bag,
     _decompress,
+    _fields,
     _op,
     _record,
     _Truncated,
 )
+
+_MAX_HEADER = 1 << 20
 
 
 class IndexUnusable(Exception):
@@ -75,21 +80,23 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         self._stores: dict[int, tuple[Any, str]] = {}
         self._chunks: list[_ChunkInfo] = []
         try:
+            size = path.stat().st_size
             with path.open("rb") as f:
-                size = path.stat().st_size
-                mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-        except (OSError, ValueError) as err:
+                head = f.read(len(ROS1_MAGIC) + 8192)
+                hdr, _, _, _ = _record(memoryview(head), len(ROS1_MAGIC), len(head))
+                (index_pos,) = struct.unpack("<Q", hdr["index_pos"])
+                if not 0 < index_pos < size:
+                    raise IndexUnusable("no index")
+                f.seek(index_pos)
+                tail = f.read(size - index_pos)
+        except OSError as err:
             raise IndexUnusable(str(err)) from err
+        except (_Truncated, KeyError, struct.error) as err:
+            raise IndexUnusable(f"{type(err).__name__}: {err}") from err
         try:
-            view = memoryview(mapped)
-            try:
-                self._read_index(view, size)
-            finally:
-                view.release()
+            self._read_index(head, hdr, memoryview(tail), index_pos)
         except (_Truncated, KeyError, struct.error, UnicodeDecodeError) as err:
             raise IndexUnusable(f"{type(err).__name__}: {err}") from err
-        finally:
-            mapped.close()
         counts: dict[str, list[Any]] = {}
         for ch in self._chunks:
             for cid, n in ch.counts.items():
@@ -107,28 +114,27 @@ class IndexedRos1Bag(RecoveredRos1Bag):
             topics=tuple(TopicInfo(k, v[0], v[1]) for k, v in sorted(counts.items())),
         )
 
-    def _read_index(self, view: memoryview, size: int) -> None:
-        if bytes(view[:len(ROS1_MAGIC)]) != ROS1_MAGIC:
+    def _read_index(self, head: bytes, hdr: dict[str, bytes], tail: memoryview, index_pos: int
+                    ) -> None:
+        """The connection and chunk-info records of the index section ``tail`` (the file from
+        ``index_pos`` on)."""
+        if head[:len(ROS1_MAGIC)] != ROS1_MAGIC:
             raise IndexUnusable("not a ROS 1 bag v2.0")
-        hdr, _, _, _ = _record(view, len(ROS1_MAGIC), size)
-        (index_pos,) = struct.unpack("<Q", hdr["index_pos"])
         (conn_count,) = struct.unpack("<I", hdr["conn_count"])
         (chunk_count,) = struct.unpack("<I", hdr["chunk_count"])
-        if not 0 < index_pos < size:
-            raise IndexUnusable("no index")
-        pos = index_pos
+        pos, size = 0, len(tail)
         while pos < size:
-            rec, d0, dlen, pos = _record(view, pos, size)
+            rec, d0, dlen, pos = _record(tail, pos, size)
             op = _op(rec)
             if op == OP_CONN:
-                self._conn(rec, bytes(view[d0:d0 + dlen]))
+                self._conn(rec, bytes(tail[d0:d0 + dlen]))
             elif op == OP_CHUNK_INFO:
                 (ver,) = struct.unpack("<I", rec["ver"])
                 if ver != 1:
                     raise IndexUnusable(f"chunk info version {ver}")
                 (chunk_pos,) = struct.unpack("<Q", rec["chunk_pos"])
                 (n,) = struct.unpack("<I", rec["count"])
-                data = bytes(view[d0:d0 + dlen])
+                data = bytes(tail[d0:d0 + dlen])
                 if len(data) != 8 * n or not 0 < chunk_pos < index_pos:
                     raise IndexUnusable("malformed chunk info")
                 pairs = struct.unpack(f"<{2 * n}I", data)
@@ -140,21 +146,35 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                                 f"connections and {len(self._chunks)} of {chunk_count} chunks")
         self._chunks.sort(key=lambda c: (c.start_ns, c.pos))
 
-    def _load(self, view: memoryview, ch: _ChunkInfo, wanted: set[int]
+    @staticmethod
+    def _pread(fd: int, n: int, pos: int) -> bytes:
+        data = os.pread(fd, n, pos)
+        if len(data) != n:
+            raise _Truncated(f"the file ends inside the record at byte {pos}")
+        return data
+
+    def _load(self, fd: int, ch: _ChunkInfo, wanted: set[int]
               ) -> list[tuple[int, int, int, bytes]]:
-        """(time, position, connection, payload) of the chunk's messages on ``wanted``."""
-        rec, d0, dlen, _ = _record(view, ch.pos, len(view))
+        """(time, order, connection, payload) of the chunk's messages on ``wanted``. The chunk
+        is read with pread, not mapped: a mapping would keep every page read in the process's
+        resident memory until the kernel reclaims it."""
+        (hlen,) = struct.unpack("<I", self._pread(fd, 4, ch.pos))
+        if hlen > _MAX_HEADER:
+            raise _Truncated(f"a chunk header of {hlen} bytes")
+        rec = _fields(self._pread(fd, hlen, ch.pos + 4))
         if _op(rec) != OP_CHUNK:
             raise _Truncated(f"no chunk at byte {ch.pos}")
+        (dlen,) = struct.unpack("<I", self._pread(fd, 4, ch.pos + 4 + hlen))
         (size,) = struct.unpack("<I", rec["size"])
-        raw = _decompress(rec.get("compression", b"none"), bytes(view[d0:d0 + dlen]), size)
+        raw = _decompress(rec.get("compression", b"none"),
+                          self._pread(fd, dlen, ch.pos + 8 + hlen), size)
         out = []
         for k, (kind, item) in enumerate(self._chunk(raw, count_only=False)):
             if kind == "msg":
                 cid, t, payload = item
                 if cid in wanted:
-                    out.append((t, ch.pos, k, cid, payload))
-        return [(t, pos * 1_000_000 + k, cid, payload) for t, pos, k, cid, payload in out]
+                    out.append((t, ch.pos * 1_000_000 + k, cid, payload))
+        return out
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
                  after: ResumePoint | None = None) -> Iterator[Message]:
@@ -162,9 +182,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         wanted = {cid for cid, (topic, _, _) in self._conns.items()
                   if want_topics is None or topic in want_topics}
         chunks = [c for c in self._chunks if any(cid in wanted for cid in c.counts)]
-        with self.path.open("rb") as f:
-            mapped = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-        view = memoryview(mapped)
+        fd = os.open(self.path, os.O_RDONLY)
         try:
             heap: list[tuple[int, int, int, bytes]] = []
             i = 0
@@ -173,7 +191,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                     ch = chunks[i]
                     i += 1
                     try:
-                        for item in self._load(view, ch, wanted):
+                        for item in self._load(fd, ch, wanted):
                             heapq.heappush(heap, item)
                     except (_Truncated, KeyError, struct.error, OSError, ValueError) as err:
                         where = (f"the chunk at byte {ch.pos} (t = {ch.start_ns * 1e-9:.3f} s) "
@@ -207,11 +225,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                 self.stats.last_time_ns = t
                 yield Message(topic, msgtype, t, msg)
         finally:
-            view.release()
-            try:
-                mapped.close()
-            except BufferError:  # a payload view still alive elsewhere: the GC closes it
-                pass
+            os.close(fd)
 
 
 __all__ = ["IndexUnusable", "IndexedRos1Bag"]
