@@ -24,9 +24,8 @@ import heapq
 import os
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from scanfusion_cli.io.reader import (
     ROS1_MAGIC,
@@ -56,12 +55,14 @@ class IndexUnusable(Exception):
     """The bag's index section cannot be used (the caller falls back to another reader)."""
 
 
-@dataclass(frozen=True, slots=True)
-class _ChunkInfo:
+class _ChunkInfo(NamedTuple):
+    """One chunk: its time range, position, and the connections it holds (a frozenset shared
+    by every chunk with the same connections: a chunk costs a few dozen bytes)."""
+
     start_ns: int
     end_ns: int
     pos: int
-    counts: dict[int, int]
+    conns: frozenset[int]
 
 
 def _time(b: bytes) -> int:
@@ -79,6 +80,8 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         self._conns: dict[int, tuple[str, str, str]] = {}
         self._stores: dict[int, tuple[Any, str]] = {}
         self._chunks: list[_ChunkInfo] = []
+        self._counts: dict[int, int] = {}
+        self._conn_sets: dict[frozenset[int], frozenset[int]] = {}
         try:
             size = path.stat().st_size
             with path.open("rb") as f:
@@ -98,13 +101,12 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         except (_Truncated, KeyError, struct.error, UnicodeDecodeError) as err:
             raise IndexUnusable(f"{type(err).__name__}: {err}") from err
         counts: dict[str, list[Any]] = {}
-        for ch in self._chunks:
-            for cid, n in ch.counts.items():
-                if cid not in self._conns:
-                    raise IndexUnusable(f"chunk info names unknown connection {cid}")
-                topic, msgtype, _ = self._conns[cid]
-                entry = counts.setdefault(topic, [msgtype, 0])
-                entry[1] += n
+        for cid, n in self._counts.items():
+            if cid not in self._conns:
+                raise IndexUnusable(f"chunk info names unknown connection {cid}")
+            topic, msgtype, _ = self._conns[cid]
+            entry = counts.setdefault(topic, [msgtype, 0])
+            entry[1] += n
         total = sum(v[1] for v in counts.values())
         self.info = BagInfo(
             path=str(path), format="rosbag1", storage="rosbag1", size_bytes=size,
@@ -138,9 +140,12 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                 if len(data) != 8 * n or not 0 < chunk_pos < index_pos:
                     raise IndexUnusable("malformed chunk info")
                 pairs = struct.unpack(f"<{2 * n}I", data)
+                for cid, cnt in zip(pairs[::2], pairs[1::2], strict=True):
+                    self._counts[cid] = self._counts.get(cid, 0) + cnt
+                conns = frozenset(pairs[::2])
+                conns = self._conn_sets.setdefault(conns, conns)
                 self._chunks.append(_ChunkInfo(_time(rec["start_time"]), _time(rec["end_time"]),
-                                               int(chunk_pos),
-                                               dict(zip(pairs[::2], pairs[1::2], strict=True))))
+                                               int(chunk_pos), conns))
         if len(self._conns) != conn_count or len(self._chunks) != chunk_count:
             raise IndexUnusable(f"the index lists {len(self._conns)} of {conn_count} "
                                 f"connections and {len(self._chunks)} of {chunk_count} chunks")
@@ -181,7 +186,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         want_topics = None if topics is None else set(topics)
         wanted = {cid for cid, (topic, _, _) in self._conns.items()
                   if want_topics is None or topic in want_topics}
-        chunks = [c for c in self._chunks if any(cid in wanted for cid in c.counts)]
+        chunks = [c for c in self._chunks if not c.conns.isdisjoint(wanted)]
         fd = os.open(self.path, os.O_RDONLY)
         try:
             heap: list[tuple[int, int, int, bytes]] = []
