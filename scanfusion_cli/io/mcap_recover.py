@@ -44,6 +44,7 @@ from scanfusion_cli.io.reader import (
     ResumePoint,
     TopicInfo,
     _msg,
+    undecodable,
 )
 from scanfusion_cli.io.typestore import normalize_typename, ros1_store, ros2_store
 
@@ -463,9 +464,7 @@ class McapStreamBag(Bag):
                 self.stats.damage = item
                 return
             if kind == "skip":
-                self.stats.skipped += 1
-                self.stats.skipped_chunks += 1
-                self.stats.skipped_first = self.stats.skipped_first or item
+                self.stats.skip_chunk(item)
                 continue
             if kind != "msg":
                 continue
@@ -481,14 +480,9 @@ class McapStreamBag(Bag):
                     store.deserialize_cdr(data, name)
             except Exception as err:
                 if skip_bad:
-                    self.stats.skipped += 1
-                    self.stats.skipped_first = self.stats.skipped_first or (
-                        f"{ch.topic} at t = {t * 1e-9:.3f} s ({_msg(err)})")
+                    self.stats.skip_message(ch.topic, t, err)
                     continue
-                raise ReaderError(
-                    f"{self.path}: message on {ch.topic} at t = {t * 1e-9:.3f} s cannot be "
-                    f"decoded ({_msg(err)}); --keep-going skips such messages"
-                ) from err
+                raise undecodable(self.path, ch.topic, t, _msg(err)) from err
             self.stats.last_time_ns = t
             yield Message(ch.topic, name, t, msg)
 

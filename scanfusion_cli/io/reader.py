@@ -128,6 +128,24 @@ class ReadStats:
     last_time_ns: int | None = None
     notes: list[str] = field(default_factory=list)
 
+    def skip_message(self, topic: str, t_ns: int, err: BaseException) -> None:
+        """Count a message left out (skip_bad) and remember the first."""
+        self.skipped += 1
+        self.skipped_first = self.skipped_first or (
+            f"{topic} at t = {t_ns * 1e-9:.3f} s ({_msg(err)})")
+
+    def skip_chunk(self, where: str) -> None:
+        """Count a damaged chunk left out (skip_bad) and remember the first."""
+        self.skipped += 1
+        self.skipped_chunks += 1
+        self.skipped_first = self.skipped_first or where
+
+
+def undecodable(path: Path, topic: str, t_ns: int, what: str) -> ReaderError:
+    """The error for a message that cannot be deserialised (``what``: its type or the cause)."""
+    return ReaderError(f"{path}: message on {topic} at t = {t_ns * 1e-9:.3f} s cannot be "
+                       f"decoded ({what}); --keep-going skips such messages")
+
 
 class ResumePoint:
     """Where a time-ordered read stopped: messages up to ``time_ns`` were returned (at that very
@@ -470,9 +488,7 @@ class AnyBag(Bag):
             yield Message(con.topic, con.msgtype, int(t), msg)
 
     def _skip(self, topic: str, t: int, err: BaseException) -> None:
-        self.stats.skipped += 1
-        if self.stats.skipped_first is None:
-            self.stats.skipped_first = f"{topic} at t = {t * 1e-9:.3f} s ({_msg(err)})"
+        self.stats.skip_message(topic, t, err)
 
     def _by_suffix(self, path: Path, fmt: str) -> Path:
         """rosbags picks its reader by the file's suffix; we go by content. A file whose name
@@ -609,14 +625,9 @@ class McapRos1Bag(Bag):
                 msg = store.deserialize_ros1(m.data, name)
             except Exception as err:
                 if skip_bad:
-                    self.stats.skipped += 1
-                    self.stats.skipped_first = self.stats.skipped_first or (
-                        f"{channel.topic} at t = {m.log_time * 1e-9:.3f} s ({_msg(err)})")
+                    self.stats.skip_message(channel.topic, m.log_time, err)
                     continue
-                raise ReaderError(
-                    f"{self.path}: message on {channel.topic} at t = {m.log_time * 1e-9:.3f} s "
-                    f"cannot be decoded ({_msg(err)}); --keep-going skips such messages"
-                ) from err
+                raise undecodable(self.path, channel.topic, m.log_time, _msg(err)) from err
             t = int(m.log_time)
             if self.stats.last_time_ns != t:
                 at_last.clear()

@@ -32,10 +32,10 @@ from scanfusion_cli.io.reader import (
     Bag,
     BagInfo,
     Message,
-    ReaderError,
     ReadStats,
     ResumePoint,
     TopicInfo,
+    undecodable,
 )
 from scanfusion_cli.io.typestore import normalize_typename
 
@@ -359,9 +359,7 @@ class RecoveredRos1Bag(Bag):
                 self.stats.damage = item
                 continue
             if kind == "skip":
-                self.stats.skipped += 1
-                self.stats.skipped_chunks += 1
-                self.stats.skipped_first = self.stats.skipped_first or item
+                self.stats.skip_chunk(item)
                 continue
             if kind != "msg":
                 continue
@@ -371,18 +369,20 @@ class RecoveredRos1Bag(Bag):
                 continue
             if after is not None and after.seen(topic, t):
                 continue
-            try:
-                store, name = self._typestore(cid)
-                msg = store.deserialize_ros1(raw, name)
-            except Exception as err:
-                if skip_bad:
-                    self.stats.skipped += 1
-                    self.stats.skipped_first = self.stats.skipped_first or (
-                        f"{topic} at t = {t * 1e-9:.3f} s ({type(err).__name__})")
-                    continue
-                raise ReaderError(
-                    f"{self.path}: message on {topic} at t = {t * 1e-9:.3f} s cannot be "
-                    f"decoded as {msgtype}; --keep-going skips such messages"
-                ) from err
-            self.stats.last_time_ns = t
-            yield Message(topic, msgtype, t, msg)
+            msg = self._decode(cid, t, raw, skip_bad)
+            if msg is not None:
+                yield Message(topic, msgtype, t, msg)
+
+    def _decode(self, cid: int, t: int, raw: bytes, skip_bad: bool) -> Any:
+        """The message, or None when it cannot be decoded and skip_bad (counted)."""
+        topic, msgtype, _ = self._conns[cid]
+        try:
+            store, name = self._typestore(cid)
+            msg = store.deserialize_ros1(raw, name)
+        except Exception as err:
+            if skip_bad:
+                self.stats.skip_message(topic, t, err)
+                return None
+            raise undecodable(self.path, topic, t, f"as {msgtype}") from err
+        self.stats.last_time_ns = t
+        return msg

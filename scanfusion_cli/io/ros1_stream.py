@@ -202,9 +202,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                         where = (f"the chunk at byte {ch.pos} (t = {ch.start_ns * 1e-9:.3f} s) "
                                  f"cannot be read ({err})")
                         if skip_bad:
-                            self.stats.skipped += 1
-                            self.stats.skipped_chunks += 1
-                            self.stats.skipped_first = self.stats.skipped_first or where
+                            self.stats.skip_chunk(where)
                             continue
                         raise ReaderError(f"{self.path}: {where}; --keep-going skips it"
                                           ) from err
@@ -214,21 +212,9 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                 topic, msgtype, _ = self._conns[cid]
                 if after is not None and after.seen(topic, t):
                     continue
-                try:
-                    store, name = self._typestore(cid)
-                    msg = store.deserialize_ros1(payload, name)
-                except Exception as err:
-                    if skip_bad:
-                        self.stats.skipped += 1
-                        self.stats.skipped_first = self.stats.skipped_first or (
-                            f"{topic} at t = {t * 1e-9:.3f} s ({type(err).__name__})")
-                        continue
-                    raise ReaderError(
-                        f"{self.path}: message on {topic} at t = {t * 1e-9:.3f} s cannot be "
-                        f"decoded as {msgtype}; --keep-going skips such messages"
-                    ) from err
-                self.stats.last_time_ns = t
-                yield Message(topic, msgtype, t, msg)
+                msg = self._decode(cid, t, payload, skip_bad)
+                if msg is not None:
+                    yield Message(topic, msgtype, t, msg)
         finally:
             os.close(fd)
 
