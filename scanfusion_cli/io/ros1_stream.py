@@ -98,7 +98,9 @@ class IndexedRos1Bag(RecoveredRos1Bag):
             raise IndexUnusable(f"{type(err).__name__}: {err}") from err
         try:
             self._read_index(head, hdr, memoryview(tail), index_pos)
-        except (_Truncated, KeyError, struct.error, UnicodeDecodeError) as err:
+        except IndexUnusable:
+            raise
+        except Exception as err:  # any damage in the index section: use another reader
             raise IndexUnusable(f"{type(err).__name__}: {err}") from err
         counts: dict[str, list[Any]] = {}
         for cid, n in self._counts.items():
@@ -198,7 +200,9 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                     try:
                         for item in self._load(fd, ch, wanted):
                             heapq.heappush(heap, item)
-                    except (_Truncated, KeyError, struct.error, OSError, ValueError) as err:
+                    except ImportError:
+                        raise
+                    except Exception as err:  # a damaged chunk: any decompressor's error
                         where = (f"the chunk at byte {ch.pos} (t = {ch.start_ns * 1e-9:.3f} s) "
                                  f"cannot be read ({err})")
                         if skip_bad:
