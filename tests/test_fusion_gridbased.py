@@ -14,46 +14,14 @@ import math
 
 import numpy as np
 import pytest
+from fusion_scenes import DEG, fixed_radar, lidar_room, make_lidar, make_radar, room
 
 from scanfusion_cli.config import FusionParams
-from scanfusion_cli.fusion import fix_radar, fuse_gridbased, fuse_heuristic, fuse_model, gridbased
+from scanfusion_cli.fusion import fuse_gridbased, fuse_heuristic, fuse_model, gridbased
 from scanfusion_cli.fusion.gridbased import _Grid, _radar_arcs
 from scanfusion_cli.types import Scan, Source, full_circle
 
-DEG = math.pi / 180.0
-HX, HY = 4.03, 3.47
 CELL_TOL = 0.1 / math.sqrt(2.0) + 0.03
-
-
-def room(theta: np.ndarray) -> np.ndarray:
-    c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
-    with np.errstate(divide="ignore"):
-        return np.minimum(HX / c, HY / s)
-
-
-def lidar_room(n: int = 720) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    amin, inc = full_circle(n)
-    th = amin + inc * np.arange(n)
-    return th, room(th), np.ones(n)
-
-
-def make_lidar(r: np.ndarray, line: np.ndarray | None = None) -> Scan:
-    amin, inc = full_circle(r.size)
-    li = np.zeros(r.size) if line is None else line
-    return Scan(1000, "velodyne", amin, inc, r.astype(np.float32), li.astype(np.float32))
-
-
-def make_radar(r_of_theta, amin: float = -math.pi + 0.7 * DEG) -> Scan:
-    th = amin + 1.8 * DEG * np.arange(200)
-    raw = Scan(999, "mpr", amin, 1.8 * DEG, r_of_theta(th).astype(np.float32),
-               np.zeros(200, np.float32))
-    return fix_radar(raw, FusionParams())
-
-
-def fixed_radar(r: np.ndarray) -> Scan:
-    """A fixed radar given directly on its 200-beam grid."""
-    amin, inc = full_circle(r.size)
-    return Scan(999, "mpr", amin, inc, r.astype(np.float32), np.zeros(r.size, np.float32))
 
 
 def smoke_scene() -> tuple[np.ndarray, Scan, np.ndarray]:
@@ -231,7 +199,6 @@ def test_clear_air_room_is_lidar_or_fused_or_radar_but_never_empty() -> None:
     out = fuse_gridbased(make_lidar(r, line), make_radar(room), FusionParams())
     assert np.all(out.intensities != Source.NONE)
     np.testing.assert_allclose(out.ranges, room(th), atol=CELL_TOL + 0.12)  # corners: 0.14
-
 
 
 def test_radar_arc_samples_span_the_beam_width() -> None:

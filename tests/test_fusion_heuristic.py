@@ -14,9 +14,10 @@ import math
 
 import numpy as np
 import pytest
+from fusion_scenes import lidar_room, make_lidar, make_radar, room
 
 from scanfusion_cli.config import FusionParams
-from scanfusion_cli.fusion import Rule, classify, fix_radar, fuse_heuristic, fusion_range
+from scanfusion_cli.fusion import Rule, classify, fuse_heuristic, fusion_range
 from scanfusion_cli.fusion.common import resample_nearest
 from scanfusion_cli.types import Scan, Source, full_circle
 
@@ -184,33 +185,6 @@ def test_radar_without_any_return_only_lidar_contributes() -> None:
 # fixed grid, fixed by fix_radar. Nearest-bearing resampling (raw -> fixed -> LiDAR) moves a
 # bearing by at most 0.9 + 0.9 deg: near the front wall (|theta| < 10 deg) the room's range
 # changes by at most 4.03 tan(10 deg)/cos(10 deg) * 1.8 deg = 0.023 m over that.
-HX, HY = 4.03, 3.47
-
-
-def room(theta: np.ndarray) -> np.ndarray:
-    c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
-    with np.errstate(divide="ignore"):
-        return np.minimum(HX / c, HY / s)
-
-
-def lidar_room(n: int = 720) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    amin, inc = full_circle(n)
-    th = amin + inc * np.arange(n)
-    return th, room(th), np.ones(n)
-
-
-def make_lidar(r: np.ndarray, line: np.ndarray) -> Scan:
-    amin, inc = full_circle(r.size)
-    return Scan(1000, "velodyne", amin, inc, r.astype(np.float32), line.astype(np.float32))
-
-
-def make_radar(r_of_theta, amin: float = -math.pi + 0.7 * DEG, noise=None) -> Scan:
-    th = amin + 1.8 * DEG * np.arange(200)
-    r = r_of_theta(th)
-    if noise is not None:
-        r = r + noise
-    raw = Scan(999, "mpr", amin, 1.8 * DEG, r.astype(np.float32), np.zeros(200, np.float32))
-    return fix_radar(raw, FusionParams())
 
 
 def test_type_i_smoke_in_front_of_a_wall_is_replaced_by_radar() -> None:

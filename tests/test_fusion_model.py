@@ -14,6 +14,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from fusion_scenes import DEG, lidar_room, make_lidar, make_radar, room
 
 from scanfusion_cli.config import FusionParams
 from scanfusion_cli.fusion import (
@@ -29,36 +30,8 @@ from scanfusion_cli.fusion.heuristic import RULE_SOURCE
 from scanfusion_cli.types import Scan, Source, full_circle
 
 INF = math.inf
-DEG = math.pi / 180.0
-HX, HY = 4.03, 3.47
 LN9 = math.log(9.0)
 STEP = FusionParams(b=1e4, d=1e4, a=1e4, p=LN9 / 0.3, dF=0.3)  # large gains: near steps
-
-
-def room(theta: np.ndarray, hx: float = HX, hy: float = HY) -> np.ndarray:
-    c, s = np.abs(np.cos(theta)), np.abs(np.sin(theta))
-    with np.errstate(divide="ignore"):
-        return np.minimum(hx / c, hy / s)
-
-
-def lidar_room(n: int = 720) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    amin, inc = full_circle(n)
-    th = amin + inc * np.arange(n)
-    return th, room(th), np.ones(n)
-
-
-def make_lidar(r: np.ndarray, line: np.ndarray) -> Scan:
-    amin, inc = full_circle(r.size)
-    return Scan(1000, "velodyne", amin, inc, r.astype(np.float32), line.astype(np.float32))
-
-
-def make_radar(r_of_theta, amin: float = -math.pi + 0.7 * DEG, noise=None) -> Scan:
-    th = amin + 1.8 * DEG * np.arange(200)
-    r = r_of_theta(th)
-    if noise is not None:
-        r = r + noise
-    raw = Scan(999, "mpr", amin, 1.8 * DEG, r.astype(np.float32), np.zeros(200, np.float32))
-    return fix_radar(raw, FusionParams())
 
 
 def f_of(rl, rr, line, r_f, params=None) -> np.ndarray:
