@@ -183,6 +183,13 @@ radar_topic_option = click.option(
     "--radar-topic", default=None,
     help="Radar topic (LaserScan). Default: the only one, or /mpr_scan.")
 force_option = click.option("--force", is_flag=True, help="Replace an existing output.")
+format_option = click.option(
+    "--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
+    help="Output format [default: from OUT's suffix].")
+keep_going_option = click.option(
+    "--keep-going", is_flag=True,
+    help="Skip undecodable messages and damaged chunks (counted in the summary; exit code 3) "
+         "instead of stopping at the first.")
 lidar_model_option = click.option(
     "--lidar-model", default=None, metavar="MODEL",
     help="Decode raw packets as this model (VLP-16) even if their model byte says otherwise.")
@@ -391,12 +398,9 @@ Ctrl-C while that happens abandons the output: no OUT and no temporary are left 
 @set_option
 @lidar_topic_option
 @radar_topic_option
-@click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
-              help="Output format [default: from OUT's suffix].")
+@format_option
 @force_option
-@click.option("--keep-going", is_flag=True,
-              help="Skip undecodable messages and damaged chunks (counted in the summary; "
-                   "exit code 3) instead of stopping at the first.")
+@keep_going_option
 @lidar_model_option
 def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str | None,
          params_file: str | None, sets: tuple[str, ...], lidar_topic: str | None,
@@ -431,12 +435,9 @@ def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str |
 @params_option
 @set_option
 @lidar_topic_option
-@click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
-              help="Output format [default: from OUT's suffix].")
+@format_option
 @force_option
-@click.option("--keep-going", is_flag=True,
-              help="Skip undecodable messages and damaged chunks (counted in the summary; "
-                   "exit code 3) instead of stopping at the first.")
+@keep_going_option
 @lidar_model_option
 def extract(input_path: Path, output: Path, params_file: str | None, sets: tuple[str, ...],
             lidar_topic: str | None, fmt: str | None, force: bool, keep_going: bool,

@@ -280,7 +280,34 @@ class McapWriter(BagWriter):
             pass
 
 
-class Ros1BagWriter(BagWriter):
+class _RosbagsWriter(BagWriter):
+    """The writers that wrap a rosbags writer (ROS 1 bag, rosbag2): open, connections, close."""
+
+    def _open(self, writer: Any, store: Any) -> None:
+        self._writer = writer
+        self._store = store
+        self._conns: dict[str, Any] = {}
+        try:
+            writer.open()
+        except OSError as err:
+            raise _oserror(self.path, err) from err
+        except Exception as err:  # rosbags' own WriterError
+            raise WriterError(f"{self.path}: {err}") from err
+
+    def _add(self, topic: str, msgtype: str) -> None:
+        self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+
+    def _finish(self) -> None:
+        self._writer.close()
+
+    def _drop(self) -> None:
+        try:
+            self._writer.close()
+        except Exception:  # closing what failed must not mask the cause
+            pass
+
+
+class Ros1BagWriter(_RosbagsWriter):
     """ROS 1 bag v2.0 (Noetic definitions), uncompressed or bz2."""
 
     def __init__(self, path: str | Path, *, force: bool = False, compression: str = "none"
@@ -293,37 +320,18 @@ class Ros1BagWriter(BagWriter):
                 f"ROS 1 bag compression '{compression}' not offered: use none or bz2 (the real "
                 f"ROS 1 rosbag cannot read the LZ4 that rosbags writes)"
             )
-        self._store = ros1_store()
-        self._writer = Writer(self.tmp)
+        writer = Writer(self.tmp)
         if compression == "bz2":
-            self._writer.set_compression(Writer.CompressionFormat.BZ2)
-        try:
-            self._writer.open()
-        except OSError as err:
-            raise _oserror(self.path, err) from err
-        except Exception as err:
-            raise WriterError(f"{self.path}: {err}") from err
-        self._conns: dict[str, Any] = {}
-
-    def _add(self, topic: str, msgtype: str) -> None:
-        self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+            writer.set_compression(Writer.CompressionFormat.BZ2)
+        self._open(writer, ros1_store())
 
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         msgtype = self.topics[topic]
         data = self._store.serialize_ros1(to_ros1(msg, msgtype), msgtype)
         self._writer.write(self._conns[topic], stamp_ns, bytes(data))
 
-    def _finish(self) -> None:
-        self._writer.close()
 
-    def _drop(self) -> None:
-        try:
-            self._writer.close()
-        except Exception:
-            pass
-
-
-class Rosbag2Writer(BagWriter):
+class Rosbag2Writer(_RosbagsWriter):
     """A rosbag2 folder (metadata v9) with mcap or sqlite3 storage."""
 
     def __init__(self, path: str | Path, *, force: bool = False, storage: str = "mcap") -> None:
@@ -331,25 +339,14 @@ class Rosbag2Writer(BagWriter):
         from rosbags.rosbag2 import StoragePlugin, Writer
 
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
-        self._store = ros2_store()
-        self._writer = Writer(self.tmp, version=9, storage_plugin=plugin)
-        try:
-            self._writer.open()
-        except OSError as err:
-            raise _oserror(self.path, err) from err
-        except Exception as err:
-            raise WriterError(f"{self.path}: {err}") from err
-        self._conns: dict[str, Any] = {}
-
-    def _add(self, topic: str, msgtype: str) -> None:
-        self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
+        self._open(Writer(self.tmp, version=9, storage_plugin=plugin), ros2_store())
 
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         data = self._store.serialize_cdr(msg, self.topics[topic])
         self._writer.write(self._conns[topic], stamp_ns, bytes(data))
 
     def _finish(self) -> None:
-        self._writer.close()
+        super()._finish()
         # rosbags names the storage file after the (temporary) folder: give it the final name
         meta = self.tmp / "metadata.yaml"
         text = meta.read_text(encoding="utf-8")
@@ -359,12 +356,6 @@ class Rosbag2Writer(BagWriter):
                 f.rename(self.tmp / new)
                 text = text.replace(f.name, new)
         meta.write_text(text, encoding="utf-8")
-
-    def _drop(self) -> None:
-        try:
-            self._writer.close()
-        except Exception:
-            pass
 
 
 def open_writer(path: str | Path, fmt: str | None = None, *, force: bool = False,
