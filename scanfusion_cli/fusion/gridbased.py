@@ -59,6 +59,7 @@ scan and LiDAR grid and cached in the radar scan's ``extra`` (a frame's three sc
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, cast
 
@@ -119,7 +120,19 @@ class _Grid:
         u, v = self._coords(r, cos_t, sin_t)
         hi = self.side + 1
         ok = (u >= 1.0) & (u < hi) & (v >= 1.0) & (v < hi)
-        return np.unique(u[ok].astype(np.int64) * self.padded + v[ok].astype(np.int64))
+        return sorted_unique(u[ok].astype(np.int64) * self.padded + v[ok].astype(np.int64))
+
+
+def sorted_unique(k: I64) -> I64:
+    """``np.unique(k)`` of a 1-D int64 array, by a sort: numpy 2.4's np.unique hashes first and
+    is 10-16x slower on the grids' key arrays (1.1 ms against 0.07 ms for 15,000 keys)."""
+    if k.size < 2:
+        return np.array(k, dtype=np.int64)
+    s = np.sort(k)
+    first = np.empty(s.size, dtype=bool)
+    first[0] = True
+    np.not_equal(s[1:], s[:-1], out=first[1:])
+    return s[first]
 
 
 def _member(sorted_keys: I64, k: I64) -> npt.NDArray[np.bool_]:
@@ -130,16 +143,19 @@ def _member(sorted_keys: I64, k: I64) -> npt.NDArray[np.bool_]:
     return np.asarray(sorted_keys[pos] == k)
 
 
-def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float
-                 ) -> tuple[F64, I64, I64, tuple[I64, I64, F64]]:
+_Layer = tuple[F64, I64, I64, I64, tuple[I64, I64, F64]]
+
+
+def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float) -> _Layer:
     """(S*_Radar on the LiDAR's beams (n,) m, radar cell keys, band cell keys, the radar cells'
+    bits (RADAR_BIT, and BAND_BIT for those in the band), the radar cells'
     :func:`cone_pairs`), computed once per radar scan and LiDAR grid (a frame's three scans
     share it, and a slow radar's scan serves several frames): cached in ``radar_fixed.extra``."""
     tag = ("gridbased", grid.res, grid.half, band, len(lidar), float(lidar.angle_min),
            float(lidar.angle_increment))
     hit: Any = radar_fixed.extra.get("_gridbased_layer")
     if hit is not None and hit[0] == tag:
-        return cast(tuple[F64, I64, I64, tuple[I64, I64, F64]], hit[1])
+        return cast(_Layer, hit[1])
     rr = radar_on_lidar_grid(lidar, radar_fixed)
     theta = lidar.angles
     fr = np.isfinite(rr)
@@ -161,7 +177,8 @@ def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float
                            np.tile(rad_s, offsets.size)[keep])
     pairs = cone_pairs(k_radar, grid, float(lidar.angle_min), float(lidar.angle_increment),
                        len(lidar))
-    layer = (rr, k_radar, k_band, pairs)
+    r_bits = RADAR_BIT | (_member(k_band, k_radar) * BAND_BIT)
+    layer = (rr, k_radar, k_band, r_bits.astype(np.int64), pairs)
     radar_fixed.extra["_gridbased_layer"] = (tag, layer)
     return layer
 
@@ -182,9 +199,10 @@ def _radar_arcs(radar_fixed: Scan, res: float, reach: float) -> tuple[F64, F64]:
     return np.broadcast_to(r[:, None], ang.shape).ravel(), ang.ravel()
 
 
-def _weights(a: float) -> tuple[F64, I8]:
-    """Value and source code of a cell for each bit pattern 0..15 (LiDAR 1, radar 2, band 4,
-    free 8).
+@functools.lru_cache(maxsize=64)
+def _weights(a: float) -> tuple[F64, I8, I64]:
+    """Value, source code and rank (of the value among the distinct values, 0 the least) of a
+    cell for each bit pattern 0..15 (LiDAR 1, radar 2, band 4, free 8). Read only (cached).
 
     A band cell counts as radar only together with a LiDAR endpoint: alone it attracts no beam.
     A radar cell that a LiDAR beam passed through (free) counts for nothing.
@@ -201,7 +219,11 @@ def _weights(a: float) -> tuple[F64, I8]:
         value[bits] = wl * lid + wr * rad
         codes[bits] = (Source.FUSED if lid and rad else Source.LIDAR if lid
                        else Source.RADAR if rad else Source.NONE)
-    return value, codes
+    levels = sorted(set(value.tolist()))
+    rank = np.array([levels.index(v) for v in value.tolist()], dtype=np.int64)
+    for arr in (value, codes, rank):
+        arr.flags.writeable = False
+    return value, codes, rank
 
 
 def cone_pairs(cells: I64, grid: _Grid, amin: float, inc: float, n: int
@@ -217,45 +239,73 @@ def cone_pairs(cells: I64, grid: _Grid, amin: float, inc: float, n: int
     px, py = np.divmod(cells, grid.padded)
     x0 = (px - 1) * grid.res - grid.half
     y0 = (py - 1) * grid.res - grid.half
-    x1, y1 = x0 + grid.res, y0 + grid.res
-    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    cx, cy = x0 + 0.5 * grid.res, y0 + 0.5 * grid.res
     dist = np.hypot(cx, cy)
     phi = np.arctan2(cy, cx)
-    corners = np.stack([np.where((xx == 0) & (yy == 0), phi, np.arctan2(yy, xx))
-                        for xx, yy in ((x0, y0), (x0, y1), (x1, y0), (x1, y1))], axis=1)
-    # (a corner at the sensor itself has no bearing: it spans nothing beyond the others)
-    rel = np.mod(corners - phi[:, None] + np.pi, 2.0 * np.pi) - np.pi
-    i_lo = np.ceil((phi + rel.min(axis=1) - amin) / inc - 1e-9).astype(np.int64)
-    i_hi = np.floor((phi + rel.max(axis=1) - amin) / inc + 1e-9).astype(np.int64)
-    inside = (x0 < 0) & (x1 > 0) & (y0 < 0) & (y1 > 0)  # the sensor strictly inside
-    i_lo[inside], i_hi[inside] = 0, n - 1
+    # the four corners (x0, y0), (x0, y1), (x1, y0), (x1, y1) in one call; a corner at the
+    # sensor itself has no bearing: it spans nothing beyond the others
+    xs = np.empty((cells.size, 4))
+    ys = np.empty((cells.size, 4))
+    xs[:, 0] = xs[:, 1] = x0
+    xs[:, 2] = xs[:, 3] = x0 + grid.res
+    ys[:, 0] = ys[:, 2] = y0
+    ys[:, 1] = ys[:, 3] = y0 + grid.res
+    rel = np.arctan2(ys, xs)
+    rel -= phi[:, None]
+    at_sensor = (xs == 0.0) & (ys == 0.0)
+    if at_sensor.any():
+        rel[at_sensor] = 0.0
+    rel += np.pi
+    np.mod(rel, 2.0 * np.pi, out=rel)
+    rel -= np.pi
+    lo = (phi + np.minimum.reduce(rel, axis=1) - amin) / inc
+    hi = (phi + np.maximum.reduce(rel, axis=1) - amin) / inc
+    i_lo = np.ceil(lo - 1e-9).astype(np.int64)
+    i_hi = np.floor(hi + 1e-9).astype(np.int64)
+    inside = (xs[:, 0] < 0) & (xs[:, 3] > 0) & (ys[:, 0] < 0) & (ys[:, 3] > 0)  # the sensor
+    if inside.any():  # strictly inside
+        i_lo[inside], i_hi[inside] = 0, n - 1
     count = np.clip(i_hi - i_lo + 1, 0, n)
     total = int(count.sum())
     cell = np.repeat(np.arange(cells.size), count)
-    beam = (np.repeat(i_lo, count) + np.arange(total)
-            - np.repeat(np.cumsum(count) - count, count)) % n
+    beam = np.arange(total)
+    beam += np.repeat(i_lo - (np.cumsum(count) - count), count)
+    beam %= n
     return cell, beam, dist
 
 
-def cast_exact(cell: I64, beam: I64, dist: F64, val: F64, codes: I8, n: int
-               ) -> tuple[F64, I8]:
+def cast_exact(cell: I64, beam: I64, dist: F64, val: F64, codes: I8, n: int,
+               rank: I64 | None = None) -> tuple[F64, I8]:
     """Of the cells each beam meets (:func:`cone_pairs`), the one of maximum value wins, the
-    nearest of them on ties: (ranges (n,) float64 m, the distance of its centre; codes (n,))."""
+    nearest of them on ties (of equally near ones, one fixed by the input): (ranges (n,)
+    float64 m, the distance of its centre; codes (n,)).
+
+    val, codes: (cells,) each cell's value and source code; rank: (cells,) the rank of its value
+    among the distinct values (computed from ``val`` when not given). Each cell gets one integer
+    key ordering it by value (down), then distance (up), then index: the smallest key of a
+    beam's cells (one ``np.minimum.at``) is its winner.
+    """
     out_r = np.full(n, np.inf, dtype=np.float64)
     out_c = np.zeros(n, dtype=np.int8)
     use = val[cell] > 0
     cell, beam = cell[use], beam[use]
     if cell.size == 0:
         return out_r, out_c
-    levels, rank = np.unique(val, return_inverse=True)
-    far = float(dist.max()) + 1.0
-    top = float(levels.size)
-    key = beam * (far * (top + 1.0)) + (top - rank[cell]) * far + dist[cell]
-    order = np.argsort(key, kind="stable")
-    b_sorted = beam[order]
-    win = order[np.flatnonzero(np.r_[True, b_sorted[1:] != b_sorted[:-1]])]
-    out_r[beam[win]] = dist[cell[win]]
-    out_c[beam[win]] = codes[cell[win]]
+    if rank is None:
+        rank = np.unique(val, return_inverse=True)[1]
+    nc = dist.size
+    by_dist = np.argsort(dist)  # position -> cell (ties: in an order fixed by the input)
+    d_rank = np.empty(nc, dtype=np.int64)
+    d_rank[by_dist] = np.arange(nc)
+    top = int(rank.max()) + 1
+    span = (top + 1) * nc  # keys are below it
+    key = (top - rank) * nc + d_rank
+    best = np.full(n, span, dtype=np.int64)
+    np.minimum.at(best, beam, key[cell])
+    hit = (best < span).nonzero()[0]
+    win = by_dist[best[hit] % nc]
+    out_r[hit] = dist[win]
+    out_c[hit] = codes[win]
     return out_r, out_c
 
 
@@ -272,20 +322,28 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
     grid = _Grid(float(params.res), float(params.grid_radius))
     band = BAND_SIGMAS * float(params.sigma_radar)
-    _, k_radar, k_band, (r_cell, r_beam, r_dist) = _radar_layer(radar_fixed, lidar, grid,
-                                                                 band)
+    _, k_radar, k_band, r_bits, (r_cell, r_beam, r_dist) = _radar_layer(
+        radar_fixed, lidar, grid, band)
     theta = lidar.angles
     fl = np.isfinite(rl)
     k_lidar = grid.keys(rl[fl], np.cos(theta[fl]), np.sin(theta[fl]))
     n = len(lidar)
-    # the radar's cells (their beam meetings cached), then the LiDAR's other cells
-    k_new = k_lidar[~_member(k_radar, k_lidar)]
+    # the radar's cells (their beam meetings and bits cached), then the LiDAR's other cells
+    nr = k_radar.size
+    pos = k_radar.searchsorted(k_lidar)
+    if nr:
+        np.minimum(pos, nr - 1, out=pos)
+        in_r = k_radar[pos] == k_lidar
+    else:
+        in_r = np.zeros(k_lidar.size, dtype=bool)
+    k_new = k_lidar[~in_r]
     cells = np.concatenate((k_radar, k_new))
     if cells.size == 0 or n == 0:
         return fused_scan(lidar, radar_fixed, np.full(n, np.inf), np.zeros(n, np.int8), r_f)
-    is_l = _member(k_lidar, cells)
-    is_r = np.arange(cells.size) < k_radar.size
-    bits = (is_l * LIDAR_BIT) | (is_r * RADAR_BIT) | (_member(k_band, cells) * BAND_BIT)
+    bits = np.empty(cells.size, dtype=np.int64)
+    bits[:nr] = r_bits
+    bits[pos[in_r]] |= LIDAR_BIT
+    bits[nr:] = LIDAR_BIT | (_member(k_band, k_new) * BAND_BIT)
     n_cell, n_beam, n_dist = cone_pairs(k_new, grid, float(lidar.angle_min),
                                         float(lidar.angle_increment), n)
     cell = np.concatenate((r_cell, n_cell + k_radar.size))
@@ -294,8 +352,9 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     # LiDAR free space: a radar cell that a LiDAR beam crossed, more than the band before its
     # own return, is no obstacle
     r_free = np.where(fl, rl - band, -np.inf)
-    crossed = (is_r & ~is_l)[cell] & (r_free[beam] >= dist[cell])
-    bits[np.unique(cell[crossed])] |= FREE_BIT
-    value, code = _weights(float(params.gridbasedFusion_weight))
-    ranges, codes = cast_exact(cell, beam, dist, value[bits], code[bits], n)
+    radar_only = (bits & (LIDAR_BIT | RADAR_BIT)) == RADAR_BIT
+    crossed = radar_only[cell] & (r_free[beam] >= dist[cell])
+    bits[cell[crossed]] |= FREE_BIT  # (repeated cells: the same value written again)
+    value, code, rank = _weights(float(params.gridbasedFusion_weight))
+    ranges, codes = cast_exact(cell, beam, dist, value[bits], code[bits], n, rank[bits])
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)
