@@ -655,11 +655,9 @@ def fit_lines(
             hi = min(need, m - 1)
             lo = max(1, hi // 4)
         u = rng.random((2, h_count))
-        u[0] *= m
-        u[1] *= hi - lo + 1
+        u *= np.array([[m], [hi - lo + 1]], dtype=np.float64)
         pair = u.astype(np.intp)
-        pair[1] += pair[0]
-        pair[1] += lo
+        pair[1] += pair[0] + lo
         pair[1] %= m
         (xa, xb), (ya, yb) = qa[0].take(pair), qa[1].take(pair)
         sd = np.empty((h_count, 3), dtype=np.float32)  # rows (nx, ny, -c): signed distances
@@ -717,6 +715,11 @@ def fit_lines(
                                    None if scan is None else _line_codes(nx, ny, -c, scan))
             if refined.size < need:
                 held = None
+                break
+            if refined.size == members.size and np.array_equal(refined, members):
+                # (half the refits) the same points: the same TLS line, which holds them all,
+                # as refined holds only points within thr of it
+                held = True
                 break
             members = refined
             pm = qa64[members]
