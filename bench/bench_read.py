@@ -10,6 +10,13 @@ directory, once per format, and read back with only the LiDAR topic selected:
     built from the file's schema;
 (b) ours: ``open_bag(path).messages([topic])`` + ``cloud_from_msg`` (the numpy conversion).
 
+Both check every MCAP chunk's CRC (a flipped bit must not pass): rosbags' AnyReader does, and
+for the ros1-profile MCAP floor mcap's reader is asked to (``validate_crcs=True``; its default
+does not, and zlib's crc32 over the uncompressed chunks is about 0.1 ms per frame here, some
+15 % of that floor). For the CDR formats (b) deserialises clouds and scans from a memoryview of
+the record, sparing the copy of it (0.6 MB a frame) that rosbags' ``deserialize`` makes from
+bytes, so (b) may come out below (a).
+
 Repetitions are interleaved (a, b, a, b, ...) after one untimed warm-up read, and the best of
 ``repeats`` is kept, because the machine is noisy. ``ratio`` = time(b) / time(a) (target <= 1.2);
 ``ratio_cpu`` is the same ratio of the process's CPU times (a cross-check on a loaded machine).
@@ -62,14 +69,15 @@ def floor_anyreader(path: Path, topic: str = LIDAR_TOPIC) -> int:
 
 
 def floor_mcap_ros1(path: Path, topic: str = LIDAR_TOPIC) -> int:
-    """(a) for a ros1-profile MCAP: mcap's reader + rosbags' ROS 1 deserialiser."""
+    """(a) for a ros1-profile MCAP: mcap's reader + rosbags' ROS 1 deserialiser, checking chunk
+    CRCs as rosbags' AnyReader does for the other MCAP floors and as ours does."""
     from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     stores: dict[int, tuple[Any, str]] = {}
     n = 0
     with path.open("rb") as f:
-        for schema, _, msg in make_reader(f).iter_messages(topics=[topic]):
+        for schema, _, msg in make_reader(f, validate_crcs=True).iter_messages(topics=[topic]):
             if schema.id not in stores:
                 name = normalize_typename(schema.name)
                 store = get_typestore(Stores.EMPTY)

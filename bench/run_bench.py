@@ -301,7 +301,8 @@ def md_reader(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
              f"LaserScan after each), written per format with the libraries' own writers "
              f"(tests/bagfactory.py); only the LiDAR topic is read. (a) floor: a bare rosbags "
              f"`AnyReader` loop deserialising every cloud (bare mcap ros1: mcap's reader + "
-             f"rosbags' `deserialize_ros1`, as AnyReader refuses that profile); (b) ours: "
+             f"rosbags' `deserialize_ros1`, as AnyReader refuses that profile; chunk CRCs "
+             f"checked in every MCAP floor, as AnyReader and ours do); (b) ours: "
              f"`open_bag().messages()` + `cloud_from_msg`. Best of {res['repeats']} interleaved "
              f"runs after a warm-up; malloc thresholds fixed: {res['steady_malloc']}.", "",
              "| format | size (MB) | (a) floor frames/s | (b) ours frames/s | (a) ms/frame | "

@@ -141,3 +141,49 @@ def test_streaming_memory(tmp_path, fmt):
     assert (n_short, n_long) == (30 * pts, 300 * pts)
     assert peak_long < 3 * peak_short, (peak_short, peak_long)
     assert peak_long < 300 * pts * 22 / 3  # far below the whole bag's point data
+
+
+def _arrays(obj, path="msg"):
+    """(path, dtype, shape, writeable, aligned, bytes) of every array of a message object, and
+    (path, value) of everything else, depth first."""
+    if isinstance(obj, np.ndarray):
+        return [(path, obj.dtype.str, obj.shape, obj.flags.writeable, obj.flags.aligned,
+                 obj.tobytes())]
+    if hasattr(obj, "__dataclass_fields__"):
+        return [x for k in obj.__dataclass_fields__ for x in _arrays(getattr(obj, k),
+                                                                      f"{path}.{k}")]
+    if isinstance(obj, list):
+        return [x for i, v in enumerate(obj) for x in _arrays(v, f"{path}[{i}]")]
+    return [(path, obj)]
+
+
+@pytest.mark.parametrize("fmt", ["rosbag2-sqlite3", "rosbag2-mcap", "db3", "mcap"])
+def test_messages_are_rosbags_own(tmp_path, fmt):
+    """Clouds and scans are deserialised from a view of the record, not from rosbags' copy of
+    it: the messages are still exactly what rosbags' deserialize gives (every array's dtype,
+    shape, bytes, writeability and alignment), and so are those of other types (float64
+    arrays, which a view 4 bytes into the record would leave unaligned)."""
+    from rosbags.highlevel import AnyReader
+
+    from scanfusion_cli.io import ros2_store
+
+    types = ros2_store().types
+    fix = types["sensor_msgs/msg/NavSatFix"](
+        header=types["std_msgs/msg/Header"](
+            stamp=types["builtin_interfaces/msg/Time"](sec=1, nanosec=2), frame_id="gps"),
+        status=types["sensor_msgs/msg/NavSatStatus"](status=0, service=1),
+        latitude=47.0, longitude=8.0, altitude=400.0,
+        position_covariance=np.arange(9, dtype=np.float64), position_covariance_type=2)
+    rec = [(t, s, m) for t, s, m, _ in recording(frames=2)] + [("/fix", STAMP0 + 7, fix)]
+    rec.sort(key=lambda x: x[1])
+    path = write_bag(tmp_path / f"run_{fmt}{SUFFIX[fmt]}", fmt, rec)
+    with AnyReader([path], default_typestore=ros2_store()) as reader:
+        want = [(c.topic, t, _arrays(reader.deserialize(raw, c.msgtype)))
+                for c, t, raw in reader.messages()]
+    with open_bag(path) as bag:
+        got = [(m.topic, m.log_time_ns, _arrays(m.msg)) for m in bag.messages()]
+    assert [x[:2] for x in got] == [x[:2] for x in want]
+    assert got == want
+    fixes = [a for topic, _, arrays in got if topic == "/fix" for a in arrays
+             if a[0] == "msg.position_covariance"]
+    assert fixes and fixes[0][4]  # aligned

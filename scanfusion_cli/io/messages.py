@@ -11,6 +11,7 @@ x/y/z that are three consecutive native float32 become a strided (N, 3) view: no
 from __future__ import annotations
 
 import functools
+import operator
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -129,6 +130,53 @@ class _Layout(NamedTuple):
     time_ns: bool  # an integer `t` field: nanoseconds (Ouster)
     label: str | None
     xyz_offset: int | None  # x, y, z consecutive native float32 from here: a strided view
+    #: (n,) records of one (3,) float32 field ``xyz`` at xyz_offset: ``pts.view(xyz)["xyz"]``
+    #: is the strided (n, 3) view (None when there is none)
+    xyz: np.dtype[Any] | None
+    #: per column (intensity, ring, time, label): (field, first of a count > 1 field, the
+    #: dtype to cast to or None when the field already has it), or None when absent
+    cols: tuple[tuple[str, bool, np.dtype[Any] | None] | None, ...]
+
+
+#: sensor_msgs/PointField -> the raw key part of :func:`_layout`'s cache
+_FIELD_ATTRS = operator.attrgetter("name", "offset", "datatype", "count")
+#: raw (unconverted) layout key -> layout; see :func:`_layout`
+_LAYOUTS: dict[Any, _Layout] = {}
+_LAYOUTS_MAX = 64
+
+
+def _layout(fields: Any, point_step: int, bigendian: bool) -> _Layout:
+    """The layout of a PointCloud2 (cached: a bag's clouds share theirs).
+
+    The cache is looked up with the fields' attributes as they are (one C-level pass over
+    them); only a miss converts and checks them (:func:`_layout_key`), so a malformed layout
+    raises the same MessageError every time. Values that compare and hash equal convert
+    equally, so a hit gives what the conversion would have given."""
+    try:
+        raw: Any = (tuple(map(_FIELD_ATTRS, fields)), point_step, bigendian)
+        return _LAYOUTS[raw]
+    except KeyError:
+        pass
+    except (TypeError, AttributeError):  # not iterable, unhashable, a field lacks an attribute
+        raw = None
+    lay = _layout_of(_layout_key(fields, point_step, bigendian))
+    if raw is not None:
+        if len(_LAYOUTS) >= _LAYOUTS_MAX:
+            _LAYOUTS.clear()
+        _LAYOUTS[raw] = lay
+    return lay
+
+
+def _column(dtype: np.dtype[Any], name: str | None, out: type
+            ) -> tuple[str, bool, np.dtype[Any] | None] | None:
+    """How :func:`_cloud_from_msg` takes the column ``name`` as ``out`` (see _Layout.cols)."""
+    if name is None:
+        return None
+    assert dtype.fields is not None
+    ft = np.dtype(dtype.fields[name][0])
+    sub = ft.subdtype is not None  # a field of count > 1: its first element
+    base = ft.base if sub else ft
+    return name, sub, None if base == np.dtype(out) else np.dtype(out)
 
 
 @functools.lru_cache(maxsize=64)
@@ -144,15 +192,25 @@ def _layout_of(key: tuple[tuple[tuple[str, int, int, int], ...], int, bool]) -> 
     consecutive = fy[1] == fx[1] + 4 and fz[1] == fx[1] + 8
     time_name = _first(_TIME_NAMES, names)
     time_ns = time_name == "t" and np.dtype(dtype.fields["t"][0]).kind in "iu"
-    return _Layout(dtype, _first(_INTENSITY_NAMES, names), _first(_RING_NAMES, names),
-                   time_name, time_ns, "label" if "label" in names else None,
-                   int(fx[1]) if native_f4 and consecutive else None)
+    intensity, ring = _first(_INTENSITY_NAMES, names), _first(_RING_NAMES, names)
+    label = "label" if "label" in names else None
+    xyz_offset = int(fx[1]) if native_f4 and consecutive else None
+    xyz = None
+    if xyz_offset is not None:
+        xyz = np.dtype({"names": ["xyz"], "formats": [("=f4", (3,))], "offsets": [xyz_offset],
+                        "itemsize": dtype.itemsize})
+    cols = (_column(dtype, intensity, np.float32), _column(dtype, ring, np.uint16),
+            None if time_ns else _column(dtype, time_name, np.float32),
+            _column(dtype, label, np.uint8))
+    return _Layout(dtype, intensity, ring, time_name, time_ns, label, xyz_offset, xyz, cols)
 
 
 def _cloud_from_msg(msg: Any) -> Cloud:
     width, height, step = int(msg.width), int(msg.height), int(msg.point_step)
     n = width * height
-    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if data.ndim != 1:
+        data = data.reshape(-1)
     if step <= 0:
         names = [f.name for f in msg.fields]
         for axis in "xyz":
@@ -163,7 +221,7 @@ def _cloud_from_msg(msg: Any) -> Cloud:
             return Cloud(stamp_ns(msg.header), msg.header.frame_id,
                          np.empty((0, 3), np.float32), width=width, height=height)
         raise MessageError(f"PointCloud2 point_step is {step}")
-    lay = _layout_of(_layout_key(msg.fields, step, bool(msg.is_bigendian)))
+    lay = _layout(msg.fields, step, bool(msg.is_bigendian))
     dtype = lay.dtype
     row_step = int(msg.row_step) if msg.row_step else width * step
     if row_step < width * step:
@@ -177,49 +235,47 @@ def _cloud_from_msg(msg: Any) -> Cloud:
     if n == 0:
         pts = np.empty(0, dtype=dtype)
     elif row_step == width * step:
-        pts = np.frombuffer(data[: n * step], dtype=dtype)
+        if data.flags.c_contiguous:  # the view np.frombuffer gives, only cheaper
+            pts = data[: n * step].view(dtype)
+        else:
+            pts = np.frombuffer(data[: n * step], dtype=dtype)
     else:  # padded rows: view each row, then join (one copy)
         rows = np.lib.stride_tricks.as_strided(
             data, shape=(height, width * step), strides=(row_step, 1), writeable=False
         )
         pts = np.frombuffer(np.ascontiguousarray(rows).reshape(-1), dtype=dtype)
 
-    if lay.xyz_offset is not None and n and pts.flags.c_contiguous:
-        xyz = _strided_f32(pts.view(np.uint8).reshape(-1), lay.xyz_offset, n, step)
+    if lay.xyz is not None and n and pts.flags.c_contiguous:
+        # (n, 3) float32 view at xyz_offset of every point (strides (step, 4)), read-only
+        xyz = pts.view(lay.xyz)["xyz"]
+        if xyz.flags.writeable:
+            xyz.flags.writeable = False
     else:
         xyz = np.empty((n, 3), dtype=np.float32)
         for i, a in enumerate("xyz"):
             xyz[:, i] = pts[a]
-    time = _scalar(pts, lay.time, np.float32)
-    if lay.time_ns and time is not None:
+    c_int, c_ring, c_time, c_label = lay.cols
+    if lay.time_ns:
         time = (pts[lay.time].astype(np.float64) * 1e-9).astype(np.float32)
+    else:
+        time = _col(pts, c_time)
+    hdr = msg.header
     return Cloud(
-        stamp_ns=stamp_ns(msg.header), frame_id=str(msg.header.frame_id), xyz=xyz,
-        intensity=_scalar(pts, lay.intensity, np.float32),
-        ring=_scalar(pts, lay.ring, np.uint16), time=time,
-        label=_scalar(pts, lay.label, np.uint8), width=width, height=height,
+        stamp_ns=stamp_ns(hdr), frame_id=str(hdr.frame_id), xyz=xyz,
+        intensity=_col(pts, c_int), ring=_col(pts, c_ring), time=time,
+        label=_col(pts, c_label), width=width, height=height,
     )
 
 
-def _strided_f32(base: npt.NDArray[np.uint8], start: int, n: int, step: int
-                 ) -> npt.NDArray[np.float32]:
-    """(n, 3) float32 view of x, y, z at byte ``start`` of every ``step``-byte point."""
-    arr: npt.NDArray[np.float32] = np.ndarray(
-        shape=(n, 3), dtype=np.float32, buffer=base, offset=start, strides=(step, 4)
-    )
-    arr.flags.writeable = False
-    return arr
-
-
-def _scalar(pts: npt.NDArray[Any], name: str | None, out: type) -> Any:
-    if name is None:
+def _col(pts: npt.NDArray[Any], col: tuple[str, bool, np.dtype[Any] | None] | None) -> Any:
+    """One column of ``pts`` as :data:`_Layout.cols` says (the field itself where it may be)."""
+    if col is None:
         return None
-    col = pts[name]
-    if col.ndim > 1:
-        col = col[:, 0]
-    if col.dtype == np.dtype(out):
-        return col
-    return col.astype(out)
+    name, sub, cast = col
+    arr = pts[name]
+    if sub:
+        arr = arr[:, 0]
+    return arr if cast is None else arr.astype(cast)
 
 
 # --------------------------------------------------------------------------------------- scans

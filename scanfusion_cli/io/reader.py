@@ -32,7 +32,7 @@ from __future__ import annotations
 import heapq
 import tempfile
 from collections import Counter
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -48,6 +48,12 @@ LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
 RADAR_TYPES = ("sensor_msgs/msg/LaserScan",)
 DEFAULT_LIDAR_TOPIC = "/velodyne_points"
 DEFAULT_RADAR_TOPIC = "/mpr_scan"
+#: Types AnyBag deserialises from a memoryview of the record: rosbags' CDR deserialiser copies
+#: the bytes it is given (``rawdata[4:]``: 0.6 MB for a VLP-16 cloud, per message), a
+#: memoryview's slice is no copy. The messages are the same: the arrays of these types (uint8,
+#: float32) are views either way, read-only like the record, and as aligned (the view starts
+#: 4 bytes into the record, so arrays of 8-byte items, as other types have, would not be).
+_VIEW_TYPES = frozenset((*LIDAR_TYPES, *RADAR_TYPES))
 #: The suffix rosbags needs to recognise each file format.
 _SUFFIX = {"rosbag1": ".bag", "db3": ".db3", "mcap": ".mcap"}
 
@@ -151,7 +157,7 @@ class ResumePoint:
     """Where a time-ordered read stopped: messages up to ``time_ns`` were returned (at that very
     time, ``at_time[topic]`` of them). A re-read from the start skips what :meth:`seen` says."""
 
-    def __init__(self, time_ns: int | None, at_time: Counter[str] | None = None) -> None:
+    def __init__(self, time_ns: int | None, at_time: Mapping[str, int] | None = None) -> None:
         self.time_ns = time_ns
         self.left: Counter[str] = Counter(at_time or {})
 
@@ -230,6 +236,27 @@ class Bag:
 
 def sniff(path: Path) -> tuple[str, str]:
     """(format, storage) of a path, by its content. Raises ReaderError when it is no bag."""
+    fmt, storage, _ = _sniff(path)
+    return fmt, storage
+
+
+def _load_yaml(text: str) -> Any:
+    """``yaml.safe_load``, through libyaml where PyYAML has it (about 10x faster; the same
+    constructor makes the same objects). Whatever libyaml refuses goes to the pure-Python
+    parser, so what is accepted and the errors raised are safe_load's."""
+    import yaml
+
+    loader = getattr(yaml, "CSafeLoader", None)
+    if loader is not None:
+        try:
+            return yaml.load(text, Loader=loader)  # CSafeLoader: a safe loader
+        except Exception:
+            pass
+    return yaml.safe_load(text)
+
+
+def _sniff(path: Path) -> tuple[str, str, Any]:
+    """:func:`sniff`, and a rosbag2 folder's parsed metadata.yaml (None for the others)."""
     try:
         exists, is_dir = path.exists(), path.is_dir()
     except OSError as err:  # e.g. a parent directory that may not be searched
@@ -248,13 +275,11 @@ def sniff(path: Path) -> tuple[str, str]:
         except OSError as err:
             raise ReaderError(f"{path}: cannot read the directory ({err.strerror})") from err
         try:
-            import yaml
-
-            data = yaml.safe_load(text)
+            data = _load_yaml(text)
             storage = str(data["rosbag2_bagfile_information"].get("storage_identifier", ""))
         except Exception as err:
             raise ReaderError(f"{meta}: not a valid rosbag2 metadata file ({_msg(err)})") from err
-        return "rosbag2", storage or "sqlite3"
+        return "rosbag2", storage or "sqlite3", data
     if not path.is_file():
         raise ReaderError(f"{path}: not a regular file (a bag is a file or a rosbag2 folder)")
     try:
@@ -263,18 +288,18 @@ def sniff(path: Path) -> tuple[str, str]:
     except OSError as err:
         raise ReaderError(f"{path}: cannot read ({err.strerror})") from err
     if head.startswith(ROS1_MAGIC[:12]):
-        return "rosbag1", "rosbag1"
+        return "rosbag1", "rosbag1", None
     if head.startswith(MCAP_MAGIC):
-        return "mcap", "mcap"
+        return "mcap", "mcap", None
     if head.startswith(SQLITE_MAGIC):
-        return "db3", "sqlite3"
+        return "db3", "sqlite3", None
     if len(head) == 0:
         raise ReaderError(f"{path}: empty file")
     from scanfusion_cli.io.packetbag import looks_like_packets
 
     packets = looks_like_packets(path, head)
     if packets:
-        return packets, "packets"
+        return packets, "packets", None
     raise ReaderError(
         f"{path}: unknown format (not a ROS 1 bag, rosbag2 folder, .db3, .mcap, or a Velodyne "
         f".pcap / raw packet file)"
@@ -298,7 +323,7 @@ def open_bag(path: str | Path, *, lidar_model: str | None = None) -> Bag:
     (see :mod:`.velodyne`); only used for packet captures.
     """
     path = Path(path)
-    fmt, storage = sniff(path)
+    fmt, storage, meta = _sniff(path)
     if storage == "packets":
         from scanfusion_cli.io.packetbag import PacketFileBag
 
@@ -333,7 +358,7 @@ def open_bag(path: str | Path, *, lidar_model: str | None = None) -> Bag:
                 raise err from None
             return bag
     if fmt == "rosbag2" and storage == "mcap":
-        return _mcap_bag(_storage_files(path, ".mcap"), path, "rosbag2")
+        return _mcap_bag(_storage_files(path, ".mcap", meta), path, "rosbag2")
     return AnyBag(path, fmt, storage)
 
 
@@ -365,13 +390,13 @@ def _recovered_mcap(files: list[Path], path: Path, fmt: str, err: ReaderError) -
     return bag
 
 
-def _storage_files(folder: Path, suffix: str) -> list[Path]:
-    """The storage files of a rosbag2 folder, in recording order."""
+def _storage_files(folder: Path, suffix: str, meta: Any = None) -> list[Path]:
+    """The storage files of a rosbag2 folder, in recording order (``meta``: its metadata.yaml
+    as :func:`_sniff` parsed it, read again when not given)."""
     files: list[Path] = []
     try:
-        import yaml
-
-        meta = yaml.safe_load((folder / "metadata.yaml").read_text(encoding="utf-8"))
+        if meta is None:
+            meta = _load_yaml((folder / "metadata.yaml").read_text(encoding="utf-8"))
         for rel in meta["rosbag2_bagfile_information"].get("relative_file_paths") or []:
             f = folder / str(rel)
             if f.is_file() and f.suffix == suffix:
@@ -448,7 +473,14 @@ class AnyBag(Bag):
         if not cons:
             return
         it = r.messages(connections=cons)
-        at_last: Counter[str] = Counter()  # messages returned at stats.last_time_ns, per topic
+        # typed bytes, but it hands the record to the typestore's deserialize_cdr/_ros1,
+        # which take bytes | memoryview
+        deserialize: Callable[..., Any] = r.deserialize
+        view_types = _VIEW_TYPES
+        stats = self.stats
+        # per message: as little Python as may be (the per-message cost is the whole overhead
+        # over a bare AnyReader loop); the error handling costs nothing until an error
+        at_last: dict[str, int] = {}  # messages returned at stats.last_time_ns, per topic
         while True:
             try:
                 con, t, raw = next(it)
@@ -457,20 +489,21 @@ class AnyBag(Bag):
             except ImportError:
                 raise
             except Exception as err:
-                fallback = self._fallback(self.stats) if skip_bad and self._fallback else None
+                fallback = self._fallback(stats) if skip_bad and self._fallback else None
                 if fallback is None:
-                    raise wrap_read_error(self.path, err, self.stats) from err
+                    raise wrap_read_error(self.path, err, stats) from err
                 # go on record by record: the damaged chunk is skipped (and counted) there
-                self.stats.notes.append(f"read error ({type(err).__name__}: {_msg(err)}): "
-                                        f"went on record by record")
-                after = ResumePoint(self.stats.last_time_ns, at_last)
+                stats.notes.append(f"read error ({type(err).__name__}: {_msg(err)}): "
+                                   f"went on record by record")
+                after = ResumePoint(stats.last_time_ns, at_last)
                 try:
                     yield from fallback.messages(topics, skip_bad=True, after=after)
                 finally:
                     fallback.close()
                 return
+            msgtype = con.msgtype
             try:
-                msg = r.deserialize(raw, con.msgtype)
+                msg = deserialize(memoryview(raw) if msgtype in view_types else raw, msgtype)
             except ImportError:
                 raise
             except Exception as err:
@@ -481,11 +514,15 @@ class AnyBag(Bag):
                     f"{self.path}: message on {con.topic} at t = {t * 1e-9:.3f} s cannot be "
                     f"decoded as {con.msgtype} ({_msg(err)}); --keep-going skips such messages"
                 ) from err
-            if self.stats.last_time_ns != int(t):
+            t = int(t)
+            topic = con.topic
+            if stats.last_time_ns == t:
+                at_last[topic] = at_last.get(topic, 0) + 1
+            else:
                 at_last.clear()
-            at_last[con.topic] += 1
-            self.stats.last_time_ns = int(t)
-            yield Message(con.topic, con.msgtype, int(t), msg)
+                at_last[topic] = 1
+                stats.last_time_ns = t
+            yield Message(topic, msgtype, t, msg)
 
     def _skip(self, topic: str, t: int, err: BaseException) -> None:
         self.stats.skip_message(topic, t, err)
@@ -598,7 +635,8 @@ class McapRos1Bag(Bag):
                  after: ResumePoint | None = None) -> Iterator[Message]:
         wanted = None if topics is None else sorted(set(topics))
         it = self._iter_raw(wanted)
-        at_last: Counter[str] = Counter()
+        stats = self.stats
+        at_last: dict[str, int] = {}  # as in AnyBag.messages
         while True:
             try:
                 schema, channel, m = next(it)
@@ -608,15 +646,15 @@ class McapRos1Bag(Bag):
                 raise
             except Exception as err:
                 if not skip_bad:
-                    raise wrap_read_error(self.path, err, self.stats) from err
+                    raise wrap_read_error(self.path, err, stats) from err
                 from scanfusion_cli.io.mcap_recover import McapStreamBag
 
-                self.stats.notes.append(f"read error ({type(err).__name__}: {_msg(err)}): "
-                                        f"went on record by record")
-                fallback = McapStreamBag([self.path], fmt="mcap-ros1", stats=self.stats,
+                stats.notes.append(f"read error ({type(err).__name__}: {_msg(err)}): "
+                                   f"went on record by record")
+                fallback = McapStreamBag([self.path], fmt="mcap-ros1", stats=stats,
                                          scan=False)
                 yield from fallback.messages(topics, skip_bad=True,
-                                             after=ResumePoint(self.stats.last_time_ns, at_last))
+                                             after=ResumePoint(stats.last_time_ns, at_last))
                 return
             try:
                 if schema is None:
@@ -625,15 +663,18 @@ class McapRos1Bag(Bag):
                 msg = store.deserialize_ros1(m.data, name)
             except Exception as err:
                 if skip_bad:
-                    self.stats.skip_message(channel.topic, m.log_time, err)
+                    stats.skip_message(channel.topic, m.log_time, err)
                     continue
                 raise undecodable(self.path, channel.topic, m.log_time, _msg(err)) from err
             t = int(m.log_time)
-            if self.stats.last_time_ns != t:
+            topic = channel.topic
+            if stats.last_time_ns == t:
+                at_last[topic] = at_last.get(topic, 0) + 1
+            else:
                 at_last.clear()
-            at_last[channel.topic] += 1
-            self.stats.last_time_ns = t
-            yield Message(channel.topic, name, t, msg)
+                at_last[topic] = 1
+                stats.last_time_ns = t
+            yield Message(topic, name, t, msg)
 
     def close(self) -> None:
         self._file.close()
