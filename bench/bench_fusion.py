@@ -13,6 +13,7 @@ four times as many samples a beam to cast as in the room).
 
 from __future__ import annotations
 
+import functools
 import math
 import statistics
 import time
@@ -71,7 +72,7 @@ def run(scene_name: str = "room", repeats: int = 200) -> dict[str, float]:
     fixed = fix_radar(radar, params)
     out: dict[str, float] = {}
     for name, fuse in STRATEGIES.items():
-        out[name] = _ms(lambda fuse=fuse: fuse(lidar, fixed, params), repeats)
+        out[name] = _ms(functools.partial(fuse, lidar, fixed, params), repeats)
     out["fix_radar"] = _ms(lambda: fix_radar(radar, params), repeats)
     return out
 

@@ -78,6 +78,8 @@ def floor_mcap_ros1(path: Path, topic: str = LIDAR_TOPIC) -> int:
     n = 0
     with path.open("rb") as f:
         for schema, _, msg in make_reader(f, validate_crcs=True).iter_messages(topics=[topic]):
+            if schema is None:
+                raise ValueError(f"{path}: a message on {topic} without a schema")
             if schema.id not in stores:
                 name = normalize_typename(schema.name)
                 store = get_typestore(Stores.EMPTY)
@@ -135,7 +137,10 @@ def run(frames: int = 300, points: int = 28800, repeats: int = 3) -> dict[str, A
                 else path.stat().st_size
             floor = floor_mcap_ros1 if fmt == "mcap-ros1" else floor_anyreader
             _timed(floor, path, frames)  # warm-up: page cache, lazy imports, typestores
-            ta, tb, ca, cb = [], [], [], []
+            ta: list[float] = []
+            tb: list[float] = []
+            ca: list[float] = []
+            cb: list[float] = []
             for _ in range(repeats):
                 for fn, tt, cc in ((floor, ta, ca), (ours, tb, cb)):
                     wall, cpu = _timed(fn, path, frames)

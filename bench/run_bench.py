@@ -20,6 +20,10 @@ reported as ERROR and the exit status is 1; a MISS does not change the exit stat
     .venv/bin/python bench/run_bench.py --out bench/RESULTS.md            # `make bench`
     .venv/bin/python bench/run_bench.py --out /tmp/R.md --quick           # smoke run
     .venv/bin/python bench/run_bench.py --out /tmp/R.md --only fusion,sim
+    .venv/bin/python bench/run_bench.py --render bench/results.json      # rewrite RESULTS.md
+
+The report is rendered from the figures alone (``render(doc)``), so ``--render`` rewrites it from
+a saved results.json without running anything (after a change to the report's text).
 """
 
 from __future__ import annotations
@@ -433,6 +437,11 @@ def md_fuse(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
         fusing = sum(v for k, v in st.items() if k.startswith("fuse:"))
         lines += ["", f"Slowest stage: **{rows[0][0]}** ({100 * rows[0][1] / wall:.0f} %); "
                   f"the three strategies together: {100 * fusing / wall:.0f} %."]
+        rest = wall - st.get("extract", 0.0)
+        if rest > 0.0:
+            lines += ["", f"Everything but `extract` takes {1e3 * rest / b['frames']:.2f} "
+                      f"ms/frame: were extraction free, fuse would run at "
+                      f"{b['frames'] / rest:.0f} frames/s on this machine."]
     met = [t for t in judge("fuse", res) if t["ok"]]
     lines += ["", "Met: " + ("; ".join(f"{t['target']} ({t['measured']})" for t in met)
                             if met else "none of the targets") + "."]
@@ -510,7 +519,8 @@ def render(doc: dict[str, Any]) -> str:
     lines += [
         "Reproduce with `make bench` (it runs `.venv/bin/python bench/run_bench.py --out "
         "bench/RESULTS.md`, which also writes the raw figures to `bench/results.json`; "
-        "`--quick` is a smoke run, `--only reader,fuse,...` runs some sections). The figures "
+        "`--quick` is a smoke run, `--only reader,fuse,...` runs some sections, `--render "
+        "bench/results.json` rewrites this file from the saved figures). The figures "
         f"are from this machine: {meta['machine']['cpus']} cores, shared with other work and "
         "noisy. So the targets are ratios measured within the same run or frames/s on one "
         "core, repetitions are interleaved and the best of N is kept; the absolute figures "
@@ -585,7 +595,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=0, help="the CPU to pin to (default 0)")
     ap.add_argument("--no-profile", action="store_true",
                     help="do not profile the code behind a missed fuse/fusion target")
+    ap.add_argument("--render", type=Path, default=None, metavar="JSON",
+                    help="run nothing: write --out again from a saved results.json")
     args = ap.parse_args(argv)
+    if args.render is not None:
+        saved = json.loads(args.render.read_text(encoding="utf-8"))
+        args.out.write_text(render(saved), encoding="utf-8")
+        print(f"[run_bench] wrote {args.out} from {args.render}", flush=True)
+        return 0
     sections = parse_only(args.only)
     json_path = args.json or args.out.with_name("results.json")
     sizes = SIZES["quick" if args.quick else "full"]
