@@ -306,10 +306,17 @@ def _run_summary(res: Any, verb: str) -> None:
     if res.warnings:
         click.echo(f"  warning: {res.warnings} frames: {res.warning_first}", err=True)
     if res.radar_topic is not None:
+        by = " by log time" if res.sync_clock == "log" else ""
         click.echo(f"  radar {res.radar_topic}: {res.radar_scans} scans; {res.paired} frames "
-                   f"paired (|dt| mean {res.mean_pair_dt_s * 1e3:.0f} ms, max "
+                   f"paired{by} (|dt| mean {res.mean_pair_dt_s * 1e3:.0f} ms, max "
                    f"{res.max_pair_dt_s * 1e3:.0f} ms), {res.unpaired} unpaired", err=True)
-        if res.unpaired:
+        if res.unpaired and res.clocks_disagree and res.clock_skew_s is not None:
+            click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
+                       f"sync_tolerance: they have LiDAR scans but no fused scans; the radar's "
+                       f"header stamps are {res.clock_skew_s:+.3f} s off the LiDAR's for "
+                       f"messages logged together: if the sensors stamp with different clocks, "
+                       f"pair by log time with --set sync_clock=log", err=True)
+        elif res.unpaired:
             click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
                        f"sync_tolerance: they have LiDAR scans but no fused scans; raise it "
                        f"with --set sync_tolerance=SECONDS if the radar is slow", err=True)

@@ -166,6 +166,12 @@ PARAMS: tuple[ParamSpec, ...] = (
               "pairs every frame with a radar turning at 1 Hz or faster (nearest scan at most "
               "0.5 s away); frames with no scan that close are counted as unpaired.",
               0.0, 3600.0, lo_open=True),
+    ParamSpec("sync_clock", "sync", str, "header", "",
+              "The times frames are paired by: header (the messages' header stamps, the "
+              "sensors' own times) or log (the times the bag logged them). log is for sensors "
+              "that stamp with different clocks (a radar stamping with its own uptime, two "
+              "unsynchronised computers): `fuse` says when the header stamps disagree that way. "
+              "The output keeps the header stamps either way.", choices=("header", "log")),
 )
 # fmt: on
 
@@ -173,6 +179,9 @@ SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAMS}
 _ALGO_ALIASES = {"heuristic": "heuristic", "model": "model", "gridbased": "gridbased",
                  "grid_based": "gridbased", "grid": "gridbased", "all": "all"}
 _MPR_ALIASES = {"luh": "LUH", "oru": "ORU"}
+_CLOCK_ALIASES = {"header": "header", "stamp": "header", "log": "log"}
+_ALIASES = {"Fusion_Algorithm": _ALGO_ALIASES, "MPR_Version": _MPR_ALIASES,
+            "sync_clock": _CLOCK_ALIASES}
 MPR_OFFSET_DEG = {"LUH": 0.0, "ORU": 180.0}
 
 
@@ -236,6 +245,7 @@ class SyncParams:
 
     Fusion_Algorithm: str = SPECS["Fusion_Algorithm"].default
     sync_tolerance: float = SPECS["sync_tolerance"].default
+    sync_clock: str = SPECS["sync_clock"].default
 
     @property
     def algorithms(self) -> tuple[str, ...]:
@@ -292,7 +302,7 @@ def coerce(name: str, value: Any, where: str = "") -> Any:
     if spec.kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}{name} must be {spec.describe_range()}, got {value!r}")
-        aliases = _ALGO_ALIASES if name == "Fusion_Algorithm" else _MPR_ALIASES
+        aliases = _ALIASES[name]
         norm = aliases.get(value.strip().lower())
         if norm is None or norm not in spec.choices:
             raise ConfigError(f"{where}{name} must be {spec.describe_range()}, got {value!r}")

@@ -11,7 +11,9 @@ Steps per message, in log-time order:
    scans (written at once, stamped with the cloud's header stamp);
 2. a radar LaserScan -> Scan -> /mpr_scan_fixed (written at the radar's stamp), kept for pairing;
 3. a LiDAR frame is paired, once no closer radar scan can still arrive, with the radar scan
-   nearest in stamp within ``sync_tolerance``; each strategy then fuses its three LiDAR scans
+   nearest in time within ``sync_tolerance``, by header stamps or, with ``sync_clock=log``, by
+   the times the bag logged them (sensors stamping with different clocks; the result's
+   ``clock_skew_s`` shows when that is so); each strategy then fuses its three LiDAR scans
    with it; frames with no partner are counted, their LiDAR scans written, no fused scan;
 4. /tf, /tf_static and /odom pass through, so the output alone can be mapped and evaluated.
 
@@ -40,7 +42,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -146,6 +148,25 @@ class RunResult:
     messages_written: int = 0
     partial: str | None = None
     interrupted: bool = False
+    sync_clock: str = "header"  # what frames were paired by (SyncParams.sync_clock)
+    sync_tolerance_s: float = 0.0
+    #: median (header stamp - log time) of the radar scans minus that of the LiDAR frames, s
+    #: (the first CLOCK_SAMPLES of each); None without both
+    clock_skew_s: float | None = None
+    radar_period_s: float | None = None  # median interval of those radar scans' log times
+
+    @property
+    def clocks_disagree(self) -> bool:
+        """Paired by header stamps, and those of the radar are further off the LiDAR's than
+        ``sync_tolerance`` for messages logged together, more than a radar's latency explains
+        (a scan stamped when its turn starts and logged when it ends is up to a period early):
+        the sensors may stamp with different clocks (then ``sync_clock=log`` pairs them)."""
+        if self.sync_clock != "header" or self.clock_skew_s is None:
+            return False
+        skew, tol = self.clock_skew_s, self.sync_tolerance_s
+        if abs(skew) <= tol:
+            return False
+        return not -((self.radar_period_s or 0.0) + tol) <= skew < 0.0
 
     @property
     def complete(self) -> bool:
@@ -159,6 +180,38 @@ class RunResult:
             for kind, st in kinds.items():
                 rows.append({"strategy": strat, "kind": kind, **st.summary()})
         return rows
+
+
+#: Messages of each sensor whose (header stamp - log time) is kept for RunResult.clock_skew_s.
+CLOCK_SAMPLES = 256
+
+
+class _ClockCheck:
+    """(header stamp - log time) of the first CLOCK_SAMPLES LiDAR frames and radar scans."""
+
+    def __init__(self) -> None:
+        self.lidar: list[int] = []
+        self.radar: list[int] = []
+        self.radar_log: list[int] = []
+
+    def add_lidar(self, stamp_ns: int, log_ns: int) -> None:
+        if len(self.lidar) < CLOCK_SAMPLES:
+            self.lidar.append(stamp_ns - log_ns)
+
+    def add_radar(self, stamp_ns: int, log_ns: int) -> None:
+        if len(self.radar) < CLOCK_SAMPLES:
+            self.radar.append(stamp_ns - log_ns)
+            self.radar_log.append(log_ns)
+
+    def skew_s(self) -> float | None:
+        if not self.lidar or not self.radar:
+            return None
+        return float(np.median(self.radar) - np.median(self.lidar)) * 1e-9
+
+    def radar_period_s(self) -> float | None:
+        if len(self.radar_log) < 2:
+            return None
+        return float(np.median(np.diff(np.sort(self.radar_log)))) * 1e-9
 
 
 class _Timer:
@@ -175,15 +228,31 @@ class _Timer:
 class _Pending:
     stamp_ns: int
     scans: Any  # VirtualScans
+    pair_ns: int | None = None  # the time it is paired by (sync_clock); None: stamp_ns
+
+    @property
+    def t(self) -> int:
+        return self.stamp_ns if self.pair_ns is None else self.pair_ns
+
+
+class Paired(NamedTuple):
+    """A decided frame: its radar scan (None: none within the tolerance) and how far apart in
+    pairing time they are (ns, 0 without a scan)."""
+
+    item: _Pending
+    scan: Scan | None
+    dt_ns: int
 
 
 class Pairer:
-    """Pairs LiDAR frames with the radar scan nearest in stamp, streaming.
+    """Pairs LiDAR frames with the radar scan nearest in time, streaming.
 
-    A frame is decided once a radar scan stamped at least ``tolerance`` after it has been seen
-    (no closer one can follow in a time-ordered stream), or once the LiDAR has run
-    ``tolerance + lag`` past it (the radar stopped or lags in the log), or at the end.
-    Radar scans older than any frame still to come can be forgotten.
+    The time is the frame's and the scan's pairing time: their header stamps, or their log
+    times (``sync_clock``; ``pair_ns`` of :meth:`add_radar` and of the frame). A frame is decided
+    once a radar scan at least ``tolerance`` after it has been seen (no closer one can follow in
+    a time-ordered stream), or once the LiDAR has run ``tolerance + lag`` past it (the radar
+    stopped or lags in the log), or at the end. Radar scans older than any frame still to come
+    can be forgotten.
     """
 
     def __init__(self, tolerance_ns: int, lag_ns: int) -> None:
@@ -195,17 +264,18 @@ class Pairer:
         self.max_radar = -(2**62)
         self.max_lidar = -(2**62)
 
-    def add_radar(self, scan: Scan) -> None:
-        i = bisect.bisect_right(self.radar_stamps, scan.stamp_ns)
-        self.radar_stamps.insert(i, scan.stamp_ns)
+    def add_radar(self, scan: Scan, pair_ns: int | None = None) -> None:
+        t = scan.stamp_ns if pair_ns is None else pair_ns
+        i = bisect.bisect_right(self.radar_stamps, t)
+        self.radar_stamps.insert(i, t)
         self.radar.insert(i, scan)
-        self.max_radar = max(self.max_radar, scan.stamp_ns)
+        self.max_radar = max(self.max_radar, t)
 
     def add_lidar(self, item: _Pending) -> None:
         self.pending.append(item)
-        self.max_lidar = max(self.max_lidar, item.stamp_ns)
+        self.max_lidar = max(self.max_lidar, item.t)
 
-    def _nearest(self, t: int) -> Scan | None:
+    def _nearest(self, t: int) -> tuple[Scan | None, int]:
         i = bisect.bisect_left(self.radar_stamps, t)
         best: Scan | None = None
         best_dt = self.tol + 1
@@ -214,24 +284,24 @@ class Pairer:
                 dt = abs(self.radar_stamps[j] - t)
                 if dt < best_dt:
                     best, best_dt = self.radar[j], dt
-        return best
+        return best, (best_dt if best is not None else 0)
 
-    def ready(self, final: bool = False) -> list[tuple[_Pending, Scan | None]]:
+    def ready(self, final: bool = False) -> list[Paired]:
         out = []
         while self.pending:
             f = self.pending[0]
-            decided = (final or self.max_radar >= f.stamp_ns + self.tol
-                       or self.max_lidar >= f.stamp_ns + self.tol + self.lag)
+            decided = (final or self.max_radar >= f.t + self.tol
+                       or self.max_lidar >= f.t + self.tol + self.lag)
             if not decided:
                 break
             self.pending.popleft()
-            out.append((f, self._nearest(f.stamp_ns)))
+            out.append(Paired(f, *self._nearest(f.t)))
         self._prune()
         return out
 
     def _prune(self) -> None:
         if self.pending:
-            horizon = min(p.stamp_ns for p in self.pending) - self.tol
+            horizon = min(p.t for p in self.pending) - self.tol
         else:
             horizon = self.max_lidar - self.tol
         # keep the newest scan before the horizon too: a later frame may still pair with it
@@ -402,6 +472,9 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
         res.lines_sum = {k: 0 for k in LIDAR_SCAN_TOPICS}
         timer = _Timer(res.stage_seconds)
         pairer = Pairer(int(cfg.sync.sync_tolerance * 1e9), int(DECIDE_LAG_S * 1e9))
+        by_log = cfg.sync.sync_clock == "log"
+        res.sync_clock, res.sync_tolerance_s = cfg.sync.sync_clock, cfg.sync.sync_tolerance
+        clocks = _ClockCheck()
         dt_sum = 0.0
         total = lidar.count
         is_packets = lidar.msgtype == "velodyne_msgs/msg/VelodyneScan"
@@ -423,9 +496,9 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                 res.skipped += 1
                 res.skipped_first = res.skipped_first or str(err)
 
-            def emit(pairs: list[tuple[_Pending, Scan | None]]) -> None:
+            def emit(pairs: list[Paired]) -> None:
                 nonlocal dt_sum
-                for item, rscan in pairs:
+                for item, rscan, dt_ns in pairs:
                     if rscan is None:
                         if radar is not None:
                             res.unpaired += 1
@@ -449,7 +522,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                         skip(err)  # the frame keeps its LiDAR scans, gets no fused ones
                         continue
                     res.paired += 1
-                    dt = abs(rscan.stamp_ns - item.stamp_ns) * 1e-9
+                    dt = dt_ns * 1e-9
                     dt_sum += dt
                     res.max_pair_dt_s = max(res.max_pair_dt_s, dt)
                     for a in algs:
@@ -495,7 +568,9 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                     writer.write(topic, stamp, scan_to_msg(sc, store))
                 timer.add("write", t0)
                 if radar is not None:
-                    pairer.add_lidar(_Pending(stamp, _restamp_all(vs, stamp)))
+                    clocks.add_lidar(stamp, m.log_time_ns)
+                    pairer.add_lidar(_Pending(stamp, _restamp_all(vs, stamp),
+                                              m.log_time_ns if by_log else None))
                 if progress is not None:
                     progress(res.frames, total)
 
@@ -512,7 +587,8 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                 t0 = timer.add("radar", t0)
                 res.radar_scans += 1
                 writer.write(RADAR_FIXED_TOPIC, fixed.stamp_ns, scan_to_msg(fixed, store))
-                pairer.add_radar(fixed)
+                clocks.add_radar(fixed.stamp_ns, m.log_time_ns)
+                pairer.add_radar(fixed, m.log_time_ns if by_log else None)
                 timer.add("write", t0)
 
             def on_other(m: Any) -> None:
@@ -578,6 +654,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
             res.notes.append(bag.info.damage)
         res.notes.extend(bag.stats.notes)
     res.mean_pair_dt_s = dt_sum / res.paired if res.paired else 0.0
+    res.clock_skew_s, res.radar_period_s = clocks.skew_s(), clocks.radar_period_s()
     res.wall_seconds = time.perf_counter() - t_start
     return res
 

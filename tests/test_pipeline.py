@@ -19,6 +19,7 @@ from scanfusion_cli.config import (
     LIDAR_SCAN_TOPICS,
     RADAR_FIXED_TOPIC,
     Config,
+    ConfigError,
     fused_topic,
     load_config,
 )
@@ -183,9 +184,9 @@ def _pair(lidar: list[int], radar: list[int], order: list[tuple[str, int]], tol_
             p.add_lidar(_Pending(t, None))
         else:
             p.add_radar(_scan(t))
-        for item, r in p.ready():
+        for item, r, _ in p.ready():
             out[item.stamp_ns] = None if r is None else r.stamp_ns
-    for item, r in p.ready(final=True):
+    for item, r, _ in p.ready(final=True):
         out[item.stamp_ns] = None if r is None else r.stamp_ns
     assert sorted(out) == sorted(lidar)
     return out
@@ -260,6 +261,115 @@ def test_fuse_with_a_1hz_radar_and_unpaired_frames_counted(tmp_path: Path) -> No
         counts = {t.name: t.count for t in out.info.topics}
     assert counts["/laser_scan_with_ransac"] == 30  # every frame's LiDAR scans are written
     assert counts["/heuristic/fused_scan_slam"] == 6  # fused only where paired
+
+
+def _two_clock_run(frames: int, *, radar_period_ns: int, radar_clock_ns: int,
+                   radar_log_delay_ns: int) -> Iterator[tuple[str, int, Any]]:
+    """A 10 Hz LiDAR stamped with the recorder's clock (header stamp = log time) and a radar
+    whose scan k happens at STAMP0 + 20 ms + k * period, is stamped ``radar_clock_ns`` off that
+    (its own clock) and logged ``radar_log_delay_ns`` after it; in log-time order. Scan k reads
+    2 + 0.1 k m on every beam, so a fused scan shows which one it was fused with; the clouds have
+    40 points, so nearly every LiDAR beam is empty and takes the radar."""
+    rng = np.random.default_rng(5)
+    types = ros2_store().types
+    out: list[tuple[int, int, tuple[str, int, Any]]] = []
+    for i in range(frames):
+        t = STAMP0 + i * 100_000_000
+        msg, _ = make_cloud(40, rng, "xyzirt", stamp_ns=t)
+        out.append((t, 0, ("/velodyne_points", t, msg)))
+    k = 0
+    while (tr := STAMP0 + 20_000_000 + k * radar_period_ns) < STAMP0 + frames * 100_000_000:
+        stamp = tr + radar_clock_ns
+        amin, inc = full_circle(200)
+        scan = types["sensor_msgs/msg/LaserScan"](
+            header=types["std_msgs/msg/Header"](
+                stamp=types["builtin_interfaces/msg/Time"](sec=stamp // 10**9,
+                                                          nanosec=stamp % 10**9),
+                frame_id="radar"),
+            angle_min=amin, angle_max=amin + 199 * inc, angle_increment=inc,
+            time_increment=0.0, scan_time=radar_period_ns * 1e-9, range_min=0.2,
+            range_max=15.0, ranges=np.full(200, 2.0 + 0.1 * k, np.float32),
+            intensities=np.zeros(0, np.float32))
+        log = tr + radar_log_delay_ns
+        out.append((log, 1, ("/mpr_scan", log, scan)))
+        k += 1
+    for _, _, item in sorted(out, key=lambda x: (x[0], x[1])):
+        yield item
+
+
+def _radar_ranges_of_fused(path: Path) -> dict[int, float]:
+    """Stamp of each /fused_scan_2D (one strategy: the plain names) -> the median range of
+    its radar beams."""
+    out = {}
+    with open_bag(path) as bag:
+        for m in bag.messages(["/fused_scan_2D"]):
+            sc = scan_from_msg(m.msg)
+            out[sc.stamp_ns] = float(np.median(sc.ranges[sc.intensities == 2]))
+    return out
+
+
+def test_a_radar_on_another_clock_is_named_and_paired_by_log_time(tmp_path: Path) -> None:
+    """The radar stamps with a clock 1000 s ahead of the LiDAR's (logged 10 ms after it scans):
+    by header stamps no frame pairs, and the run says why and what to do; with sync_clock=log
+    every frame pairs with the scan logged nearest it (30 ms later), the fused scans keep the
+    LiDAR's stamps and /mpr_scan_fixed the radar's own."""
+    from click.testing import CliRunner
+
+    from scanfusion_cli.cli import main
+
+    bag = write_bag(tmp_path / "clocks.mcap", "mcap", _two_clock_run(
+        20, radar_period_ns=100_000_000, radar_clock_ns=1000 * 10**9,
+        radar_log_delay_ns=10_000_000))
+    res = fuse(bag, tmp_path / "header.mcap", algorithms=("heuristic",))
+    assert (res.frames, res.paired, res.unpaired, res.radar_scans) == (20, 0, 20, 20)
+    assert res.clock_skew_s == pytest.approx(1000.0 - 0.010, abs=1e-9)
+    assert res.clocks_disagree
+    r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "cli.mcap"),
+                                  "--algorithm", "heuristic"], catch_exceptions=False)
+    assert r.exit_code == 0
+    assert "+999.990 s off the LiDAR's" in r.stderr and "--set sync_clock=log" in r.stderr
+
+    log_cfg = load_config(overrides={"sync_clock": "log"})
+    res = fuse(bag, tmp_path / "log.mcap", config=log_cfg, algorithms=("heuristic",))
+    assert (res.frames, res.paired, res.unpaired) == (20, 20, 0)
+    assert res.mean_pair_dt_s == pytest.approx(0.030) and res.max_pair_dt_s == pytest.approx(0.030)
+    assert not res.clocks_disagree
+    lidar_stamps = [STAMP0 + i * 100_000_000 for i in range(20)]
+    fused = _radar_ranges_of_fused(tmp_path / "log.mcap")
+    assert sorted(fused) == lidar_stamps
+    for i, t in enumerate(lidar_stamps):  # frame i with scan i, logged 30 ms after it
+        assert fused[t] == pytest.approx(2.0 + 0.1 * i, abs=1e-5)
+    with open_bag(tmp_path / "log.mcap") as out:
+        fixed = [scan_from_msg(m.msg).stamp_ns for m in out.messages([RADAR_FIXED_TOPIC])]
+    with (tmp_path / "log.mcap").open("rb") as f:
+        meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert json.loads(meta["scanfusion"]["config"]) == log_cfg.as_dict()
+    assert log_cfg.as_dict()["sync_clock"] == "log"
+    assert fixed == [STAMP0 + 20_000_000 + k * 100_000_000 + 1000 * 10**9 for k in range(20)]
+
+
+def test_a_slow_radar_stamped_a_turn_before_it_is_logged_is_not_another_clock(
+        tmp_path: Path) -> None:
+    """A radar turning at 1 Hz stamps a scan when its turn starts and is logged when it ends,
+    1 s later: its stamps are right, header pairing pairs every frame with the scan nearest in
+    stamp, and the 1 s between stamp and log is a latency, not another clock."""
+    bag = write_bag(tmp_path / "slow.mcap", "mcap", _two_clock_run(
+        25, radar_period_ns=10**9, radar_clock_ns=0, radar_log_delay_ns=10**9))
+    res = fuse(bag, tmp_path / "a.mcap", algorithms=("heuristic",))
+    assert (res.frames, res.paired, res.unpaired, res.radar_scans) == (25, 25, 0, 3)
+    assert res.clock_skew_s == pytest.approx(-1.0, abs=1e-9)
+    assert res.radar_period_s == pytest.approx(1.0, abs=1e-9)
+    assert not res.clocks_disagree
+    fused = _radar_ranges_of_fused(tmp_path / "a.mcap")
+    for i in range(25):  # scan k at k + 0.02 s is the nearest in stamp to frames 10k-4..10k+5
+        k = min(range(3), key=lambda k: abs(k * 10**9 + 20_000_000 - i * 100_000_000))
+        assert fused[STAMP0 + i * 100_000_000] == pytest.approx(2.0 + 0.1 * k, abs=1e-5)
+
+
+def test_sync_clock_is_validated() -> None:
+    assert load_config(overrides={"sync_clock": "LOG"}).sync.sync_clock == "log"
+    with pytest.raises(ConfigError, match="sync_clock must be one of header, log"):
+        load_config(overrides={"sync_clock": "gps"})
 
 
 def test_no_radar_fuse_refuses_extract_works(tmp_path: Path) -> None:
