@@ -445,7 +445,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
          keep_going: bool, lidar_model: str | None, progress: Progress | None,
          need_radar: bool, handle_signals: bool = True) -> RunResult:
     from scanfusion_cli.extract import extract_scans
-    from scanfusion_cli.extract.scans import EmptyScanWarning
+    from scanfusion_cli.extract.scans import ScanWarning
     from scanfusion_cli.fusion import STRATEGIES, fix_radar
 
     t_start = time.perf_counter()
@@ -544,7 +544,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                 stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else m.log_time_ns
                 try:
                     with warnings.catch_warnings(record=True) as caught:
-                        warnings.simplefilter("always", EmptyScanWarning)
+                        warnings.simplefilter("always", ScanWarning)
                         vs = extract_scans(cloud, cfg.extract)
                 except ScanfusionError as err:
                     raise _Bad(f"LiDAR cloud at t = {m.log_time_ns * 1e-9:.3f} s: {err}"

@@ -21,6 +21,7 @@ import pytest
 from scanfusion_cli.config import ExtractParams
 from scanfusion_cli.extract import (
     LIDAR_RANGE_MAX,
+    CutBandWarning,
     EmptyScanWarning,
     azimuth_bins,
     extract_scans,
@@ -407,6 +408,37 @@ def test_missing_cut_ring_warns() -> None:
     with pytest.warns(EmptyScanWarning, match="cut_ring = 40"):
         scans = extract_scans(_onion(ELEV_DEG, True), params)
     assert np.all(np.isinf(scans.cut.ranges))
+
+
+def _ringless_cloud(n: int = 60_000, ring: str = "none") -> Cloud:
+    """A non-repetitive scanner (Livox Mid-360-like): n rays at random azimuths and elevations
+    uniform over -7..52 deg, cast in the room; no ring structure. ``ring``: no ring field
+    ("none"), or one that numbers every point 0 ("zero", as a cloud merged into one ring)."""
+    rng = np.random.default_rng(4)
+    el = np.radians(rng.uniform(-7.0, 52.0, n))
+    az = rng.uniform(-np.pi, np.pi, n)
+    d = np.stack((np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), axis=-1)
+    xyz = (d * _cast(d)[:, None]).astype(np.float32)
+    return Cloud(0, "livox", xyz, ring=np.zeros(n, np.uint16) if ring == "zero" else None)
+
+
+@pytest.mark.parametrize("ring", ["none", "zero"])
+def test_a_cloud_without_laser_rings_cuts_a_horizontal_band(ring: str) -> None:
+    """No ring near horizontal: the nearest point of every elevation at once would be the floor
+    or ceiling (metres inside the walls); the cut takes the band within CUT_BAND_DEG of
+    horizontal instead, and says so. Its points then all lie on the room's walls."""
+    with pytest.warns(CutBandWarning, match="no laser ring near horizontal"):
+        scans = extract_scans(_ringless_cloud(ring=ring), P)
+    cut = scans.cut
+    xy = np.asarray(cut.extra["points"])
+    assert len(xy) > 0.5 * len(cut)  # ~1,000 points of the band over 720 bins
+    (x0, x1), (y0, y1) = ROOM["x"], ROOM["y"]
+    off_wall = np.min(np.abs(np.stack((xy[:, 0] - x0, xy[:, 0] - x1, xy[:, 1] - y0,
+                                       xy[:, 1] - y1))), axis=0)
+    assert off_wall.max() < 1e-4  # metres: on a wall (float32 coordinates)
+    # the ring sensors' cut is unchanged: one laser, no warning (test_cut_ring_selection too)
+    np.testing.assert_allclose(_no_warnings(_room_cloud()[0]).cut.ranges,
+                               _no_warnings(_room_cloud(ring=False)[0]).cut.ranges)
 
 
 def test_infer_rings() -> None:

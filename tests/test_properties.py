@@ -327,10 +327,10 @@ def extract_params(draw: st.DrawFn) -> ExtractParams:
 def test_extract_scans_properties(cloud: Cloud, params: ExtractParams) -> None:
     import warnings
 
-    from scanfusion_cli.extract import EmptyScanWarning
+    from scanfusion_cli.extract import ScanWarning
 
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", EmptyScanWarning)
+        warnings.simplefilter("ignore", ScanWarning)
         vs = extract_scans(cloud, params)
     n = params.scan_size_param
     for name in ("cut", "slam", "obstacles", "obstacles_without_walls"):

@@ -152,6 +152,30 @@ def test_clouds_without_ring_or_time(tmp_path: Path, check_mcap: Any, layout: st
                for s in scans["/laser_scan_with_ransac_2D_cut"])
 
 
+def test_clouds_of_a_scanner_without_rings(tmp_path: Path, check_mcap: Any) -> None:
+    """A non-repetitive scanner (elevations uniform over -7..52 deg, no ring field, points on a
+    5 m sphere): every frame's 2D cut is the band around horizontal, and the run counts and
+    names it."""
+    from scanfusion_cli.io.messages import cloud_to_msg
+    from scanfusion_cli.types import Cloud
+
+    def livox(i: int, t: int) -> Any:
+        rng = np.random.default_rng(i)
+        el = np.radians(rng.uniform(-7.0, 52.0, 20_000))
+        az = rng.uniform(-np.pi, np.pi, el.size)
+        xyz = 5.0 * np.stack((np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)), -1)
+        return cloud_to_msg(Cloud(t, "livox", xyz.astype(np.float32)), ros2_store())
+
+    res, scans = fused_ok(tmp_path, run(4, livox, None), check_mcap)
+    assert res.frames == 4 and res.warnings == 4
+    assert res.warning_first is not None and "no laser ring near horizontal" in res.warning_first
+    for s in scans["/laser_scan_with_ransac_2D_cut"]:
+        r = s.ranges[np.isfinite(s.ranges)]
+        assert r.size > 100  # ~340 band points over 720 bins
+        # horizontal ranges of the band: 5 cos(el), |el| <= 0.5 deg (10 deg off it: 4.92 m)
+        assert r.min() >= 5.0 * np.cos(np.radians(0.5)) - 1e-5 and r.max() <= 5.0 + 1e-5
+
+
 def test_big_endian_clouds_equal_little_endian(tmp_path: Path, check_mcap: Any) -> None:
     def clouds(big: bool) -> Callable[[int, int], Any]:
         return lambda i, t: make_cloud(1200, np.random.default_rng(i), "pcl32", stamp_ns=t,

@@ -9,7 +9,9 @@
 from scanfusion_cli.extract.ransac import LineSet, fit_lines, tls_line
 from scanfusion_cli.extract.scans import (
     LIDAR_RANGE_MAX,
+    CutBandWarning,
     EmptyScanWarning,
+    ScanWarning,
     VirtualScans,
     azimuth_bins,
     extract_scans,
@@ -18,8 +20,10 @@ from scanfusion_cli.extract.scans import (
 
 __all__ = [
     "LIDAR_RANGE_MAX",
+    "CutBandWarning",
     "EmptyScanWarning",
     "LineSet",
+    "ScanWarning",
     "VirtualScans",
     "azimuth_bins",
     "extract_scans",

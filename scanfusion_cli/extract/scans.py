@@ -33,6 +33,13 @@ floor nowhere while -1 deg meets it 29 m away from a sensor 0.5 m above it; the 
 flip from frame to frame on noise). Clouds without a ring field get rings from
 :func:`infer_rings` (elevation modes). In each bin the nearest point of the ring is kept (at the
 default size a ring has one point per bin; nearest is the safe choice when it has more).
+A cloud may have no laser ring near horizontal: a non-repetitive scanner (Livox), rings closer
+than :func:`infer_rings` resolves without a ring field, or a cloud the driver transformed into a
+tilted frame. The ring found nearest 0 deg then spreads over more than
+:data:`RING_MAX_SPREAD_DEG` of elevation, and with ``cut_ring = -1`` the cut takes the points
+within :data:`CUT_BAND_DEG` of horizontal instead (with a :class:`CutBandWarning`): a truly
+horizontal cut, where the ring's points would be every elevation at once (nearest per bin: the
+floor and ceiling, metres off the walls).
 
 Lines. RANSAC (:func:`scanfusion_cli.extract.ransac.fit_lines`) runs on the actual (x, y) of
 each finite beam's point, not on ``range`` at the beam's angle (that would move points by up to
@@ -129,14 +136,32 @@ RING_MINOR_FRAC = 0.25
 """An elevation mode with fewer points than this fraction of the median mode is minor
 (:func:`infer_rings`)."""
 
+RING_MAX_SPREAD_DEG = 1.5
+"""deg: the central 90 % of a laser ring's elevations (5th to 95th percentile) span less than
+this: a VLP-16 smears a laser by up to 0.7 deg, and only near the sensor (its lasers sit a few mm
+off the optical centre). A ring nearest horizontal that spans more is no laser ring (see "Cut
+ring" in the module doc)."""
+
+CUT_BAND_DEG = 0.5
+"""deg: without a laser ring near horizontal, the 2D cut takes the points whose elevation is
+within this of 0 (+-8.7 cm at 10 m; a VLP-16's +-1 deg lasers lie outside it)."""
+
 RING_MERGE_SPACING = 0.35
 """A minor elevation mode at most this fraction of the median ring spacing from a major one
 belongs to it (:func:`infer_rings`): a laser's smear is 0.25-0.5 deg from it on a VLP-16, the
 gap to the next laser (2 deg spacing) about 1.5 deg."""
 
 
-class EmptyScanWarning(UserWarning):
+class ScanWarning(UserWarning):
+    """Something about a cloud's virtual scans a user should know (`fuse` counts them)."""
+
+
+class EmptyScanWarning(ScanWarning):
     """A virtual scan came out without a single return from a cloud that has points."""
+
+
+class CutBandWarning(ScanWarning):
+    """The cloud has no laser ring near horizontal: the 2D cut is a band of elevations."""
 
 
 class VirtualScans(NamedTuple):
@@ -286,10 +311,19 @@ def _beams(pick: IDX, r: F32, x: F32, y: F32) -> _Beams:
     return _Beams(ranges, pick, beams, xy)
 
 
+def _spread(el_deg: F32) -> tuple[float, float]:
+    """The 5th and 95th percentiles (nearest rank) of a non-empty array."""
+    k = el_deg.size - 1
+    lo, hi = round(0.05 * k), round(0.95 * k)
+    part = np.partition(el_deg, (lo, hi))
+    return float(part[lo]), float(part[hi])
+
+
 def _cut_points(
     cloud: Cloud, keep: IDX, x: F32, y: F32, z: F32, r: F32, cut_ring: int
-) -> tuple[IDX, str | None]:
-    """Indices (into the kept points) of the cut ring's points, and a warning text if none."""
+) -> tuple[IDX, ScanWarning | None]:
+    """Indices (into the kept points) of the cut's points, and a warning if the cut ring has no
+    point, or if the cloud has no ring near horizontal and the cut is a band (module doc)."""
     if keep.size == 0:
         return keep, None
     ring_vals: npt.NDArray[np.integer]
@@ -305,13 +339,23 @@ def _cut_points(
         sel = np.flatnonzero(ring_vals == cut_ring)
         if sel.size == 0:
             present = np.unique(ring_vals)
-            return sel, (
+            return sel, EmptyScanWarning(
                 f"cut_ring = {cut_ring} has no point in the cloud ({source}: rings "
                 f"{int(present.min())}..{int(present.max())}); the 2D cut scan is empty"
             )
         return sel, None
     el_deg = np.degrees(np.arctan2(z, r))
-    return np.flatnonzero(ring_vals == _nearest_horizontal_ring(ring_vals, el_deg)), None
+    sel = np.flatnonzero(ring_vals == _nearest_horizontal_ring(ring_vals, el_deg))
+    lo, hi = _spread(el_deg[sel])
+    if hi - lo <= RING_MAX_SPREAD_DEG:
+        return sel, None
+    band = np.flatnonzero(np.abs(el_deg) <= CUT_BAND_DEG)
+    return band, CutBandWarning(
+        f"the cloud has no laser ring near horizontal ({source}: the one nearest 0 deg spreads "
+        f"over {lo:.1f}..{hi:.1f} deg of elevation, a laser's over less than "
+        f"{RING_MAX_SPREAD_DEG:g}); the 2D cut takes the {band.size} points within "
+        f"+-{CUT_BAND_DEG:g} deg of horizontal (set cut_ring to take one ring)"
+    )
 
 
 def _scan(
@@ -393,8 +437,8 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
     bins = azimuth_bins(x, y, n)
 
     cut_sel, cut_problem = _cut_points(cloud, keep, x, y, z, r, params.cut_ring)
-    if cut_problem:
-        warnings.warn(cut_problem, EmptyScanWarning, stacklevel=2)
+    if cut_problem is not None:
+        warnings.warn(cut_problem, stacklevel=2)
     in_room = np.flatnonzero((z >= params.room_height_min) & (z <= params.room_height_max))
     in_obj = np.flatnonzero(
         (z >= params.object_height_min)
