@@ -8,6 +8,7 @@ Heavy imports (numpy is fine; pandas, matplotlib) happen inside the commands tha
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import sys
@@ -320,6 +321,15 @@ def _run_summary(res: Any, verb: str) -> None:
             click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
                        f"sync_tolerance: they have LiDAR scans but no fused scans; raise it "
                        f"with --set sync_tolerance=SECONDS if the radar is slow", err=True)
+    if res.mount_disagrees and res.radar_mount is not None:
+        x, y, yaw = res.radar_mount
+        fix = res.rotation_calibration_deg + (res.mount_yaw_mismatch_deg or 0.0)
+        fix = (fix + 180.0) % 360.0 - 180.0
+        click.echo(f"  warning: /tf_static turns the radar frame '{res.radar_frame}' by "
+                   f"{math.degrees(yaw):+.1f} deg in '{res.lidar_frame}' ({math.hypot(x, y):.2f} "
+                   f"m from it), but the radar scans were turned by "
+                   f"{res.radar_offset_deg:+.1f} deg (MPR_Version + Rotation_calibration): if "
+                   f"/tf_static is right, --set Rotation_calibration={fix:g}", err=True)
     if res.skipped:
         what = f"{res.skipped - res.skipped_chunks} undecodable messages"
         if res.skipped_chunks:
@@ -358,6 +368,15 @@ def _finish_run(res: Any) -> None:
         click.echo(f"scanfusion: partial result: {_one_line(res.partial)}; {res.output} holds "
                    f"the {res.frames} frames before the damage", err=True)
         sys.exit(EXIT_PARTIAL)
+    if res.mount_disagrees and res.radar_mount is not None:
+        x, y, yaw = res.radar_mount
+        fix = res.rotation_calibration_deg + (res.mount_yaw_mismatch_deg or 0.0)
+        fix = (fix + 180.0) % 360.0 - 180.0
+        click.echo(f"  warning: /tf_static turns the radar frame '{res.radar_frame}' by "
+                   f"{math.degrees(yaw):+.1f} deg in '{res.lidar_frame}' ({math.hypot(x, y):.2f} "
+                   f"m from it), but the radar scans were turned by "
+                   f"{res.radar_offset_deg:+.1f} deg (MPR_Version + Rotation_calibration): if "
+                   f"/tf_static is right, --set Rotation_calibration={fix:g}", err=True)
     if res.skipped:
         what = f"{res.skipped - res.skipped_chunks} undecodable messages"
         if res.skipped_chunks:

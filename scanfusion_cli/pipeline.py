@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import bisect
 import json
+import math
 import signal
 import threading
 import time
@@ -70,6 +71,7 @@ from scanfusion_cli.io import (
 )
 from scanfusion_cli.io.messages import stamp_ns as header_stamp_ns
 from scanfusion_cli.io.typestore import to_ros2
+from scanfusion_cli.poses import TfCollector
 from scanfusion_cli.types import Scan, Source
 
 PASSTHROUGH_TYPES = ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")
@@ -154,6 +156,28 @@ class RunResult:
     #: (the first CLOCK_SAMPLES of each); None without both
     clock_skew_s: float | None = None
     radar_period_s: float | None = None  # median interval of those radar scans' log times
+    lidar_frame: str | None = None  # frame_id of the first LiDAR frame
+    radar_frame: str | None = None  # and of the first radar scan
+    radar_offset_deg: float = 0.0  # the yaw applied to the radar (MPR_Version + Rotation_cal.)
+    rotation_calibration_deg: float = 0.0  # of which Rotation_calibration
+    #: the radar frame's pose in the LiDAR frame from /tf_static (x, y m, yaw rad), when the
+    #: bag links the two frames and they differ
+    radar_mount: tuple[float, float, float] | None = None
+
+    @property
+    def mount_yaw_mismatch_deg(self) -> float | None:
+        """/tf_static's yaw of the radar in the LiDAR frame minus the yaw applied to it
+        (degrees, in (-180, 180]), when /tf_static links them; None otherwise."""
+        if self.radar_mount is None:
+            return None
+        d = (math.degrees(self.radar_mount[2]) - self.radar_offset_deg) % 360.0
+        return d - 360.0 if d > 180.0 else d
+
+    @property
+    def mount_disagrees(self) -> bool:
+        """/tf_static turns the radar by more than MOUNT_YAW_TOL_DEG from the yaw applied."""
+        d = self.mount_yaw_mismatch_deg
+        return d is not None and abs(d) > MOUNT_YAW_TOL_DEG
 
     @property
     def clocks_disagree(self) -> bool:
@@ -181,6 +205,9 @@ class RunResult:
                 rows.append({"strategy": strat, "kind": kind, **st.summary()})
         return rows
 
+
+#: deg: a radar yaw from /tf_static further than this from the one applied is reported.
+MOUNT_YAW_TOL_DEG = 1.0
 
 #: Messages of each sensor whose (header stamp - log time) is kept for RunResult.clock_skew_s.
 CLOCK_SAMPLES = 256
@@ -475,6 +502,9 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
         by_log = cfg.sync.sync_clock == "log"
         res.sync_clock, res.sync_tolerance_s = cfg.sync.sync_clock, cfg.sync.sync_tolerance
         clocks = _ClockCheck()
+        res.radar_offset_deg = cfg.fusion.radar_offset_deg
+        res.rotation_calibration_deg = cfg.fusion.Rotation_calibration
+        mounts = TfCollector()  # /tf_static only: where the radar sits on the LiDAR
         dt_sum = 0.0
         total = lidar.count
         is_packets = lidar.msgtype == "velodyne_msgs/msg/VelodyneScan"
@@ -542,6 +572,8 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                                ) from err
                 t0 = timer.add("decode", t0)
                 stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else m.log_time_ns
+                if res.lidar_frame is None:
+                    res.lidar_frame = cloud.frame_id
                 try:
                     with warnings.catch_warnings(record=True) as caught:
                         warnings.simplefilter("always", ScanWarning)
@@ -586,6 +618,8 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
                                ) from err
                 t0 = timer.add("radar", t0)
                 res.radar_scans += 1
+                if res.radar_frame is None:
+                    res.radar_frame = scan.frame_id
                 writer.write(RADAR_FIXED_TOPIC, fixed.stamp_ns, scan_to_msg(fixed, store))
                 clocks.add_radar(fixed.stamp_ns, m.log_time_ns)
                 pairer.add_radar(fixed, m.log_time_ns if by_log else None)
@@ -593,6 +627,11 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
 
             def on_other(m: Any) -> None:
                 t0 = time.perf_counter()
+                if m.topic.endswith("tf_static") and m.msgtype == "tf2_msgs/msg/TFMessage":
+                    try:
+                        mounts.add(m.msgtype, m.topic, m.msg)
+                    except (AttributeError, TypeError, ValueError):  # not ours to judge
+                        pass
                 try:
                     stamp = _stamp(m.msg, m.log_time_ns)
                 except Exception as err:  # a damaged bag's own definition of the type
@@ -655,6 +694,11 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
         res.notes.extend(bag.stats.notes)
     res.mean_pair_dt_s = dt_sum / res.paired if res.paired else 0.0
     res.clock_skew_s, res.radar_period_s = clocks.skew_s(), clocks.radar_period_s()
+    if res.lidar_frame and res.radar_frame and res.lidar_frame.lstrip("/") != \
+            res.radar_frame.lstrip("/"):
+        mount = mounts.relative(res.radar_frame, res.lidar_frame)
+        if mount is not None:
+            res.radar_mount = (float(mount.x), float(mount.y), float(mount.yaw))
     res.wall_seconds = time.perf_counter() - t_start
     return res
 

@@ -40,6 +40,11 @@ class Pose2D:
         return Pose2D(self.x + c * other.x - s * other.y, self.y + s * other.x + c * other.y,
                       self.yaw + other.yaw)
 
+    def inverse(self) -> Pose2D:
+        """The parent frame's pose in this one."""
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        return Pose2D(-c * self.x - s * self.y, s * self.x - c * self.y, -self.yaw)
+
 
 @dataclass(frozen=True, slots=True)
 class PoseTrack:
@@ -126,6 +131,26 @@ class TfCollector:
             pose = p.compose(pose)
             cur = parent
         return None
+
+    def _to_root(self, frame: str) -> tuple[str, Pose2D] | None:
+        """The root of ``frame``'s /tf_static tree and its pose there (None: a loop)."""
+        pose = Pose2D(0.0, 0.0, 0.0)
+        cur = frame.lstrip("/")
+        for _ in range(32):
+            if cur not in self.static:
+                return cur, pose
+            parent, p = self.static[cur]
+            pose = p.compose(pose)
+            cur = parent
+        return None
+
+    def relative(self, frame: str, ref: str) -> Pose2D | None:
+        """Static pose of ``frame`` in ``ref`` through their common /tf_static tree (the two
+        may hang off one base), None when they are not linked; the identity for one frame."""
+        a, b = self._to_root(frame), self._to_root(ref)
+        if a is None or b is None or a[0] != b[0]:
+            return None
+        return b[1].inverse().compose(a[1])
 
     def sensor_track(self, sensor_frame: str) -> PoseTrack | None:
         """Track of ``sensor_frame`` in the odometry frame, or None when the bag has no poses."""

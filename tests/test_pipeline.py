@@ -4,6 +4,7 @@ determinism and the parameters stored with the result."""
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -324,6 +325,7 @@ def test_a_radar_on_another_clock_is_named_and_paired_by_log_time(tmp_path: Path
     assert (res.frames, res.paired, res.unpaired, res.radar_scans) == (20, 0, 20, 20)
     assert res.clock_skew_s == pytest.approx(1000.0 - 0.010, abs=1e-9)
     assert res.clocks_disagree
+    assert res.radar_mount is None and not res.mount_disagrees  # no /tf_static to judge by
     r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "cli.mcap"),
                                   "--algorithm", "heuristic"], catch_exceptions=False)
     assert r.exit_code == 0
@@ -364,6 +366,64 @@ def test_a_slow_radar_stamped_a_turn_before_it_is_logged_is_not_another_clock(
     for i in range(25):  # scan k at k + 0.02 s is the nearest in stamp to frames 10k-4..10k+5
         k = min(range(3), key=lambda k: abs(k * 10**9 + 20_000_000 - i * 100_000_000))
         assert fused[STAMP0 + i * 100_000_000] == pytest.approx(2.0 + 0.1 * k, abs=1e-5)
+
+
+def _tf_static(mounts: dict[str, tuple[float, float, float]], stamp: int) -> Any:
+    """A /tf_static TFMessage: child frame -> (x, y, yaw deg) on base_link."""
+    t = ros2_store().types
+    out = []
+    for child, (x, y, yaw) in mounts.items():
+        h = math.radians(yaw) / 2.0
+        out.append(t["geometry_msgs/msg/TransformStamped"](
+            header=t["std_msgs/msg/Header"](
+                stamp=t["builtin_interfaces/msg/Time"](sec=stamp // 10**9, nanosec=stamp % 10**9),
+                frame_id="base_link"),
+            child_frame_id=child,
+            transform=t["geometry_msgs/msg/Transform"](
+                translation=t["geometry_msgs/msg/Vector3"](x=x, y=y, z=0.4),
+                rotation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(h),
+                                                           w=math.cos(h)))))
+    return t["tf2_msgs/msg/TFMessage"](transforms=out)
+
+
+def test_a_radar_mount_in_tf_static_that_the_parameters_contradict_is_reported(
+        tmp_path: Path) -> None:
+    """/tf_static: the LiDAR 'velodyne' at (0.1, 0) on base_link facing +y (yaw 90 deg), the
+    radar 'radar' at (0.25, 0) facing -x (180 deg). In the LiDAR's frame the radar sits at
+    (0, -0.15) m (0.15 m along base_link's x, which is the LiDAR's -y) turned by +90 deg (its
+    +x axis, base_link's -x, is the LiDAR's +y), which the default Rotation_calibration (0)
+    contradicts: the run says so and names the value; with that value set, it is quiet."""
+    from click.testing import CliRunner
+
+    from scanfusion_cli.cli import main
+
+    def msgs() -> Iterator[tuple[str, int, Any]]:
+        yield "/tf_static", STAMP0 - 1, _tf_static(
+            {"velodyne": (0.1, 0.0, 90.0), "radar": (0.25, 0.0, 180.0)}, STAMP0)
+        yield from _two_clock_run(5, radar_period_ns=100_000_000, radar_clock_ns=0,
+                                  radar_log_delay_ns=10_000_000)
+
+    bag = write_bag(tmp_path / "mount.mcap", "mcap", msgs())
+    res = fuse(bag, tmp_path / "a.mcap", algorithms=("heuristic",))
+    assert (res.lidar_frame, res.radar_frame) == ("velodyne", "radar")
+    assert res.radar_mount == pytest.approx((0.0, -0.15, math.pi / 2), abs=1e-9)
+    assert res.mount_yaw_mismatch_deg == pytest.approx(90.0) and res.mount_disagrees
+    r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "cli.mcap"),
+                                  "--algorithm", "heuristic"], catch_exceptions=False)
+    assert r.exit_code == 0
+    assert "/tf_static turns the radar frame 'radar' by +90.0 deg in 'velodyne'" in r.stderr
+    assert "--set Rotation_calibration=90" in r.stderr
+    ok = fuse(bag, tmp_path / "b.mcap", algorithms=("heuristic",),
+              config=load_config(overrides={"Rotation_calibration": 90.0}))
+    assert ok.mount_yaw_mismatch_deg == pytest.approx(0.0, abs=1e-9) and not ok.mount_disagrees
+    # ORU radars are mounted turned by 180 deg: that part of the yaw counts too
+    oru = fuse(bag, tmp_path / "c.mcap", algorithms=("heuristic",),
+               config=load_config(overrides={"MPR_Version": "ORU"}))
+    assert oru.mount_yaw_mismatch_deg == pytest.approx(-90.0)
+    r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "d.mcap"),
+                                  "--algorithm", "heuristic", "--set", "MPR_Version=ORU"],
+                           catch_exceptions=False)
+    assert "--set Rotation_calibration=-90" in r.stderr
 
 
 def test_sync_clock_is_validated() -> None:
