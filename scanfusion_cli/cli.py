@@ -368,15 +368,6 @@ def _finish_run(res: Any) -> None:
         click.echo(f"scanfusion: partial result: {_one_line(res.partial)}; {res.output} holds "
                    f"the {res.frames} frames before the damage", err=True)
         sys.exit(EXIT_PARTIAL)
-    if res.mount_disagrees and res.radar_mount is not None:
-        x, y, yaw = res.radar_mount
-        fix = res.rotation_calibration_deg + (res.mount_yaw_mismatch_deg or 0.0)
-        fix = (fix + 180.0) % 360.0 - 180.0
-        click.echo(f"  warning: /tf_static turns the radar frame '{res.radar_frame}' by "
-                   f"{math.degrees(yaw):+.1f} deg in '{res.lidar_frame}' ({math.hypot(x, y):.2f} "
-                   f"m from it), but the radar scans were turned by "
-                   f"{res.radar_offset_deg:+.1f} deg (MPR_Version + Rotation_calibration): if "
-                   f"/tf_static is right, --set Rotation_calibration={fix:g}", err=True)
     if res.skipped:
         what = f"{res.skipped - res.skipped_chunks} undecodable messages"
         if res.skipped_chunks:

@@ -411,7 +411,8 @@ def test_a_radar_mount_in_tf_static_that_the_parameters_contradict_is_reported(
     r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "cli.mcap"),
                                   "--algorithm", "heuristic"], catch_exceptions=False)
     assert r.exit_code == 0
-    assert "/tf_static turns the radar frame 'radar' by +90.0 deg in 'velodyne'" in r.stderr
+    assert r.stderr.count("/tf_static turns the radar frame 'radar' by +90.0 deg in "
+                          "'velodyne' (0.15 m from it)") == 1
     assert "--set Rotation_calibration=90" in r.stderr
     ok = fuse(bag, tmp_path / "b.mcap", algorithms=("heuristic",),
               config=load_config(overrides={"Rotation_calibration": 90.0}))
