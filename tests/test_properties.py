@@ -40,20 +40,23 @@ SLOW = settings(max_examples=100, deadline=None, derandomize=True, database=None
 
 # ------------------------------------------------------------------------ strategies
 #: A range: mostly plausible metres, often the special values a field recording holds.
+#: (Huge and tiny values as the float32 they are: hypothesis refuses an array element that
+#: float32 cannot hold exactly.)
+F32_HUGE, F32_TINY, F32_BIG = (float(np.float32(v)) for v in (1e30, 1e-30, 1e20))
 RANGE = st.one_of(
     st.floats(0.0625, 40.0, width=32),
-    st.sampled_from([np.inf, -np.inf, np.nan, 0.0, -1.0, 1e30, 1e-30]),
+    st.sampled_from([np.inf, -np.inf, np.nan, 0.0, -1.0, F32_HUGE, F32_TINY]),
     st.floats(width=32, allow_nan=True, allow_infinity=True),
 )
 #: A range as the stages receive it (the reader maps 0, negative and beyond-range_max values
 #: to +inf): positive metres, huge or tiny ones, +inf, and NaN (which must be harmless too).
 STAGE_RANGE = st.one_of(
     st.floats(0.0625, 40.0, width=32),
-    st.sampled_from([np.inf, np.nan, 1e30, 2.0**-100]),
+    st.sampled_from([np.inf, np.nan, F32_HUGE, 2.0**-100]),
     st.floats(min_value=2.0**-100, width=32, allow_nan=False, allow_infinity=True),
 )
 COORD = st.one_of(st.floats(-40.0, 40.0, width=32),
-                  st.sampled_from([np.nan, np.inf, -np.inf, 0.0, 1e20]))
+                  st.sampled_from([np.nan, np.inf, -np.inf, 0.0, F32_BIG]))
 SIZES = st.sampled_from([16, 17, 90, 360, 720])
 
 

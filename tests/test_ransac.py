@@ -490,10 +490,10 @@ def test_scoring_in_batches_is_exact(monkeypatch: pytest.MonkeyPatch, first: int
 
 
 def test_coordinates_too_large_for_float32_are_checked_in_float64() -> None:
-    # Hypotheses are scored in float32 on coordinates centred on their mean; a point 1e20 m
-    # away puts the others 2e18 m from the mean, where float32 (and float64) lose the metres:
-    # the accepted run is taken again from the float64 inliers, and no point lies on a line
-    # farther than the threshold from it (a property-test case).
+    # Hypotheses are scored in float32 on coordinates centred on their median; a point 1e20 m
+    # away would put the others 2e18 m from a mean, where float32 (and float64) lose the
+    # metres. The accepted run is checked against the float64 inliers, and no point lies on a
+    # line farther than the threshold from it (a property-test case).
     pts = np.zeros((62, 2))
     pts[3] = (-1.0, 2.0)
     pts[[4, 6, 17, 19], 0] = -0.0

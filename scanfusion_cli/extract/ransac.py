@@ -13,13 +13,15 @@ Lines are extracted one after another, as in velodyne_to_laserscan, made exact:
    the bearing rule alone at planar_points 30, 40 % with uniform pairs and 38 % with local ones
    (no gain: occluders cut its walls into runs shorter than 30, whichever pairs found them);
    with the occlusion and chord rules at extract_scans' defaults, 57 % uniform, 60 % local.
-2. All hypotheses are scored together from an (H, M) matrix of point-to-line distances (one
-   float32 matmul of homogeneous coordinates of the points centred on their mean, and one
-   compare; float32 keeps ~1e-5 m over a 100 m scan, far below any threshold, and is several
-   times faster than float64 here), chunked over hypotheses when H*M is large. No Python loop
-   over hypotheses. The score is the number of inliers within ``distance_threshold`` (or the
-   longest qualifying run of them, below). Ties go to the hypothesis with more inliers, then the
-   first drawn.
+2. All hypotheses are scored together from an (H, M) matrix of point-to-line distances (one float32
+   matmul of homogeneous coordinates of the points centred on their median, and one compare;
+   float32 keeps ~1e-5 m over a 100 m scan, far below any threshold, and is several times faster
+   than float64 here; the median, not the mean, because a few absurd points, 1e20 m away, drag a
+   mean so far from the others that their centred float64 coordinates lose every metre, and the
+   refits and the membership tests, made on centred coordinates, with them), chunked over
+   hypotheses when H*M is large. No Python loop over hypotheses. The score is the number of
+   inliers within ``distance_threshold`` (or the longest qualifying run of them, below). Ties go
+   to the hypothesis with more inliers, then the first drawn.
 3. The best hypothesis's run (as scored; its points are checked against the hypothesis in
    float64, and taken again from the float64 inliers should float32 have been too coarse for
    the coordinates) is refit by total least squares and replaced by the run of the
@@ -608,7 +610,7 @@ def fit_lines(
     theta = theta_all[order]
     p = pts[idx]
     rng_all = np.hypot(p[:, 0], p[:, 1])
-    centre = p.mean(axis=0) if n0 else np.zeros(2)
+    centre = np.median(p, axis=0) if n0 else np.zeros(2)  # robust: see step 2 of the doc
     cx, cy = centre.tolist()
     q = p - centre
     # (3, M) homogeneous float32 coordinates: one matmul gives n.q - c + thr for every pair
