@@ -311,16 +311,16 @@ def _run_summary(res: Any, verb: str) -> None:
         click.echo(f"  radar {res.radar_topic}: {res.radar_scans} scans; {res.paired} frames "
                    f"paired{by} (|dt| mean {res.mean_pair_dt_s * 1e3:.0f} ms, max "
                    f"{res.max_pair_dt_s * 1e3:.0f} ms), {res.unpaired} unpaired", err=True)
-        if res.unpaired and res.clocks_disagree and res.clock_skew_s is not None:
+        if res.unpaired:
+            if res.clocks_disagree and res.clock_skew_s is not None:
+                way_out = (f"the radar's header stamps are {res.clock_skew_s:+.3f} s off the "
+                           f"LiDAR's for messages logged together: if the sensors stamp with "
+                           f"different clocks, pair by log time with --set sync_clock=log")
+            else:
+                way_out = "raise it with --set sync_tolerance=SECONDS if the radar is slow"
             click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
-                       f"sync_tolerance: they have LiDAR scans but no fused scans; the radar's "
-                       f"header stamps are {res.clock_skew_s:+.3f} s off the LiDAR's for "
-                       f"messages logged together: if the sensors stamp with different clocks, "
-                       f"pair by log time with --set sync_clock=log", err=True)
-        elif res.unpaired:
-            click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
-                       f"sync_tolerance: they have LiDAR scans but no fused scans; raise it "
-                       f"with --set sync_tolerance=SECONDS if the radar is slow", err=True)
+                       f"sync_tolerance: they have LiDAR scans but no fused scans; {way_out}",
+                       err=True)
     if res.mount_disagrees and res.radar_mount is not None:
         x, y, yaw = res.radar_mount
         fix = res.rotation_calibration_deg + (res.mount_yaw_mismatch_deg or 0.0)

@@ -118,20 +118,6 @@ class TfCollector:
         stamps = np.array([r[0] for r in sorted(rows)], dtype=np.int64)
         return PoseTrack(key[0], key[1], stamps, arr[:, 1], arr[:, 2], np.unwrap(arr[:, 3]))
 
-    def mount(self, frame: str, base: str) -> Pose2D | None:
-        """Static pose of ``frame`` in ``base`` by chaining /tf_static (None if not linked)."""
-        pose = Pose2D(0.0, 0.0, 0.0)
-        cur = frame.lstrip("/")
-        for _ in range(32):
-            if cur == base:
-                return pose
-            if cur not in self.static:
-                return None
-            parent, p = self.static[cur]
-            pose = p.compose(pose)
-            cur = parent
-        return None
-
     def _to_root(self, frame: str) -> tuple[str, Pose2D] | None:
         """The root of ``frame``'s /tf_static tree and its pose there (None: a loop)."""
         pose = Pose2D(0.0, 0.0, 0.0)
@@ -158,9 +144,7 @@ class TfCollector:
         for key, rows in sources:
             if not rows:
                 continue
-            mount = self.mount(sensor_frame, key[1])
-            if mount is None and sensor_frame.lstrip("/") == key[1]:
-                mount = Pose2D(0.0, 0.0, 0.0)
+            mount = self.relative(sensor_frame, key[1])
             if mount is not None:
                 return self._track(key, rows).then(mount, sensor_frame)
         return None
