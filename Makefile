@@ -5,15 +5,33 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 JOBS   ?= 2
 
-.PHONY: install demo test lint figures figures-ci bench fuzz samples clean
+.PHONY: install build-deps demo test lint figures figures-ci bench fuzz samples clean
 
 $(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory build-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
 install: $(STAMP)
+
+## build-deps: the compiled kernels need a C compiler and the Python headers; on Debian they are
+## installed when missing (build-essential, python3-dev), elsewhere the message says what to get
+build-deps:
+	@if command -v gcc >/dev/null && $(PYTHON) -c "import os, sys, sysconfig; \
+	  sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()['include'], 'Python.h')))"; \
+	then :; \
+	elif command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  echo "installing build-essential and python3-dev (the compiled kernels need them)"; \
+	  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq build-essential python3-dev >/dev/null \
+	  || { apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	       apt-get install -y -qq build-essential python3-dev >/dev/null; }; \
+	else \
+	  echo "scanfusion needs a C compiler (gcc) and the headers of $$($(PYTHON) -V) to build" \
+	       "its kernels: install them (Debian/Ubuntu: apt-get install build-essential" \
+	       "python3-dev)" >&2; exit 1; \
+	fi
 
 ## demo: fuse the committed fog_static sample and print its metrics
 demo: $(STAMP)

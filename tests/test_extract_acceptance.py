@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from realframes import real_clouds
 
 from scanfusion_cli.config import ExtractParams, load_config
 from scanfusion_cli.extract import extract_scans
@@ -122,33 +123,11 @@ def test_fog_static_virtual_scan_has_fewer_aerosol_points_than_the_cut(tmp_path:
 
 
 # --------------------------------------------------------------------------- real recordings
-def _real_clouds(realdata: Path) -> dict[str, list[Cloud]]:
-    out: dict[str, list[Cloud]] = {}
-    sources = {
-        "nebula": realdata / "nebula_vlp16_velodynescan_ros2" / "1673400471837873222",
-        "einride": realdata / "einride_vlp16_recording_1000pkts.bin",
-        "scanparser": realdata / "scanparser_vlp16_my.pcap",
-    }
-    from scanfusion_cli.io import decode_scan_msg
-
-    for name, path in sources.items():
-        clouds = []
-        with open_bag(path) as bag:
-            for m in bag.messages():
-                c = (decode_scan_msg(m.msg) if m.msgtype.endswith("VelodyneScan")
-                     else cloud_from_msg(m.msg))
-                if len(c) > 10_000:  # whole revolutions only
-                    clouds.append(Cloud(c.stamp_ns, c.frame_id, np.array(c.xyz),
-                                        ring=None if c.ring is None else np.array(c.ring)))
-        out[name] = clouds
-    return out
-
-
 @pytest.mark.realdata
 def test_real_recordings_lines_lie_on_walls(realdata: Path) -> None:
     """Indoor VLP-16 recordings: most SLAM beams are on lines, and every line holds at least
     planar_points points within distanceThreshold of it."""
-    for name, clouds in _real_clouds(realdata).items():
+    for name, clouds in real_clouds(realdata).items():
         assert clouds, name
         shares = []
         for c in clouds:

@@ -534,11 +534,18 @@ def test_real_vlp16_rings_are_inferred_and_the_cut_is_the_plus_one_degree_laser(
         np.testing.assert_allclose(with_ring.cut.ranges, exp, rtol=1e-6)
 
 
-def test_ring_medians_are_numpys() -> None:
-    # the cut ring's medians skip np.median's overhead, not its result (odd and even counts)
-    from scanfusion_cli.extract.scans import _median
+def test_ring_medians_are_those_of_the_elevations() -> None:
+    # the cut ring's medians are taken on the tangents z / r (arctan is monotonic): they are
+    # np.median of the elevation angles themselves (odd and even counts)
+    from scanfusion_cli.extract.scans import _median_deg, _spread_deg
 
     rng = np.random.default_rng(3)
     for n in (1, 2, 3, 4, 1799, 1800):
-        a = rng.normal(0.0, 0.5, n).astype(np.float32)
-        assert _median(a) == float(np.median(a))
+        el = rng.normal(0.0, 0.5, n)  # degrees
+        t = np.tan(np.radians(el))
+        assert _median_deg(t) == pytest.approx(float(np.median(el)), abs=1e-12)
+        k = n - 1
+        lo, hi = _spread_deg(t)
+        srt = np.sort(el)
+        assert lo == pytest.approx(srt[round(0.05 * k)], abs=1e-12)
+        assert hi == pytest.approx(srt[round(0.95 * k)], abs=1e-12)

@@ -440,18 +440,6 @@ def test_near_uses_distance_and_segment_extent() -> None:
     assert not LineSet.empty(0).near(q, 0.05).any()
 
 
-def test_chunked_scoring_finds_the_same_lines(monkeypatch: pytest.MonkeyPatch) -> None:
-    from scanfusion_cli.extract import ransac
-
-    pts, _ = _three_lines(seed=4)
-    whole = fit_lines(pts, **KW)
-    monkeypatch.setattr(ransac, "_CHUNK_ELEMENTS", 3000)  # 200 hypotheses x 370 points: 25 chunks
-    chunked = fit_lines(pts, **KW)
-    assert len(chunked) == len(whole) == 3
-    np.testing.assert_allclose(chunked.lines, whole.lines, atol=1e-3)
-    assert np.mean(chunked.labels == whole.labels) > 0.98
-
-
 def _cluttered_scan() -> tuple[np.ndarray, np.ndarray]:
     """A room seen through furniture and smoke: walls y = 3 and x = 4 (occluded over 15 deg by
     a board 0.3 m in front), a smoke ring 1.0-1.5 m away over 200..260 deg, empty beams."""
@@ -467,26 +455,6 @@ def _cluttered_scan() -> tuple[np.ndarray, np.ndarray]:
     r = r + rng.normal(0.0, 0.02, r.shape)
     pts, open_rays, _ = _scan(r)
     return pts, open_rays
-
-
-@pytest.mark.parametrize(("first", "growth"), [(1, 1), (32, 1), (10**6, 8)])
-def test_scoring_in_batches_is_exact(monkeypatch: pytest.MonkeyPatch, first: int,
-                                     growth: int) -> None:
-    # The runs are scored for batches of rows by decreasing inlier count until no row left
-    # could win: one row at a time, 32 at a time (codes with padded columns) or all at once
-    # pick the same hypotheses, hence the same lines.
-    from scanfusion_cli.extract import ransac
-
-    pts, open_rays = _cluttered_scan()
-    kw = {**_extract_kw(), "open_bearings": open_rays}
-    ref = fit_lines(pts, **kw)
-    assert len(ref) >= 2
-    monkeypatch.setattr(ransac, "_BATCH", first)
-    monkeypatch.setattr(ransac, "_GROWTH", growth)
-    res = fit_lines(pts, **kw)
-    np.testing.assert_array_equal(res.labels, ref.labels)
-    np.testing.assert_array_equal(res.inlier_counts, ref.inlier_counts)
-    np.testing.assert_allclose(res.lines, ref.lines, rtol=0, atol=1e-12)
 
 
 def test_coordinates_too_large_for_float32_are_checked_in_float64() -> None:

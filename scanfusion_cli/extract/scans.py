@@ -83,6 +83,7 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.config import ConfigError, ExtractParams
+from scanfusion_cli.extract import _binning
 from scanfusion_cli.extract.ransac import LineSet, fit_lines
 from scanfusion_cli.types import Cloud, Scan, full_circle
 
@@ -177,16 +178,12 @@ def azimuth_bins(x: npt.ArrayLike, y: npt.ArrayLike, n: int) -> IDX:
     """(N,) bin index in [0, n) of the azimuth ``atan2(y, x)`` of every point (see module doc).
 
     Bin i is centred on ``-pi + i * 2 pi / n``; +pi and -pi both belong to bin 0. x, y: (N,)
-    metres, finite.
+    metres, finite, not both 0; taken as float32 (the clouds' precision), the rule evaluated in
+    double precision.
     """
-    a = np.arctan2(np.asarray(y, dtype=np.float32), np.asarray(x, dtype=np.float32))
-    a *= np.float32(n / (2.0 * math.pi))
-    a += np.float32(n / 2.0 + 0.5)  # a in [0.5, n + 0.5] (float32 pi exceeds pi by 1e-7)
-    with np.errstate(invalid="ignore"):
-        b = a.astype(np.intp)  # a >= 0: truncation is floor
-    b[b >= n] -= n
-    np.clip(b, 0, n - 1, out=b)  # unreachable for finite points (NaN gives an arbitrary bin)
-    return b
+    xs = np.ascontiguousarray(x, dtype=np.float32).reshape(-1)
+    ys = np.ascontiguousarray(y, dtype=np.float32).reshape(-1)
+    return _binning.azimuth_bins(xs, ys, int(n)).astype(np.intp)
 
 
 def infer_rings(elevation: npt.ArrayLike, bin_deg: float = RING_BIN_DEG) -> npt.NDArray[np.int32]:
@@ -245,117 +242,121 @@ def infer_rings(elevation: npt.ArrayLike, bin_deg: float = RING_BIN_DEG) -> npt.
     return out
 
 
-def _median(a: F32) -> float:
-    """``float(np.median(a))`` of a non-empty array without NaN, without np.median's overhead."""
-    k = a.size // 2
-    if a.size % 2:
-        return float(np.partition(a, k)[k])
-    part = np.partition(a, (k - 1, k))
-    return float(np.mean(part[k - 1 : k + 1]))
+def _deg(t: float) -> float:
+    """The elevation in degrees of a point whose z / r is ``t``."""
+    return math.degrees(math.atan(t))
 
 
-def _nearest_horizontal_ring(ring_vals: npt.NDArray[np.integer], el_deg: F32) -> int:
-    """The ring (a value of ``ring_vals``, >= 0) whose median elevation is nearest 0 deg; of
-    rings within RING_TIE_DEG of that, the highest (see the module doc).
+def _median_deg(t: F64) -> float:
+    """The median elevation (deg) of points with tangents ``t`` (non-empty, no NaN): arctan is
+    monotonic, so the median of the tangents gives the median of the elevations."""
+    k = t.size // 2
+    if t.size % 2:
+        return _deg(float(np.partition(t, k)[k]))
+    part = np.partition(t, (k - 1, k))
+    return 0.5 * (_deg(float(part[k - 1])) + _deg(float(part[k])))
 
-    Medians are exact but computed only for candidates picked by the per-ring mean (a bincount),
-    those within RING_TIE_DEG + RING_MEAN_SLACK_DEG of the mean nearest 0.
+
+def _spread_deg(t: F64) -> tuple[float, float]:
+    """The 5th and 95th percentiles (nearest rank) of the elevations (deg) of a non-empty
+    array of tangents."""
+    k = t.size - 1
+    lo, hi = round(0.05 * k), round(0.95 * k)
+    part = np.partition(t, (lo, hi))
+    return _deg(float(part[lo])), _deg(float(part[hi]))
+
+
+class _Kept(NamedTuple):
+    """The kept points of a cloud (the kernel's scan_pass): K points."""
+
+    point: npt.NDArray[np.int64]  # (K,) input index
+    bins: npt.NDArray[np.int32]  # (K,) azimuth bin
+    r: F32  # (K,) m
+    t: F64  # (K,) z / r
+    ring: npt.NDArray[np.int32]  # (K,) ring (-1: none)
+    cut_ok: npt.NDArray[np.uint8]  # (K,) 1: within the cut's range
+    ring_count: npt.NDArray[np.int64]  # (R,) cut_ok points per ring value
+    ring_tsum: F64  # (R,) their sum of t
+
+
+def _nearest_horizontal_ring(kept: _Kept) -> tuple[int, F64]:
+    """The ring (>= 0) whose median elevation is nearest 0 deg; of rings within RING_TIE_DEG
+    of that, the highest (see the module doc); and the tangents of its points.
+
+    Medians are exact but computed only for candidates picked by the per-ring mean (the
+    elevation of the mean tangent), those within RING_TIE_DEG + RING_MEAN_SLACK_DEG of the mean
+    nearest 0.
     """
-    v = ring_vals.astype(np.intp, copy=False)
-    cnt = np.bincount(v)
+    cnt = kept.ring_count
     present = np.flatnonzero(cnt)
-    mean = np.bincount(v, weights=el_deg)[present] / cnt[present]
+    mean = np.degrees(np.arctan(kept.ring_tsum[present] / cnt[present]))
     mag = np.abs(mean)
     cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG]
-    # the candidates' points first (one pass over the cloud instead of one per candidate)
-    sub = np.flatnonzero((v >= cand[0]) & (v <= cand[-1]))
-    v_sub, el_sub = v[sub], el_deg[sub]
-    med = np.array([_median(el_sub[v_sub == k]) for k in cand])
+    tans = [_binning.ring_tangents(kept.ring, kept.t, kept.cut_ok, int(k), int(cnt[k]))
+            for k in cand]
+    med = np.array([_median_deg(t) for t in tans])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
-    return int(cand[tied[np.argmax(med[tied])]])
-
-
-def _pick(bins: IDX, rng: F32, sel: IDX, n: int, nearest: bool) -> IDX:
-    """(n,) index (into the point arrays) of the nearest/furthest of points ``sel`` per bin, -1
-    for an empty bin."""
-    pick = np.full(n, -1, dtype=np.intp)
-    if sel.size == 0:
-        return pick
-    b = bins[sel]
-    r = rng[sel]
-    if nearest:
-        best = np.full(n, np.inf, dtype=np.float32)
-        np.minimum.at(best, b, r)
-    else:
-        best = np.full(n, -np.inf, dtype=np.float32)
-        np.maximum.at(best, b, r)
-    win = np.flatnonzero(r == best[b])
-    pick[b[win]] = sel[win]  # on equal ranges any of them
-    return pick
+    best = int(tied[np.argmax(med[tied])])
+    return int(cand[best]), tans[best]
 
 
 class _Beams(NamedTuple):
-    ranges: F32  # (n,)
-    pick: IDX  # (n,) point index per beam, -1 none
+    ranges: F32  # (n,) m, +inf for none
+    pick: IDX  # (n,) input index of each beam's point, -1 none
     beams: IDX  # (m,) beams with a point
     xy: F64  # (m, 2) their points
 
 
-def _beams(pick: IDX, r: F32, x: F32, y: F32) -> _Beams:
-    ranges = np.full(pick.shape[0], np.inf, dtype=np.float32)
+def _beams(pick: npt.NDArray[np.int64], ranges: F32, xyz: F32) -> _Beams:
     beams = np.flatnonzero(pick >= 0)
-    pts = pick[beams]
-    ranges[beams] = r[pts]
-    xy = np.column_stack((x[pts], y[pts])).astype(np.float64)
+    xy = xyz[pick[beams], :2].astype(np.float64)
     return _Beams(ranges, pick, beams, xy)
 
 
-def _spread(el_deg: F32) -> tuple[float, float]:
-    """The 5th and 95th percentiles (nearest rank) of a non-empty array."""
-    k = el_deg.size - 1
-    lo, hi = round(0.05 * k), round(0.95 * k)
-    part = np.partition(el_deg, (lo, hi))
-    return float(part[lo]), float(part[hi])
+_Pick = tuple[npt.NDArray[np.int64], F32]  # (n,) input index (-1 none), (n,) range (inf)
 
 
-def _cut_points(
-    cloud: Cloud, keep: IDX, x: F32, y: F32, z: F32, r: F32, cut_ring: int
-) -> tuple[IDX, ScanWarning | None]:
-    """Indices (into the kept points) of the cut's points, and a warning if the cut ring has no
-    point, or if the cloud has no ring near horizontal and the cut is a band (module doc)."""
-    if keep.size == 0:
-        return keep, None
-    ring_vals: npt.NDArray[np.integer]
-    if cloud.ring is not None:
-        ring_vals = np.asarray(cloud.ring).reshape(-1)
-        if keep.size < ring_vals.size:
-            ring_vals = ring_vals[keep]
-        source = "ring field"
-    else:
-        ring_vals = infer_rings(np.arctan2(z, r))  # all finite here
-        source = "rings inferred from elevation"
+def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
+                ) -> tuple[_Pick, ScanWarning | None]:
+    """The cut's pick, and a warning if the cut ring has no point, or if the cloud has no ring
+    near horizontal and the cut is a band (module doc)."""
+    if kept.point.size == 0:
+        return (np.full(n, -1, dtype=np.int64), np.full(n, np.inf, dtype=np.float32)), None
+    source = "ring field" if has_ring else "rings inferred from elevation"
+    if not has_ring:
+        rings = infer_rings(np.arctan(kept.t))  # all finite here
+        on = kept.cut_ok.view(bool)
+        kept = kept._replace(ring=rings,
+                             ring_count=np.bincount(rings[on], minlength=1),
+                             ring_tsum=np.bincount(rings[on], weights=kept.t[on],
+                                                   minlength=1).astype(np.float64))
+    if not kept.ring_count.any():  # no point within the cut's range
+        return _binning.pick_band(kept.bins, kept.r, kept.point, kept.t, kept.cut_ok, -1.0, n), None
     if cut_ring >= 0:
-        sel = np.flatnonzero(ring_vals == cut_ring)
-        if sel.size == 0:
-            present = np.unique(ring_vals)
-            return sel, EmptyScanWarning(
+        pick = _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
+                                  int(cut_ring), n)
+        if int(cut_ring) >= kept.ring_count.size or not kept.ring_count[cut_ring]:
+            present = np.flatnonzero(kept.ring_count)
+            return pick, EmptyScanWarning(
                 f"cut_ring = {cut_ring} has no point in the cloud ({source}: rings "
                 f"{int(present.min())}..{int(present.max())}); the 2D cut scan is empty"
             )
-        return sel, None
-    el_deg = np.degrees(np.arctan2(z, r))
-    sel = np.flatnonzero(ring_vals == _nearest_horizontal_ring(ring_vals, el_deg))
-    lo, hi = _spread(el_deg[sel])
+        return pick, None
+    ring, tans = _nearest_horizontal_ring(kept)
+    lo, hi = _spread_deg(tans)
     if hi - lo <= RING_MAX_SPREAD_DEG:
-        return sel, None
-    band = np.flatnonzero(np.abs(el_deg) <= CUT_BAND_DEG)
-    return band, CutBandWarning(
-        f"the cloud has no laser ring near horizontal ({source}: the one nearest 0 deg spreads "
-        f"over {lo:.1f}..{hi:.1f} deg of elevation, a laser's over less than "
-        f"{RING_MAX_SPREAD_DEG:g}); the 2D cut takes the {band.size} points within "
-        f"+-{CUT_BAND_DEG:g} deg of horizontal (set cut_ring to take one ring)"
-    )
+        return _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
+                                  ring, n), None
+    t_max = math.tan(math.radians(CUT_BAND_DEG))
+    in_band = int(np.count_nonzero((np.abs(kept.t) <= t_max) & (kept.cut_ok != 0)))
+    return _binning.pick_band(kept.bins, kept.r, kept.point, kept.t, kept.cut_ok, t_max, n), \
+        CutBandWarning(
+            f"the cloud has no laser ring near horizontal ({source}: the one nearest 0 deg "
+            f"spreads over {lo:.1f}..{hi:.1f} deg of elevation, a laser's over less than "
+            f"{RING_MAX_SPREAD_DEG:g}); the 2D cut takes the {in_band} points within "
+            f"+-{CUT_BAND_DEG:g} deg of horizontal (set cut_ring to take one ring)"
+        )
 
 
 def _scan(
@@ -419,40 +420,29 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
     n = int(params.scan_size_param)
     if n < 1:
         raise ConfigError(f"scan_size_param must be at least 1, got {n}")
-    xyz = np.asarray(cloud.xyz).reshape(-1, 3)
-    x = xyz[:, 0].astype(np.float32)
-    y = xyz[:, 1].astype(np.float32)
-    z = xyz[:, 2].astype(np.float32)
-    with np.errstate(invalid="ignore", over="ignore"):
-        r2 = x * x + y * y
-        # r2 > 0 too: a point at the sensor has no bearing, and a 0 m range reads as no return
-        valid = (r2 >= np.float32(params.min_point_range) ** 2) & (r2 > 0) & (
-            r2 <= np.float32(LIDAR_RANGE_MAX**2)
-        )
-    valid &= np.isfinite(z)
-    keep = np.flatnonzero(valid)
-    if keep.size < valid.size:  # (an organised cloud's no-returns; often there are none)
-        x, y, z, r2 = x[keep], y[keep], z[keep], r2[keep]
-    r = np.sqrt(r2)
-    bins = azimuth_bins(x, y, n)
-
-    cut_sel, cut_problem = _cut_points(cloud, keep, x, y, z, r, params.cut_ring)
+    xyz = np.asarray(cloud.xyz, dtype=np.float32).reshape(-1, 3)
+    ring = None if cloud.ring is None else np.asarray(cloud.ring, dtype=np.uint16).reshape(-1)
+    if ring is not None and ring.shape[0] != xyz.shape[0]:
+        raise ConfigError(f"the cloud has {xyz.shape[0]} points but {ring.shape[0]} rings")
+    k = _binning.scan_pass(
+        xyz, ring, n, float(params.min_point_range), LIDAR_RANGE_MAX,
+        float(params.max_point_range), float(params.room_height_min),
+        float(params.room_height_max), float(params.object_height_min),
+        float(params.object_height_max))
+    kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
+                 k["ring_count"], k["ring_tsum"])
+    cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
         warnings.warn(cut_problem, stacklevel=2)
-    in_room = np.flatnonzero((z >= params.room_height_min) & (z <= params.room_height_max))
-    in_obj = np.flatnonzero(
-        (z >= params.object_height_min)
-        & (z <= params.object_height_max)
-        & (r <= params.max_point_range)
-    )
-    cut = _beams(_pick(bins, r, cut_sel, n, nearest=True), r, x, y)
-    slam = _beams(_pick(bins, r, in_room, n, nearest=False), r, x, y)
-    obst = _beams(_pick(bins, r, in_obj, n, nearest=True), r, x, y)
+    cut = _beams(cut_pick[0], cut_pick[1], xyz)
+    slam = _beams(k["slam"][0], k["slam"][1], xyz)
+    obst = _beams(k["obst"][0], k["obst"][1], xyz)
 
-    if keep.size and slam.beams.size == 0:
+    if kept.point.size and slam.beams.size == 0:
+        z = xyz[kept.point, 2]
         warnings.warn(
-            f"the SLAM scan is empty: none of the cloud's {keep.size} valid points lies between "
-            f"room_height_min = {params.room_height_min:g} m and room_height_max = "
+            f"the SLAM scan is empty: none of the cloud's {kept.point.size} valid points lies "
+            f"between room_height_min = {params.room_height_min:g} m and room_height_max = "
             f"{params.room_height_max:g} m; the cloud's z range is [{float(z.min()):.3f}, "
             f"{float(z.max()):.3f}] m (LiDAR frame). Set the room heights for the sensor's "
             "mounting height.",

@@ -1,0 +1,25 @@
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+ATAN_ERR: float
+
+def azimuth_bins(x: npt.NDArray[np.float32], y: npt.NDArray[np.float32],
+                 n: int) -> npt.NDArray[np.int32]: ...
+def fast_atan2(y: npt.NDArray[np.float32],
+               x: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
+def scan_pass(xyz: npt.NDArray[np.float32], ring: npt.NDArray[np.uint16] | None, n: int,
+              min_range: float, cut_max: float, obst_max: float, room_lo: float,
+              room_hi: float, obj_lo: float, obj_hi: float) -> dict[str, Any]: ...
+def pick_ring(bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
+              index: npt.NDArray[np.int64], ring: npt.NDArray[np.int32],
+              cut_ok: npt.NDArray[np.uint8], which: int,
+              n: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
+def pick_band(bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
+              index: npt.NDArray[np.int64], t: npt.NDArray[np.float64],
+              cut_ok: npt.NDArray[np.uint8], t_max: float,
+              n: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
+def ring_tangents(ring: npt.NDArray[np.int32], t: npt.NDArray[np.float64],
+                  cut_ok: npt.NDArray[np.uint8], which: int,
+                  count: int) -> npt.NDArray[np.float64]: ...

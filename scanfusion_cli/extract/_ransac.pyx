@@ -1,0 +1,594 @@
+# cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False
+# cython: cdivision=True, infer_types=True
+"""Compiled kernel of :func:`scanfusion_cli.extract.ransac.fit_lines` (sequential RANSAC).
+
+The rules (hypotheses, runs, the occlusion and chord rules, the refits) are stated in the
+ransac module's docstring; this module computes them, in float64, one search step after
+another, each step a list of named steps:
+
+1. ``_draw``: the hypotheses, lines through pairs of distinct working points;
+2. ``_score``: every hypothesis's inlier count, then its longest qualifying run, by decreasing
+   count until no hypothesis left can score higher;
+3. ``_refit``: total least squares on the best run, and the run of its line, until stable;
+4. ``_recheck``: the refit line still holds ``planar_points`` of its points;
+5. ``_accept``: the line, its segment and labels; its points leave the working set.
+
+Everything but the random draws (``numpy.random.Generator.random``, for the same sequence as
+ever per seed) runs without the GIL.
+"""
+
+from libc.math cimport atan2, cos, fabs, hypot, nextafterf, sin, sqrt, INFINITY, M_PI
+from libc.stdint cimport int32_t, int64_t, uint64_t
+
+import numpy as np
+
+cdef extern from "_simd.h":
+    int sf_count(const float *x, const float *y, int m, float nx, float ny, float e,
+                 float thr) noexcept nogil
+    void sf_mask(const float *x, const float *y, int m, float nx, float ny, float e,
+                 float thr, unsigned char *out) noexcept nogil
+
+cdef double TWO_PI = 2.0 * M_PI
+
+#: refits of an accepted line's members, at most (one is almost always enough)
+cdef int REFITS = 4
+
+
+cdef struct Line:
+    double nx, ny, e  # signed distance nx qx + ny qy + e in centred coordinates
+
+
+cdef struct Rules:
+    # the run rule (module doc of ransac, "Runs", "Occlusion", "Chords")
+    bint runs  # lines are runs of inliers (else infinite lines)
+    bint occlusion  # gaps are judged by what the scan shows in them
+    double max_gap  # rad
+    double lim_front  # a gap of occluders only may be below this (max(pi, max_gap+))
+    double chord  # m
+    double thr  # m: inlier distance
+    double off  # m: CLEAR_FACTOR * thr
+    Py_ssize_t floor  # runs of at most this many points do not count
+    Py_ssize_t need  # planar_points (>= 2)
+
+
+cdef class _Fit:
+    """The state of one fit: the scan (points and open rays in bearing order) and the working
+    points."""
+
+    cdef Rules R
+    # the working points: all finite points in bearing order (position p)
+    cdef double[::1] qx, qy  # centred coordinates
+    cdef double[::1] th  # bearing (rad)
+    cdef double[::1] rg  # range from the sensor (m)
+    cdef int64_t[::1] key  # position in the scan
+    # the scan: S entries (points and open rays) in bearing order
+    cdef double[::1] ex, ey  # centred coordinates (open rays: unused)
+    cdef unsigned char[::1] is_open
+    cdef unsigned char[::1] hole  # the bearing gap before the entry exceeds max_gap
+    cdef Py_ssize_t S
+    cdef double sx, sy  # the sensor, centred
+    # the alive points (positions), and scratch
+    cdef int64_t[::1] alive
+    cdef Py_ssize_t m
+    cdef int64_t[::1] inl, runs_start, best_members, cand_members, rows
+    cdef double[::1] ax, ay  # the alive points' coordinates, contiguous
+    cdef float[::1] fx, fy  # the same in float32, for the vectorised bounds (_simd.h)
+    cdef float thr32  # the threshold widened for float32 rounding (a bound, see _score)
+    cdef unsigned char[::1] mask
+    cdef int64_t[::1] counts, by_count
+    cdef double[:, ::1] hyp  # (h, 3) the hypotheses (nx, ny, e)
+
+
+cdef inline Line _oriented(_Fit F, Line L) noexcept nogil:
+    """The line with its normal pointing away from the sensor (a zero line if the sensor is on
+    it: every entry is then ambiguous)."""
+    cdef double side = L.nx * F.sx + L.ny * F.sy + L.e
+    cdef Line o
+    cdef double s = -1.0 if side > 0.0 else (1.0 if side < 0.0 else 0.0)
+    o.nx = s * L.nx
+    o.ny = s * L.ny
+    o.e = s * L.e
+    return o
+
+
+cdef inline int _code(_Fit F, Line o, Py_ssize_t k) noexcept nogil:
+    """0: the scan entry k lies clearly in front of the line (it occludes it), 2: clearly
+    behind it (seen through it), 1: near it, or an open ray (ambiguous); plus 1 for a hole in
+    the scan before it."""
+    cdef double s
+    cdef int c
+    if F.is_open[k]:
+        c = 1
+    else:
+        s = o.nx * F.ex[k] + o.ny * F.ey[k] + o.e
+        c = (s >= -F.R.off) + (s > F.R.off)
+    return c + F.hole[k]
+
+
+cdef inline bint _joins(_Fit F, Line o, Py_ssize_t a, Py_ssize_t b, bint seam
+                        ) noexcept nogil:
+    """Two inliers consecutive in bearing (positions a before b, across the +-pi seam if
+    ``seam``) belong to one run (module doc of ransac, "Occlusion")."""
+    cdef double dth = F.th[b] - F.th[a]
+    if seam:
+        dth += TWO_PI
+    if not F.R.occlusion:
+        return dth <= F.R.max_gap
+    if dth >= F.R.lim_front:
+        return False
+    cdef bint short_gap = dth <= F.R.max_gap
+    cdef Py_ssize_t ka = F.key[a], kb = F.key[b], k
+    cdef int total = F.hole[kb]  # entry b itself is an inlier (near the line): only its hole
+    if total and not short_gap:
+        return False
+    k = ka + 1
+    while True:
+        if k == F.S:
+            if not seam:
+                break
+            k = 0
+        if k == kb:
+            break
+        total += _code(F, o, k)
+        if total >= 2 or (total and not short_gap):
+            return False
+        k += 1
+    return True  # total 0: occluders only (under lim_front); 1: one ambiguous, a short gap
+
+
+cdef inline double _min(double a, double b) noexcept nogil:
+    return a if a < b else b
+
+
+cdef Py_ssize_t _best_run(_Fit F, Line L, int64_t[::1] members, Py_ssize_t *n_inliers
+                          ) noexcept nogil:
+    """The longest qualifying run of the working points' inliers of line L (a seam-crossing one
+    first on ties, then the earliest), into ``members`` (positions, in run order); its length,
+    0 if no run qualifies (or none is longer than R.floor). Without runs: all inliers."""
+    cdef Py_ssize_t j, p, c = 0, nr = 0, t, s0, s1, ln, best = 0, best_s = -1, i
+    cdef double d, near, span
+    cdef Line o = _oriented(F, L)
+    cdef int64_t[::1] inl = F.inl, st = F.runs_start
+    cdef const double *ax = &F.ax[0]
+    cdef const double *ay = &F.ay[0]
+    cdef unsigned char *mask = &F.mask[0]
+    # the candidates by the float32 bound (vectorised), then the inliers in float64
+    sf_mask(&F.fx[0], &F.fy[0], <int>F.m, <float>L.nx, <float>L.ny, <float>L.e, F.thr32, mask)
+    cdef Py_ssize_t w, jend
+    for w in range(0, F.m, 8):  # eight mask bytes at a time: most are 0
+        jend = min(w + 8, F.m)
+        if jend == w + 8 and (<uint64_t*>(mask + w))[0] == 0:
+            continue
+        for j in range(w, jend):
+            if mask[j]:
+                d = L.nx * ax[j] + L.ny * ay[j] + L.e
+                if fabs(d) <= F.R.thr:
+                    inl[c] = F.alive[j]
+                    c += 1
+    n_inliers[0] = c
+    if c == 0:
+        return 0
+    if not F.R.runs:
+        for t in range(c):
+            members[t] = inl[t]
+        return c
+    # runs: starts of runs in the inlier list
+    st[0] = 0
+    nr = 1
+    for t in range(1, c):
+        if not _joins(F, o, inl[t - 1], inl[t], False):
+            st[nr] = t
+            nr += 1
+    st[nr] = c  # sentinel
+    # the seam: the last run continues into the first one
+    cdef bint wraps = nr >= 2 and _joins(F, o, inl[c - 1], inl[0], True)
+    cdef Py_ssize_t first_run = 1 if wraps else 0, last_run = nr - 1 if wraps else nr
+    cdef Py_ssize_t best_len = 0
+    cdef bint best_wraps = False
+    if wraps:  # one run: the last run, then the first (runs are judged whole)
+        s0 = st[nr - 1]
+        s1 = st[1]
+        ln = (c - s0) + s1
+        if ln > F.R.floor:
+            near = INFINITY
+            for t in range(s0, c):
+                near = _min(near, F.rg[inl[t]])
+            for t in range(0, s1):
+                near = _min(near, F.rg[inl[t]])
+            span = F.th[inl[s1 - 1]] + TWO_PI - F.th[inl[s0]]
+            if span * near >= F.R.chord:
+                best_len = ln
+                best_wraps = True
+    for i in range(first_run, last_run):
+        s0 = st[i]
+        s1 = st[i + 1]
+        ln = s1 - s0
+        if ln <= F.R.floor or ln <= best_len:
+            continue
+        near = INFINITY
+        for t in range(s0, s1):
+            near = _min(near, F.rg[inl[t]])
+        span = F.th[inl[s1 - 1]] - F.th[inl[s0]]
+        if span * near >= F.R.chord:
+            best_len = ln
+            best_s = s0
+            best_wraps = False
+    if best_len == 0:
+        return 0
+    if best_wraps:
+        s0 = st[nr - 1]
+        s1 = st[1]
+        j = 0
+        for t in range(s0, c):
+            members[j] = inl[t]
+            j += 1
+        for t in range(0, s1):
+            members[j] = inl[t]
+            j += 1
+    else:
+        for t in range(best_len):
+            members[t] = inl[best_s + t]
+    return best_len
+
+
+cdef Line _tls(_Fit F, int64_t[::1] members, Py_ssize_t k) noexcept nogil:
+    """The total-least-squares line of k working points (k >= 2), as a signed-distance line
+    ``n . q - c`` with c >= 0 in centred coordinates: the normal is the direction of least
+    spread (closed-form principal axis of the 2x2 scatter matrix)."""
+    cdef double cx = 0.0, cy = 0.0, sxx = 0.0, sxy = 0.0, syy = 0.0, dx, dy, phi, nx, ny, c
+    cdef Py_ssize_t t, p
+    for t in range(k):
+        p = members[t]
+        cx += F.qx[p]
+        cy += F.qy[p]
+    cx /= k
+    cy /= k
+    for t in range(k):
+        p = members[t]
+        dx = F.qx[p] - cx
+        dy = F.qy[p] - cy
+        sxx += dx * dx
+        sxy += dx * dy
+        syy += dy * dy
+    phi = 0.5 * atan2(2.0 * sxy, sxx - syy)  # the direction of the major axis
+    nx = -sin(phi)
+    ny = cos(phi)
+    c = nx * cx + ny * cy
+    if c < 0.0:
+        nx, ny, c = -nx, -ny, -c
+    cdef Line L
+    L.nx = nx
+    L.ny = ny
+    L.e = -c
+    return L
+
+
+cdef bint _holds(_Fit F, int64_t[::1] members, Py_ssize_t k, Line L) noexcept nogil:
+    """At least R.need of the k points lie within R.thr of L."""
+    cdef Py_ssize_t t, p, c = 0
+    for t in range(k):
+        p = members[t]
+        c += fabs(L.nx * F.qx[p] + L.ny * F.qy[p] + L.e) <= F.R.thr
+    return c >= F.R.need
+
+
+cdef void _draw(_Fit F, const double[:, ::1] u, Py_ssize_t h) noexcept nogil:
+    """The h hypotheses of a step from uniform draws u (2, h): a first point uniform over the m
+    working points, the second 1 to m - 1 on (infinite lines), or with runs planar_points / 4
+    to planar_points on in bearing order (local pairs); a coincident pair is a NaN line (inlier
+    of nothing)."""
+    cdef Py_ssize_t m = F.m, lo = 1, hi = m - 1, i, a, b
+    if F.R.runs and m > 2:
+        hi = min(F.R.need, m - 1)
+        lo = max(1, hi // 4)
+    cdef double xa, ya, xb, yb, nx, ny, nn
+    for i in range(h):
+        a = <Py_ssize_t>(u[0, i] * m)
+        b = (<Py_ssize_t>(u[1, i] * (hi - lo + 1)) + a + lo) % m
+        xa = F.ax[a]
+        ya = F.ay[a]
+        xb = F.ax[b]
+        yb = F.ay[b]
+        nx = ya - yb
+        ny = xb - xa
+        nn = hypot(nx, ny)
+        if nn == 0.0:
+            nn = 0.0 / nn  # NaN
+        nx /= nn
+        ny /= nn
+        F.hyp[i, 0] = nx
+        F.hyp[i, 1] = ny
+        F.hyp[i, 2] = -(nx * xa + ny * ya)
+
+
+cdef inline Line _hyp(_Fit F, Py_ssize_t i) noexcept nogil:
+    cdef Line L
+    L.nx = F.hyp[i, 0]
+    L.ny = F.hyp[i, 1]
+    L.e = F.hyp[i, 2]
+    return L
+
+
+cdef Py_ssize_t _score(_Fit F, Py_ssize_t h, Py_ssize_t *winner) noexcept nogil:
+    """The best hypothesis of a step, into ``winner``, its run in F.best_members; returns its
+    score (-1: no hypothesis has more than R.floor inliers). The score is the longest qualifying
+    run (or the inlier count of infinite lines); ties go to the one with more inliers, then to
+    the first drawn. Hypotheses are scored by decreasing inlier count and the search stops when
+    no hypothesis left can beat the best (a run is never longer than its line's count)."""
+    cdef Py_ssize_t i, j, c, m = F.m, k, n_inl
+    cdef const float *fx = &F.fx[0]
+    cdef const float *fy = &F.fy[0]
+    # a bound of every hypothesis's inlier count (float32, vectorised; see _set_alive)
+    for i in range(h):
+        F.counts[i] = sf_count(fx, fy, <int>m, <float>F.hyp[i, 0], <float>F.hyp[i, 1],
+                               <float>F.hyp[i, 2], F.thr32)
+    # rows by decreasing count, then in draw order (a stable counting sort over 0..m)
+    cdef int64_t[::1] start = F.by_count, rows = F.rows
+    for c in range(m + 2):
+        start[c] = 0
+    for i in range(h):
+        start[m - F.counts[i] + 1] += 1
+    for c in range(1, m + 2):
+        start[c] += start[c - 1]
+    for i in range(h):
+        c = m - F.counts[i]
+        rows[start[c]] = i
+        start[c] += 1
+    # by decreasing bound: the hypotheses whose bound is below the best score (or at most
+    # R.floor) cannot win, nor tie (score <= inliers <= bound)
+    cdef Py_ssize_t best = -1, best_n = -1
+    winner[0] = rows[0]
+    for k in range(h):
+        i = rows[k]
+        if F.counts[i] < best or F.counts[i] <= F.R.floor:
+            break
+        c = _best_run(F, _hyp(F, i), F.cand_members, &n_inl)
+        if not F.R.runs and c <= F.R.floor:
+            c = -1  # infinite lines score their inlier count, counted only above the floor
+        if c > best or (c == best and (n_inl > best_n or (n_inl == best_n and i < winner[0]))):
+            best = c
+            best_n = n_inl
+            winner[0] = i
+            for j in range(c):
+                F.best_members[j] = F.cand_members[j]
+    return best
+
+
+cdef void _set_alive(_Fit F, const unsigned char[::1] free_, Py_ssize_t n0) noexcept nogil:
+    """The working points: those not on a line yet (bearing order), their coordinates in float64
+    and float32, and the float32 threshold widened to a bound: float32 puts a point's distance
+    from a line within 12.3 u R of the true one (u = 2^-24, R the largest |coordinate|, |e| <=
+    sqrt(2) R for a line through two of the points), so thr + 2e-6 R counts every true inlier."""
+    cdef Py_ssize_t p, j = 0
+    cdef double big = 0.0
+    for p in range(n0):
+        if free_[p]:
+            F.alive[j] = p
+            F.ax[j] = F.qx[p]
+            F.ay[j] = F.qy[p]
+            F.fx[j] = <float>F.qx[p]
+            F.fy[j] = <float>F.qy[p]
+            big = max(big, max(fabs(F.qx[p]), fabs(F.qy[p])))
+            j += 1
+    F.m = j
+    F.thr32 = nextafterf(<float>(F.R.thr + 2e-6 * big), INFINITY)
+
+
+cdef Py_ssize_t _refit(_Fit F, Py_ssize_t k, Line *out) noexcept nogil:
+    """TLS refits of the k members (F.best_members): the run of the inliers of the TLS line of
+    the members replaces them, until the TLS line of the members holds R.need of them within
+    the threshold (at most REFITS times). Returns the members' count (0: rejected), their TLS
+    line in ``out``."""
+    cdef Line L = _tls(F, F.best_members, k)
+    cdef int held = -1  # -1 undecided, 0 no, 1 yes
+    cdef Py_ssize_t r, t, n_inl, kk
+    cdef bint same
+    for r in range(REFITS):
+        kk = _best_run(F, L, F.cand_members, &n_inl)
+        if kk < F.R.need:
+            held = -1
+            break
+        same = kk == k
+        if same:
+            for t in range(k):
+                if F.cand_members[t] != F.best_members[t]:
+                    same = False
+                    break
+        if same:  # the same points: the same TLS line, which holds them all
+            held = 1
+            break
+        k = kk
+        for t in range(k):
+            F.best_members[t] = F.cand_members[t]
+        L = _tls(F, F.best_members, k)
+        held = _recheck(F, k, L)
+        if held:
+            break
+    if held == -1:
+        held = _recheck(F, k, L)
+    out[0] = L
+    return k if held else 0
+
+
+cdef inline bint _recheck(_Fit F, Py_ssize_t k, Line L) noexcept nogil:
+    """The line still holds planar_points of its k members within the threshold."""
+    return _holds(F, F.best_members, k, L)
+
+
+def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr, double min_left,
+        object rng, double max_gap, bint occlusion, double chord, double clear_factor,
+        const double[::1] open_bearings):
+    """Sequential RANSAC over (N, 2) float64 points (see the ransac module); max_gap < 0: no
+    runs (infinite lines). Returns (labels (N,) int32, lines (K, 3) float64 (nx, ny, c) with
+    c >= 0, segments (K, 2, 2) float64, inlier counts (K,) int64)."""
+    cdef Py_ssize_t n_in = pts.shape[0], i, j, n0 = 0, n_open = open_bearings.shape[0]
+    labels = np.full(n_in, -1, dtype=np.int32)
+    cdef int32_t[::1] lab = labels
+    # 1. the finite points, their bearings; the open rays' bearings in [-pi, pi)
+    fin_np = np.empty(n_in, dtype=np.int64)
+    cdef int64_t[::1] fin = fin_np
+    for i in range(n_in):
+        if pts[i, 0] == pts[i, 0] and pts[i, 1] == pts[i, 1] and fabs(pts[i, 0]) != INFINITY \
+                and fabs(pts[i, 1]) != INFINITY:
+            fin[n0] = i
+            n0 += 1
+    if n0 < 2:
+        return labels, np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
+    bearing_np = np.empty(n0 + n_open, dtype=np.float64)
+    cdef double[::1] bearing = bearing_np
+    cdef double b
+    for i in range(n0):
+        bearing[i] = atan2(pts[fin[i], 1], pts[fin[i], 0])
+    for i in range(n_open):
+        b = open_bearings[i]
+        while b >= M_PI:
+            b -= TWO_PI
+        while b < -M_PI:
+            b += TWO_PI
+        bearing[n0 + i] = b
+    if not (occlusion and max_gap >= 0.0):
+        n_open = 0
+        bearing_np = bearing_np[:n0]
+        bearing = bearing_np
+    seq = np.argsort(bearing_np, kind="stable")  # the scan: points and open rays by bearing
+    cdef int64_t[::1] sq = seq
+    cdef Py_ssize_t S = n0 + n_open
+    # 2. the working points in bearing order, centred on their median
+    F = _Fit()
+    F.qx = np.empty(n0)
+    F.qy = np.empty(n0)
+    F.th = np.empty(n0)
+    F.rg = np.empty(n0)
+    F.key = np.empty(n0, dtype=np.int64)
+    idx_np = np.empty(n0, dtype=np.int64)
+    cdef int64_t[::1] idx = idx_np  # input index of each working point
+    F.ex = np.zeros(S)
+    F.ey = np.zeros(S)
+    F.is_open = np.zeros(S, dtype=np.uint8)
+    F.hole = np.zeros(S, dtype=np.uint8)
+    F.S = S
+    cdef Py_ssize_t p = 0
+    for j in range(S):
+        i = sq[j]
+        if i < n0:
+            idx[p] = fin[i]
+            F.th[p] = bearing[i]
+            F.key[p] = j
+            p += 1
+        else:
+            F.is_open[j] = 1
+    xs = np.asarray(pts)[idx_np, 0]
+    ys = np.asarray(pts)[idx_np, 1]
+    cdef double cx = float(np.median(xs)), cy = float(np.median(ys))  # robust to absurd points
+    for p in range(n0):
+        F.rg[p] = hypot(pts[idx[p], 0], pts[idx[p], 1])
+        F.qx[p] = pts[idx[p], 0] - cx
+        F.qy[p] = pts[idx[p], 1] - cy
+        F.ex[F.key[p]] = F.qx[p]
+        F.ey[F.key[p]] = F.qy[p]
+    F.sx = -cx
+    F.sy = -cy
+    # holes: the bearing gap before each entry (the first's across the seam) exceeds max_gap
+    cdef double prev
+    if max_gap >= 0.0 and occlusion:
+        for j in range(S):
+            prev = bearing[sq[j - 1]] if j else bearing[sq[S - 1]] - TWO_PI
+            F.hole[j] = (bearing[sq[j]] - prev) > max_gap
+    # 3. the rules
+    F.R.runs = max_gap >= 0.0
+    F.R.occlusion = occlusion and max_gap >= 0.0
+    F.R.max_gap = max_gap
+    F.R.lim_front = max(M_PI, np.nextafter(max_gap, np.inf)) if max_gap >= 0.0 else 0.0
+    F.R.chord = chord
+    F.R.thr = thr
+    F.R.off = clear_factor * thr
+    F.R.need = need
+    F.R.floor = need - 1
+    F.alive = np.empty(n0, dtype=np.int64)
+    F.inl = np.empty(n0 + 1, dtype=np.int64)
+    F.runs_start = np.empty(n0 + 1, dtype=np.int64)
+    F.best_members = np.empty(n0, dtype=np.int64)
+    F.cand_members = np.empty(n0, dtype=np.int64)
+    F.rows = np.empty(h, dtype=np.int64)
+    F.counts = np.empty(h, dtype=np.int64)
+    F.hyp = np.empty((h, 3), dtype=np.float64)
+    F.by_count = np.empty(n0 + 2, dtype=np.int64)
+    F.ax = np.empty(n0)
+    F.ay = np.empty(n0)
+    F.fx = np.empty(n0, dtype=np.float32)
+    F.fy = np.empty(n0, dtype=np.float32)
+    F.mask = np.empty(n0, dtype=np.uint8)
+    free_np = np.ones(n0, dtype=np.uint8)
+    cdef unsigned char[::1] free_ = free_np
+    _set_alive(F, free_, n0)
+    lines, segments, counts = [], [], []
+    cdef double[:, ::1] u
+    cdef Py_ssize_t winner = 0, score, k
+    cdef Line L
+    cdef double c, t, t0, t1, fx, fy, nx, ny
+    while F.m >= min_left and F.m >= 2:
+        u = rng.random((2, h))
+        with nogil:
+            _draw(F, u, h)
+            score = _score(F, h, &winner)
+            k = _refit(F, score, &L) if score >= need else 0
+        if k == 0:
+            break
+        # 5. accept: the line uncentred, its segment, the labels; the points leave
+        c = -L.e + L.nx * cx + L.ny * cy
+        nx, ny = L.nx, L.ny
+        if c < 0.0:
+            nx, ny, c = -nx, -ny, -c
+        t0, t1 = INFINITY, -INFINITY
+        for j in range(k):
+            p = F.best_members[j]
+            t = -ny * pts[idx[p], 0] + nx * pts[idx[p], 1]
+            t0 = min(t0, t)
+            t1 = max(t1, t)
+            lab[idx[p]] = len(lines)
+            free_[p] = 0
+        fx, fy = c * nx, c * ny
+        segments.append((fx + t0 * -ny, fy + t0 * nx, fx + t1 * -ny, fy + t1 * nx))
+        lines.append((nx, ny, c))
+        counts.append(k)
+        _set_alive(F, free_, n0)
+    if not lines:
+        return labels, np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
+    return (labels, np.array(lines, dtype=np.float64).reshape(-1, 3),
+            np.array(segments, dtype=np.float64).reshape(-1, 2, 2),
+            np.array(counts, dtype=np.int64))
+
+
+def near(const double[:, ::1] points, const double[:, ::1] lines,
+         const double[:, :, ::1] segments, double distance, double margin):
+    """(M,) bool: which of the (M, 2) points (m) lie on one of the K segments: within
+    ``distance`` of the segment's line (rows (nx, ny, c): nx x + ny y = c) and with a projection
+    onto it within the segment (K, 2, 2) extended by ``margin`` at both ends. Non-finite points
+    lie on none."""
+    cdef Py_ssize_t m = points.shape[0], kk = lines.shape[0], i, k
+    out = np.zeros(m, dtype=bool)
+    cdef unsigned char[::1] o = out.view(np.uint8)
+    lo_np = np.empty(kk)
+    hi_np = np.empty(kk)
+    cdef double[::1] lo = lo_np, hi = hi_np
+    cdef double nx, ny, t0, t1, x, y, t
+    with nogil:
+        for k in range(kk):
+            nx = lines[k, 0]
+            ny = lines[k, 1]
+            t0 = -ny * segments[k, 0, 0] + nx * segments[k, 0, 1]
+            t1 = -ny * segments[k, 1, 0] + nx * segments[k, 1, 1]
+            lo[k] = (t0 if t0 < t1 else t1) - margin
+            hi[k] = (t1 if t0 < t1 else t0) + margin
+        for i in range(m):
+            x = points[i, 0]
+            y = points[i, 1]
+            for k in range(kk):
+                nx = lines[k, 0]
+                ny = lines[k, 1]
+                if fabs(nx * x + ny * y - lines[k, 2]) <= distance:
+                    t = -ny * x + nx * y
+                    if t >= lo[k] and t <= hi[k]:
+                        o[i] = 1
+                        break
+    return out
