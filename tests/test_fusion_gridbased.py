@@ -212,7 +212,7 @@ def test_radar_arc_samples_span_the_beam_width() -> None:
     assert np.max(np.diff(np.sort(a))) * 10.03 <= 0.05 + 1e-12
 
 
-def test_cone_pairs_are_the_cells_each_ray_crosses() -> None:
+def test_cones_are_the_cells_each_ray_crosses() -> None:
     """Every (cell, beam) meeting, against a brute-force walk along each ray in 1 mm steps."""
     rng = np.random.default_rng(17)
     grid = gridbased._Grid(0.1, 5.0)
@@ -221,8 +221,10 @@ def test_cone_pairs_are_the_cells_each_ray_crosses() -> None:
     ix = rng.integers(1, grid.side + 1, 400)
     iy = rng.integers(1, grid.side + 1, 400)
     cells = np.unique(ix * grid.padded + iy)
-    cell, beam, dist = gridbased.cone_pairs(cells, grid, amin, inc, n)
-    got = set(zip(cells[cell].tolist(), beam.tolist(), strict=True))
+    lo, count, dist = gridbased.cones(cells, grid, amin, inc, n)
+    got = {(k, (first + j) % n) for k, first, c in zip(cells.tolist(), lo.tolist(),
+                                                        count.tolist(), strict=True)
+           for j in range(c)}
     t = np.arange(0.0005, 5.0 * math.sqrt(2.0), 0.001)
     want = set()
     members = set(cells.tolist())

@@ -438,3 +438,158 @@ def test_near_is_the_brute_force_segment_test() -> None:
     # segment's endpoints (equal to rounding): only the boundary points are sensitive to that
     np.testing.assert_array_equal(got[3 * k + 1:], exp[3 * k + 1:])
     assert got[:k].all() and not got[k:3 * k + 1].any()
+
+
+# --------------------------------------------------------------------------------------------
+# fusion: the heuristic's table, the model's weight, the grid-based cast
+
+
+def _ref_heuristic(rl: float, rr: float, line: bool, r_f: float, d_f: float
+                   ) -> tuple[int, int]:
+    """(rule, source) of one beam: heuristic.py's table, first match wins."""
+    rl = math.inf if math.isnan(rl) else rl
+    fl, fr = math.isfinite(rl), math.isfinite(rr)
+    line = line and fl
+    if fl and line and (not fr or abs(rl - rr) > d_f):
+        return 1, 1
+    if fl and rl > r_f:
+        return 2, 1
+    if fl and not fr and rl < r_f:
+        return 7, 0
+    if fl and fr and rl - rr > d_f and rl < r_f:
+        return 3, 1
+    if fl and fr and rl - rr < -d_f and rl < r_f:
+        return 4, 2
+    if not fl and fr:
+        return 5, 2
+    if fl and fr and abs(rl - rr) <= d_f:
+        return 6, 3
+    if fl:
+        return 2, 1  # R_L == R_F exactly, off the band
+    return 0, 0
+
+
+def _beams_with_boundaries(rng: np.random.Generator, n: int, r_f: float, d_f: float):
+    rl = rng.uniform(0.5, 12.0, n)
+    rr = rng.uniform(0.5, 12.0, n)
+    rl[rng.random(n) < 0.15] = np.inf
+    rr[rng.random(n) < 0.15] = np.inf
+    rl[rng.random(n) < 0.03] = np.nan
+    k = n // 8
+    # exact boundaries: R_L = R_F with the radar within dF (rule 2, not the band), and
+    # differences of exactly +-dF (inside the band) in binary-exact values
+    rl[:k] = r_f
+    rr[:k] = r_f - 0.25
+    rl[k:2 * k] = 4.0
+    rr[k:2 * k] = 4.0 + np.where(np.arange(k) % 2, d_f, -d_f)
+    rl[2 * k:3 * k] = 3.0
+    rr[2 * k:3 * k] = 3.0 + np.where(np.arange(k) % 2, 0.5000001, -0.5000001)
+    line = rng.random(n) < 0.3
+    return rl, rr, line
+
+
+def test_heuristic_kernel_is_the_table() -> None:
+    from scanfusion_cli.fusion import _kernels
+
+    rng = np.random.default_rng(8)
+    r_f, d_f, w = 8.0, 0.5, 0.74
+    rl, rr, line = _beams_with_boundaries(rng, 4000, r_f, d_f)
+    rules, ranges, codes = _kernels.heuristic(rl, line.astype(np.float32), rr, r_f, d_f, w)
+    for i in range(rl.size):
+        rule, src = _ref_heuristic(float(rl[i]), float(rr[i]), bool(line[i]), r_f, d_f)
+        assert (rules[i], codes[i]) == (rule, src), (i, rl[i], rr[i], line[i])
+        exp = (math.inf if src == 0 else rl[i] if src == 1 else rr[i] if src == 2
+               else rr[i] + w * (rl[i] - rr[i]))
+        assert ranges[i] == np.float32(exp)
+    assert {1, 2, 3, 4, 5, 6, 7} <= set(rules.tolist())  # every rule is exercised
+    # R_L = R_F exactly is not "outside the fusion range" (rule 2 is strict): with the radar
+    # within dF the band decides (fused); off the band the beam is the LiDAR's
+    assert (rules[:500] == 6).all()
+    off = _kernels.heuristic(np.full(4, r_f), np.zeros(4, np.float32),
+                             np.array([r_f - 0.75, r_f + 0.75, np.inf, r_f - 0.25]),
+                             r_f, d_f, w)[0]
+    assert off.tolist() == [2, 2, 2, 6]
+
+
+def _ref_model(sl: float, sr: float, line: bool, r_f: float, p: float, b: float, c: float,
+               d: float, a: float) -> tuple[float, int, float]:
+    """(f, source, range) of one beam, model.py's formulas."""
+    def sig(x: float) -> float:
+        return 1.0 / (1.0 + math.exp(-min(500.0, max(-500.0, x))))
+
+    sl = math.inf if math.isnan(sl) else sl
+    fl, fr = math.isfinite(sl), math.isfinite(sr)
+    line = line and fl
+    if not fl:
+        f = 0.0
+    elif not fr:
+        f = 1.0 if line else sig(d * (sl - r_f))
+    else:
+        ds = sl - sr
+        s_fs = sig(a * (abs(ds) - math.log(9.0) / p)) if line else 0.0
+        s_rf = sig(d * (sl - r_f))
+        f = (sig(p * ds) * sig(-b * (ds - c)) * (1 - s_rf) + s_rf) * (1 - s_fs) + s_fs
+        f = min(1.0, max(0.0, f))
+    if fl and fr:
+        src = 1 if f >= 0.9 else (2 if f <= 0.1 else 3)
+        return f, src, min(max(sr + f * (sl - sr), min(sl, sr)), max(sl, sr))
+    if fl:
+        return f, (1 if f >= 0.5 else 0), (sl if f >= 0.5 else math.inf)
+    if fr:
+        return f, 2, sr
+    return f, 0, math.inf
+
+
+def test_model_kernel_is_the_formulas() -> None:
+    from scanfusion_cli.fusion import _kernels
+
+    rng = np.random.default_rng(9)
+    r_f = 8.0
+    rl, rr, line = _beams_with_boundaries(rng, 4000, r_f, 0.3)
+    p, b, c, d, a = math.log(9.0) / 0.3, 200.0, 1.0, 5.0, 50.0
+    f, ranges, codes = _kernels.model(rl, line.astype(np.float32), rr, r_f, p, b, c, d, a,
+                                      math.log(9.0) / p, 0.9, 0.1)
+    for i in range(rl.size):
+        ef, es, er = _ref_model(float(rl[i]), float(rr[i]), bool(line[i]), r_f, p, b, c, d, a)
+        assert f[i] == pytest.approx(ef, abs=1e-12)
+        if abs(ef - 0.9) > 1e-9 and abs(ef - 0.1) > 1e-9 and abs(ef - 0.5) > 1e-9:
+            assert codes[i] == es, (i, rl[i], rr[i], line[i], ef)
+            assert ranges[i] == pytest.approx(np.float32(er), rel=1e-6)
+    assert {0, 1, 2, 3} <= set(codes.tolist())
+
+
+def test_gridbased_cast_is_the_brute_force() -> None:
+    from scanfusion_cli.fusion import _kernels
+    from scanfusion_cli.fusion.gridbased import FREE_BIT, LIDAR_BIT, RADAR_BIT, _weights
+
+    rng = np.random.default_rng(10)
+    n, k = 90, 300
+    lo = rng.integers(-20, n, k)
+    count = rng.integers(0, 12, k)
+    count[:3] = n  # cells that meet every beam (the sensor's), of the LiDAR alone, far
+    bits_all = LIDAR_BIT
+    dist = np.round(rng.uniform(0.2, 20.0, k), 1)  # rounded: equal distances happen
+    bits = rng.integers(0, 8, k).astype(np.uint8)
+    bits[:3] = bits_all
+    dist[:3] = 19.9
+    r_free = np.where(rng.random(n) < 0.7, rng.uniform(0.0, 20.0, n), -np.inf)
+    value, code = _weights(70.0)
+    got_r, got_c = _kernels.cast(lo, count, dist, bits.copy(), r_free, value, code, n,
+                                 LIDAR_BIT, RADAR_BIT, FREE_BIT)
+    ref_bits = bits.copy()
+    for j in range(k):
+        beams = [(lo[j] + t) % n for t in range(count[j])]
+        if (bits[j] & (LIDAR_BIT | RADAR_BIT)) == RADAR_BIT and any(
+                r_free[b] >= dist[j] for b in beams):
+            ref_bits[j] |= FREE_BIT
+    exp_r = np.full(n, np.inf)
+    exp_c = np.zeros(n)
+    for b in range(n):
+        cand = [(-value[ref_bits[j]], dist[j], j) for j in range(k)
+                if value[ref_bits[j]] > 0 and b in {(lo[j] + t) % n for t in range(count[j])}]
+        if cand:
+            _, dd, j = min(cand)  # the greatest value, the nearest, the first
+            exp_r[b], exp_c[b] = dd, code[ref_bits[j]]
+    np.testing.assert_array_equal(got_r, exp_r.astype(np.float32))
+    np.testing.assert_array_equal(got_c, exp_c.astype(np.float32))
+    assert len(set(got_c.tolist())) >= 2

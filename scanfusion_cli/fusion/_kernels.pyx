@@ -21,7 +21,7 @@ cdef int8_t R_TYPE_II = 5, R_BAND = 6, R_NO_RADAR = 7
 cdef int8_t[8] RULE_SOURCE = [0, 1, 1, 1, 2, 2, 3, 0]
 
 
-cdef inline double _clean(float r) noexcept nogil:
+cdef inline double _clean(double r) noexcept nogil:
     return r if r == r else INFINITY
 
 
@@ -30,10 +30,11 @@ cdef inline bint _line(const float[::1] inten, bint has_int, Py_ssize_t i, doubl
     return has_int and inten[i] > 0.5 and isfinite(r)
 
 
-def heuristic(const float[::1] lidar, const float[::1] inten, const double[::1] radar,
+def heuristic(const double[::1] lidar, const float[::1] inten, const double[::1] radar,
               double r_f, double d_f, double w):
     """The heuristic's rule, range and source code of every beam (heuristic.py's table, rules
-    checked in its order). lidar, inten: (n,) float32 the LiDAR scan's ranges and intensities
+    checked in its order). lidar: (n,) the LiDAR scan's ranges (m; NaN or inf: none); inten:
+    (n,) float32 its intensities
     (``inten`` of another length: no line evidence); radar: (n,) S*_Radar (m, +inf none);
     r_f: the fusion range (m); d_f: the band (m); w: the fused range's weight of the LiDAR.
     Returns (rules (n,) int8, ranges (n,) float32, codes (n,) float32)."""
@@ -104,7 +105,7 @@ cdef inline double _sigmoid(double x) noexcept nogil:
     return 1.0 / (1.0 + exp(-x))
 
 
-def model(const float[::1] lidar, const float[::1] inten, const double[::1] radar,
+def model(const double[::1] lidar, const float[::1] inten, const double[::1] radar,
           double r_f, double p, double b, double c, double d, double a, double band,
           double lidar_min_f, double radar_max_f):
     """The model's weight f, range and source code of every beam (model.py). Arguments as

@@ -159,6 +159,14 @@ def lidar_inputs(lidar: Scan) -> tuple[F64, B]:
     return r, line
 
 
+def lidar_arrays(lidar: Scan) -> tuple[F64, F32]:
+    """(ranges (n,) float64 m, intensities float32) of a LiDAR scan, contiguous, as the fusion
+    kernels take them (NaN is no return; intensities > 0.5 mark a line; intensities of another
+    length carry no line evidence)."""
+    return (np.ascontiguousarray(lidar.ranges, dtype=np.float64).reshape(-1),
+            np.ascontiguousarray(lidar.intensities, dtype=np.float32).reshape(-1))
+
+
 def radar_on_lidar_grid(lidar: Scan, radar_fixed: Scan) -> F64:
     """S*_Radar on the LiDAR scan's own bearings: (n,) float64 metres, +inf = no return.
 

@@ -67,6 +67,7 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.config import FusionParams
+from scanfusion_cli.fusion import _kernels
 from scanfusion_cli.fusion.common import (
     F64,
     I64,
@@ -143,13 +144,13 @@ def _member(sorted_keys: I64, k: I64) -> npt.NDArray[np.bool_]:
     return np.asarray(sorted_keys[pos] == k)
 
 
-_Layer = tuple[F64, I64, I64, I64, tuple[I64, I64, F64]]
+_Layer = tuple[F64, I64, I64, npt.NDArray[np.uint8], tuple[I64, I64, F64]]
 
 
 def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float) -> _Layer:
     """(S*_Radar on the LiDAR's beams (n,) m, radar cell keys, band cell keys, the radar cells'
     bits (RADAR_BIT, and BAND_BIT for those in the band), the radar cells'
-    :func:`cone_pairs`), computed once per radar scan and LiDAR grid (a frame's three scans
+    :func:`cones`), computed once per radar scan and LiDAR grid (a frame's three scans
     share it, and a slow radar's scan serves several frames): cached in ``radar_fixed.extra``."""
     tag = ("gridbased", grid.res, grid.half, band, len(lidar), float(lidar.angle_min),
            float(lidar.angle_increment))
@@ -175,10 +176,10 @@ def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float) -> _L
         keep = rb > 0
         k_band = grid.keys(rb[keep], np.tile(rad_c, offsets.size)[keep],
                            np.tile(rad_s, offsets.size)[keep])
-    pairs = cone_pairs(k_radar, grid, float(lidar.angle_min), float(lidar.angle_increment),
-                       len(lidar))
+    r_cones = cones(k_radar, grid, float(lidar.angle_min), float(lidar.angle_increment),
+                    len(lidar))
     r_bits = RADAR_BIT | (_member(k_band, k_radar) * BAND_BIT)
-    layer = (rr, k_radar, k_band, r_bits.astype(np.int64), pairs)
+    layer = (rr, k_radar, k_band, r_bits.astype(np.uint8), r_cones)
     radar_fixed.extra["_gridbased_layer"] = (tag, layer)
     return layer
 
@@ -200,9 +201,9 @@ def _radar_arcs(radar_fixed: Scan, res: float, reach: float) -> tuple[F64, F64]:
 
 
 @functools.lru_cache(maxsize=64)
-def _weights(a: float) -> tuple[F64, I8, I64]:
-    """Value, source code and rank (of the value among the distinct values, 0 the least) of a
-    cell for each bit pattern 0..15 (LiDAR 1, radar 2, band 4, free 8). Read only (cached).
+def _weights(a: float) -> tuple[F64, I8]:
+    """Value and source code of a cell for each bit pattern 0..15 (LiDAR 1, radar 2, band 4,
+    free 8). Read only (cached).
 
     A band cell counts as radar only together with a LiDAR endpoint: alone it attracts no beam.
     A radar cell that a LiDAR beam passed through (free) counts for nothing.
@@ -219,22 +220,21 @@ def _weights(a: float) -> tuple[F64, I8, I64]:
         value[bits] = wl * lid + wr * rad
         codes[bits] = (Source.FUSED if lid and rad else Source.LIDAR if lid
                        else Source.RADAR if rad else Source.NONE)
-    levels = sorted(set(value.tolist()))
-    rank = np.array([levels.index(v) for v in value.tolist()], dtype=np.int64)
-    for arr in (value, codes, rank):
+    for arr in (value, codes):
         arr.flags.writeable = False
-    return value, codes, rank
+    return value, codes
 
 
-def cone_pairs(cells: I64, grid: _Grid, amin: float, inc: float, n: int
-               ) -> tuple[I64, I64, F64]:
-    """Every (cell, beam) meeting of the n virtual beams (bearing amin + i inc) with the cells
-    ``keys``: (cell index (m,), beam (m,), distance of each cell's centre (cells,) m).
+def cones(cells: I64, grid: _Grid, amin: float, inc: float, n: int) -> tuple[I64, I64, F64]:
+    """The beams each of the cells ``cells`` (keys) meets, of the n virtual beams (bearing
+    amin + i inc): (first beam (k,), which may be negative or >= n, taken modulo n; number of
+    beams (k,), 0..n; distance of each cell's centre (k,) m).
 
     A ray from the sensor meets a square cell that does not contain the sensor exactly when its
     bearing lies within the cone the cell's corners subtend, so the meetings are enumerated from
     the occupied cells, not sampled along the rays: no cell is missed by a corner, and the cost
-    grows with the occupied cells, not with the beams' length.
+    grows with the occupied cells, not with the beams' length. The cell holding the sensor
+    meets every beam.
     """
     px, py = np.divmod(cells, grid.padded)
     x0 = (px - 1) * grid.res - grid.half
@@ -265,48 +265,7 @@ def cone_pairs(cells: I64, grid: _Grid, amin: float, inc: float, n: int
     inside = (xs[:, 0] < 0) & (xs[:, 3] > 0) & (ys[:, 0] < 0) & (ys[:, 3] > 0)  # the sensor
     if inside.any():  # strictly inside
         i_lo[inside], i_hi[inside] = 0, n - 1
-    count = np.clip(i_hi - i_lo + 1, 0, n)
-    total = int(count.sum())
-    cell = np.repeat(np.arange(cells.size), count)
-    beam = np.arange(total)
-    beam += np.repeat(i_lo - (np.cumsum(count) - count), count)
-    beam %= n
-    return cell, beam, dist
-
-
-def cast_exact(cell: I64, beam: I64, dist: F64, val: F64, codes: I8, n: int,
-               rank: I64 | None = None) -> tuple[F64, I8]:
-    """Of the cells each beam meets (:func:`cone_pairs`), the one of maximum value wins, the
-    nearest of them on ties (of equally near ones, one fixed by the input): (ranges (n,)
-    float64 m, the distance of its centre; codes (n,)).
-
-    val, codes: (cells,) each cell's value and source code; rank: (cells,) the rank of its value
-    among the distinct values (computed from ``val`` when not given). Each cell gets one integer
-    key ordering it by value (down), then distance (up), then index: the smallest key of a
-    beam's cells (one ``np.minimum.at``) is its winner.
-    """
-    out_r = np.full(n, np.inf, dtype=np.float64)
-    out_c = np.zeros(n, dtype=np.int8)
-    use = val[cell] > 0
-    cell, beam = cell[use], beam[use]
-    if cell.size == 0:
-        return out_r, out_c
-    if rank is None:
-        rank = np.unique(val, return_inverse=True)[1]
-    nc = dist.size
-    by_dist = np.argsort(dist)  # position -> cell (ties: in an order fixed by the input)
-    d_rank = np.empty(nc, dtype=np.int64)
-    d_rank[by_dist] = np.arange(nc)
-    top = int(rank.max()) + 1
-    span = (top + 1) * nc  # keys are below it
-    key = (top - rank) * nc + d_rank
-    best = np.full(n, span, dtype=np.int64)
-    np.minimum.at(best, beam, key[cell])
-    hit = (best < span).nonzero()[0]
-    win = by_dist[best[hit] % nc]
-    out_r[hit] = dist[win]
-    out_c[hit] = codes[win]
-    return out_r, out_c
+    return i_lo, np.clip(i_hi - i_lo + 1, 0, n), dist
 
 
 def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan:
@@ -322,13 +281,13 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
     grid = _Grid(float(params.res), float(params.grid_radius))
     band = BAND_SIGMAS * float(params.sigma_radar)
-    _, k_radar, k_band, r_bits, (r_cell, r_beam, r_dist) = _radar_layer(
+    _, k_radar, k_band, r_bits, (r_lo, r_cnt, r_dist) = _radar_layer(
         radar_fixed, lidar, grid, band)
     theta = lidar.angles
     fl = np.isfinite(rl)
     k_lidar = grid.keys(rl[fl], np.cos(theta[fl]), np.sin(theta[fl]))
     n = len(lidar)
-    # the radar's cells (their beam meetings and bits cached), then the LiDAR's other cells
+    # the radar's cells (their cones and bits cached), then the LiDAR's other cells
     nr = k_radar.size
     pos = k_radar.searchsorted(k_lidar)
     if nr:
@@ -337,24 +296,20 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     else:
         in_r = np.zeros(k_lidar.size, dtype=bool)
     k_new = k_lidar[~in_r]
-    cells = np.concatenate((k_radar, k_new))
-    if cells.size == 0 or n == 0:
+    if nr + k_new.size == 0 or n == 0:
         return fused_scan(lidar, radar_fixed, np.full(n, np.inf), np.zeros(n, np.int8), r_f)
-    bits = np.empty(cells.size, dtype=np.int64)
+    bits = np.empty(nr + k_new.size, dtype=np.uint8)
     bits[:nr] = r_bits
     bits[pos[in_r]] |= LIDAR_BIT
     bits[nr:] = LIDAR_BIT | (_member(k_band, k_new) * BAND_BIT)
-    n_cell, n_beam, n_dist = cone_pairs(k_new, grid, float(lidar.angle_min),
-                                        float(lidar.angle_increment), n)
-    cell = np.concatenate((r_cell, n_cell + k_radar.size))
-    beam = np.concatenate((r_beam, n_beam))
-    dist = np.concatenate((r_dist, n_dist))
+    n_lo, n_cnt, n_dist = cones(k_new, grid, float(lidar.angle_min),
+                                float(lidar.angle_increment), n)
     # LiDAR free space: a radar cell that a LiDAR beam crossed, more than the band before its
-    # own return, is no obstacle
+    # own return, is no obstacle (the kernel sets FREE_BIT)
     r_free = np.where(fl, rl - band, -np.inf)
-    radar_only = (bits & (LIDAR_BIT | RADAR_BIT)) == RADAR_BIT
-    crossed = radar_only[cell] & (r_free[beam] >= dist[cell])
-    bits[cell[crossed]] |= FREE_BIT  # (repeated cells: the same value written again)
-    value, code, rank = _weights(float(params.gridbasedFusion_weight))
-    ranges, codes = cast_exact(cell, beam, dist, value[bits], code[bits], n, rank[bits])
+    value, code = _weights(float(params.gridbasedFusion_weight))
+    ranges, codes = _kernels.cast(
+        np.concatenate((r_lo, n_lo)), np.concatenate((r_cnt, n_cnt)),
+        np.concatenate((r_dist, n_dist)), bits, r_free, value, code, n,
+        LIDAR_BIT, RADAR_BIT, FREE_BIT)
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)

@@ -45,11 +45,11 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.config import FusionParams
+from scanfusion_cli.fusion import _kernels
 from scanfusion_cli.fusion.common import (
-    F64,
     fused_scan,
     fusion_range,
-    lidar_inputs,
+    lidar_arrays,
     radar_on_lidar_grid,
 )
 from scanfusion_cli.types import Scan, Source
@@ -90,50 +90,10 @@ def classify(
     r_lidar, r_radar: (n,) metres, +inf = no return; on_line: (n,) bool; r_f: fusion range (m);
     d_f: fusion band (m). Returns (n,) int8 rule numbers.
     """
-    rl = np.asarray(r_lidar, dtype=np.float64)
-    rr = np.asarray(r_radar, dtype=np.float64)
-    line = np.asarray(on_line, dtype=bool)
-    fl = np.isfinite(rl)
-    fr = np.isfinite(rr)
-    both = fl & fr
-    diff = np.zeros(rl.shape, dtype=np.float64)
-    np.subtract(rl, rr, out=diff, where=both)  # R_L - R_R, only where both are finite
-    far = both & (np.abs(diff) > d_f)
-    inside = fl & (rl < r_f)
-    conds = [
-        fl & line & (far | ~fr),  # 1: |R_L - inf| = inf > dF as well
-        fl & (rl > r_f),  # 2
-        fl & ~fr & (rl < r_f),  # 7 (decided)
-        both & (diff > d_f) & inside,  # 3
-        both & (diff < -d_f) & inside,  # 4
-        ~fl & fr,  # 5
-        both & ~far,  # 6
-        fl,  # R_L == R_F exactly, off the band: the boundary of rule 2
-    ]
-    rules = [Rule.LINE, Rule.BEYOND_RF, Rule.NO_RADAR, Rule.LIDAR_LONGER, Rule.TYPE_I,
-             Rule.TYPE_II, Rule.BAND, Rule.BEYOND_RF]
-    return np.select(conds, rules, default=Rule.NONE).astype(np.int8)
-
-
-def combine(
-    r_lidar: npt.ArrayLike, r_radar: npt.ArrayLike, rules: npt.ArrayLike, params: FusionParams
-) -> tuple[F64, I8]:
-    """Ranges (n,) float64 metres and source codes (n,) int8 for the given rules."""
-    rl = np.asarray(r_lidar, dtype=np.float64)
-    rr = np.asarray(r_radar, dtype=np.float64)
-    codes = RULE_SOURCE[np.asarray(rules, dtype=np.int64)]
-    s_l2 = params.sigma_lidar**2
-    s_r2 = params.sigma_radar**2
-    w = s_r2 / (s_r2 + s_l2)
-    fused = codes == Source.FUSED
-    out = np.full(rl.shape, np.inf, dtype=np.float64)
-    out = np.where(codes == Source.LIDAR, rl, out)
-    out = np.where(codes == Source.RADAR, rr, out)
-    # Fused beams have both ranges finite; the others are masked out before the arithmetic.
-    rl_f = np.where(fused, rl, 0.0)
-    rr_f = np.where(fused, rr, 0.0)
-    out = np.where(fused, rr_f + w * (rl_f - rr_f), out)
-    return out, codes
+    rl = np.ascontiguousarray(r_lidar, dtype=np.float64).reshape(-1)
+    line = np.ascontiguousarray(on_line, dtype=np.float32).reshape(-1)
+    rr = np.ascontiguousarray(r_radar, dtype=np.float64).reshape(-1)
+    return _kernels.heuristic(rl, line, rr, float(r_f), float(d_f), 0.0)[0]
 
 
 def fuse_heuristic(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan:
@@ -144,9 +104,10 @@ def fuse_heuristic(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     Returns the fused scan on the LiDAR's grid: ranges float32 metres, intensities the source
     codes, ``extra["R_F"]`` the fusion range in metres.
     """
-    rl, line = lidar_inputs(lidar)
     rr = radar_on_lidar_grid(lidar, radar_fixed)
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
-    rules = classify(rl, rr, line, r_f, params.dF)
-    ranges, codes = combine(rl, rr, rules, params)
+    s_l2 = params.sigma_lidar**2
+    s_r2 = params.sigma_radar**2
+    w = s_r2 / (s_r2 + s_l2)  # the inverse-variance weight of the LiDAR in a fused range
+    _, ranges, codes = _kernels.heuristic(*lidar_arrays(lidar), rr, r_f, float(params.dF), w)
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)

@@ -55,26 +55,31 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.config import FusionParams
+from scanfusion_cli.fusion import _kernels
 from scanfusion_cli.fusion.common import (
     F64,
     fused_scan,
     fusion_range,
-    lidar_inputs,
+    lidar_arrays,
     radar_on_lidar_grid,
 )
-from scanfusion_cli.types import Scan, Source
+from scanfusion_cli.types import Scan
 
-I8 = npt.NDArray[np.int8]
+F32 = npt.NDArray[np.float32]
 
 LIDAR_MIN_F = 0.9  # f >= this: the beam is reported as LiDAR
 RADAR_MAX_F = 0.1  # f <= this: the beam is reported as radar
-_CLIP = 500.0  # exp(500) = 1.4e217 is finite in float64
 
 
-def sigmoid(x: npt.ArrayLike) -> F64:
-    """1 / (1 + exp(-x)), float64, without overflow (the argument is clipped to +-500)."""
-    z = np.clip(np.asarray(x, dtype=np.float64), -_CLIP, _CLIP)
-    return np.asarray(1.0 / (1.0 + np.exp(-z)), dtype=np.float64)
+def _weights_and_sources(lidar: npt.ArrayLike, inten: npt.ArrayLike, r_radar: npt.ArrayLike,
+                         r_f: float, params: FusionParams) -> tuple[F64, F32, F32]:
+    p = params.p_effective
+    return _kernels.model(
+        np.ascontiguousarray(lidar, dtype=np.float64).reshape(-1),
+        np.ascontiguousarray(inten, dtype=np.float32).reshape(-1),
+        np.ascontiguousarray(r_radar, dtype=np.float64).reshape(-1),
+        float(r_f), p, float(params.b), float(params.c), float(params.d), float(params.a),
+        math.log(9.0) / p, LIDAR_MIN_F, RADAR_MAX_F)
 
 
 def model_weight(
@@ -89,52 +94,8 @@ def model_weight(
     r_lidar, r_radar: (n,) metres, +inf = no return; on_line: (n,) bool; r_f: metres.
     Uses p, b, c, d, a of ``params``. Both-inf beams get f = 0 (their code is 0 regardless).
     """
-    sl = np.asarray(r_lidar, dtype=np.float64)
-    sr = np.asarray(r_radar, dtype=np.float64)
-    line = np.asarray(on_line, dtype=bool)
-    fl = np.isfinite(sl)
-    fr = np.isfinite(sr)
-    both = fl & fr
-    sl0 = np.where(both, sl, 0.0)
-    ds = np.where(both, sl - np.where(both, sr, 0.0), 0.0)
-    p = params.p_effective
-    band = math.log(9.0) / p
-    sig_i = sigmoid(p * ds)
-    sig_ii = sigmoid(-params.b * (ds - params.c))
-    sig_rf = sigmoid(params.d * (sl0 - r_f))
-    sig_fs = np.where(line, sigmoid(params.a * (np.abs(ds) - band)), 0.0)
-    f = (sig_i * sig_ii * (1.0 - sig_rf) + sig_rf) * (1.0 - sig_fs) + sig_fs
-    f = np.clip(f, 0.0, 1.0)
-    # radar without a return: dS = -inf -> sig_I = 0, sig_II = 1, |dS| outside the band
-    rf_l = sigmoid(params.d * (np.where(fl, sl, 0.0) - r_f))
-    fs_l = line.astype(np.float64)
-    f = np.where(fl & ~fr, rf_l * (1.0 - fs_l) + fs_l, f)
-    f = np.where(~fl, 0.0, f)  # LiDAR without a return: radar (or nothing)
-    return np.asarray(f, dtype=np.float64)
-
-
-def combine(r_lidar: npt.ArrayLike, r_radar: npt.ArrayLike, f: npt.ArrayLike) -> tuple[F64, I8]:
-    """Ranges (n,) float64 metres and source codes (n,) int8 from the weights f."""
-    sl = np.asarray(r_lidar, dtype=np.float64)
-    sr = np.asarray(r_radar, dtype=np.float64)
-    w = np.asarray(f, dtype=np.float64)
-    fl = np.isfinite(sl)
-    fr = np.isfinite(sr)
-    both = fl & fr
-    codes = np.where(
-        w >= LIDAR_MIN_F, Source.LIDAR, np.where(w <= RADAR_MAX_F, Source.RADAR, Source.FUSED)
-    ).astype(np.int8)
-    only_l = fl & ~fr  # the radar saw nothing: the LiDAR's range, or free space
-    codes[only_l] = np.where(w[only_l] >= 0.5, Source.LIDAR, Source.NONE)
-    codes[~fl & fr] = Source.RADAR
-    codes[~fl & ~fr] = Source.NONE
-    a = np.where(both, sl, 0.0)
-    b = np.where(both, sr, 0.0)
-    blend = np.clip(b + w * (a - b), np.minimum(a, b), np.maximum(a, b))
-    out = np.where(both, blend, np.where(fr, sr, np.inf))
-    out = np.where(only_l & (codes == Source.LIDAR), np.where(fl, sl, 0.0), out)
-    out = np.where(codes == Source.NONE, np.inf, out)
-    return out, codes
+    return _weights_and_sources(r_lidar, np.asarray(on_line, dtype=np.float32), r_radar, r_f,
+                                params)[0]
 
 
 def fuse_model(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan:
@@ -145,9 +106,7 @@ def fuse_model(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan:
     Returns the fused scan on the LiDAR's grid: ranges float32 metres, intensities the source
     codes, ``extra["R_F"]`` the fusion range in metres.
     """
-    sl, line = lidar_inputs(lidar)
-    sr = radar_on_lidar_grid(lidar, radar_fixed)
+    rr = radar_on_lidar_grid(lidar, radar_fixed)
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
-    f = model_weight(sl, sr, line, r_f, params)
-    ranges, codes = combine(sl, sr, f)
+    _, ranges, codes = _weights_and_sources(*lidar_arrays(lidar), rr, r_f, params)
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)
