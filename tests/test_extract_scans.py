@@ -534,18 +534,24 @@ def test_real_vlp16_rings_are_inferred_and_the_cut_is_the_plus_one_degree_laser(
         np.testing.assert_allclose(with_ring.cut.ranges, exp, rtol=1e-6)
 
 
-def test_ring_medians_are_those_of_the_elevations() -> None:
-    # the cut ring's medians are taken on the tangents z / r (arctan is monotonic): they are
-    # np.median of the elevation angles themselves (odd and even counts)
-    from scanfusion_cli.extract.scans import _median_deg, _spread_deg
+def test_ring_order_statistics_are_numpys() -> None:
+    # the cut ring's medians and spread come from selection on the tangents z / r (arctan is
+    # monotonic): they are np.median and the nearest-rank percentiles of the elevations (odd
+    # and even counts; 11 points: 0.05 x 10 = 0.5 rounds to rank 0, half to even)
+    from scanfusion_cli.extract import _binning
+    from scanfusion_cli.extract.scans import _deg, _median_deg
 
     rng = np.random.default_rng(3)
-    for n in (1, 2, 3, 4, 1799, 1800):
+    for n in (1, 2, 3, 4, 11, 31, 1799, 1800):
         el = rng.normal(0.0, 0.5, n)  # degrees
         t = np.tan(np.radians(el))
-        assert _median_deg(t) == pytest.approx(float(np.median(el)), abs=1e-12)
-        k = n - 1
-        lo, hi = _spread_deg(t)
+        z = np.zeros(n, dtype=np.int32)
+        stats, _, _ = _binning.ring_picks(z, np.ones(n, np.float32), np.arange(n), z,
+                                          np.ones(n, np.uint8), t, np.array([0], np.int32),
+                                          np.array([n]), 8, False)
+        lo, hi, p05, p95 = stats[0].tolist()
+        assert _median_deg(lo, hi) == pytest.approx(float(np.median(el)), abs=1e-12)
         srt = np.sort(el)
-        assert lo == pytest.approx(srt[round(0.05 * k)], abs=1e-12)
-        assert hi == pytest.approx(srt[round(0.95 * k)], abs=1e-12)
+        k = n - 1
+        assert _deg(p05) == pytest.approx(srt[round(0.05 * k)], abs=1e-12)
+        assert _deg(p95) == pytest.approx(srt[round(0.95 * k)], abs=1e-12)

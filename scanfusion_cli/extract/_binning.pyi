@@ -20,6 +20,9 @@ def pick_band(bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
               index: npt.NDArray[np.int64], t: npt.NDArray[np.float64],
               cut_ok: npt.NDArray[np.uint8], t_max: float,
               n: int) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32]]: ...
-def ring_tangents(ring: npt.NDArray[np.int32], t: npt.NDArray[np.float64],
-                  cut_ok: npt.NDArray[np.uint8], which: int,
-                  count: int) -> npt.NDArray[np.float64]: ...
+def ring_picks(bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
+               index: npt.NDArray[np.int64], ring: npt.NDArray[np.int32],
+               cut_ok: npt.NDArray[np.uint8], t: npt.NDArray[np.float64],
+               cands: npt.NDArray[np.int32], counts: npt.NDArray[np.int64], n: int,
+               picks: bool) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64] | None,
+                                     npt.NDArray[np.float32] | None]: ...

@@ -23,7 +23,7 @@ them; this module only computes them):
 Every kernel runs without the GIL.
 """
 
-from libc.math cimport atan2, isfinite, sqrt, fabs, M_PI
+from libc.math cimport atan2, isfinite, rint, sqrt, fabs, M_PI
 from libc.stdint cimport int32_t, int64_t, uint16_t
 
 import numpy as np
@@ -31,34 +31,41 @@ import numpy as np
 cdef extern from "_fastatan.h":
     void sf_atan2f_approx(const float *y, const float *x, float *out, ptrdiff_t n) noexcept nogil
 
+cdef extern from "_select.h":
+    double sf_select(double *a, ptrdiff_t n, ptrdiff_t k) noexcept nogil
+
+cdef extern from "_scanpass.h":
+    ctypedef struct sf_rules:
+        int n
+        double scale, shift, margin, cut2, obst2, room_lo, room_hi, obj_lo, obj_hi
+    ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t m, double lo2,
+                      double hi2, int64_t *idx, float *x, float *y, float *z) noexcept nogil
+    void sf_bins(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *a,
+                 int32_t *bins) noexcept nogil
+    void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *idx, const float *x,
+                       const float *y, const float *z, const float *a, const char *ring,
+                       ptrdiff_t ring_stride, int32_t *bins, float *r_out, double *t_out,
+                       unsigned char *flags_out, int32_t *ring_out, int64_t *slam_i,
+                       float *slam_r, int64_t *obst_i, float *obst_r, int64_t *ring_count,
+                       double *ring_tsum, int64_t *ring_pick, float *ring_best) noexcept nogil
+
+#: ring values x bins up to which scan_pass also keeps every ring's cut pick (the cut then
+#: needs no second pass); above it, ring_picks gathers the candidates' picks.
+MAX_RING_PICKS = 256 * 2048
+
 #: rad: a bound on the error of the polynomial arctangent of _fastatan.h (measured 7.4e-7 in
 #: float32; tests/test_kernels.py checks it on 10^6 points).
 cdef double _ATAN_ERR = 4e-6
 ATAN_ERR = _ATAN_ERR
 
 
-cdef void _bins(const float *x, const float *y, float *a, int32_t *out, Py_ssize_t m,
-                int32_t n) noexcept nogil:
-    """out[i] = the azimuth bin of (x[i], y[i]) by the double-precision rule (module doc);
-    a: scratch of m floats."""
-    cdef double scale = n / (2.0 * M_PI), shift = 0.5 * n + 0.5
-    cdef double margin = _ATAN_ERR * scale + 1e-9
-    cdef double u, f
-    cdef int32_t b
-    cdef Py_ssize_t i
-    sf_atan2f_approx(y, x, a, m)
-    for i in range(m):
-        u = a[i] * scale + shift  # in [0.5 - 1e-3, n + 0.5 + 1e-3]
-        b = <int32_t>u  # u > 0: truncation is floor (no libm call)
-        f = u - <double>b
-        if not (f >= margin and f <= 1.0 - margin):  # near an edge, or NaN (x = y = 0)
-            u = atan2(<double>y[i], <double>x[i]) * scale + shift  # >= 0.5
-            if not (u > 0.0 and u < n + 1.0):  # NaN or infinite coordinates: any bin
-                u = 0.0
-            b = <int32_t>u
-        if b >= n:
-            b -= n
-        out[i] = b
+cdef sf_rules _rules(int32_t n):
+    cdef sf_rules R
+    R.n = n
+    R.scale = n / (2.0 * M_PI)
+    R.shift = 0.5 * n + 0.5
+    R.margin = _ATAN_ERR * R.scale + 1e-9
+    return R
 
 
 def azimuth_bins(const float[::1] x, const float[::1] y, int32_t n):
@@ -70,9 +77,11 @@ def azimuth_bins(const float[::1] x, const float[::1] y, int32_t n):
     scratch = np.empty(m, dtype=np.float32)
     cdef int32_t[::1] o = out
     cdef float[::1] a = scratch
+    cdef sf_rules R = _rules(n)
     if m:
         with nogil:
-            _bins(&x[0], &y[0], &a[0], &o[0], m, n)
+            sf_atan2f_approx(&y[0], &x[0], &a[0], m)
+            sf_bins(&R, m, &x[0], &y[0], &a[0], &o[0])
     return out
 
 
@@ -95,12 +104,13 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     xyz: (N, 3) float32 metres (any strides); ring: (N,) uint16 or None.
     Returns a dict: ``index`` (K,) int64 input index of each kept point; ``bin`` (K,) int32;
     ``r`` (K,) float32 m; ``t`` (K,) float64, z / r (the tangent of the elevation); ``ring``
-    (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) bool, r2 <= cut_max^2;
+    (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) uint8 1 where r2 <= cut_max^2;
     ``slam`` / ``obst``: ((n,) int64 input index per bin, -1 for none; (n,) float32 range,
     +inf for none); ``ring_count`` / ``ring_tsum``: (R,) per ring value, over the cut_ok
-    points (R = 0 without a ring field).
+    points (R = 0 without a ring field); ``ring_picks``: with a ring field and R x n up to
+    MAX_RING_PICKS, ((R, n) int64, (R, n) float32) every ring's cut pick, else None.
     """
-    cdef Py_ssize_t i, j, k = 0, m = xyz.shape[0]
+    cdef Py_ssize_t i, k = 0, m = xyz.shape[0]
     cdef bint has_ring = ring is not None
     cdef int32_t rmax = -1
     if has_ring and ring.shape[0] != m:
@@ -115,79 +125,73 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     rng = np.empty(m, dtype=np.float32)
     tan = np.empty(m, dtype=np.float64)
     rings = np.empty(m, dtype=np.int32)
-    cut_ok = np.empty(m, dtype=np.uint8)
-    kxy = np.empty((3, m), dtype=np.float32)  # x, y of the kept points; scratch
+    flags = np.empty(m, dtype=np.uint8)
+    kxyz = np.empty((4, m), dtype=np.float32)  # x, y, z of the kept points, their azimuths
     slam_i = np.full(n, -1, dtype=np.int64)
     slam_r = np.full(n, -np.inf, dtype=np.float32)
     obst_i = np.full(n, -1, dtype=np.int64)
     obst_r = np.full(n, np.inf, dtype=np.float32)
     r_cnt = np.zeros(rmax + 1, dtype=np.int64)
     r_sum = np.zeros(rmax + 1, dtype=np.float64)
+    picks = None
+    if has_ring and (rmax + 1) * n <= MAX_RING_PICKS:
+        picks = (np.full((rmax + 1, n), -1, dtype=np.int64),
+                 np.full((rmax + 1, n), np.inf, dtype=np.float32))
+    if m == 0:
+        return _pass_result(index, bins, rng, tan, rings, flags, 0, slam_i, slam_r, obst_i,
+                            obst_r, r_cnt, r_sum, picks)
     cdef int64_t[::1] o_idx = index
     cdef int32_t[::1] o_bin = bins
     cdef float[::1] o_r = rng
     cdef double[::1] o_t = tan
     cdef int32_t[::1] o_ring = rings
-    cdef unsigned char[::1] o_cut = cut_ok
-    cdef float[:, ::1] o_xy = kxy
-    cdef int64_t[::1] s_i = slam_i
-    cdef float[::1] s_r = slam_r
-    cdef int64_t[::1] b_i = obst_i
-    cdef float[::1] b_r = obst_r
-    cdef int64_t[::1] rc = r_cnt
+    cdef unsigned char[::1] o_fl = flags
+    cdef float[:, ::1] o_xyz = kxyz
+    cdef int64_t[::1] s_i = slam_i, b_i = obst_i, rc = r_cnt
+    cdef float[::1] s_r = slam_r, b_r = obst_r
     cdef double[::1] rs = r_sum
+    cdef int64_t[:, ::1] rp
+    cdef float[:, ::1] rb
+    cdef int64_t *p_rp = NULL
+    cdef float *p_rb = NULL
+    cdef int64_t *p_rc = NULL
+    cdef double *p_rs = NULL
+    if picks is not None:
+        rp = picks[0]
+        rb = picks[1]
+        p_rp = &rp[0, 0]
+        p_rb = &rb[0, 0]
+    if rmax >= 0:
+        p_rc = &rc[0]
+        p_rs = &rs[0]
+    cdef sf_rules R = _rules(n)
+    R.cut2 = cut_max * cut_max
+    R.obst2 = obst_max * obst_max
+    R.room_lo, R.room_hi, R.obj_lo, R.obj_hi = room_lo, room_hi, obj_lo, obj_hi
     cdef double lo2 = min_range * min_range
-    cdef double cut2 = cut_max * cut_max, obst2 = obst_max * obst_max
-    cdef double hi2 = cut2 if cut2 > obst2 else obst2
-    cdef double x, y, z, r2, rd, t
-    cdef float r
-    cdef int32_t b, rg
-    cdef bint in_cut, c
+    cdef double hi2 = R.cut2 if R.cut2 > R.obst2 else R.obst2
+    cdef const char *ring_p = <const char *>&ring[0] if has_ring else NULL
+    cdef Py_ssize_t ring_stride = ring.strides[0] if has_ring else 0
     with nogil:
-        # 1. the kept points (written so that NaN fails every test)
-        for i in range(m):
-            x = xyz[i, 0]
-            y = xyz[i, 1]
-            z = xyz[i, 2]
-            r2 = x * x + y * y
-            if not (r2 > 0.0 and r2 >= lo2 and r2 <= hi2 and isfinite(z)):
-                continue
-            rd = sqrt(r2)
-            o_idx[k] = i
-            o_r[k] = <float>rd
-            o_t[k] = z / rd
-            o_cut[k] = (r2 <= cut2) | ((r2 <= obst2) << 1)  # bit 0: cut and SLAM, 1: obstacles
-            o_ring[k] = ring[i] if has_ring else -1
-            o_xy[0, k] = <float>x
-            o_xy[1, k] = <float>y
-            k += 1
-        # 2. their bins
-        if k:
-            _bins(&o_xy[0, 0], &o_xy[1, 0], &o_xy[2, 0], &o_bin[0], k, n)
-        # 3. the SLAM and obstacle picks, the rings' elevations
-        for j in range(k):
-            i = o_idx[j]
-            z = xyz[i, 2]
-            r = o_r[j]
-            b = o_bin[j]
-            in_cut = o_cut[j] & 1
-            if has_ring and in_cut:
-                rg = o_ring[j]
-                rc[rg] += 1
-                rs[rg] += o_t[j]
-            # selects, not jumps: which point wins a bin is unpredictable
-            c = in_cut and z >= room_lo and z <= room_hi and r >= s_r[b]
-            s_r[b] = r if c else s_r[b]
-            s_i[b] = i if c else s_i[b]
-            c = (o_cut[j] & 2) and z >= obj_lo and z <= obj_hi and r <= b_r[b]
-            b_r[b] = r if c else b_r[b]
-            b_i[b] = i if c else b_i[b]
+        k = sf_keep(<const char *>&xyz[0, 0], xyz.strides[0], xyz.strides[1], m, lo2, hi2,
+                    &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0])
+        sf_atan2f_approx(&o_xyz[1, 0], &o_xyz[0, 0], &o_xyz[3, 0], k)
+        sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0],
+                      &o_xyz[3, 0], ring_p, ring_stride, &o_bin[0], &o_r[0], &o_t[0],
+                      &o_fl[0], &o_ring[0], &s_i[0], &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs,
+                      p_rp, p_rb)
+    return _pass_result(index, bins, rng, tan, rings, flags, k, slam_i, slam_r, obst_i,
+                        obst_r, r_cnt, r_sum, picks)
+
+
+cdef dict _pass_result(index, bins, rng, tan, rings, flags, Py_ssize_t k, slam_i, slam_r,
+                       obst_i, obst_r, r_cnt, r_sum, picks):
     slam_r[slam_i < 0] = np.inf
     return {
         "index": index[:k], "bin": bins[:k], "r": rng[:k], "t": tan[:k],
-        "ring": rings[:k], "cut_ok": cut_ok[:k] & 1,
+        "ring": rings[:k], "cut_ok": flags[:k] & 1,
         "slam": (slam_i, slam_r), "obst": (obst_i, obst_r),
-        "ring_count": r_cnt, "ring_tsum": r_sum,
+        "ring_count": r_cnt, "ring_tsum": r_sum, "ring_picks": picks,
     }
 
 
@@ -231,15 +235,77 @@ cdef _pick(const int32_t[:] bins, const float[:] r, const int64_t[:] index,
     return pick, best
 
 
-def ring_tangents(const int32_t[:] ring, const double[:] t, const unsigned char[:] cut_ok,
-                  int32_t which, Py_ssize_t count):
-    """(count,) float64: the t of the cut_ok kept points of ring ``which`` (count of them)."""
-    out = np.empty(count, dtype=np.float64)
-    cdef double[:] o = out
-    cdef Py_ssize_t i, k = 0, m = ring.shape[0]
+cdef void _order_stats(double *t, Py_ssize_t n, double *out) noexcept nogil:
+    """out = the values of ranks (n - 1) // 2 and n // 2 (the median's two middle values),
+    round(0.05 (n - 1)) and round(0.95 (n - 1)) (nearest-rank 5th and 95th percentiles) of
+    the n >= 1 values t (reordered)."""
+    cdef Py_ssize_t r[4]
+    cdef Py_ssize_t order[4]
+    cdef Py_ssize_t q, w, base = 0, rank
+    r[0] = (n - 1) // 2
+    r[1] = n // 2
+    r[2] = <Py_ssize_t>rint(0.05 * (n - 1))  # half to even, as Python's round()
+    r[3] = <Py_ssize_t>rint(0.95 * (n - 1))
+    # ranks ascending: p05 <= median's <= p95
+    order[0], order[1], order[2], order[3] = 2, 0, 1, 3
+    for q in range(4):
+        w = order[q]
+        rank = r[w]
+        if rank < base:  # a rank equal to an earlier one: already in place
+            out[w] = t[rank]
+            continue
+        out[w] = sf_select(t + base, n - base, rank - base)
+        base = rank + 1 if rank + 1 < n else rank
+
+
+def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] index,
+               const int32_t[::1] ring, const unsigned char[::1] cut_ok, const double[::1] t,
+               const int32_t[::1] cands, const int64_t[::1] counts, int32_t n, bint picks):
+    """For each candidate ring (``cands``, with ``counts`` >= 1 cut_ok points each), in one
+    pass: the order statistics of the tangents of its points (see _order_stats: (C, 4)
+    float64 [median's lower, median's upper, 5th percentile, 95th percentile]) and, with
+    ``picks``, its cut pick (as :func:`pick_ring`: (C, n) int64 and (C, n) float32; else
+    None, None)."""
+    cdef Py_ssize_t i, m = bins.shape[0], nc = cands.shape[0], c
+    cdef int32_t rmax = -1, b, rg
+    for c in range(nc):
+        rmax = max(rmax, cands[c])
+    slot_np = np.full(rmax + 2, -1, dtype=np.int64)
+    cdef int64_t[::1] slot = slot_np
+    offs_np = np.zeros(nc + 1, dtype=np.int64)
+    cdef int64_t[::1] offs = offs_np
+    for c in range(nc):
+        slot[cands[c]] = c
+        offs[c + 1] = offs[c] + counts[c]
+    tans_np = np.empty(offs[nc], dtype=np.float64)
+    fill_np = offs_np[:nc].copy()
+    stats_np = np.full((nc, 4), np.nan, dtype=np.float64)
+    picks_np = np.full((nc if picks else 1, n), -1, dtype=np.int64)
+    best_np = np.full((nc if picks else 1, n), np.inf, dtype=np.float32)
+    cdef double[::1] tans = tans_np
+    cdef int64_t[::1] fill = fill_np
+    cdef double[:, ::1] stats = stats_np
+    cdef int64_t[:, ::1] pk = picks_np
+    cdef float[:, ::1] best = best_np
     with nogil:
         for i in range(m):
-            if (cut_ok[i] & 1) and ring[i] == which and k < count:
-                o[k] = t[i]
-                k += 1
-    return out[:k]
+            rg = ring[i]
+            if not (cut_ok[i] & 1) or rg < 0 or rg > rmax:
+                continue
+            c = slot[rg]
+            if c < 0:
+                continue
+            if fill[c] < offs[c + 1]:
+                tans[fill[c]] = t[i]
+                fill[c] += 1
+            if picks:
+                b = bins[i]
+                if r[i] <= best[c, b]:
+                    best[c, b] = r[i]
+                    pk[c, b] = index[i]
+        for c in range(nc):
+            if fill[c] > offs[c]:
+                _order_stats(&tans[offs[c]], fill[c] - offs[c], &stats[c, 0])
+    if not picks:
+        return stats_np, None, None
+    return stats_np, picks_np, best_np

@@ -20,7 +20,15 @@
 #define SF_A5 -0.03689862924625609f
 #define SF_A6 0.007825482945512283f
 
-static void sf_atan2f_approx(const float *restrict y, const float *restrict x,
+#ifndef SF_CLONES
+#if defined(__x86_64__) && defined(__linux__) && defined(__GNUC__) && !defined(__clang__)
+#define SF_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define SF_CLONES
+#endif
+#endif
+
+SF_CLONES static void sf_atan2f_approx(const float *restrict y, const float *restrict x,
                              float *restrict out, ptrdiff_t n)
 {
     for (ptrdiff_t i = 0; i < n; i++) {

@@ -22,6 +22,9 @@ from libc.stdint cimport int32_t, int64_t, uint64_t
 
 import numpy as np
 
+cdef extern from "_select.h":
+    double sf_select(double *a, ptrdiff_t n, ptrdiff_t k) noexcept nogil
+
 cdef extern from "_simd.h":
     int sf_count(const float *x, const float *y, int m, float nx, float ny, float e,
                  float thr) noexcept nogil
@@ -415,6 +418,23 @@ cdef inline bint _recheck(_Fit F, Py_ssize_t k, Line L) noexcept nogil:
     return _holds(F, F.best_members, k, L)
 
 
+cdef double _median(const double[:, ::1] pts, const int64_t[::1] idx, Py_ssize_t n, int col):
+    """np.median of column ``col`` of the n points idx (n >= 1): the middle value, or the mean
+    of the two middle ones."""
+    buf_np = np.empty(n)
+    cdef double[::1] buf = buf_np
+    cdef Py_ssize_t i
+    cdef double lo, hi
+    for i in range(n):
+        buf[i] = pts[idx[i], col]
+    with nogil:
+        hi = sf_select(&buf[0], n, n // 2)
+        if n % 2:
+            return hi
+        lo = sf_select(&buf[0], n // 2, n // 2 - 1)  # the largest of the lower half
+    return (lo + hi) / 2.0
+
+
 def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr, double min_left,
         object rng, double max_gap, bint occlusion, double chord, double clear_factor,
         const double[::1] open_bearings):
@@ -477,9 +497,7 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr, dou
             p += 1
         else:
             F.is_open[j] = 1
-    xs = np.asarray(pts)[idx_np, 0]
-    ys = np.asarray(pts)[idx_np, 1]
-    cdef double cx = float(np.median(xs)), cy = float(np.median(ys))  # robust to absurd points
+    cdef double cx = _median(pts, idx, n0, 0), cy = _median(pts, idx, n0, 1)  # robust
     for p in range(n0):
         F.rg[p] = hypot(pts[idx[p], 0], pts[idx[p], 1])
         F.qx[p] = pts[idx[p], 0] - cx

@@ -12,10 +12,12 @@
 #include <math.h>
 #include <stddef.h>
 
+#ifndef SF_CLONES
 #if defined(__x86_64__) && defined(__linux__) && defined(__GNUC__) && !defined(__clang__)
 #define SF_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define SF_CLONES
+#endif
 #endif
 
 /* the points within thr of the line */

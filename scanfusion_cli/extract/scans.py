@@ -247,23 +247,10 @@ def _deg(t: float) -> float:
     return math.degrees(math.atan(t))
 
 
-def _median_deg(t: F64) -> float:
-    """The median elevation (deg) of points with tangents ``t`` (non-empty, no NaN): arctan is
-    monotonic, so the median of the tangents gives the median of the elevations."""
-    k = t.size // 2
-    if t.size % 2:
-        return _deg(float(np.partition(t, k)[k]))
-    part = np.partition(t, (k - 1, k))
-    return 0.5 * (_deg(float(part[k - 1])) + _deg(float(part[k])))
-
-
-def _spread_deg(t: F64) -> tuple[float, float]:
-    """The 5th and 95th percentiles (nearest rank) of the elevations (deg) of a non-empty
-    array of tangents."""
-    k = t.size - 1
-    lo, hi = round(0.05 * k), round(0.95 * k)
-    part = np.partition(t, (lo, hi))
-    return _deg(float(part[lo])), _deg(float(part[hi]))
+def _median_deg(lower: float, upper: float) -> float:
+    """The median elevation (deg) from the two middle tangents (equal for an odd count): arctan
+    is monotonic, so the median of the tangents gives the median of the elevations."""
+    return _deg(lower) if lower == upper else 0.5 * (_deg(lower) + _deg(upper))
 
 
 class _Kept(NamedTuple):
@@ -277,28 +264,39 @@ class _Kept(NamedTuple):
     cut_ok: npt.NDArray[np.uint8]  # (K,) 1: within the cut's range
     ring_count: npt.NDArray[np.int64]  # (R,) cut_ok points per ring value
     ring_tsum: F64  # (R,) their sum of t
+    ring_picks: tuple[npt.NDArray[np.int64], F32] | None  # (R, n) every ring's cut pick
 
 
-def _nearest_horizontal_ring(kept: _Kept) -> tuple[int, F64]:
+_Pick = tuple[npt.NDArray[np.int64], F32]  # (n,) input index (-1 none), (n,) range (inf)
+
+
+def _nearest_horizontal_ring(kept: _Kept, n: int) -> tuple[int, tuple[float, float], _Pick]:
     """The ring (>= 0) whose median elevation is nearest 0 deg; of rings within RING_TIE_DEG
-    of that, the highest (see the module doc); and the tangents of its points.
+    of that, the highest (see the module doc); the 5th and 95th percentiles of its elevations
+    (deg), and its cut pick.
 
     Medians are exact but computed only for candidates picked by the per-ring mean (the
     elevation of the mean tangent), those within RING_TIE_DEG + RING_MEAN_SLACK_DEG of the mean
-    nearest 0.
+    nearest 0 (their order statistics, and picks if the pass did not keep them, in one pass).
     """
     cnt = kept.ring_count
     present = np.flatnonzero(cnt)
     mean = np.degrees(np.arctan(kept.ring_tsum[present] / cnt[present]))
     mag = np.abs(mean)
-    cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG]
-    tans = [_binning.ring_tangents(kept.ring, kept.t, kept.cut_ok, int(k), int(cnt[k]))
-            for k in cand]
-    med = np.array([_median_deg(t) for t in tans])
+    cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG].astype(np.int32)
+    stats, picks, ranges = _binning.ring_picks(kept.bins, kept.r, kept.point, kept.ring,
+                                               kept.cut_ok, kept.t, cand, cnt[cand], n,
+                                               kept.ring_picks is None)
+    med = np.array([_median_deg(lo, hi) for lo, hi in stats[:, :2].tolist()])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
     best = int(tied[np.argmax(med[tied])])
-    return int(cand[best]), tans[best]
+    ring = int(cand[best])
+    spread = (_deg(float(stats[best, 2])), _deg(float(stats[best, 3])))
+    if picks is None or ranges is None:
+        assert kept.ring_picks is not None
+        return ring, spread, (kept.ring_picks[0][ring], kept.ring_picks[1][ring])
+    return ring, spread, (picks[best], ranges[best])
 
 
 class _Beams(NamedTuple):
@@ -314,9 +312,6 @@ def _beams(pick: npt.NDArray[np.int64], ranges: F32, xyz: F32) -> _Beams:
     return _Beams(ranges, pick, beams, xy)
 
 
-_Pick = tuple[npt.NDArray[np.int64], F32]  # (n,) input index (-1 none), (n,) range (inf)
-
-
 def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
                 ) -> tuple[_Pick, ScanWarning | None]:
     """The cut's pick, and a warning if the cut ring has no point, or if the cloud has no ring
@@ -327,15 +322,18 @@ def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
     if not has_ring:
         rings = infer_rings(np.arctan(kept.t))  # all finite here
         on = kept.cut_ok.view(bool)
-        kept = kept._replace(ring=rings,
+        kept = kept._replace(ring=rings, ring_picks=None,
                              ring_count=np.bincount(rings[on], minlength=1),
                              ring_tsum=np.bincount(rings[on], weights=kept.t[on],
                                                    minlength=1).astype(np.float64))
     if not kept.ring_count.any():  # no point within the cut's range
         return _binning.pick_band(kept.bins, kept.r, kept.point, kept.t, kept.cut_ok, -1.0, n), None
     if cut_ring >= 0:
-        pick = _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
-                                  int(cut_ring), n)
+        if kept.ring_picks is not None and int(cut_ring) < kept.ring_count.size:
+            pick = (kept.ring_picks[0][cut_ring], kept.ring_picks[1][cut_ring])
+        else:
+            pick = _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
+                                      int(cut_ring), n)
         if int(cut_ring) >= kept.ring_count.size or not kept.ring_count[cut_ring]:
             present = np.flatnonzero(kept.ring_count)
             return pick, EmptyScanWarning(
@@ -343,11 +341,9 @@ def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
                 f"{int(present.min())}..{int(present.max())}); the 2D cut scan is empty"
             )
         return pick, None
-    ring, tans = _nearest_horizontal_ring(kept)
-    lo, hi = _spread_deg(tans)
+    _, (lo, hi), pick = _nearest_horizontal_ring(kept, n)
     if hi - lo <= RING_MAX_SPREAD_DEG:
-        return _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
-                                  ring, n), None
+        return pick, None
     t_max = math.tan(math.radians(CUT_BAND_DEG))
     in_band = int(np.count_nonzero((np.abs(kept.t) <= t_max) & (kept.cut_ok != 0)))
     return _binning.pick_band(kept.bins, kept.r, kept.point, kept.t, kept.cut_ok, t_max, n), \
@@ -430,7 +426,7 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
         float(params.room_height_max), float(params.object_height_min),
         float(params.object_height_max))
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
-                 k["ring_count"], k["ring_tsum"])
+                 k["ring_count"], k["ring_tsum"], k["ring_picks"])
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
         warnings.warn(cut_problem, stacklevel=2)

@@ -1,0 +1,133 @@
+/* The pass over a cloud's points of _binning.scan_pass, as plain C loops (see _binning.pyx
+ * for the contract). Three loops: keep (branch-free compaction of the valid points), the
+ * vectorised arctangent of _fastatan.h, then bins and picks per kept point.
+ */
+#ifndef SCANFUSION_SCANPASS_H
+#define SCANFUSION_SCANPASS_H
+
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "_fastatan.h"
+
+/* Keep the points whose float64 r2 = x^2 + y^2 satisfies r2 > 0, r2 >= lo2 and r2 <= hi2 and
+ * whose z is finite (NaN fails every test). xyz rows are s0 bytes apart, coordinates s1 bytes
+ * apart (any alignment). Writes the kept points' input index and x, y, z; returns their count.
+ */
+static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t m,
+                         double lo2, double hi2, int64_t *restrict idx, float *restrict x,
+                         float *restrict y, float *restrict z)
+{
+    ptrdiff_t k = 0;
+    for (ptrdiff_t i = 0; i < m; i++) {
+        const char *row = base + i * s0;
+        float fx, fy, fz;
+        __builtin_memcpy(&fx, row, sizeof fx);
+        __builtin_memcpy(&fy, row + s1, sizeof fy);
+        __builtin_memcpy(&fz, row + 2 * s1, sizeof fz);
+        double r2 = (double)fx * fx + (double)fy * fy;
+        int ok = (r2 > 0.0) & (r2 >= lo2) & (r2 <= hi2) & (fabsf(fz) <= 3.4028235e38f);
+        idx[k] = i;  /* written always, kept only when ok (branch-free compaction) */
+        x[k] = fx;
+        y[k] = fy;
+        z[k] = fz;
+        k += ok;
+    }
+    return k;
+}
+
+typedef struct {
+    int n;            /* bins */
+    double scale, shift, margin;  /* bin rule: u = atan2 * scale + shift; margin: the bound */
+    double cut2, obst2;           /* squared ranges of the cut and SLAM, of the obstacles */
+    double room_lo, room_hi, obj_lo, obj_hi;
+} sf_rules;
+
+/* The azimuth bin of (x, y) by the double-precision rule, given a, its polynomial arctangent:
+ * floor(atan2(y, x) * n / 2pi + n / 2 + 1/2), n taken back to 0, with the library's atan2
+ * where a lies within the bound (margin) of a bin edge. NaN coordinates and (0, 0) give a bin
+ * in [0, n) (any). */
+static inline int sf_bin(const sf_rules *R, float a, float x, float y)
+{
+    double u = a * R->scale + R->shift;  /* in [0.5 - 1e-3, n + 0.5 + 1e-3] */
+    int b = (int)u;  /* u > 0: truncation is floor */
+    double f = u - (double)b;
+    if (!(f >= R->margin && f <= 1.0 - R->margin)) {  /* near an edge, or NaN */
+        u = atan2((double)y, (double)x) * R->scale + R->shift;  /* >= 0.5 */
+        if (!(u > 0.0 && u < R->n + 1.0))
+            u = 0.0;  /* NaN or infinite coordinates: any bin */
+        b = (int)u;
+    }
+    return b - ((b >= R->n) ? R->n : 0);
+}
+
+/* bins[j] = sf_bin of the k points (x, y) with polynomial arctangents a */
+static void sf_bins(const sf_rules *R, ptrdiff_t k, const float *restrict x,
+                    const float *restrict y, const float *restrict a, int32_t *restrict bins)
+{
+    for (ptrdiff_t j = 0; j < k; j++)
+        bins[j] = sf_bin(R, a[j], x[j], y[j]);
+}
+
+/* Per kept point j (k of them, x, y, z, their polynomial azimuths a): its bin (the double-
+ * precision rule: the library's atan2 where a lies within the bound of a bin edge), range r,
+ * tangent t = z / r, flags (bit 0: r2 <= cut2, bit 1: r2 <= obst2) and ring; the SLAM scan's
+ * furthest and the obstacle scan's nearest point per bin (the later point on equal ranges);
+ * per ring value the cut_ok points and their sum of t; and, when rings and ring_best are given
+ * (R = rmax + 1 rings), per ring and bin the nearest cut_ok point (ring_best[rg * n + b]). */
+static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restrict idx,
+                          const float *restrict x, const float *restrict y,
+                          const float *restrict z, const float *restrict a,
+                          const char *ring, ptrdiff_t ring_stride,
+                          int32_t *restrict bins, float *restrict r_out,
+                          double *restrict t_out, unsigned char *restrict flags_out,
+                          int32_t *restrict ring_out,
+                          int64_t *restrict slam_i, float *restrict slam_r,
+                          int64_t *restrict obst_i, float *restrict obst_r,
+                          int64_t *restrict ring_count, double *restrict ring_tsum,
+                          int64_t *restrict ring_pick, float *restrict ring_best)
+{
+    const int n = R->n;
+    for (ptrdiff_t j = 0; j < k; j++) {
+        int b = sf_bin(R, a[j], x[j], y[j]);
+        double r2 = (double)x[j] * x[j] + (double)y[j] * y[j];
+        double rd = sqrt(r2);
+        float r = (float)rd;
+        double t = z[j] / rd;
+        int in_cut = r2 <= R->cut2;
+        int in_obst = r2 <= R->obst2;
+        int64_t i = idx[j];
+        int rg = -1;
+        if (ring) {
+            uint16_t v;
+            __builtin_memcpy(&v, ring + i * ring_stride, sizeof v);
+            rg = v;
+        }
+        bins[j] = b;
+        r_out[j] = r;
+        t_out[j] = t;
+        flags_out[j] = (unsigned char)(in_cut | (in_obst << 1));
+        ring_out[j] = rg;
+        float zf = z[j];
+        /* selects, not jumps: which point wins a bin is unpredictable */
+        int c = in_cut & (zf >= R->room_lo) & (zf <= R->room_hi) & (r >= slam_r[b]);
+        slam_r[b] = c ? r : slam_r[b];
+        slam_i[b] = c ? i : slam_i[b];
+        c = in_obst & (zf >= R->obj_lo) & (zf <= R->obj_hi) & (r <= obst_r[b]);
+        obst_r[b] = c ? r : obst_r[b];
+        obst_i[b] = c ? i : obst_i[b];
+        if (ring && in_cut) {
+            ring_count[rg] += 1;
+            ring_tsum[rg] += t;
+            if (ring_best) {
+                ptrdiff_t q = (ptrdiff_t)rg * n + b;
+                c = r <= ring_best[q];
+                ring_best[q] = c ? r : ring_best[q];
+                ring_pick[q] = c ? i : ring_pick[q];
+            }
+        }
+    }
+}
+
+#endif
