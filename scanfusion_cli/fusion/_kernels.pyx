@@ -9,8 +9,9 @@ when its intensity exceeds 0.5 and it has a return. Outputs are float32 ranges (
 and float32 source codes (0 none, 1 LiDAR, 2 radar, 3 fused), a LaserScan's arrays.
 """
 
-from libc.math cimport exp, fabs, isfinite, INFINITY
+from libc.math cimport atan2, ceil, exp, fabs, floor, isfinite, sqrt, INFINITY, M_PI
 from libc.stdint cimport int8_t, int64_t
+from libc.stdlib cimport qsort
 
 import numpy as np
 
@@ -166,6 +167,46 @@ def model(const double[::1] lidar, const float[::1] inten, const double[::1] rad
     return f_np, ranges_np, codes_np
 
 
+cdef void _cast(Py_ssize_t k, const int64_t *lo, const int64_t *count, const double *dist,
+                unsigned char *bits, const double *r_free, const double *value,
+                const int8_t *code, Py_ssize_t n, unsigned char lidar_bit,
+                unsigned char radar_bit, unsigned char free_bit, double *best_v,
+                double *best_d, int8_t *best_c) noexcept nogil:
+    """The grid-based cast (see :func:`cast`); best_v, best_d, best_c: (n,) scratch, initially
+    0, +inf and 0."""
+    cdef Py_ssize_t j, t, beam, start
+    cdef double v, dj
+    for j in range(k):
+        if (bits[j] & (lidar_bit | radar_bit)) != radar_bit:
+            continue
+        start = lo[j] % n
+        if start < 0:
+            start += n
+        for t in range(count[j]):
+            beam = start + t
+            if beam >= n:
+                beam -= n
+            if r_free[beam] >= dist[j]:
+                bits[j] |= free_bit
+                break
+    for j in range(k):
+        v = value[bits[j]]
+        if not v > 0.0:
+            continue
+        dj = dist[j]
+        start = lo[j] % n
+        if start < 0:
+            start += n
+        for t in range(count[j]):
+            beam = start + t
+            if beam >= n:
+                beam -= n
+            if v > best_v[beam] or (v == best_v[beam] and dj < best_d[beam]):
+                best_v[beam] = v
+                best_d[beam] = dj
+                best_c[beam] = code[bits[j]]
+
+
 def cast(const int64_t[::1] lo, const int64_t[::1] count, const double[::1] dist,
          unsigned char[::1] bits, const double[::1] r_free, const double[::1] value,
          const int8_t[::1] code, Py_ssize_t n, unsigned char lidar_bit, unsigned char radar_bit,
@@ -179,42 +220,206 @@ def cast(const int64_t[::1] lo, const int64_t[::1] count, const double[::1] dist
     whose value (``value[bits]``) is positive, the one of the greatest value, the nearest of
     those, the first of equally near ones. Returns (ranges (n,) float32, the winner's distance,
     +inf where none; codes (n,) float32, ``code[bits]`` of the winner, 0 where none)."""
-    cdef Py_ssize_t k = lo.shape[0], j, t, beam, start
+    cdef Py_ssize_t k = lo.shape[0]
     best_v_np = np.zeros(n, dtype=np.float64)
     best_d_np = np.full(n, INFINITY, dtype=np.float64)
     best_c_np = np.zeros(n, dtype=np.int8)
     cdef double[::1] best_v = best_v_np, best_d = best_d_np
     cdef int8_t[::1] best_c = best_c_np
-    cdef double v, dj
-    cdef unsigned char only = radar_bit
+    if k and n:
+        with nogil:
+            _cast(k, &lo[0], &count[0], &dist[0], &bits[0], &r_free[0], &value[0], &code[0],
+                  n, lidar_bit, radar_bit, free_bit, &best_v[0], &best_d[0], &best_c[0])
+    return best_d_np.astype(np.float32), best_c_np.astype(np.float32)
+
+
+cdef inline double _pseudo(double dot, double cross) noexcept nogil:
+    """A monotonic stand-in for atan2(cross, dot) on (-pi, pi] (the diamond angle, in (-2, 2])."""
+    cdef double s = fabs(dot) + fabs(cross)
+    if s == 0.0:
+        return 0.0
+    if dot >= 0.0:
+        return cross / s
+    return (2.0 if cross >= 0.0 else -2.0) - cross / s
+
+
+cdef void _cone(int64_t key, double res, double half, int64_t padded, double amin, double inc,
+                Py_ssize_t n, int64_t *lo, int64_t *cnt, double *dist) noexcept nogil:
+    """The beams one cell meets (see :func:`cones`)."""
+    cdef double px_ = <double>(key // padded), py_ = <double>(key % padded)
+    cdef double x0 = (px_ - 1.0) * res - half, y0 = (py_ - 1.0) * res - half
+    cdef double cx = x0 + 0.5 * res, cy = y0 + 0.5 * res
+    cdef double dmin = INFINITY, dmax = -INFINITY, d, a_lo, a_hi, span
+    cdef double[4] xs
+    cdef double[4] ys
+    cdef int q, qmin = 0, qmax = 0
+    cdef int64_t i_lo, i_hi, c
+    dist[0] = sqrt(cx * cx + cy * cy)
+    if x0 < 0.0 and x0 + res > 0.0 and y0 < 0.0 and y0 + res > 0.0:  # the sensor
+        lo[0] = 0
+        cnt[0] = n
+        return
+    xs[0] = x0
+    xs[1] = x0
+    xs[2] = x0 + res
+    xs[3] = x0 + res
+    ys[0] = y0
+    ys[1] = y0 + res
+    ys[2] = y0
+    ys[3] = y0 + res
+    for q in range(4):
+        if xs[q] == 0.0 and ys[q] == 0.0:
+            continue  # a corner at the sensor spans nothing beyond the others
+        d = _pseudo(cx * xs[q] + cy * ys[q], cx * ys[q] - cy * xs[q])
+        if d < dmin:
+            dmin = d
+            qmin = q
+        if d > dmax:
+            dmax = d
+            qmax = q
+    a_lo = atan2(ys[qmin], xs[qmin])
+    a_hi = atan2(ys[qmax], xs[qmax])
+    span = a_hi - a_lo
+    if span < 0.0:
+        span += 2.0 * M_PI
+    i_lo = <int64_t>ceil((a_lo - amin) / inc - 1e-9)
+    i_hi = <int64_t>floor((a_lo + span - amin) / inc + 1e-9)
+    c = i_hi - i_lo + 1
+    lo[0] = i_lo
+    cnt[0] = 0 if c < 0 else (n if c > n else c)
+
+
+def cones(const int64_t[::1] cells, double res, double half, int64_t padded, double amin,
+          double inc, Py_ssize_t n):
+    """The beams each cell (a grid key: padded index (ix + 1) * padded + (iy + 1) of the cell
+    [ix res - half, (ix + 1) res - half) x [iy res - half, ...)) meets, of the n beams at
+    bearings amin + i inc: a ray from the sensor meets a square cell not containing the sensor
+    exactly when its bearing lies in the cone of the cell's corners (a corner at the sensor
+    spans nothing beyond the others); the cell strictly containing the sensor meets every
+    beam. Returns (first beam (k,) int64, possibly < 0 or >= n: taken modulo n; the number of
+    beams (k,) int64 in 0..n; the distance of the cell's centre (k,) float64 m). The extreme
+    corners are chosen by a monotonic pseudo-angle relative to the centre's direction, and
+    their bearings are the library's atan2."""
+    cdef Py_ssize_t k = cells.shape[0], j
+    lo_np = np.empty(k, dtype=np.int64)
+    cnt_np = np.empty(k, dtype=np.int64)
+    dist_np = np.empty(k, dtype=np.float64)
+    cdef int64_t[::1] lo = lo_np, cnt = cnt_np
+    cdef double[::1] dist = dist_np
     with nogil:
         for j in range(k):
-            if (bits[j] & (lidar_bit | radar_bit)) != only:
+            _cone(cells[j], res, half, padded, amin, inc, n, &lo[j], &cnt[j], &dist[j])
+    return lo_np, cnt_np, dist_np
+
+
+cdef int _cmp_i64(const void *a, const void *b) noexcept nogil:
+    cdef int64_t x = (<const int64_t *>a)[0], y = (<const int64_t *>b)[0]
+    return (x > y) - (x < y)
+
+
+cdef inline bint _member(const int64_t *keys, Py_ssize_t m, int64_t key) noexcept nogil:
+    """key is in the sorted array keys (m)."""
+    cdef Py_ssize_t lo = 0, hi = m, mid
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if keys[mid] < key:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo < m and keys[lo] == key
+
+
+def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin_t,
+              double res, double half, int64_t padded, int64_t side, double amin, double inc,
+              const int64_t[::1] k_radar, const unsigned char[::1] r_bits,
+              const int64_t[::1] r_lo, const int64_t[::1] r_cnt, const double[::1] r_dist,
+              const int64_t[::1] k_band, double band, const double[::1] value,
+              const int8_t[::1] code, unsigned char lidar_bit, unsigned char radar_bit,
+              unsigned char band_bit, unsigned char free_bit):
+    """Grid-based fusion of one LiDAR scan (gridbased.py, steps 1-4) against a radar layer.
+
+    rl: (n,) the LiDAR's ranges (m, +inf none) at bearings amin + i inc with cos/sin (float32,
+    as the grid's coordinates are); the grid: cell size res, half-side half (m), keys as in
+    :func:`cones` (padded = side + 2). The radar layer: its cells' sorted keys, bits
+    (radar_bit, band_bit), cones (first beam, count, distance), the band's sorted keys; band
+    (m): the radar's range uncertainty. A LiDAR endpoint's cell is found in float32,
+    ``u = r * (cos * (1 / res)) + half / res + 1`` (likewise v), inside when 1 <= u, v <
+    side + 1. Returns (ranges (n,) float32, codes (n,) float32) as :func:`cast`."""
+    cdef Py_ssize_t n = rl.shape[0], i, j, m = 0, nr = k_radar.shape[0], nb = k_band.shape[0]
+    cdef Py_ssize_t k_new = 0, pos
+    keys_np = np.empty(max(n, 1), dtype=np.int64)
+    cdef int64_t[::1] keys = keys_np
+    cdef float off = <float>(half / res + 1.0), inv = <float>(1.0 / res), hi = <float>(side + 1)
+    cdef float r32, u, v
+    cdef double rr
+    # 1. the LiDAR's cells (sorted, unique)
+    with nogil:
+        for i in range(n):
+            rr = rl[i]
+            if not (rr == rr and fabs(rr) != INFINITY):
                 continue
-            start = lo[j] % n
-            if start < 0:
-                start += n
-            for t in range(count[j]):
-                beam = start + t
-                if beam >= n:
-                    beam -= n
-                if r_free[beam] >= dist[j]:
-                    bits[j] |= free_bit
-                    break
-        for j in range(k):
-            v = value[bits[j]]
-            if not v > 0.0:
+            r32 = <float>rr
+            u = r32 * (cos_t[i] * inv)
+            u = u + off
+            v = r32 * (sin_t[i] * inv)
+            v = v + off
+            if u >= 1.0 and u < hi and v >= 1.0 and v < hi:
+                keys[m] = (<int64_t>u) * padded + <int64_t>v
+                m += 1
+        if m > 1:
+            qsort(&keys[0], m, sizeof(int64_t), _cmp_i64)
+        j = 0
+        for i in range(m):
+            if i == 0 or keys[i] != keys[j - 1]:
+                keys[j] = keys[i]
+                j += 1
+        m = j
+    # 2. the cells: the radar's (bits copied, LIDAR_BIT where an endpoint falls), then the
+    # LiDAR's others (LIDAR_BIT, BAND_BIT in the band) with their cones
+    cdef Py_ssize_t k = nr + m
+    bits_np = np.empty(max(k, 1), dtype=np.uint8)
+    lo_np = np.empty(max(k, 1), dtype=np.int64)
+    cnt_np = np.empty(max(k, 1), dtype=np.int64)
+    dist_np = np.empty(max(k, 1), dtype=np.float64)
+    free_np = np.empty(max(n, 1), dtype=np.float64)
+    best_v_np = np.zeros(n, dtype=np.float64)
+    best_d_np = np.full(n, INFINITY, dtype=np.float64)
+    best_c_np = np.zeros(n, dtype=np.int8)
+    cdef unsigned char[::1] bits = bits_np
+    cdef int64_t[::1] lo = lo_np, cnt = cnt_np
+    cdef double[::1] dist = dist_np, r_free = free_np, best_v = best_v_np, best_d = best_d_np
+    cdef int8_t[::1] best_c = best_c_np
+    cdef const int64_t *kr = &k_radar[0] if nr else NULL
+    cdef const int64_t *kb = &k_band[0] if nb else NULL
+    with nogil:
+        for j in range(nr):
+            bits[j] = r_bits[j]
+            lo[j] = r_lo[j]
+            cnt[j] = r_cnt[j]
+            dist[j] = r_dist[j]
+        k_new = nr
+        for i in range(m):
+            # the radar cell of this key, if any (binary search)
+            pos = 0
+            j = nr
+            while pos < j:
+                if kr[(pos + j) >> 1] < keys[i]:
+                    pos = ((pos + j) >> 1) + 1
+                else:
+                    j = (pos + j) >> 1
+            if pos < nr and kr[pos] == keys[i]:
+                bits[pos] |= lidar_bit
                 continue
-            dj = dist[j]
-            start = lo[j] % n
-            if start < 0:
-                start += n
-            for t in range(count[j]):
-                beam = start + t
-                if beam >= n:
-                    beam -= n
-                if v > best_v[beam] or (v == best_v[beam] and dj < best_d[beam]):
-                    best_v[beam] = v
-                    best_d[beam] = dj
-                    best_c[beam] = code[bits[j]]
+            bits[k_new] = lidar_bit | (band_bit if _member(kb, nb, keys[i]) else 0)
+            _cone(keys[i], res, half, padded, amin, inc, n, &lo[k_new], &cnt[k_new],
+                  &dist[k_new])
+            k_new += 1
+        # 3. the LiDAR's free space and the cast
+        for i in range(n):
+            rr = rl[i]
+            r_free[i] = rr - band if (rr == rr and fabs(rr) != INFINITY) else -INFINITY
+        if k_new and n:
+            _cast(k_new, &lo[0], &cnt[0], &dist[0], &bits[0], &r_free[0], &value[0],
+                  &code[0], n, lidar_bit, radar_bit, free_bit, &best_v[0], &best_d[0],
+                  &best_c[0])
     return best_d_np.astype(np.float32), best_c_np.astype(np.float32)

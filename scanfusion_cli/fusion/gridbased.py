@@ -74,7 +74,7 @@ from scanfusion_cli.fusion.common import (
     clean_ranges,
     fused_scan,
     fusion_range,
-    lidar_inputs,
+    lidar_arrays,
     radar_on_lidar_grid,
 )
 from scanfusion_cli.types import Scan, Source
@@ -236,36 +236,8 @@ def cones(cells: I64, grid: _Grid, amin: float, inc: float, n: int) -> tuple[I64
     grows with the occupied cells, not with the beams' length. The cell holding the sensor
     meets every beam.
     """
-    px, py = np.divmod(cells, grid.padded)
-    x0 = (px - 1) * grid.res - grid.half
-    y0 = (py - 1) * grid.res - grid.half
-    cx, cy = x0 + 0.5 * grid.res, y0 + 0.5 * grid.res
-    dist = np.hypot(cx, cy)
-    phi = np.arctan2(cy, cx)
-    # the four corners (x0, y0), (x0, y1), (x1, y0), (x1, y1) in one call; a corner at the
-    # sensor itself has no bearing: it spans nothing beyond the others
-    xs = np.empty((cells.size, 4))
-    ys = np.empty((cells.size, 4))
-    xs[:, 0] = xs[:, 1] = x0
-    xs[:, 2] = xs[:, 3] = x0 + grid.res
-    ys[:, 0] = ys[:, 2] = y0
-    ys[:, 1] = ys[:, 3] = y0 + grid.res
-    rel = np.arctan2(ys, xs)
-    rel -= phi[:, None]
-    at_sensor = (xs == 0.0) & (ys == 0.0)
-    if at_sensor.any():
-        rel[at_sensor] = 0.0
-    rel += np.pi
-    np.mod(rel, 2.0 * np.pi, out=rel)
-    rel -= np.pi
-    lo = (phi + np.minimum.reduce(rel, axis=1) - amin) / inc
-    hi = (phi + np.maximum.reduce(rel, axis=1) - amin) / inc
-    i_lo = np.ceil(lo - 1e-9).astype(np.int64)
-    i_hi = np.floor(hi + 1e-9).astype(np.int64)
-    inside = (xs[:, 0] < 0) & (xs[:, 3] > 0) & (ys[:, 0] < 0) & (ys[:, 3] > 0)  # the sensor
-    if inside.any():  # strictly inside
-        i_lo[inside], i_hi[inside] = 0, n - 1
-    return i_lo, np.clip(i_hi - i_lo + 1, 0, n), dist
+    return _kernels.cones(np.ascontiguousarray(cells, dtype=np.int64), grid.res, grid.half,
+                          grid.padded, float(amin), float(inc), int(n))
 
 
 def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan:
@@ -277,39 +249,26 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
     (quantised to the cells), intensities the source codes, ``extra["R_F"]`` the fusion range
     in metres.
     """
-    rl, _ = lidar_inputs(lidar)
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
     grid = _Grid(float(params.res), float(params.grid_radius))
     band = BAND_SIGMAS * float(params.sigma_radar)
     _, k_radar, k_band, r_bits, (r_lo, r_cnt, r_dist) = _radar_layer(
         radar_fixed, lidar, grid, band)
-    theta = lidar.angles
-    fl = np.isfinite(rl)
-    k_lidar = grid.keys(rl[fl], np.cos(theta[fl]), np.sin(theta[fl]))
-    n = len(lidar)
-    # the radar's cells (their cones and bits cached), then the LiDAR's other cells
-    nr = k_radar.size
-    pos = k_radar.searchsorted(k_lidar)
-    if nr:
-        np.minimum(pos, nr - 1, out=pos)
-        in_r = k_radar[pos] == k_lidar
-    else:
-        in_r = np.zeros(k_lidar.size, dtype=bool)
-    k_new = k_lidar[~in_r]
-    if nr + k_new.size == 0 or n == 0:
-        return fused_scan(lidar, radar_fixed, np.full(n, np.inf), np.zeros(n, np.int8), r_f)
-    bits = np.empty(nr + k_new.size, dtype=np.uint8)
-    bits[:nr] = r_bits
-    bits[pos[in_r]] |= LIDAR_BIT
-    bits[nr:] = LIDAR_BIT | (_member(k_band, k_new) * BAND_BIT)
-    n_lo, n_cnt, n_dist = cones(k_new, grid, float(lidar.angle_min),
-                                float(lidar.angle_increment), n)
-    # LiDAR free space: a radar cell that a LiDAR beam crossed, more than the band before its
-    # own return, is no obstacle (the kernel sets FREE_BIT)
-    r_free = np.where(fl, rl - band, -np.inf)
+    amin, inc, n = float(lidar.angle_min), float(lidar.angle_increment), len(lidar)
+    cos_t, sin_t = _directions(n, amin, inc)
     value, code = _weights(float(params.gridbasedFusion_weight))
-    ranges, codes = _kernels.cast(
-        np.concatenate((r_lo, n_lo)), np.concatenate((r_cnt, n_cnt)),
-        np.concatenate((r_dist, n_dist)), bits, r_free, value, code, n,
-        LIDAR_BIT, RADAR_BIT, FREE_BIT)
+    ranges, codes = _kernels.grid_fuse(
+        lidar_arrays(lidar)[0], cos_t, sin_t, grid.res, grid.half, grid.padded, grid.side,
+        amin, inc, k_radar, r_bits, r_lo, r_cnt, r_dist, k_band, band, value, code,
+        LIDAR_BIT, RADAR_BIT, BAND_BIT, FREE_BIT)
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)
+
+
+@functools.lru_cache(maxsize=16)
+def _directions(n: int, amin: float, inc: float) -> tuple[F32, F32]:
+    """(cos, sin) (n,) float32 of the bearings amin + i inc (read only, cached)."""
+    theta = amin + inc * np.arange(n, dtype=np.float64)
+    c, s = np.cos(theta).astype(np.float32), np.sin(theta).astype(np.float32)
+    c.flags.writeable = False
+    s.flags.writeable = False
+    return c, s
