@@ -235,21 +235,27 @@ cdef Py_ssize_t _best_run(_Fit F, Line L, int64_t[::1] members, Py_ssize_t *n_in
 
 
 cdef Line _tls(_Fit F, int64_t[::1] members, Py_ssize_t k) noexcept nogil:
-    """The total-least-squares line of k working points (k >= 2), as a signed-distance line
-    ``n . q - c`` with c >= 0 in centred coordinates: the normal is the direction of least
+    """The total-least-squares line of k working points (k >= 2) (see _tls_xy)."""
+    return _tls_xy(&F.qx[0], &F.qy[0], &members[0], k)
+
+
+cdef Line _tls_xy(const double *qx, const double *qy, const int64_t *members, Py_ssize_t k
+                  ) noexcept nogil:
+    """The total-least-squares line of the k points (qx, qy)[members] (k >= 2), as a
+    signed-distance line ``n . q - c`` with c >= 0: the normal is the direction of least
     spread (closed-form principal axis of the 2x2 scatter matrix)."""
     cdef double cx = 0.0, cy = 0.0, sxx = 0.0, sxy = 0.0, syy = 0.0, dx, dy, phi, nx, ny, c
     cdef Py_ssize_t t, p
     for t in range(k):
         p = members[t]
-        cx += F.qx[p]
-        cy += F.qy[p]
+        cx += qx[p]
+        cy += qy[p]
     cx /= k
     cy /= k
     for t in range(k):
         p = members[t]
-        dx = F.qx[p] - cx
-        dy = F.qy[p] - cy
+        dx = qx[p] - cx
+        dy = qy[p] - cy
         sxx += dx * dx
         sxy += dx * dy
         syy += dy * dy
@@ -264,6 +270,15 @@ cdef Line _tls(_Fit F, int64_t[::1] members, Py_ssize_t k) noexcept nogil:
     L.ny = ny
     L.e = -c
     return L
+
+
+def tls(const double[::1] x, const double[::1] y):
+    """The total-least-squares line ``(nx, ny, c)``, c >= 0, of the points (x, y), k >= 2."""
+    cdef Py_ssize_t k = x.shape[0]
+    members_np = np.arange(k, dtype=np.int64)
+    cdef int64_t[::1] members = members_np
+    cdef Line L = _tls_xy(&x[0], &y[0], &members[0], k)
+    return L.nx, L.ny, -L.e
 
 
 cdef bint _holds(_Fit F, int64_t[::1] members, Py_ssize_t k, Line L) noexcept nogil:

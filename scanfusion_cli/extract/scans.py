@@ -8,23 +8,23 @@ distances ``sqrt(x^2 + y^2)``, +inf where a bin has no point; intensities are 1.
 line, else 0.0. Choices, and why:
 
 Points. Non-finite points (an organised cloud's no-returns), points at the sensor (horizontal
-range 0) and points with a horizontal range below ``min_point_range`` or above
-:data:`LIDAR_RANGE_MAX` (100 m, the farthest a VLP-16 reports, which is the cut and SLAM
-scans' ``range_max``: a LaserScan must not carry ranges above its range_max) are dropped from
-every scan.
+range 0) and points with a horizontal range below ``min_point_range`` are dropped from every
+scan. The cut and SLAM scans take points up to :data:`LIDAR_RANGE_MAX` (100 m, the farthest a
+VLP-16 reports, their ``range_max``: a LaserScan must not carry ranges above its range_max), the
+obstacle scans up to ``max_point_range``, which may be more. Ranges are float32 of the float64
+``sqrt(x^2 + y^2)``.
 
 Bins. Beam i points at ``-pi + i * inc`` (``inc = 2 pi / n``) and collects the azimuths
 ``atan2(y, x)`` within half an increment of it: ``[-pi + (i - 1/2) inc, -pi + (i + 1/2) inc)``.
 Centred bins keep the scan unbiased (bins starting at the beam angle, as pointcloud_to_laserscan
 has them, turn every scan by half a bin: 0.25 deg at 720 beams, 4 cm at 10 m). Wrap-around:
 bin 0 holds [-pi, -pi + inc/2) and [pi - inc/2, pi], so both -pi and +pi; no azimuth can index
-past the end (pointcloud_to_laserscan issue #14). Azimuths are float32 (1e-7 rad, far below any
-bin); a point within that of a bin edge may fall on either side.
+past the end (pointcloud_to_laserscan issue #14). The rule is evaluated in double precision:
+bin = floor(atan2(y, x) n / (2 pi) + n / 2 + 1/2), n taken back to 0 (a real VLP-16's azimuths
+lie on a 0.01 deg grid, so many points sit a hair from an edge; float32 misplaced them).
 
-Per-bin selection: ``np.minimum.at`` / ``np.maximum.at`` of the ranges, then the point that
-reaches the extreme. Profiled on a 28,800-point frame (numpy 2.4), a pass costs about 60 us;
-a sort by (bin, range) costs 300 us (argsort of a float key) to 3 ms (lexsort). The ufunc.at
-loops got their fast path in numpy 1.25.
+Per-bin selection: the SLAM scan keeps the furthest point of a bin, the obstacle scan and the
+cut the nearest; of equal ranges the later point of the cloud.
 
 Cut ring. ``cut_ring >= 0`` takes that ring; -1 the ring whose median elevation
 ``atan2(z, r)`` is nearest 0, where rings within :data:`RING_TIE_DEG` of the nearest count as
@@ -50,15 +50,8 @@ collinear with a far wall does not count as wall), or longer where every beam of
 something in front of the line (an occluded wall stays one line); never across a beam that sees
 behind the line, and a short gap holds at most one beam the line does not explain. A run must
 also span :data:`MIN_CHORD_FACTOR` x 2 x ``distanceThreshold`` across the line of sight at its
-nearest point (smoke near the sensor, seen edge-on, makes no lines). Measured at the defaults
-(planar_points 10, nr_points_factor 0; before: 30, 0.1 and the bearing rule alone): the
-corridor sample, 95.2 % of the SLAM scan's wall beams on lines (94.2 %; 94.5-97.0 % over nine
-other 0.8 s windows of the run and a 4 s one, before 79-96 %); fog_static, 7.0 % of the cut's
-aerosol beams on lines and 1.5 % of the SLAM scan's (0 %, 0 %; 2.8-11.3 % and 0-4.3 % over four
-other windows and seeds); fog_room, 0 % of the cut's and the SLAM scan's (2.7 %, 13 %); the real
-VLP-16 recordings, median share of the SLAM beams on lines nebula 60 %, einride 82 %,
-scanparser 84 % (38 %, 64 %, 59 %). planar_points trades the corridor against the fog: at 12,
-94.2 % and 3.4 %; at 8, 96.7 % and 12.9 %.
+nearest point (smoke near the sensor, seen edge-on, makes no lines).
+(The measurements behind these rules and defaults: docs/algorithms.md.)
 The obstacle scan does not get lines of its own: its intensities mark *wall beams*, whose point
 lies within ``distanceThreshold`` of one of the SLAM scan's lines and within that line's segment
 extended by :data:`WALL_MARGIN_FACTOR` x ``distanceThreshold`` at both ends. The SLAM scan holds
@@ -97,24 +90,14 @@ LIDAR_RANGE_MAX = 100.0
 RUN_GAP_BEAMS = 4
 """Largest gap, in bins, between consecutive points of one line (3 empty or off-line bins),
 unless every bin of the gap shows an occluder (the ransac module, "Occlusion").
-
-Measured with the bearing rule alone at planar_points 30 on 720-beam scans (40 seeds each): a
-ring of smoke 1.0-1.5 m away all round gives no line points at 3 or 4 (0.7 % at 5, 2.6 % at 6,
-15 % at 8, 55 % without runs), while walls with 4 cm range noise keep as many line points as
-without runs at 4 (at 3 they begin to split). With the occlusion rule such a gap holds at most
-:data:`~scanfusion_cli.extract.ransac.AMBIGUOUS_PER_GAP` = 1 bin the line does not explain
-(at the defaults, 0 / 1 / 2 of them: corridor sample 94.6 / 95.2 / 95.7 % of its wall beams
-on lines, fog_static cut 0 / 7.0 / 11.1 % of its aerosol beams)."""
+Why 4: docs/algorithms.md."""
 
 MIN_CHORD_FACTOR = 2.0
 """A line's run must subtend, at its nearest point, a chord of at least this many thicknesses of
 its inlier band (2 x distanceThreshold each; the ransac module, "Chords"): 20 cm at 5 cm; a
 run needs 47 beams at 0.5 m, 24 at 1 m and planar_points = 10 from 2.6 m on (at 720 beams). At
 one thickness a line's direction is not determined by its points (any direction within +-45 deg
-fits them), at two to +-27 deg. Measured at the defaults, 0 / 1 / 2 / 3: fog_room SLAM scan
-84 / 25 / 0 / 0 % of its aerosol beams on lines; a ring of smoke 1.0-1.5 m away 58 / 43 / 2.0 /
-0.3 % (40 seeds); nebula 78 / 71 / 60 / 59 % of the SLAM beams; corridor sample 95.2 / 95.2 /
-95.2 / 95.0 % of its wall beams."""
+fits them), at two to +-27 deg. Why 2: docs/algorithms.md."""
 
 WALL_MARGIN_FACTOR = 2.0
 """A wall beam may lie this many ``distanceThreshold`` beyond the end of a SLAM line's segment."""
