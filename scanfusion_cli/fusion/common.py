@@ -4,10 +4,10 @@
 - nearest-bearing resampling of a scan onto another angular grid (S*_Radar):
   :func:`resample_to`, :func:`resample_nearest`;
 - the fusion range R_F (:func:`fusion_range`);
-- reading a LiDAR scan's ranges and RANSAC line flags, and building the fused :class:`Scan`.
+- a LiDAR scan's ranges and intensities as the kernels take them, and the fused :class:`Scan`.
 
 Conventions: ranges are metres, +inf = no return (never NaN); angles are radians, wrapped to
-[-pi, pi). Everything is vectorised numpy; no function loops over beams in Python.
+[-pi, pi). Everything is vectorised numpy; the per-beam rules are compiled (_kernels.pyx).
 """
 
 from __future__ import annotations
@@ -141,22 +141,6 @@ def fusion_range(radar_ranges: npt.ArrayLike, alpha: float) -> float:
         return 0.0
     mean = float(np.mean(r))
     return mean + float(alpha) * (float(np.max(r)) - mean)
-
-
-def lidar_inputs(lidar: Scan) -> tuple[F64, B]:
-    """(R_L (n,) float64 metres, on_line (n,) bool) of a LiDAR scan.
-
-    on_line is ``intensities > 0.5`` (the extractor writes 1.0 on RANSAC lines, else 0.0); a
-    scan without intensities (other length) has no line evidence. A beam without a return is
-    never on a line.
-    """
-    r = clean_ranges(lidar.ranges)
-    inten = np.asarray(lidar.intensities, dtype=np.float64).ravel()
-    if inten.shape != r.shape:
-        line = np.zeros(r.shape, dtype=bool)
-    else:
-        line = (inten > 0.5) & np.isfinite(r)
-    return r, line
 
 
 def lidar_arrays(lidar: Scan) -> tuple[F64, F32]:
