@@ -6,16 +6,9 @@
 - :func:`open_writer` writes MCAP (the output contract), ROS 1 bags or rosbag2 folders.
 """
 
+from scanfusion_cli.io.base import Bag, BagInfo, Message, ReaderError, TopicError, TopicInfo
 from scanfusion_cli.io.messages import MessageError, cloud_from_msg, scan_from_msg, scan_to_msg
-from scanfusion_cli.io.reader import (
-    Bag,
-    BagInfo,
-    Message,
-    ReaderError,
-    TopicError,
-    TopicInfo,
-    open_bag,
-)
+from scanfusion_cli.io.reader import open_bag
 from scanfusion_cli.io.typestore import ros1_store, ros2_store
 from scanfusion_cli.io.velodyne import PacketError, decode_scan_msg, read_packet_file
 from scanfusion_cli.io.writer import BagWriter, WriterError, open_writer

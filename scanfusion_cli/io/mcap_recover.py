@@ -19,7 +19,7 @@ recorder wrote that is log-time order. Profiles ``ros1`` (ros1msg schemas, ROS 1
 and ``ros2`` (ros2msg / ros2idl schemas, CDR) are both read; types come from the schemas the file
 carries, or from the built-in typestores when a schema is empty.
 
-Every problem is reported through :class:`~scanfusion_cli.io.reader.ReadStats` (``damage``: the
+Every problem is reported through :class:`~scanfusion_cli.io.base.ReadStats` (``damage``: the
 walk stopped early; ``skipped``: chunks or messages left out) and as ReaderError, never as another
 exception.
 """
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
-from scanfusion_cli.io.reader import (
+from scanfusion_cli.io.base import (
     MCAP_MAGIC,
     Bag,
     BagInfo,
@@ -43,7 +43,8 @@ from scanfusion_cli.io.reader import (
     ReadStats,
     ResumePoint,
     TopicInfo,
-    _msg,
+    error_text,
+    file_size,
     undecodable,
 )
 from scanfusion_cli.io.typestore import normalize_typename, ros1_store, ros2_store
@@ -222,7 +223,7 @@ class McapStreamBag(Bag):
                "read record by record")
         self.info = BagInfo(
             path=str(self.path), format=fmt if self.profile != "ros1" else "mcap-ros1",
-            storage=f"{storage} (recovered)", size_bytes=sum(_size(p) for p in self.paths),
+            storage=f"{storage} (recovered)", size_bytes=sum(file_size(p) for p in self.paths),
             start_ns=start if total else 0, end_ns=end if total else 0, message_count=total,
             topics=tuple(TopicInfo(k, v[0], v[1]) for k, v in sorted(by_topic.items())),
             damage=f"{why}; {damage}" if damage else why,
@@ -451,7 +452,7 @@ class McapStreamBag(Bag):
                     store.register(get_types_from_msg(text, name))
             except Exception as err:
                 raise ReaderError(f"{self.path}: schema {s.name} cannot be parsed "
-                                  f"({_msg(err)})") from err
+                                  f"({error_text(err)})") from err
         hit = (store, name, ros1)
         self._stores[key] = hit
         return hit
@@ -482,13 +483,7 @@ class McapStreamBag(Bag):
                 if skip_bad:
                     self.stats.skip_message(ch.topic, t, err)
                     continue
-                raise undecodable(self.path, ch.topic, t, _msg(err)) from err
+                raise undecodable(self.path, ch.topic, t, error_text(err)) from err
             self.stats.last_time_ns = t
             yield Message(ch.topic, name, t, msg)
 
-
-def _size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except OSError:
-        return 0

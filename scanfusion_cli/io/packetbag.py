@@ -12,8 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from scanfusion_cli.io.messages import cloud_to_msg
-from scanfusion_cli.io.reader import (
+from scanfusion_cli.io.base import (
     Bag,
     BagInfo,
     Message,
@@ -22,6 +21,7 @@ from scanfusion_cli.io.reader import (
     ResumePoint,
     TopicInfo,
 )
+from scanfusion_cli.io.messages import cloud_to_msg
 from scanfusion_cli.io.typestore import ros2_store
 from scanfusion_cli.io.velodyne import PACKET_SIZE, PacketError, read_packet_file
 

@@ -13,21 +13,21 @@ A chunk that cannot be decompressed or holds a malformed record stops the walk, 
 ``skip_bad``, is skipped and counted (:attr:`ReadStats.skipped_chunks`). The same walk lets an
 indexed read that met such a chunk go on (:class:`~scanfusion_cli.io.reader.ResumePoint`).
 
-ROS 1 bag v2.0 records: ``header_len:u32, header, data_len:u32, data``; a header is a sequence of
-``len:u32 name=value`` fields; op 0x03 bag header, 0x05 chunk, 0x07 connection, 0x02 message,
-0x04 index, 0x06 chunk info.
+The records are parsed by :mod:`.ros1_format`. The indexed reader (:mod:`.ros1_stream`) uses
+this reader's connection table and decoding (:meth:`RecoveredRos1Bag.read_connection`,
+:meth:`~RecoveredRos1Bag.chunk_messages`, :meth:`~RecoveredRos1Bag.decode`) for the chunks it
+loads from the index.
 """
 
 from __future__ import annotations
 
-import bz2
 import mmap
 import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
-from scanfusion_cli.io.reader import (
+from scanfusion_cli.io.base import (
     ROS1_MAGIC,
     Bag,
     BagInfo,
@@ -37,98 +37,23 @@ from scanfusion_cli.io.reader import (
     TopicInfo,
     undecodable,
 )
+from scanfusion_cli.io.ros1_format import (
+    OP_CHUNK,
+    OP_CHUNK_INFO,
+    OP_CONN,
+    OP_MSG,
+    RecordError,
+    decompress_chunk,
+    decompress_prefix,
+    header_fields,
+    index_pos,
+    read_record,
+    record_op,
+)
 from scanfusion_cli.io.typestore import normalize_typename
 
-OP_MSG, OP_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONN = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
-_MAX_RECORD = 1 << 31
-
-
-class _Truncated(Exception):
-    pass
-
-
-def _fields(buf: bytes) -> dict[str, bytes]:
-    out: dict[str, bytes] = {}
-    pos = 0
-    while pos + 4 <= len(buf):
-        (n,) = struct.unpack_from("<I", buf, pos)
-        pos += 4
-        if n > len(buf) - pos:
-            raise _Truncated("header field runs past its record")
-        item = buf[pos:pos + n]
-        pos += n
-        key, sep, value = item.partition(b"=")
-        if not sep:
-            raise _Truncated("header field without '='")
-        out[key.decode("latin-1")] = value
-    return out
-
-
-def _record(f: BinaryIO | memoryview, pos: int, end: int) -> tuple[dict[str, bytes], int, int, int]:
-    """(header fields, data offset, data length, next position) of the record at ``pos``."""
-    buf = f
-    if pos + 4 > end:
-        raise _Truncated("record length")
-    (hlen,) = struct.unpack_from("<I", buf, pos)  # type: ignore[arg-type]
-    if hlen > _MAX_RECORD or pos + 4 + hlen + 4 > end:
-        raise _Truncated("record header")
-    hdr = _fields(bytes(buf[pos + 4:pos + 4 + hlen]))  # type: ignore[index]
-    (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)  # type: ignore[arg-type]
-    data_at = pos + 8 + hlen
-    if dlen > _MAX_RECORD or data_at + dlen > end:
-        raise _Truncated("record data")
-    return hdr, data_at, dlen, data_at + dlen
-
-
-def _op(hdr: dict[str, bytes]) -> int:
-    op = hdr.get("op")
-    if op is None or len(op) != 1:
-        raise _Truncated("record without op")
-    return op[0]
-
-
-def index_is_usable(path: Path) -> bool:
-    """False when the bag header's index position is 0 or lies beyond the file."""
-    try:
-        with path.open("rb") as f:
-            head = f.read(13 + 4096 + 64)
-        if not head.startswith(ROS1_MAGIC):
-            return True
-        hdr, _, _, _ = _record(memoryview(head), 13, len(head))
-        (index_pos,) = struct.unpack("<Q", hdr["index_pos"])
-        return 0 < index_pos < path.stat().st_size
-    except (OSError, KeyError, struct.error, _Truncated):
-        return False
-
-
-def _decompress(kind: bytes, data: bytes, size: int) -> bytes:
-    """A chunk's records; never more than ``size`` bytes are produced (a damaged chunk header
-    cannot make us allocate what the file does not hold)."""
-    if size > _MAX_RECORD:
-        raise _Truncated(f"the chunk claims {size} uncompressed bytes")
-    if kind == b"none":
-        raw = data
-    elif kind == b"bz2":
-        dec = bz2.BZ2Decompressor()
-        raw = dec.decompress(data, max_length=size + 1)
-    elif kind == b"lz4":
-        import lz4.frame
-
-        raw = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size + 1)
-    else:
-        raise _Truncated(f"unknown chunk compression {kind!r}")
-    if len(raw) != size:
-        raise _Truncated(f"the chunk holds {len(raw)} bytes, its header says {size}")
-    return bytes(raw)
-
-
-def _index_pos(view: memoryview) -> int:
-    """The bag header's index_pos (0 when unknown)."""
-    try:
-        hdr, _, _, _ = _record(view, len(ROS1_MAGIC), len(view))
-        return int(struct.unpack("<Q", hdr["index_pos"])[0])
-    except (KeyError, struct.error, _Truncated):
-        return 0
+#: (topic, type, message definition) of a connection id.
+Connection = tuple[str, str, str]
 
 
 class RecoveredRos1Bag(Bag):
@@ -144,7 +69,7 @@ class RecoveredRos1Bag(Bag):
         self.path = path
         self.stats = stats if stats is not None else ReadStats()
         self._reason = reason
-        self._conns: dict[int, tuple[str, str, str]] = {}  # id -> topic, type, msgdef
+        self._conns: dict[int, Connection] = {}
         self._stores: dict[int, tuple[Any, str]] = {}
         counts: dict[int, int] = {}
         start, end = None, None
@@ -204,21 +129,21 @@ class RecoveredRos1Bag(Bag):
                    ) -> Iterator[tuple[str, Any]]:
         end = len(view)
         try:
-            hdr, _, _, pos = _record(view, len(ROS1_MAGIC), end)
-        except _Truncated as err:
+            hdr, _, _, pos = read_record(view, len(ROS1_MAGIC), end)
+        except RecordError as err:
             yield "damage", f"the bag header is incomplete ({err})"
             return
-        index_pos = _index_pos(view)
-        indexed = 0 < index_pos < end
+        index_at = index_pos(view)
+        indexed = 0 < index_at < end
         chunk_no = 0
         n_msgs = 0
         while pos < end:
             at = pos
             try:
-                hdr, d0, dlen, pos = _record(view, pos, end)
-                op = _op(hdr)
-            except _Truncated as err:
-                if indexed and at >= index_pos:
+                hdr, d0, dlen, pos = read_record(view, pos, end)
+                op = record_op(hdr)
+            except RecordError as err:
+                if indexed and at >= index_at:
                     yield "damage", (f"the index section is damaged at byte {at} of {end} "
                                      f"({err}); all {chunk_no} chunks ({n_msgs} messages) "
                                      f"before it read: nothing lost")
@@ -226,7 +151,7 @@ class RecoveredRos1Bag(Bag):
                 partial = self._partial_chunk(view, at, end)
                 n = 0
                 if partial is not None:
-                    for item in self._chunk(partial, count_only, lenient=True):
+                    for item in self.chunk_messages(partial, count_only, lenient=True):
                         n += item[0] == "msg"
                         yield item
                 yield "damage", (f"the record at byte {at} of {end} is incomplete ({err}); "
@@ -236,12 +161,12 @@ class RecoveredRos1Bag(Bag):
             if op == OP_CHUNK:
                 try:
                     (size,) = struct.unpack("<I", hdr["size"])
-                    raw = _decompress(hdr.get("compression", b"none"), bytes(view[d0:d0 + dlen]),
-                                      size)
-                    items = list(self._chunk(raw, count_only))
+                    raw = decompress_chunk(hdr.get("compression", b"none"),
+                                           bytes(view[d0:d0 + dlen]), size)
+                    items = list(self.chunk_messages(raw, count_only))
                 except Exception as err:
                     what = f"chunk {chunk_no + 1} at byte {at}"
-                    text = str(err) if isinstance(err, _Truncated) else type(err).__name__
+                    text = str(err) if isinstance(err, RecordError) else type(err).__name__
                     if skip_bad:
                         yield "skip", f"{what} ({text})"
                         continue
@@ -252,7 +177,7 @@ class RecoveredRos1Bag(Bag):
                 n_msgs += sum(1 for it in items if it[0] == "msg")
                 yield from items
             elif op == OP_CONN:
-                self._conn(hdr, bytes(view[d0:d0 + dlen]))
+                self.read_connection(hdr, bytes(view[d0:d0 + dlen]))
             elif op == OP_MSG:
                 for item in self._msg(hdr, view[d0:d0 + dlen], count_only):
                     n_msgs += 1
@@ -273,51 +198,50 @@ class RecoveredRos1Bag(Bag):
         """What can be decompressed of a chunk record cut short at the end of the file."""
         try:
             (hlen,) = struct.unpack_from("<I", view, at)
-            hdr = _fields(bytes(view[at + 4:at + 4 + hlen]))
-            if _op(hdr) != OP_CHUNK or at + 8 + hlen > end:
+            hdr = header_fields(bytes(view[at + 4:at + 4 + hlen]))
+            if record_op(hdr) != OP_CHUNK or at + 8 + hlen > end:
                 return None
             (size,) = struct.unpack("<I", hdr["size"])
             data = bytes(view[at + 8 + hlen:end])
-            kind = hdr.get("compression", b"none")
-            if kind == b"none":
-                return data[:size]
-            if kind == b"bz2":
-                return bz2.BZ2Decompressor().decompress(data, max_length=size)
-            if kind == b"lz4":
-                import lz4.frame
-
-                return bytes(lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=size))
         except Exception:
             return None
-        return None
+        return decompress_prefix(hdr.get("compression", b"none"), data, size)
 
-    def _chunk(self, raw: bytes, count_only: bool, lenient: bool = False
-               ) -> Iterator[tuple[str, Any]]:
-        """The chunk's messages; a record that does not parse raises _Truncated (a cut chunk,
+    def chunk_messages(self, raw: bytes, count_only: bool = False, lenient: bool = False
+                       ) -> Iterator[tuple[str, Any]]:
+        """('msg', (connection id, time ns, payload)) for each message of the decompressed
+        chunk ``raw`` (payload None when ``count_only``), in chunk order; its connection records
+        are remembered. A record that does not parse raises RecordError (a cut chunk,
         ``lenient``, just ends there)."""
         view = memoryview(raw)
         pos, end = 0, len(raw)
         while pos < end:
             try:
-                hdr, d0, dlen, pos = _record(view, pos, end)
-                op = _op(hdr)
-            except _Truncated as err:
+                hdr, d0, dlen, pos = read_record(view, pos, end)
+                op = record_op(hdr)
+            except RecordError as err:
                 if lenient:
                     return
-                raise _Truncated(f"a record inside the chunk is malformed ({err})") from err
+                raise RecordError(f"a record inside the chunk is malformed ({err})") from err
             if op == OP_CONN:
-                self._conn(hdr, bytes(view[d0:d0 + dlen]))
+                self.read_connection(hdr, bytes(view[d0:d0 + dlen]))
             elif op == OP_MSG:
                 yield from self._msg(hdr, view[d0:d0 + dlen], count_only)
 
-    def _conn(self, hdr: dict[str, bytes], data: bytes) -> None:
+    @property
+    def connections(self) -> dict[int, Connection]:
+        """The connections read so far: id -> (topic, type, message definition)."""
+        return self._conns
+
+    def read_connection(self, hdr: dict[str, bytes], data: bytes) -> None:
+        """Remember a connection record (header fields, data); a malformed one is ignored."""
         try:
             (cid,) = struct.unpack("<I", hdr["conn"])
-            f = _fields(data)
+            f = header_fields(data)
             topic = hdr.get("topic", f.get("topic", b"")).decode()
             msgtype = normalize_typename(f["type"].decode())
             msgdef = f.get("message_definition", b"").decode()
-        except (KeyError, struct.error, _Truncated, UnicodeDecodeError):
+        except (KeyError, struct.error, RecordError, UnicodeDecodeError):
             return
         self._conns.setdefault(cid, (topic, msgtype, msgdef))
 
@@ -369,11 +293,11 @@ class RecoveredRos1Bag(Bag):
                 continue
             if after is not None and after.seen(topic, t):
                 continue
-            msg = self._decode(cid, t, raw, skip_bad)
+            msg = self.decode(cid, t, raw, skip_bad)
             if msg is not None:
                 yield Message(topic, msgtype, t, msg)
 
-    def _decode(self, cid: int, t: int, raw: bytes, skip_bad: bool) -> Any:
+    def decode(self, cid: int, t: int, raw: bytes, skip_bad: bool) -> Any:
         """The message, or None when it cannot be decoded and skip_bad (counted)."""
         topic, msgtype, _ = self._conns[cid]
         try:

@@ -12,10 +12,10 @@ overlap are in memory at once. Chunks are read with ``pread``, not memory-mapped
 mapping stay in the process's resident set once touched, so a mapped 4 GB bag would show 4 GB
 of RSS by its end.
 
-Any problem with the index section raises :class:`IndexUnusable`; the caller then falls back to
-rosbags' reader or to the record walk of :mod:`.ros1_recover`. A chunk that cannot be read
-mid-way ends the read (ReaderError: the caller reports a partial result) or, with
-``skip_bad``, is skipped and counted.
+Any problem with the index section raises :class:`IndexUnusable` (a ReaderError); the caller
+then falls back to rosbags' reader or to the record walk of :mod:`.ros1_recover`. A chunk that
+cannot be read mid-way ends the read (ReaderError: the caller reports a partial result) or,
+with ``skip_bad``, is skipped and counted.
 """
 
 from __future__ import annotations
@@ -25,10 +25,11 @@ import os
 import struct
 from collections.abc import Iterable, Iterator
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
-from scanfusion_cli.io.reader import (
+from scanfusion_cli.io.base import (
     ROS1_MAGIC,
+    Bag,
     BagInfo,
     Message,
     ReaderError,
@@ -36,22 +37,23 @@ from scanfusion_cli.io.reader import (
     ResumePoint,
     TopicInfo,
 )
-from scanfusion_cli.io.ros1_recover import (
+from scanfusion_cli.io.ros1_format import (
     OP_CHUNK,
     OP_CHUNK_INFO,
     OP_CONN,
-    RecoveredRos1Bag,
-    _decompress,
-    _fields,
-    _op,
-    _record,
-    _Truncated,
+    RecordError,
+    decompress_chunk,
+    header_fields,
+    read_record,
+    record_op,
+    stamp_ns,
 )
+from scanfusion_cli.io.ros1_recover import RecoveredRos1Bag
 
 _MAX_HEADER = 1 << 20
 
 
-class IndexUnusable(Exception):
+class IndexUnusable(ReaderError):
     """The bag's index section cannot be used (the caller falls back to another reader)."""
 
 
@@ -65,20 +67,15 @@ class _ChunkInfo(NamedTuple):
     conns: frozenset[int]
 
 
-def _time(b: bytes) -> int:
-    sec, nsec = struct.unpack("<II", b)
-    return sec * 1_000_000_000 + nsec
-
-
-class IndexedRos1Bag(RecoveredRos1Bag):
-    """See the module docstring."""
+class IndexedRos1Bag(Bag):
+    """See the module docstring. The connection records and the chunks' contents are read
+    and decoded by a :class:`~scanfusion_cli.io.ros1_recover.RecoveredRos1Bag` of the same
+    file (which does not walk it: this reader says which chunks to load)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.stats = ReadStats()
-        self._reason = ""
-        self._conns: dict[int, tuple[str, str, str]] = {}
-        self._stores: dict[int, tuple[Any, str]] = {}
+        self._records = RecoveredRos1Bag(path, stats=self.stats, scan=False)
         self._chunks: list[_ChunkInfo] = []
         self._counts: dict[int, int] = {}
         self._conn_sets: dict[frozenset[int], frozenset[int]] = {}
@@ -86,7 +83,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
             size = path.stat().st_size
             with path.open("rb") as f:
                 head = f.read(len(ROS1_MAGIC) + 8192)
-                hdr, _, _, _ = _record(memoryview(head), len(ROS1_MAGIC), len(head))
+                hdr, _, _, _ = read_record(memoryview(head), len(ROS1_MAGIC), len(head))
                 (index_pos,) = struct.unpack("<Q", hdr["index_pos"])
                 if not 0 < index_pos < size:
                     raise IndexUnusable("no index")
@@ -94,7 +91,7 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                 tail = f.read(size - index_pos)
         except OSError as err:
             raise IndexUnusable(str(err)) from err
-        except (_Truncated, KeyError, struct.error) as err:
+        except (RecordError, KeyError, struct.error) as err:
             raise IndexUnusable(f"{type(err).__name__}: {err}") from err
         try:
             self._read_index(head, hdr, memoryview(tail), index_pos)
@@ -102,20 +99,22 @@ class IndexedRos1Bag(RecoveredRos1Bag):
             raise
         except Exception as err:  # any damage in the index section: use another reader
             raise IndexUnusable(f"{type(err).__name__}: {err}") from err
-        counts: dict[str, list[Any]] = {}
+        conns = self._records.connections
+        counts: dict[str, int] = {}
+        types: dict[str, str] = {}
         for cid, n in self._counts.items():
-            if cid not in self._conns:
+            if cid not in conns:
                 raise IndexUnusable(f"chunk info names unknown connection {cid}")
-            topic, msgtype, _ = self._conns[cid]
-            entry = counts.setdefault(topic, [msgtype, 0])
-            entry[1] += n
-        total = sum(v[1] for v in counts.values())
+            topic, msgtype, _ = conns[cid]
+            types.setdefault(topic, msgtype)
+            counts[topic] = counts.get(topic, 0) + n
+        total = sum(counts.values())
         self.info = BagInfo(
             path=str(path), format="rosbag1", storage="rosbag1", size_bytes=size,
             start_ns=min((c.start_ns for c in self._chunks), default=0) if total else 0,
             end_ns=max((c.end_ns for c in self._chunks), default=0) if total else 0,
             message_count=total,
-            topics=tuple(TopicInfo(k, v[0], v[1]) for k, v in sorted(counts.items())),
+            topics=tuple(TopicInfo(k, types[k], n) for k, n in sorted(counts.items())),
         )
 
     def _read_index(self, head: bytes, hdr: dict[str, bytes], tail: memoryview, index_pos: int
@@ -128,10 +127,10 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         (chunk_count,) = struct.unpack("<I", hdr["chunk_count"])
         pos, size = 0, len(tail)
         while pos < size:
-            rec, d0, dlen, pos = _record(tail, pos, size)
-            op = _op(rec)
+            rec, d0, dlen, pos = read_record(tail, pos, size)
+            op = record_op(rec)
             if op == OP_CONN:
-                self._conn(rec, bytes(tail[d0:d0 + dlen]))
+                self._records.read_connection(rec, bytes(tail[d0:d0 + dlen]))
             elif op == OP_CHUNK_INFO:
                 (ver,) = struct.unpack("<I", rec["ver"])
                 if ver != 1:
@@ -146,18 +145,19 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                     self._counts[cid] = self._counts.get(cid, 0) + cnt
                 conns = frozenset(pairs[::2])
                 conns = self._conn_sets.setdefault(conns, conns)
-                self._chunks.append(_ChunkInfo(_time(rec["start_time"]), _time(rec["end_time"]),
-                                               int(chunk_pos), conns))
-        if len(self._conns) != conn_count or len(self._chunks) != chunk_count:
-            raise IndexUnusable(f"the index lists {len(self._conns)} of {conn_count} "
-                                f"connections and {len(self._chunks)} of {chunk_count} chunks")
+                self._chunks.append(_ChunkInfo(stamp_ns(rec["start_time"]),
+                                               stamp_ns(rec["end_time"]), int(chunk_pos), conns))
+        if len(self._records.connections) != conn_count or len(self._chunks) != chunk_count:
+            raise IndexUnusable(f"the index lists {len(self._records.connections)} of "
+                                f"{conn_count} connections and {len(self._chunks)} of "
+                                f"{chunk_count} chunks")
         self._chunks.sort(key=lambda c: (c.start_ns, c.pos))
 
     @staticmethod
     def _pread(fd: int, n: int, pos: int) -> bytes:
         data = os.pread(fd, n, pos)
         if len(data) != n:
-            raise _Truncated(f"the file ends inside the record at byte {pos}")
+            raise RecordError(f"the file ends inside the record at byte {pos}")
         return data
 
     def _load(self, fd: int, ch: _ChunkInfo, wanted: set[int]
@@ -167,16 +167,16 @@ class IndexedRos1Bag(RecoveredRos1Bag):
         resident memory until the kernel reclaims it."""
         (hlen,) = struct.unpack("<I", self._pread(fd, 4, ch.pos))
         if hlen > _MAX_HEADER:
-            raise _Truncated(f"a chunk header of {hlen} bytes")
-        rec = _fields(self._pread(fd, hlen, ch.pos + 4))
-        if _op(rec) != OP_CHUNK:
-            raise _Truncated(f"no chunk at byte {ch.pos}")
+            raise RecordError(f"a chunk header of {hlen} bytes")
+        rec = header_fields(self._pread(fd, hlen, ch.pos + 4))
+        if record_op(rec) != OP_CHUNK:
+            raise RecordError(f"no chunk at byte {ch.pos}")
         (dlen,) = struct.unpack("<I", self._pread(fd, 4, ch.pos + 4 + hlen))
         (size,) = struct.unpack("<I", rec["size"])
-        raw = _decompress(rec.get("compression", b"none"),
-                          self._pread(fd, dlen, ch.pos + 8 + hlen), size)
+        raw = decompress_chunk(rec.get("compression", b"none"),
+                               self._pread(fd, dlen, ch.pos + 8 + hlen), size)
         out = []
-        for k, (kind, item) in enumerate(self._chunk(raw, count_only=False)):
+        for k, (kind, item) in enumerate(self._records.chunk_messages(raw, count_only=False)):
             if kind == "msg":
                 cid, t, payload = item
                 if cid in wanted:
@@ -186,7 +186,8 @@ class IndexedRos1Bag(RecoveredRos1Bag):
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
                  after: ResumePoint | None = None) -> Iterator[Message]:
         want_topics = None if topics is None else set(topics)
-        wanted = {cid for cid, (topic, _, _) in self._conns.items()
+        conns = self._records.connections
+        wanted = {cid for cid, (topic, _, _) in conns.items()
                   if want_topics is None or topic in want_topics}
         chunks = [c for c in self._chunks if not c.conns.isdisjoint(wanted)]
         fd = os.open(self.path, os.O_RDONLY)
@@ -213,10 +214,10 @@ class IndexedRos1Bag(RecoveredRos1Bag):
                 if not heap:
                     continue
                 t, _, cid, payload = heapq.heappop(heap)
-                topic, msgtype, _ = self._conns[cid]
+                topic, msgtype, _ = conns[cid]
                 if after is not None and after.seen(topic, t):
                     continue
-                msg = self._decode(cid, t, payload, skip_bad)
+                msg = self._records.decode(cid, t, payload, skip_bad)
                 if msg is not None:
                     yield Message(topic, msgtype, t, msg)
         finally:

@@ -1,0 +1,173 @@
+"""The formats rosbags' AnyReader opens (ROS 1 bags, rosbag2 folders, bare .db3 and ros2
+.mcap files) as a :class:`~scanfusion_cli.io.base.Bag`.
+
+Messages are deserialised with the ROS 2 store of :mod:`.typestore` (the bag's own definitions
+where it carries them). A read error mid-way raises ReaderError, or, with ``skip_bad`` and a
+``resume`` reader given (the record-by-record reader of the same bag), goes on there past the
+damage.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from scanfusion_cli.io.base import (
+    LIDAR_TYPES,
+    RADAR_TYPES,
+    Bag,
+    BagInfo,
+    Message,
+    ReaderError,
+    ReadStats,
+    Resume,
+    ResumePoint,
+    TopicInfo,
+    error_text,
+    file_size,
+    wrap_read_error,
+)
+from scanfusion_cli.io.typestore import ros2_store
+
+#: Types AnyBag deserialises from a memoryview of the record: rosbags' CDR deserialiser copies
+#: the bytes it is given (``rawdata[4:]``: 0.6 MB for a VLP-16 cloud, per message), a
+#: memoryview's slice is no copy. The messages are the same: the arrays of these types (uint8,
+#: float32) are views either way, read-only like the record, and as aligned (the view starts
+#: 4 bytes into the record, so arrays of 8-byte items, as other types have, would not be).
+_VIEW_TYPES = frozenset((*LIDAR_TYPES, *RADAR_TYPES))
+#: The suffix rosbags needs to recognise each file format.
+_SUFFIX = {"rosbag1": ".bag", "db3": ".db3", "mcap": ".mcap"}
+
+
+class AnyBag(Bag):
+    """Every format rosbags' AnyReader opens.
+
+    resume: opens the record-by-record reader of the same bag (sharing our stats), to go on
+    after a damaged chunk when skip_bad is set.
+    """
+
+    def __init__(self, path: Path, fmt: str, storage: str, resume: Resume | None = None
+                 ) -> None:
+        from rosbags.highlevel import AnyReader
+
+        self.path = path
+        self.stats = ReadStats()
+        self._resume = resume
+        self._linkdir: tempfile.TemporaryDirectory[str] | None = None
+        try:
+            self._reader = AnyReader([self._by_suffix(path, fmt)],
+                                     default_typestore=ros2_store())
+            self._reader.open()
+        except ImportError:
+            self._cleanup_link()
+            raise
+        except Exception as err:
+            self._cleanup_link()
+            raise ReaderError(f"{path}: cannot open as {fmt} ({error_text(err)})") from err
+        try:
+            self.info = self._info(fmt, storage)
+        except Exception as err:  # a damaged index gives values of the wrong type
+            self.close()
+            raise ReaderError(f"{path}: cannot open as {fmt} ({error_text(err)})") from err
+
+    def _info(self, fmt: str, storage: str) -> BagInfo:
+        r = self._reader
+        counts: dict[str, int] = {}
+        types: dict[str, str] = {}
+        for con in r.connections:
+            topic = str(con.topic)
+            counts[topic] = counts.get(topic, 0) + int(con.msgcount)
+            types[topic] = str(con.msgtype)
+        total = sum(counts.values())
+        start = int(r.start_time) if total else 0
+        end = int(r.end_time) - 1 if total else 0  # rosbags: the ns after the last message
+        return BagInfo(
+            path=str(self.path), format=fmt, storage=storage, size_bytes=file_size(self.path),
+            start_ns=start, end_ns=end, message_count=total,
+            topics=tuple(TopicInfo(t, types[t], counts[t]) for t in sorted(counts)),
+        )
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
+        r = self._reader
+        wanted = None if topics is None else set(topics)
+        cons = [c for c in r.connections if wanted is None or c.topic in wanted]
+        if not cons:
+            return
+        it = r.messages(connections=cons)
+        # typed bytes, but it hands the record to the typestore's deserialize_cdr/_ros1,
+        # which take bytes | memoryview
+        deserialize: Callable[..., Any] = r.deserialize
+        view_types = _VIEW_TYPES
+        stats = self.stats
+        # per message: as little Python as may be (the per-message cost is the whole overhead
+        # over a bare AnyReader loop); the error handling costs nothing until an error
+        at_last: dict[str, int] = {}  # messages returned at stats.last_time_ns, per topic
+        while True:
+            try:
+                con, t, raw = next(it)
+            except StopIteration:
+                return
+            except ImportError:
+                raise
+            except Exception as err:
+                resume = self._resume(stats) if skip_bad and self._resume else None
+                if resume is None:
+                    raise wrap_read_error(self.path, err, stats) from err
+                # go on record by record: the damaged chunk is skipped (and counted) there
+                stats.notes.append(f"read error ({type(err).__name__}: {error_text(err)}): "
+                                   f"went on record by record")
+                after = ResumePoint(stats.last_time_ns, at_last)
+                try:
+                    yield from resume.messages(topics, skip_bad=True, after=after)
+                finally:
+                    resume.close()
+                return
+            msgtype = con.msgtype
+            try:
+                msg = deserialize(memoryview(raw) if msgtype in view_types else raw, msgtype)
+            except ImportError:
+                raise
+            except Exception as err:
+                if skip_bad:
+                    stats.skip_message(con.topic, t, err)
+                    continue
+                raise ReaderError(
+                    f"{self.path}: message on {con.topic} at t = {t * 1e-9:.3f} s cannot be "
+                    f"decoded as {con.msgtype} ({error_text(err)}); --keep-going skips such "
+                    f"messages"
+                ) from err
+            t = int(t)
+            topic = con.topic
+            if stats.last_time_ns == t:
+                at_last[topic] = at_last.get(topic, 0) + 1
+            else:
+                at_last.clear()
+                at_last[topic] = 1
+                stats.last_time_ns = t
+            yield Message(topic, msgtype, t, msg)
+
+    def _by_suffix(self, path: Path, fmt: str) -> Path:
+        """rosbags picks its reader by the file's suffix; we go by content. A file whose name
+        does not say what it is (`run.BAG`, `recording`) is opened through a symlink that does."""
+        suffix = _SUFFIX.get(fmt)
+        if suffix is None or path.is_dir() or path.suffix == suffix:
+            return path
+        self._linkdir = tempfile.TemporaryDirectory(prefix="scanfusion-")
+        link = Path(self._linkdir.name) / f"{path.stem or 'bag'}{suffix}"
+        link.symlink_to(path.resolve())
+        return link
+
+    def _cleanup_link(self) -> None:
+        if self._linkdir is not None:
+            self._linkdir.cleanup()
+            self._linkdir = None
+
+    def close(self) -> None:
+        try:
+            self._reader.close()
+        except Exception:
+            pass
+        self._cleanup_link()

@@ -1,0 +1,241 @@
+"""The types every reader shares: what a bag is (:class:`Bag`), what it holds (:class:`BagInfo`,
+:class:`TopicInfo`), what comes out of it (:class:`Message`), what went wrong while reading
+(:class:`ReadStats`), where a read that stopped can go on (:class:`ResumePoint`), and the
+errors (:class:`ReaderError`, :class:`TopicError`).
+
+Every reader module imports these from here and nothing from another reader, so the readers
+form no import circle; :mod:`.reader` alone knows them all (its registry picks one by what a
+path is).
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from scanfusion_cli.errors import ScanfusionError
+
+ROS1_MAGIC = b"#ROSBAG V2.0\n"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+LIDAR_TYPES = ("sensor_msgs/msg/PointCloud2", "velodyne_msgs/msg/VelodyneScan")
+RADAR_TYPES = ("sensor_msgs/msg/LaserScan",)
+DEFAULT_LIDAR_TOPIC = "/velodyne_points"
+DEFAULT_RADAR_TOPIC = "/mpr_scan"
+
+
+class ReaderError(ScanfusionError):
+    """A bag cannot be opened or read, or lacks what was asked of it."""
+
+
+class TopicError(ReaderError):
+    """A topic is absent, of the wrong type, or ambiguous."""
+
+
+def error_text(err: BaseException) -> str:
+    """The first line of an exception's text (its type name when it has none)."""
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
+def cause_text(err: BaseException) -> str:
+    """:func:`error_text` of what caused ``err`` (of ``err`` itself when nothing did)."""
+    return error_text(err.__cause__) if err.__cause__ is not None else error_text(err)
+
+
+def file_size(path: Path) -> int:
+    """Bytes of a file, or of every file under a folder (0 when it cannot be read)."""
+    try:
+        if path.is_dir():
+            return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+@dataclass(frozen=True, slots=True)
+class TopicInfo:
+    """One topic: name, type (rosbags' ``pkg/msg/Name`` form), message count."""
+
+    name: str
+    msgtype: str
+    count: int
+
+    def rate_hz(self, duration_ns: int) -> float:
+        """Mean message rate over the bag's duration (0 for a single message)."""
+        if self.count < 2 or duration_ns <= 0:
+            return 0.0
+        return (self.count - 1) / (duration_ns * 1e-9)
+
+
+@dataclass(frozen=True, slots=True)
+class BagInfo:
+    """What `scanfusion info` prints."""
+
+    path: str
+    format: str
+    storage: str
+    size_bytes: int
+    start_ns: int
+    end_ns: int
+    message_count: int
+    topics: tuple[TopicInfo, ...]
+    damage: str | None = None
+
+    @property
+    def duration_ns(self) -> int:
+        return max(self.end_ns - self.start_ns, 0)
+
+    def topic(self, name: str) -> TopicInfo | None:
+        for t in self.topics:
+            if t.name == name:
+                return t
+        return None
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "path": self.path, "format": self.format, "storage": self.storage,
+            "size_bytes": self.size_bytes, "start_ns": self.start_ns, "end_ns": self.end_ns,
+            "duration_s": self.duration_ns * 1e-9, "message_count": self.message_count,
+            "damage": self.damage,
+            "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
+                        "rate_hz": round(t.rate_hz(self.duration_ns), 3)} for t in self.topics],
+        }
+
+
+class Message(NamedTuple):
+    """One deserialised message: ``log_time_ns`` is the recording time, not the header stamp."""
+
+    topic: str
+    msgtype: str
+    log_time_ns: int
+    msg: Any
+
+
+@dataclass
+class ReadStats:
+    """What went wrong while reading, for the summary (filled as messages are read)."""
+
+    skipped: int = 0  # messages and chunks left out (skip_bad)
+    skipped_chunks: int = 0  # of which whole chunks (their messages are not counted)
+    skipped_first: str | None = None
+    damage: str | None = None  # set when the read stopped early: what and where
+    last_time_ns: int | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def skip_message(self, topic: str, t_ns: int, err: BaseException) -> None:
+        """Count a message left out (skip_bad) and remember the first."""
+        self.skipped += 1
+        self.skipped_first = self.skipped_first or (
+            f"{topic} at t = {t_ns * 1e-9:.3f} s ({error_text(err)})")
+
+    def skip_chunk(self, where: str) -> None:
+        """Count a damaged chunk left out (skip_bad) and remember the first."""
+        self.skipped += 1
+        self.skipped_chunks += 1
+        self.skipped_first = self.skipped_first or where
+
+
+def undecodable(path: Path, topic: str, t_ns: int, what: str) -> ReaderError:
+    """The error for a message that cannot be deserialised (``what``: its type or the cause)."""
+    return ReaderError(f"{path}: message on {topic} at t = {t_ns * 1e-9:.3f} s cannot be "
+                       f"decoded ({what}); --keep-going skips such messages")
+
+
+def wrap_read_error(path: Path, err: BaseException, stats: ReadStats) -> ReaderError:
+    """The error for a read that failed mid-way (after the last message returned)."""
+    at = ""
+    if stats.last_time_ns is not None:
+        at = f" after the message at t = {stats.last_time_ns * 1e-9:.3f} s"
+    return ReaderError(f"{path}: damaged data{at}: {type(err).__name__}: {error_text(err)}")
+
+
+class ResumePoint:
+    """Where a time-ordered read stopped: messages up to ``time_ns`` were returned (at that very
+    time, ``at_time[topic]`` of them). A re-read from the start skips what :meth:`seen` says."""
+
+    def __init__(self, time_ns: int | None, at_time: Mapping[str, int] | None = None) -> None:
+        self.time_ns = time_ns
+        self.left: Counter[str] = Counter(at_time or {})
+
+    def seen(self, topic: str, t: int) -> bool:
+        if self.time_ns is None or t > self.time_ns:
+            return False
+        if t < self.time_ns:
+            return True
+        if self.left[topic] > 0:
+            self.left[topic] -= 1
+            return True
+        return False
+
+
+class Bag:
+    """An open bag. Use as a context manager; iterate with :meth:`messages`."""
+
+    info: BagInfo
+    stats: ReadStats
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
+        """Messages of ``topics`` (all by default), deserialised, in log-time order.
+
+        skip_bad: skip (and count in :attr:`stats`) undecodable messages and, where the format
+        allows, damaged chunks, instead of raising ReaderError. after: only the messages a read
+        stopped at that point had not returned (record-by-record readers only).
+        """
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self) -> Bag:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ topic selection
+    def find_topic(self, role: str, given: str | None) -> TopicInfo:
+        """The topic of ``role`` ('lidar' or 'radar'): ``given`` checked, or found by type."""
+        types = LIDAR_TYPES if role == "lidar" else RADAR_TYPES
+        option = f"--{role}-topic"
+        if given is not None:
+            t = self.info.topic(given)
+            if t is None:
+                have = ", ".join(f"{x.name} ({x.msgtype})" for x in self.info.topics) or "none"
+                raise TopicError(f"{self.info.path}: no topic '{given}'; topics: {have}")
+            if t.msgtype not in types:
+                raise TopicError(
+                    f"{self.info.path}: topic '{given}' is {t.msgtype}, a {role} topic must be "
+                    + " or ".join(types)
+                )
+            return t
+        cands = [t for t in self.info.topics if t.msgtype in types]
+        if len(cands) == 1:
+            return cands[0]
+        default = DEFAULT_LIDAR_TOPIC if role == "lidar" else DEFAULT_RADAR_TOPIC
+        for t in cands:
+            if t.name == default:
+                return t
+        if not cands:
+            if self.info.message_count == 0 and self.info.damage:
+                raise ReaderError(f"{self.info.path}: damaged, no complete message could be "
+                                  f"read ({self.info.damage})")
+            raise TopicError(
+                f"{self.info.path}: no {role} topic (no message of type {' or '.join(types)})"
+            )
+        names = ", ".join(t.name for t in cands)
+        raise TopicError(
+            f"{self.info.path}: {len(cands)} candidate {role} topics ({names}); choose one "
+            f"with {option}"
+        )
+
+
+#: Opens the record-by-record reader of the bag a reader is reading, sharing its ReadStats,
+#: without counting (the reader goes on there after a damaged chunk when skip_bad is set);
+#: None when the bag has none.
+Resume = Callable[[ReadStats], "Bag | None"]
