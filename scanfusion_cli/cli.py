@@ -185,8 +185,9 @@ radar_topic_option = click.option(
     help="Radar topic (LaserScan). Default: the only one, or /mpr_scan.")
 force_option = click.option("--force", is_flag=True, help="Replace an existing output.")
 format_option = click.option(
-    "--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default=None,
-    help="Output format [default: from OUT's suffix].")
+    "--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2", "db3"]), default=None,
+    help="Output format [default: from OUT's suffix: .mcap, .bag, .db3 (a bare rosbag2 "
+         "sqlite3 file), none (a rosbag2 folder)].")
 keep_going_option = click.option(
     "--keep-going", is_flag=True,
     help="Skip undecodable messages and damaged chunks (counted in the summary; exit code 3) "
@@ -238,25 +239,34 @@ def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
 
 # -------------------------------------------------------------------------------- params
 @main.command()
-@click.option("--yaml", "yaml_out", type=click.Path(dir_okay=False, allow_dash=True),
+@click.option("--yaml", "yaml_out", type=click.Path(allow_dash=True), metavar="FILE|-",
               default=None, is_flag=False, flag_value="-",
-              help="Write a parameter file (to FILE, or stdout) that --params reads back.")
+              help="Write a parameter file that --params reads back, to FILE (an existing "
+                   "one only with --force) or, with - or no value, to stdout.")
 @click.option("--ros2-node", default=None, metavar="NODE",
               help="With --yaml: nest the values as NODE: ros__parameters: (a ROS 2 file).")
 @params_option
 @set_option
+@click.option("--force", is_flag=True, help="With --yaml FILE: replace an existing FILE.")
 def params(yaml_out: str | None, ros2_node: str | None, params_file: str | None,
-           sets: tuple[str, ...]) -> None:
+           sets: tuple[str, ...], force: bool) -> None:
     """List every parameter: default (or effective) value, unit, valid range and meaning."""
     from scanfusion_cli.config import SPECS, dump_yaml
 
+    if yaml_out is not None and yaml_out != "-":  # before any work: refuse what is not ours
+        from scanfusion_cli.io.outputs import check_output
+
+        check_output(yaml_out, force, inputs=[params_file] if params_file else [])
     cfg = _load_config(params_file, sets)
     if yaml_out is not None:
         text = dump_yaml(cfg, ros2_node)
         if yaml_out == "-":
             click.echo(text, nl=False)
         else:
-            Path(yaml_out).write_text(text, encoding="utf-8")
+            from scanfusion_cli.io.outputs import write_output
+
+            write_output(yaml_out, text, force=force,
+                         inputs=[params_file] if params_file else [])
             click.echo(f"wrote {yaml_out}", err=True)
         return
     values = cfg.as_dict()
@@ -380,10 +390,14 @@ def _finish_run(res: Any) -> None:
 
 RUN_HELP = f"""
 \b
-Output: written to a temporary file beside OUT (.OUT.tmp-PID) and renamed when complete,
-so OUT is either absent or a complete, valid file, and no temporary is left behind. An
-existing OUT is refused without --force (and only replaced by a complete file). A write
-error (disk full, file too large) is reported in one line and leaves no file at all.
+Output: written to a temporary file beside OUT (.sf-XXXXXXXX.tmp-PID) and renamed when
+complete, so OUT is either absent or a complete, valid file, and no temporary is left
+behind. An existing OUT is refused without --force (and only replaced by a complete file);
+OUT may never be the input (however spelled: a symlink, a hard link, a file in the input
+folder), nor anything but a regular file (or a rosbag2 folder): --force replaces no FIFO,
+device, socket, symlink or directory. A second run onto the same OUT while one is writing it
+refuses. -o - (stdout) is refused. A write error (disk full, file too large) is reported in
+one line naming OUT and leaves no file at all.
 \b
 Damaged input (a bag cut short, a chunk that fails its CRC or cannot be decompressed, a
 message that cannot be decoded): the run ends at the damage; OUT is a valid file holding
@@ -527,10 +541,14 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
     count); totals per topic at the end."""
     from scanfusion_cli.metrics import evaluate, write_table
 
+    if output is not None:  # before the work: refuse an output that cannot be written
+        from scanfusion_cli.io.outputs import check_output
+
+        check_output(output, force, inputs=[path])
     area, windows, _, t0 = _truth(area_c, scenario)
     ev = evaluate(path, area=area, windows=windows, t0_ns=t0)
     if output is not None:
-        write_table(ev.to_frame(), output, force=force)
+        write_table(ev.to_frame(), output, force=force, inputs=[path])
     tot = ev.totals()
     click.echo(f"{path}: {len(ev.rows)} scans" + (f"; A_C = {area.describe()}" if area else
                                                    "; no A_C (aerosol count not computed)"))
@@ -630,7 +648,8 @@ def _sweep_summary(table_path: str, has_area: bool) -> None:
 @click.option("--topic", required=True,
               help="The scan topic to map, e.g. /heuristic/fused_scan_slam.")
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-              help="The map image (.png; an .svg is written beside it).")
+              help="The map image, in the format its suffix names (.png, .svg, .pdf, .jpg, "
+                   "... any matplotlib writes).")
 @click.option("--res", type=float, default=0.05, show_default=True, help="Cell size (m).")
 @scenario_option
 @force_option
@@ -639,10 +658,12 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     """An occupancy map of one scan topic with the bag's poses (document Fig. 14). With
     --scenario, also the figure of merit: the share of occupied cells farther than 10 cm from
     any true wall (lower is better: fewer spikes)."""
-    from scanfusion_cli.io.writer import check_output
+    from scanfusion_cli.io.outputs import check_output
     from scanfusion_cli.maps import build_map, plot_map, spike_share
+    from scanfusion_cli.plots import figure_format
 
-    check_output(output, force)
+    check_output(output, force, inputs=[path])
+    figure_format(output)
     segments = _truth(None, scenario)[2] if scenario else None
     m = build_map(path, topic, res=res)
     occ = int(m.occupied.sum())
@@ -651,7 +672,7 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     if segments is not None:
         fom = spike_share(m, segments)
         title += f"  spikes {fom:.1%}"
-    plot_map(m, output, title=title, segments=segments)
+    plot_map(m, output, title=title, segments=segments, force=force, inputs=[path])
     click.echo(f"{topic}: {m.frames} scans, {occ} occupied cells of {m.res:g} m"
                + (f"; {fom:.1%} farther than 10 cm from the true walls" if fom is not None else ""))
     click.echo(f"wrote {output}", err=True)

@@ -12,7 +12,7 @@ wall or box edge. Spikes and outliers (radar multipath, smoke) raise it; a clean
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,11 +165,15 @@ def spike_share(m: OccupancyMap, segments: Sequence[Sequence[float]] | F64,
 
 
 def plot_map(m: OccupancyMap, path: str | Path, *, title: str | None = None,
-             segments: F64 | None = None, ax: object = None) -> Path | None:
-    """Draw the map (occupied black, free light grey, unknown mid grey); PNG + SVG."""
-    from scanfusion_cli.plots import _plt, save
+             segments: F64 | None = None, ax: object = None, force: bool = False,
+             inputs: Iterable[str | Path] = ()) -> Path | None:
+    """Draw the map (occupied black, free light grey, unknown mid grey) into ``ax``, or into
+    the image file ``path`` in the format its suffix names (written by
+    :func:`scanfusion_cli.plots.save_figure`: an existing file only with ``force``, never one
+    of ``inputs``)."""
+    from scanfusion_cli.plots import pyplot, save_figure
 
-    plt = _plt()
+    plt = pyplot()
     rows, cols = (int(v) for v in m.hits.shape[:2])
     img = np.full((rows, cols), 0.6)
     img[m.free] = 0.95
@@ -188,5 +192,5 @@ def plot_map(m: OccupancyMap, path: str | Path, *, title: str | None = None,
     ax.set_ylabel("y [m]")  # type: ignore[attr-defined]
     ax.set_aspect("equal")  # type: ignore[attr-defined]
     if own:
-        return save(fig, path)
+        return save_figure(fig, path, force=force, inputs=inputs)
     return None

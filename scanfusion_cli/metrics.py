@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -252,28 +252,26 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                              "algorithms": algs})
 
 
-def write_table(frame: Any, path: str | Path, *, force: bool = False) -> Path:
-    """Write a pandas DataFrame to .csv or .parquet, atomically (temporary + rename)."""
-    import os
+TABLE_FORMATS = (".csv", ".parquet")
 
-    from scanfusion_cli.io.writer import WriterError, check_output
+
+def write_table(frame: Any, path: str | Path, *, force: bool = False,
+                inputs: Iterable[str | Path] = ()) -> Path:
+    """Write a pandas DataFrame to .csv (also a name without suffix) or .parquet, by the rules
+    of :mod:`scanfusion_cli.io.outputs` (atomic; an existing file only with ``force``; never
+    one of ``inputs``, a FIFO, a device or a directory)."""
+    from scanfusion_cli.io.outputs import WriterError, open_output
 
     path = Path(path)
-    check_output(path, force)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        if path.suffix.lower() == ".parquet":
-            frame.to_parquet(tmp, index=False)
-        elif path.suffix.lower() in (".csv", ""):
-            frame.to_csv(tmp, index=False)
+    suffix = path.suffix.lower()
+    if suffix not in (*TABLE_FORMATS, ""):
+        raise WriterError(f"{path}: table format must be .csv or .parquet")
+    with open_output(path, force=force, inputs=inputs) as out:
+        f = out.open("wb")
+        if suffix == ".parquet":
+            frame.to_parquet(f, index=False)
         else:
-            raise WriterError(f"{path}: table format must be .csv or .parquet")
-        os.replace(tmp, path)
-    except OSError as err:
-        raise WriterError(f"{path}: cannot write ({err.strerror})") from err
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+            frame.to_csv(f, index=False)
     return path
 
 

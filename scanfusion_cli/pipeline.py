@@ -510,7 +510,7 @@ def _run(inp: Path, out: Path, cfg: Config, algs: tuple[str, ...], lidar_topic: 
         is_packets = lidar.msgtype == "velodyne_msgs/msg/VelodyneScan"
         fused_topics = {(a, k): fused_topic(a, k, namespace) for a in algs for k in FUSED_KINDS}
 
-        with open_writer(out, fmt, force=force) as writer, \
+        with open_writer(out, fmt, force=force, inputs=(inp,)) as writer, \
                 (_StopRequest() if handle_signals else _NoStop()) as stop:
             writer.metadata(METADATA_NAME, _metadata(cfg, inp, lidar.name,
                                                      radar.name if radar else None, algs,

@@ -90,7 +90,9 @@ def check_mcap():
             ours = Counter(m.topic for m in bag.messages())
             assert bag.stats.damage is None and bag.stats.skipped == 0
         assert ours == theirs
-        left = sorted(p.name for p in path.parent.glob(f".{path.name}.tmp-*"))
+        from scanfusion_cli.io.outputs import temporaries
+
+        left = [p.name for p in temporaries(path.parent)]
         assert not left, f"temporaries left: {left}"
         return dict(theirs)
 

@@ -167,7 +167,8 @@ def test_map_of_lidar_scan_is_close_to_the_true_walls(tmp_path: Path) -> None:
     res = subprocess.run([*SCANFUSION, "map", str(out), "--topic", "/fused_scan_slam", "-o",
                           str(png), "--scenario", "corridor"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    assert png.exists() and png.with_suffix(".svg").exists()
+    # exactly the file asked for (issue 13 item 8: no .svg beside it any more)
+    assert png.read_bytes()[:4] == b"\x89PNG" and not png.with_suffix(".svg").exists()
     assert "farther than 10 cm from the true walls" in res.stdout
 
 

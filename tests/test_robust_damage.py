@@ -23,6 +23,7 @@ from click.testing import CliRunner
 from scanfusion_cli.cli import main
 from scanfusion_cli.errors import EXIT_ERROR, EXIT_PARTIAL
 from scanfusion_cli.io import open_bag
+from scanfusion_cli.io.outputs import temporaries
 
 SCANFUSION = str(Path(sys.executable).with_name("scanfusion"))
 FRAMES = 16  # 10 Hz clouds of 10,000 points: four chunks (5, 5, 5, 1 frames) in each format
@@ -158,7 +159,7 @@ def assert_error(code: int, err: str, out: Path, *words: str) -> None:
     for w in words:
         assert w in lines[0], (w, lines[0])
     assert not out.exists()
-    assert not list(out.parent.glob(f".{out.name}.tmp-*"))
+    assert not temporaries(out.parent)
 
 
 # ------------------------------------------------------------------------- ROS 1, cut

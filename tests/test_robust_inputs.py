@@ -18,6 +18,7 @@ import pytest
 from bagfactory import synthetic_run, write_bag
 
 from scanfusion_cli.config import SPECS
+from scanfusion_cli.io.outputs import temporaries
 
 SCANFUSION = str(Path(sys.executable).with_name("scanfusion"))
 FRAMES = 4
@@ -209,7 +210,7 @@ def test_one_clear_line_and_nonzero_exit(runs: dict[str, Any], name: str) -> Non
     root = runs["root"]
     assert not (root / "out.mcap").exists()
     assert (root / "exists.mcap").read_bytes() == b"keep me"  # never touched
-    assert not list(root.rglob(".*.tmp-*"))
+    assert not [p for d in (root, *root.rglob("*")) if d.is_dir() for p in temporaries(d)]
 
 
 def test_no_radar_extract_works(tmp_path: Path, check_mcap: Any) -> None:

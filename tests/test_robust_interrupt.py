@@ -29,6 +29,7 @@ import pandas as pd
 import pytest
 
 from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, RADAR_FIXED_TOPIC, fused_topic
+from scanfusion_cli.io.outputs import temporaries
 
 SCANFUSION = str(Path(sys.executable).with_name("scanfusion"))
 FRAMES = 100
@@ -221,7 +222,7 @@ def _assert_disk_full(p: subprocess.CompletedProcess[str], out: Path) -> None:
     assert len(lines) == 1 and lines[0].startswith("scanfusion: error: "), p.stderr
     assert "no space left" in lines[0] and "nothing was written" in lines[0]
     assert not out.exists()
-    assert not [f for f in os.listdir(out.parent) if f.startswith(f".{out.name}")]
+    assert not temporaries(out.parent)
 
 
 def test_second_interrupt_in_process_abandons_the_output(tmp_path: Path,
@@ -299,13 +300,16 @@ def test_temporaries_of_killed_runs_are_removed(tmp_path: Path, short_run: Path,
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
     out = tmp_path / "fused.mcap"
-    stale = tmp_path / f".fused.mcap.tmp-{dead.pid}"
+    stale = tmp_path / f".sf-0badf00d.tmp-{dead.pid}"
     stale.write_bytes(b"half a file")
-    mine = tmp_path / f".fused.mcap.tmp-{os.getpid()}"  # of a live process (this one): kept
+    stale_dir = tmp_path / f".sf-0badf00e.tmp-{dead.pid}"  # a rosbag2 folder's
+    stale_dir.mkdir()
+    (stale_dir / "metadata.yaml").write_text("half")
+    mine = tmp_path / f".sf-00c0ffee.tmp-{os.getpid()}"  # of a live process (this one): kept
     mine.write_bytes(b"?")
     p = subprocess.run([SCANFUSION, "fuse", str(short_run), "-o", str(out), "--algorithm",
                         "heuristic"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    assert not stale.exists() and mine.exists()
+    assert not stale.exists() and not stale_dir.exists() and mine.exists()
     mine.unlink()
     check_mcap(out)

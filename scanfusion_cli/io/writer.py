@@ -1,42 +1,54 @@
-"""Writers: MCAP (the output contract), ROS 1 ``.bag`` and rosbag2 folders.
+"""Writers: MCAP (the output contract), ROS 1 ``.bag``, rosbag2 folders and bare ``.db3``.
 
 Every writer
 
 - takes messages of the ROS 2 store (:func:`scanfusion_cli.io.typestore.ros2_store`) with the
   time to stamp them with (int ns); log and publish time are that stamp, never the wall clock,
   so the same input gives a byte-identical file;
-- writes to a temporary path beside the target and renames it into place only when
-  :meth:`BagWriter.close` completes; :meth:`BagWriter.abort` (or an exception inside the
-  ``with`` block) removes the temporary, so a failed run never leaves a half file under the
-  requested name, and an existing output is only replaced by a complete one;
-- refuses an existing output unless ``force``.
+- writes through :class:`scanfusion_cli.io.outputs.Output`: a temporary beside the target,
+  renamed into place only when :meth:`BagWriter.close` completes; :meth:`BagWriter.abort` (or
+  an exception inside the ``with`` block) removes the temporary, so a failed run never leaves
+  a half file under the requested name, and an existing output is only replaced by a complete
+  one; an existing output is refused unless ``force``, an output that is one of ``inputs`` or
+  anything but a regular file (a rosbag2 folder for the folder format) always; see
+  :mod:`.outputs`.
 
 MCAP: profile ``ros2``, ``ros2msg`` schemas generated from the typestore, ``cdr`` messages, zstd
 chunks, metadata records (the effective parameters go into one named ``scanfusion``).
 ROS 1 bag: Noetic message definitions, uncompressed or bz2 (the real ROS 1 rosbag cannot read
 the LZ4 frames rosbags writes, so LZ4 is not offered).
+rosbag2: a folder (metadata v9, mcap or sqlite3 storage); ``.db3``: the bare sqlite3 file of
+such a folder (what ``open_bag`` reads as format ``db3``).
 """
 
 from __future__ import annotations
 
-import errno
 import os
 import shutil
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io.outputs import (
+    NO_SPACE,
+    TEMP_MARK,
+    Output,
+    PathLike,
+    WriterError,
+    check_output,
+    oserror,
+)
 from scanfusion_cli.io.typestore import ros1_store, ros2_store, to_ros1
 
-FORMATS = ("mcap", "bag", "rosbag2")
+FORMATS = ("mcap", "bag", "rosbag2", "db3")
 
-
-class WriterError(ScanfusionError):
-    """The output cannot be written (exists, directory missing or read-only, disk full)."""
+__all__ = ["FORMATS", "NO_SPACE", "BagWriter", "WriterError", "check_output", "format_for",
+           "open_writer"]
 
 
 def format_for(path: str | Path, fmt: str | None = None) -> str:
-    """The output format: ``fmt`` if given, else by suffix (.mcap, .bag; otherwise rosbag2)."""
+    """The output format: ``fmt`` if given, else by suffix (.mcap, .bag, .db3; no suffix:
+    a rosbag2 folder)."""
     if fmt is not None:
         if fmt not in FORMATS:
             raise WriterError(f"unknown output format '{fmt}': choose one of {', '.join(FORMATS)}")
@@ -46,49 +58,28 @@ def format_for(path: str | Path, fmt: str | None = None) -> str:
         return "mcap"
     if suffix == ".bag":
         return "bag"
-    if suffix in ("", ".db3"):
+    if suffix == ".db3":
+        return "db3"
+    if suffix == "":
         return "rosbag2"
     raise WriterError(f"{path}: cannot tell the output format from '{suffix}'; use --format")
 
 
-def check_output(path: Path, force: bool) -> None:
-    """Raise WriterError unless ``path`` can be created (parent exists, writable, not taken)."""
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        if parent.exists():
-            raise WriterError(f"{path}: {parent} is not a directory")
-        raise WriterError(f"{path}: output directory {parent} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise WriterError(f"{path}: output directory {parent} is not writable")
-    if path.exists() or path.is_symlink():
-        if not force:
-            raise WriterError(f"{path} exists; pass --force to replace it")
-        if path.is_dir() and not (path / "metadata.yaml").exists() and any(path.iterdir()):
-            raise WriterError(f"{path} is a non-empty directory that is no rosbag2; not replacing")
-
-
-#: errno values that mean "no room": a full disk, a quota, a file size limit (RLIMIT_FSIZE).
-NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
-
-
-def _oserror(path: Path, err: OSError) -> WriterError:
-    if err.errno in NO_SPACE:
-        return WriterError(f"{path}: no space left while writing ({err.strerror}); nothing was "
-                           f"written, free some space or write elsewhere")
-    if err.errno in (errno.EACCES, errno.EROFS, errno.EPERM):
-        return WriterError(f"{path}: not writable ({err.strerror})")
-    return WriterError(f"{path}: cannot write ({err.strerror or err})")
-
-
 class BagWriter:
-    """Base of the three writers: atomic commit, topic registry, context management."""
+    """Base of the writers: atomic commit (:class:`~scanfusion_cli.io.outputs.Output`), topic
+    registry, context management."""
 
-    def __init__(self, path: str | Path, *, force: bool = False) -> None:
+    #: the output is a folder (rosbag2)
+    directory = False
+    #: the writer creates the temporary itself (rosbags' writers refuse an existing path)
+    creates_tmp = False
+
+    def __init__(self, path: str | Path, *, force: bool = False,
+                 inputs: Iterable[PathLike] = ()) -> None:
         self.path = Path(path)
-        check_output(self.path, force)
-        self.tmp = self.path.with_name(f".{self.path.name}.tmp-{os.getpid()}")
-        self._cleanup_tmp()
-        _remove_stale_temporaries(self.path)
+        self._out = Output(self.path, force=force, inputs=inputs, directory=self.directory,
+                           create=not self.creates_tmp)
+        self.tmp = self._out.tmp
         self.topics: dict[str, str] = {}
         self.count = 0
         self._closed = False
@@ -119,7 +110,7 @@ class BagWriter:
         try:
             self._add(topic, msgtype)
         except OSError as err:
-            raise _oserror(self.path, err) from err
+            raise oserror(self.path, err) from err
 
     def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         """Write one message (a ROS 2 store object) stamped ``stamp_ns`` (int ns)."""
@@ -128,7 +119,7 @@ class BagWriter:
         try:
             self._write(topic, int(stamp_ns), msg)
         except OSError as err:
-            raise _oserror(self.path, err) from err
+            raise oserror(self.path, err) from err
         self.count += 1
 
     def close(self) -> None:
@@ -138,16 +129,13 @@ class BagWriter:
         self._closed = True
         try:
             self._finish()
-            _fsync(self.tmp)
-            if self.path.is_dir():
-                shutil.rmtree(self.path)
-            os.replace(self.tmp, self.path)
         except OSError as err:
-            self._cleanup_tmp()
-            raise _oserror(self.path, err) from err
+            self._out.abort()
+            raise oserror(self.path, err) from err
         except BaseException:
-            self._cleanup_tmp()
+            self._out.abort()
             raise
+        self._out.commit()
 
     def abort(self) -> None:
         """Discard everything written: no file is left under the target or the temporary."""
@@ -157,13 +145,7 @@ class BagWriter:
         try:
             self._drop()
         finally:
-            self._cleanup_tmp()
-
-    def _cleanup_tmp(self) -> None:
-        if self.tmp.is_dir():
-            shutil.rmtree(self.tmp, ignore_errors=True)
-        elif self.tmp.exists() or self.tmp.is_symlink():
-            self.tmp.unlink(missing_ok=True)
+            self._out.abort()
 
     def __enter__(self) -> BagWriter:
         return self
@@ -175,67 +157,27 @@ class BagWriter:
             self.abort()
 
 
-def _remove_stale_temporaries(path: Path) -> None:
-    """Remove the temporaries of ``path`` left by runs that were killed (SIGKILL, power loss):
-    those whose process no longer exists."""
-    prefix = f".{path.name}.tmp-"
-    try:
-        entries = list(path.parent.glob(f"{_glob_escape(prefix)}*"))
-    except OSError:
-        return
-    for tmp in entries:
-        pid_text = tmp.name[len(prefix):]
-        if not pid_text.isdigit() or _alive(int(pid_text)):
-            continue
-        try:
-            if tmp.is_dir() and not tmp.is_symlink():
-                shutil.rmtree(tmp, ignore_errors=True)
-            else:
-                tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
-
-
-def _glob_escape(text: str) -> str:
-    return "".join(f"[{c}]" if c in "*?[" else c for c in text)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # exists, owned by someone else
-        return True
-    return True
-
-
-def _fsync(path: Path) -> None:
-    if path.is_file():
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 class McapWriter(BagWriter):
     """MCAP, profile ros2, cdr messages, ros2msg schemas, zstd chunks."""
 
-    def __init__(self, path: str | Path, *, force: bool = False, compression: str = "zstd",
+    def __init__(self, path: str | Path, *, force: bool = False,
+                 inputs: Iterable[PathLike] = (), compression: str = "zstd",
                  chunk_size: int = 4 * 1024 * 1024) -> None:
-        super().__init__(path, force=force)
         from mcap.writer import CompressionType, Writer
 
         comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                 "none": CompressionType.NONE}[compression]
+        super().__init__(path, force=force, inputs=inputs)
         self._store = ros2_store()
+        self._file = self._out.open("wb")
         try:
-            self._file = self.tmp.open("wb")
-        except OSError as err:
-            raise _oserror(self.path, err) from err
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
-        self._writer.start(profile="ros2", library="scanfusion")
+            self._writer = Writer(self._file, chunk_size=chunk_size, compression=comp)
+            self._writer.start(profile="ros2", library="scanfusion")
+        except BaseException as err:
+            self._out.abort()
+            if isinstance(err, OSError):
+                raise oserror(self.path, err) from err
+            raise
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -265,34 +207,32 @@ class McapWriter(BagWriter):
         try:
             self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
         except OSError as err:
-            raise _oserror(self.path, err) from err
+            raise oserror(self.path, err) from err
 
     def _finish(self) -> None:
-        self._writer.finish()
-        self._file.flush()
-        os.fsync(self._file.fileno())
-        self._file.close()
-
-    def _drop(self) -> None:
-        try:
-            self._file.close()
-        except OSError:
-            pass
+        self._writer.finish()  # the Output flushes, syncs and closes the file
 
 
 class _RosbagsWriter(BagWriter):
     """The writers that wrap a rosbags writer (ROS 1 bag, rosbag2): open, connections, close."""
 
-    def _open(self, writer: Any, store: Any) -> None:
-        self._writer = writer
-        self._store = store
-        self._conns: dict[str, Any] = {}
+    creates_tmp = True
+
+    def _open(self, make: Any, store: Any) -> None:
+        """Open the rosbags writer ``make()`` on the temporary (the Output is discarded when
+        that fails)."""
         try:
-            writer.open()
-        except OSError as err:
-            raise _oserror(self.path, err) from err
-        except Exception as err:  # rosbags' own WriterError
-            raise WriterError(f"{self.path}: {err}") from err
+            self._writer = make()
+            self._store = store
+            self._conns: dict[str, Any] = {}
+            self._writer.open()
+        except BaseException as err:
+            self._out.abort()
+            if isinstance(err, OSError):
+                raise oserror(self.path, err) from err
+            if isinstance(err, Exception):  # rosbags' own WriterError
+                raise self._out.error(err) from err
+            raise
 
     def _add(self, topic: str, msgtype: str) -> None:
         self._conns[topic] = self._writer.add_connection(topic, msgtype, typestore=self._store)
@@ -310,9 +250,8 @@ class _RosbagsWriter(BagWriter):
 class Ros1BagWriter(_RosbagsWriter):
     """ROS 1 bag v2.0 (Noetic definitions), uncompressed or bz2."""
 
-    def __init__(self, path: str | Path, *, force: bool = False, compression: str = "none"
-                 ) -> None:
-        super().__init__(path, force=force)
+    def __init__(self, path: str | Path, *, force: bool = False,
+                 inputs: Iterable[PathLike] = (), compression: str = "none") -> None:
         from rosbags.rosbag1 import Writer
 
         if compression not in ("none", "bz2"):
@@ -320,10 +259,15 @@ class Ros1BagWriter(_RosbagsWriter):
                 f"ROS 1 bag compression '{compression}' not offered: use none or bz2 (the real "
                 f"ROS 1 rosbag cannot read the LZ4 that rosbags writes)"
             )
-        writer = Writer(self.tmp)
-        if compression == "bz2":
-            writer.set_compression(Writer.CompressionFormat.BZ2)
-        self._open(writer, ros1_store())
+        super().__init__(path, force=force, inputs=inputs)
+
+        def make() -> Any:
+            writer = Writer(self.tmp)
+            if compression == "bz2":
+                writer.set_compression(Writer.CompressionFormat.BZ2)
+            return writer
+
+        self._open(make, ros1_store())
 
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         msgtype = self.topics[topic]
@@ -334,12 +278,23 @@ class Ros1BagWriter(_RosbagsWriter):
 class Rosbag2Writer(_RosbagsWriter):
     """A rosbag2 folder (metadata v9) with mcap or sqlite3 storage."""
 
-    def __init__(self, path: str | Path, *, force: bool = False, storage: str = "mcap") -> None:
-        super().__init__(path, force=force)
+    directory = True
+
+    def __init__(self, path: str | Path, *, force: bool = False,
+                 inputs: Iterable[PathLike] = (), storage: str = "mcap") -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
 
+        if storage not in ("mcap", "sqlite3"):
+            raise WriterError(f"rosbag2 storage '{storage}' not offered: use mcap or sqlite3")
         plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}[storage]
-        self._open(Writer(self.tmp, version=9, storage_plugin=plugin), ros2_store())
+        super().__init__(path, force=force, inputs=inputs)
+        self._open(lambda: Writer(self._folder, version=9, storage_plugin=plugin),
+                   ros2_store())
+
+    @property
+    def _folder(self) -> Path:
+        """Where rosbags writes the folder."""
+        return self.tmp
 
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         data = self._store.serialize_cdr(msg, self.topics[topic])
@@ -348,22 +303,64 @@ class Rosbag2Writer(_RosbagsWriter):
     def _finish(self) -> None:
         super()._finish()
         # rosbags names the storage file after the (temporary) folder: give it the final name
-        meta = self.tmp / "metadata.yaml"
+        folder = self._folder
+        meta = folder / "metadata.yaml"
         text = meta.read_text(encoding="utf-8")
-        for f in sorted(self.tmp.iterdir()):
-            if f.name.startswith(self.tmp.name):
-                new = self.path.name + f.name[len(self.tmp.name):]
-                f.rename(self.tmp / new)
+        try:
+            name_max = os.pathconf(folder, "PC_NAME_MAX")
+        except (OSError, ValueError):
+            name_max = 255
+        for f in sorted(folder.iterdir()):
+            if f.name.startswith(folder.name):
+                rest = f.name[len(folder.name):]
+                stem = self.path.name
+                while len(os.fsencode(stem + rest)) > name_max:  # a name near NAME_MAX
+                    stem = stem[:-1]
+                new = stem + rest
+                f.rename(folder / new)
                 text = text.replace(f.name, new)
         meta.write_text(text, encoding="utf-8")
 
 
+class Db3Writer(Rosbag2Writer):
+    """A bare rosbag2 sqlite3 file: a sqlite3 rosbag2 folder is written inside the temporary
+    folder, and its storage file becomes the output."""
+
+    directory = False
+
+    def __init__(self, path: str | Path, *, force: bool = False,
+                 inputs: Iterable[PathLike] = ()) -> None:
+        super().__init__(path, force=force, inputs=inputs, storage="sqlite3")
+
+    @property
+    def _folder(self) -> Path:  # a temporary's name too (removed if this process is killed)
+        return self.tmp.with_name(self.tmp.name.replace(TEMP_MARK, "d" + TEMP_MARK))
+
+    def _finish(self) -> None:
+        super()._finish()
+        folder = self._folder
+        (db3,) = [f for f in folder.iterdir() if f.suffix == ".db3"]
+        db3.rename(self.tmp)
+        shutil.rmtree(folder)
+
+    def _drop(self) -> None:
+        super()._drop()
+        shutil.rmtree(self._folder, ignore_errors=True)
+
+
 def open_writer(path: str | Path, fmt: str | None = None, *, force: bool = False,
-                compression: str | None = None, storage: str = "mcap") -> BagWriter:
-    """A writer for ``path`` in ``fmt`` (default: by suffix). Use as a context manager."""
+                inputs: Iterable[PathLike] = (), compression: str | None = None,
+                storage: str = "mcap") -> BagWriter:
+    """A writer for ``path`` in ``fmt`` (default: by suffix). Use as a context manager.
+
+    inputs: the files (or folders) the output is made from: an output that is one of them,
+    however spelled, is refused (see :mod:`.outputs`)."""
     kind = format_for(path, fmt)
     if kind == "mcap":
-        return McapWriter(path, force=force, compression=compression or "zstd")
+        return McapWriter(path, force=force, inputs=inputs, compression=compression or "zstd")
     if kind == "bag":
-        return Ros1BagWriter(path, force=force, compression=compression or "none")
-    return Rosbag2Writer(path, force=force, storage=storage)
+        return Ros1BagWriter(path, force=force, inputs=inputs,
+                             compression=compression or "none")
+    if kind == "db3":
+        return Db3Writer(path, force=force, inputs=inputs)
+    return Rosbag2Writer(path, force=force, inputs=inputs, storage=storage)

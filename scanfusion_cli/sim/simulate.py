@@ -192,7 +192,7 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
     counts = {"points": 0, "aerosol": 0, "lost": 0, "rays": 0, "radar": 0}
     done = 0
 
-    with open_writer(out, kind, force=force) as w:
+    with open_writer(out, kind, force=force, inputs=(sc.source,)) as w:
         for topic, msgtype in ((TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage"),
                                (TF_TOPIC, "tf2_msgs/msg/TFMessage"),
                                (ODOM_TOPIC, "nav_msgs/msg/Odometry"),
