@@ -34,15 +34,17 @@ def realdata() -> Path:
 @pytest.fixture(scope="session")
 def real_rosbag() -> str:
     """The interpreter that has the real ROS 1 rosbag and sensor_msgs (Debian packages)."""
-    probe = "import rosbag, sensor_msgs.msg, sensor_msgs.point_cloud2"
+    probe = ("import rosbag, sensor_msgs.msg, sensor_msgs.point_cloud2, tf2_msgs.msg, "
+             "nav_msgs.msg")
     try:
         ok = subprocess.run([SYSTEM_PYTHON, "-c", probe], capture_output=True,
                             timeout=60).returncode == 0
     except (OSError, subprocess.TimeoutExpired):
         ok = False
     if not ok:
-        _missing(f"{SYSTEM_PYTHON} cannot import rosbag and sensor_msgs (apt-get install "
-                 f"python3-rosbag python3-sensor-msgs)")
+        _missing(f"{SYSTEM_PYTHON} cannot import rosbag, sensor_msgs, tf2_msgs and nav_msgs "
+                 f"(apt-get install python3-rosbag python3-sensor-msgs python3-tf2-msgs "
+                 f"python3-nav-msgs)")
     return SYSTEM_PYTHON
 
 

@@ -3,6 +3,13 @@
 Messages inside scanfusion are objects of the ROS 2 store (Humble) plus the Velodyne driver's
 packet types. ROS 1 bags are written with the Noetic store: :func:`to_ros1` converts a message
 field by field (a ROS 1 ``std_msgs/Header`` gains ``seq = 0``), so real ROS 1 tools read them.
+
+rosbags' Noetic store lacks some types the ROS 2 store has (``tf2_msgs/msg/TFMessage``, which
+/tf and /tf_static carry, among them): :func:`ensure_ros1_type` registers such a type in the
+ROS 1 store from its ROS 2 definition, each field referring to the ROS 1 types (a
+``std_msgs/Header`` with its ``seq``, ``time`` for ``builtin_interfaces/Time``), so its md5sum is
+the one real ROS 1 computes (TFMessage: 94810edda583a504dfda3829e70d7eec). Every type of the
+ROS 2 store can thus be written to every output format.
 """
 
 from __future__ import annotations
@@ -41,7 +48,41 @@ def ros1_store() -> Any:
     for name, text in _VELODYNE_ROS1.items():
         types.update(get_types_from_msg(text, name))
     store.register(types)
+    for name in PASSTHROUGH_ROS1:
+        _register_ros1(store, name)
     return store
+
+
+#: Types passed through that the Noetic store lacks: registered when the store is made.
+PASSTHROUGH_ROS1 = ("tf2_msgs/msg/TFMessage",)
+_SEPARATOR = "\n" + "=" * 80 + "\n"
+
+
+class UnknownTypeError(KeyError):
+    """A message type neither typestore knows."""
+
+
+def ensure_ros1_type(msgtype: str) -> None:
+    """Make ``msgtype`` (a type of the ROS 2 store) known to :func:`ros1_store` (see the
+    module docstring). Raises UnknownTypeError for a type the ROS 2 store lacks too."""
+    store = ros1_store()
+    if msgtype not in store.types:
+        _register_ros1(store, msgtype)
+
+
+def _register_ros1(store: Any, msgtype: str) -> None:
+    src = ros2_store()
+    if msgtype not in src.types:
+        raise UnknownTypeError(msgtype)
+    text, _ = src.generate_msgdef(msgtype, ros_version=1)
+    first, *deps = text.split(_SEPARATOR)
+    types: dict[str, Any] = dict(get_types_from_msg(first, msgtype))
+    for section in deps:
+        head, _, body = section.partition("\n")
+        name = normalize_typename(head.removeprefix("MSG: ").strip())
+        if name not in store.types and name not in types:
+            types.update(get_types_from_msg(body, name))
+    store.register(types)
 
 
 def normalize_typename(name: str) -> str:
@@ -54,6 +95,7 @@ def normalize_typename(name: str) -> str:
 
 def to_ros1(msg: Any, msgtype: str) -> Any:
     """The same message as an object of the ROS 1 store (missing fields take their zero)."""
+    ensure_ros1_type(msgtype)
     return _convert(msg, msgtype, ros1_store())
 
 

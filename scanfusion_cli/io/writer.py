@@ -38,7 +38,7 @@ from scanfusion_cli.io.outputs import (
     check_output,
     oserror,
 )
-from scanfusion_cli.io.typestore import ros1_store, ros2_store, to_ros1
+from scanfusion_cli.io.typestore import ensure_ros1_type, ros1_store, ros2_store, to_ros1
 
 FORMATS = ("mcap", "bag", "rosbag2", "db3")
 
@@ -106,6 +106,9 @@ class BagWriter:
             if self.topics[topic] != msgtype:
                 raise WriterError(f"topic {topic} registered as {self.topics[topic]} and {msgtype}")
             return
+        if msgtype not in ros2_store().types:
+            raise WriterError(f"{self.path}: cannot write {topic}: its type {msgtype} is not "
+                              f"one scanfusion knows (ROS 2 Humble, velodyne_msgs)")
         self.topics[topic] = msgtype
         try:
             self._add(topic, msgtype)
@@ -248,7 +251,8 @@ class _RosbagsWriter(BagWriter):
 
 
 class Ros1BagWriter(_RosbagsWriter):
-    """ROS 1 bag v2.0 (Noetic definitions), uncompressed or bz2."""
+    """ROS 1 bag v2.0 (Noetic definitions), uncompressed or bz2. Types the Noetic store lacks
+    (tf2_msgs/TFMessage) are registered from their ROS 2 definitions (see :mod:`.typestore`)."""
 
     def __init__(self, path: str | Path, *, force: bool = False,
                  inputs: Iterable[PathLike] = (), compression: str = "none") -> None:
@@ -268,6 +272,10 @@ class Ros1BagWriter(_RosbagsWriter):
             return writer
 
         self._open(make, ros1_store())
+
+    def _add(self, topic: str, msgtype: str) -> None:
+        ensure_ros1_type(msgtype)
+        super()._add(topic, msgtype)
 
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         msgtype = self.topics[topic]
