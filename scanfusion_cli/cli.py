@@ -223,6 +223,7 @@ def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
     rows.append(("messages", str(i.message_count)))
     if i.damage:
         rows.append(("damage", i.damage))
+    rows += [("note", note) for note in i.notes]
     for k, v in rows:
         click.echo(f"{k + ':':<12}{v}")
     if i.topics:
@@ -567,6 +568,10 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         click.echo(line)
     if output is not None:
         click.echo(f"wrote {output}", err=True)
+    if ev.damage is not None:
+        click.echo(f"scanfusion: partial result: {_one_line(ev.damage)}; the table covers "
+                   f"the {len(ev.rows)} scans before it", err=True)
+        sys.exit(EXIT_PARTIAL)
 
 
 # --------------------------------------------------------------------------------- sweep
@@ -676,6 +681,10 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     click.echo(f"{topic}: {m.frames} scans, {occ} occupied cells of {m.res:g} m"
                + (f"; {fom:.1%} farther than 10 cm from the true walls" if fom is not None else ""))
     click.echo(f"wrote {output}", err=True)
+    if m.damage is not None:
+        click.echo(f"scanfusion: partial result: {_one_line(m.damage)}; the map holds the "
+                   f"{m.frames} scans before it", err=True)
+        sys.exit(EXIT_PARTIAL)
 
 
 

@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import open_bag, scan_from_msg
+from scanfusion_cli.io.results import ResultReader
 from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
 
 F64 = npt.NDArray[np.float64]
@@ -41,6 +42,9 @@ class OccupancyMap:
     passes: npt.NDArray[np.int32]
     frames: int
     min_hits: int = 2
+    #: None for a whole file; else where it is damaged and what was read (see
+    #: :class:`scanfusion_cli.io.results.ResultReader`): the map holds the scans before it
+    damage: str | None = None
 
     @property
     def occupied(self) -> npt.NDArray[np.bool_]:
@@ -59,8 +63,9 @@ class OccupancyMap:
 
 
 def _collect(path: Path, topic: str, max_range: float
-             ) -> tuple[list[F64], list[tuple[float, float]]]:
+             ) -> tuple[list[F64], list[tuple[float, float]], str | None]:
     with open_bag(path) as bag:
+        reader = ResultReader(bag)
         t = bag.info.topic(topic)
         if t is None:
             names = ", ".join(x.name for x in bag.info.topics if x.msgtype.endswith("LaserScan"))
@@ -70,12 +75,12 @@ def _collect(path: Path, topic: str, max_range: float
         if not tf_topics:
             raise MapError(f"{path}: no /tf or /odom: a map needs the poses of the scans")
         tf = TfCollector()
-        for m in bag.messages(tf_topics):
+        for m in reader.messages(tf_topics):
             tf.add(m.msgtype, m.topic, m.msg)
         ends: list[F64] = []
         origins: list[tuple[float, float]] = []
         track: PoseTrack | None = None
-        for m in bag.messages([topic]):
+        for m in reader.messages([topic]):
             scan = scan_from_msg(m.msg)
             if track is None:
                 track = tf.sensor_track(scan.frame_id)
@@ -88,16 +93,20 @@ def _collect(path: Path, topic: str, max_range: float
             x, y, _ = track.at(scan.stamp_ns)
             ends.append(to_frame(track, scan.stamp_ns, pts))
             origins.append((float(x), float(y)))
-    return ends, origins
+        damage = reader.damage
+    return ends, origins, damage
 
 
 def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: float = 30.0,
               min_hits: int = 2) -> OccupancyMap:
-    """The occupancy counts of ``topic`` over the whole bag (see the module docstring)."""
+    """The occupancy counts of ``topic`` over the whole bag (see the module docstring); of a
+    damaged bag (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`)."""
     if res <= 0:
         raise MapError("map resolution must be > 0")
-    ends, origins = _collect(Path(path), topic, max_range)
+    ends, origins, damage = _collect(Path(path), topic, max_range)
     if not ends:
+        if damage is not None:
+            raise MapError(f"{path}: no scan of '{topic}' could be read: {damage}")
         raise MapError(f"{path}: topic '{topic}' has no messages")
     allpts = np.concatenate([*ends, np.asarray(origins, dtype=np.float64)])
     lo = np.floor(allpts.min(axis=0) / res) * res - 2 * res
@@ -128,7 +137,7 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
         passes += np.bincount(eb, minlength=h * w)
     return OccupancyMap(topic, res, (float(lo[0]), float(lo[1])),
                         hits.reshape(h, w).astype(np.int32), passes.reshape(h, w).astype(np.int32),
-                        len(ends), min_hits)
+                        len(ends), min_hits, damage)
 
 
 def _cells(x: F64, y: F64, lo: F64, res: float, w: int, h: int) -> npt.NDArray[np.int64]:

@@ -17,7 +17,6 @@ endpoints are first moved there with the bag's poses (/tf and /tf_static, or /od
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -27,9 +26,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from scanfusion_cli.config import LIDAR_SCAN_TOPICS, METADATA_NAME, RADAR_FIXED_TOPIC
+from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, RADAR_FIXED_TOPIC, fused_topic
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import open_bag, scan_from_msg
+from scanfusion_cli.io.results import ResultReader, RunMetadata, run_metadata
 from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
 from scanfusion_cli.types import Scan, Source
 
@@ -106,10 +106,15 @@ def classify(topic: str, default_strategy: str = "fused") -> TopicRole | None:
 
 @dataclass
 class Evaluation:
-    """Per-message metric rows plus what they were computed from."""
+    """Per-message metric rows plus what they were computed from.
+
+    damage: None for a whole file; else one line saying what is damaged, where its messages
+    end and which topics its metadata promises are missing (the rows cover what was read).
+    """
 
     rows: list[dict[str, Any]]
     meta: dict[str, Any] = field(default_factory=dict)
+    damage: str | None = None
 
     def to_frame(self) -> Any:
         import pandas as pd
@@ -145,21 +150,14 @@ class Evaluation:
         return sorted(out, key=lambda r: (r["source"], r["strategy"], r["kind"]))
 
 
-def _read_meta(path: Path) -> dict[str, str]:
-    """The `scanfusion` metadata record of an MCAP (empty for other formats)."""
-    if not path.is_file():
-        return {}
-    try:
-        from mcap.reader import make_reader
-
-        with path.open("rb") as f:
-            reader = make_reader(f)
-            for rec in reader.iter_metadata():
-                if rec.name == METADATA_NAME:
-                    return dict(rec.metadata)
-    except Exception:
-        return {}
-    return {}
+def expected_topics(meta: RunMetadata) -> list[str]:
+    """The scan topics a run with this metadata writes (for telling a file cut short)."""
+    out = list(LIDAR_SCAN_TOPICS.values())
+    if meta.radar_topic:
+        out.append(RADAR_FIXED_TOPIC)
+    ns = meta.namespace if meta.namespace or len(meta.algorithms) == 1 else None
+    out += [fused_topic(a, k, ns) for a in meta.algorithms for k in FUSED_KINDS]
+    return out
 
 
 def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
@@ -192,18 +190,23 @@ def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
 
 def evaluate(path: str | Path, *, area: Area | None = None,
              windows: Sequence[tuple[str, float, float]] = (),
-             topics: Sequence[str] | None = None, t0_ns: int | None = None) -> Evaluation:
+             topics: Sequence[str] | None = None, t0_ns: int | None = None,
+             complete: bool = False) -> Evaluation:
     """Metric rows for every scan of a written bag (see the module docstring).
 
     windows: named time windows (name, t0 s, t1 s): each row gets a ``window`` column naming
     the window it falls in ("" for none). Times (``t_s``) count from ``t0_ns`` (a scenario's
-    start), by default from the bag's first message.
+    start), by default from the bag's first message. A damaged file (cut short) gives the
+    rows of what it holds and :attr:`Evaluation.damage`; with ``complete`` it raises
+    :class:`~scanfusion_cli.io.results.DamagedResult` instead (for sweep and batch tasks).
+    Raises MetadataError when its ``scanfusion`` metadata record is malformed.
     """
     path = Path(path)
-    meta = _read_meta(path)
-    algs = [a for a in meta.get("algorithms", "").split(",") if a]
+    meta = run_metadata(path)
+    algs = list(meta.algorithms) if meta is not None else []
     default_strategy = algs[0] if len(algs) == 1 else "fused"
     with open_bag(path) as bag:
+        reader = ResultReader(bag)
         scan_topics = []
         for t in bag.info.topics:
             role = classify(t.name, default_strategy)
@@ -211,6 +214,9 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                     topics is None or t.name in topics):
                 scan_topics.append((t.name, role))
         if not scan_topics:
+            if bag.info.damage is not None:
+                raise MetricsError(f"{path}: damaged, no scan could be read "
+                                   f"({bag.info.damage})")
             raise MetricsError(f"{path}: no scanfusion scan topics (is it the output of "
                                f"`scanfusion fuse` or `extract`?)")
         roles = dict(scan_topics)
@@ -222,11 +228,11 @@ def evaluate(path: str | Path, *, area: Area | None = None,
             if not tf_topics:
                 raise MetricsError(f"{path}: A_C is given in the odometry frame but the bag has "
                                    f"no /tf or /odom; give --area-c in the sensor frame")
-            for m in bag.messages(tf_topics):
+            for m in reader.messages(tf_topics):
                 tf.add(m.msgtype, m.topic, m.msg)
         rows: list[dict[str, Any]] = []
         t0 = bag.info.start_ns if t0_ns is None else int(t0_ns)
-        for m in bag.messages(list(roles)):
+        for m in reader.messages(list(roles)):
             scan = scan_from_msg(m.msg)
             role = roles[m.topic]
             inside = None
@@ -244,12 +250,18 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                     pts = to_frame(track, scan.stamp_ns, pts)
                 inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
             rows.append(frame_row(scan, role, m.topic, t0, inside))
+        have = {r["topic"] for r in rows}
+        missing = [] if meta is None or reader.damage is None else [
+            t for t in expected_topics(meta) if t not in have and (topics is None or t in topics)]
+        damage = reader.problem(missing)
+        if complete and damage is not None:
+            reader.check(missing)
     if windows:
         for r in rows:
             r["window"] = next((name for name, a, b in windows if a <= r["t_s"] <= b), "")
     return Evaluation(rows, {"input": str(path), "area": area.describe() if area else "",
-                             "config": json.loads(meta["config"]) if "config" in meta else {},
-                             "algorithms": algs})
+                             "config": meta.config if meta is not None else {},
+                             "algorithms": algs}, damage=damage)
 
 
 TABLE_FORMATS = (".csv", ".parquet")
@@ -273,6 +285,37 @@ def write_table(frame: Any, path: str | Path, *, force: bool = False,
         else:
             frame.to_csv(f, index=False)
     return path
+
+
+def read_table(path: str | Path, columns: Sequence[str] = ()) -> Any:
+    """A table written by :func:`write_table` (.csv or .parquet) as a pandas DataFrame, with at
+    least one row and the ``columns`` given. Anything else (a missing, empty, truncated or
+    foreign file, missing columns) raises MetricsError, one line naming the file: a sweep or
+    batch then recomputes that task."""
+    import pandas as pd
+
+    path = Path(path)
+    try:
+        if path.suffix.lower() == ".parquet":
+            frame = pd.read_parquet(path)
+        else:
+            frame = pd.read_csv(path)
+    except FileNotFoundError as err:
+        raise MetricsError(f"{path}: no such file") from err
+    except pd.errors.EmptyDataError as err:
+        raise MetricsError(f"{path}: empty (0 bytes or no header): not a table") from err
+    except OSError as err:
+        raise MetricsError(f"{path}: cannot read ({err.strerror or err})") from err
+    except Exception as err:  # ParserError, UnicodeDecodeError, ArrowInvalid ...
+        text = " ".join(str(err).split())[:200] or type(err).__name__
+        raise MetricsError(f"{path}: not a CSV table ({text})") from err
+    lacking = [c for c in columns if c not in frame.columns]
+    if lacking:
+        raise MetricsError(f"{path}: lacks the columns {', '.join(lacking)} (it has "
+                           f"{', '.join(map(str, frame.columns[:8]))})")
+    if frame.empty:
+        raise MetricsError(f"{path}: the table has no rows")
+    return frame
 
 
 @dataclass(frozen=True, slots=True)

@@ -509,3 +509,23 @@ def test_slow_holder_releases_the_lock_after_a_failure(tmp_path: Path) -> None:
     t0 = time.monotonic()
     write_output(out, "ok")
     assert out.read_text() == "ok" and time.monotonic() - t0 < 5
+
+
+def test_simulate_writes_a_db3_file(tmp_path: Path) -> None:
+    """issue 17 item 11: `simulate -o r2.db3` made an mcap-storage folder named r2.db3."""
+    import sqlite3
+
+    out = tmp_path / "r2.db3"
+    code, _, err = cli("simulate", "corridor", "--frames", "1", "-o", out)
+    assert code == 0, err
+    assert out.is_file() and out.read_bytes()[:16] == b"SQLite format 3\x00"
+    con = sqlite3.connect(out)
+    names = {r[0] for r in con.execute("SELECT name FROM topics")}
+    (meta,) = con.execute("SELECT metadata FROM metadata").fetchone()
+    con.close()
+    assert {"/velodyne_points", "/mpr_scan", "/tf", "/tf_static", "/odom"} <= names
+    assert ".sf-" not in meta and "r2.db3" in meta  # no temporary's name inside
+    with open_bag(out) as bag:
+        assert (bag.info.format, bag.info.storage) == ("db3", "sqlite3")
+        assert bag.info.message_count == len(list(bag.messages()))
+    assert os.listdir(tmp_path) == ["r2.db3"]

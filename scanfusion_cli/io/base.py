@@ -85,6 +85,8 @@ class BagInfo:
     message_count: int
     topics: tuple[TopicInfo, ...]
     damage: str | None = None
+    #: what else the reader wants the user to know (channels it left out ...)
+    notes: tuple[str, ...] = ()
 
     @property
     def duration_ns(self) -> int:
@@ -101,7 +103,7 @@ class BagInfo:
             "path": self.path, "format": self.format, "storage": self.storage,
             "size_bytes": self.size_bytes, "start_ns": self.start_ns, "end_ns": self.end_ns,
             "duration_s": self.duration_ns * 1e-9, "message_count": self.message_count,
-            "damage": self.damage,
+            "damage": self.damage, "notes": list(self.notes),
             "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
                         "rate_hz": round(t.rate_hz(self.duration_ns), 3)} for t in self.topics],
         }

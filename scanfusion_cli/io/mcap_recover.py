@@ -47,10 +47,11 @@ from scanfusion_cli.io.base import (
     file_size,
     undecodable,
 )
-from scanfusion_cli.io.typestore import normalize_typename, ros1_store, ros2_store
+from scanfusion_cli.io.mcap_schema import foreign_note, is_ros_channel, schema_store
+from scanfusion_cli.io.typestore import normalize_typename
 
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL = 0x01, 0x02, 0x03, 0x04
-OP_MESSAGE, OP_CHUNK, OP_DATA_END = 0x05, 0x06, 0x0F
+OP_MESSAGE, OP_CHUNK, OP_METADATA, OP_DATA_END = 0x05, 0x06, 0x0C, 0x0F
 #: A chunk claiming to hold more than this (uncompressed) is taken as damaged, not allocated.
 MAX_CHUNK_BYTES = 1 << 31
 
@@ -166,6 +167,49 @@ def _decompress(kind: str, data: bytes, size: int) -> bytes:
     return bytes(raw)
 
 
+def metadata_records(path: Path) -> tuple[dict[str, dict[str, str]], str | None]:
+    """The Metadata records of an MCAP's data section, walked from the start without the
+    summary (a file cut short still has those written before the cut): (name -> key/value
+    map, the damage that ended the walk or None). The first record of a name wins."""
+    out: dict[str, dict[str, str]] = {}
+    try:
+        f = path.open("rb")
+    except OSError as err:
+        return out, f"cannot read ({err.strerror})"
+    with f:
+        if f.read(8) != MCAP_MAGIC:
+            return out, "the file does not start with the MCAP magic"
+        pos = 8
+        while True:
+            head = f.read(9)
+            if len(head) < 9:
+                return out, f"the file ends at byte {pos + len(head)} (cut short)"
+            op, length = struct.unpack("<BQ", head)
+            if op in (OP_DATA_END, OP_FOOTER):
+                return out, None
+            if op != OP_METADATA:
+                here = f.tell()
+                if f.seek(length, 1) - here != length or f.tell() > path.stat().st_size:
+                    return out, f"the record at byte {pos} is incomplete (cut short)"
+                pos += 9 + length
+                continue
+            content = f.read(length)
+            if len(content) != length:
+                return out, f"the record at byte {pos} is incomplete (cut short)"
+            try:
+                r = _Reader(content)
+                name = r.string()
+                pairs = _Reader(r.take(r.u32()))
+                rec: dict[str, str] = {}
+                while pairs.pos < len(pairs.buf):
+                    key = pairs.string()
+                    rec[key] = pairs.string()
+            except _Bad as err:
+                return out, f"the metadata record at byte {pos} is damaged ({err})"
+            out.setdefault(name, rec)
+            pos += 9 + length
+
+
 def _records(buf: bytes | memoryview) -> Iterator[tuple[int, memoryview]]:
     """(opcode, content) of the records in ``buf``; _Bad when one runs past the end."""
     view = memoryview(buf)
@@ -214,6 +258,13 @@ class McapStreamBag(Bag):
                 elif kind == "damage":
                     damage = item
         by_topic: dict[str, list[Any]] = {}
+        foreign = [key for key in counts if self._foreign(key)]
+        note = foreign_note((self._channels[k].topic, self._channels[k].encoding)
+                            for k in foreign)
+        for key in foreign:
+            del counts[key]
+        if note:
+            self.stats.notes.append(note)
         for key, n in counts.items():
             ch = self._channels[key]
             entry = by_topic.setdefault(ch.topic, [self._msgtype(key), 0])
@@ -226,7 +277,7 @@ class McapStreamBag(Bag):
             storage=f"{storage} (recovered)", size_bytes=sum(file_size(p) for p in self.paths),
             start_ns=start if total else 0, end_ns=end if total else 0, message_count=total,
             topics=tuple(TopicInfo(k, v[0], v[1]) for k, v in sorted(by_topic.items())),
-            damage=f"{why}; {damage}" if damage else why,
+            damage=f"{why}; {damage}" if damage else why, notes=(note,) if note else (),
         )
         self.chunks = chunks
         if scan:
@@ -410,6 +461,12 @@ class McapStreamBag(Bag):
         s = self._schemas.get((key[0], ch.schema_id))
         return normalize_typename(s.name) if s is not None and s.name else "unknown"
 
+    def _foreign(self, key: tuple[int, int]) -> bool:
+        """Whether channel ``key`` holds no ROS messages (protobuf, json ...: left out)."""
+        ch = self._channels[key]
+        s = self._schemas.get((key[0], ch.schema_id))
+        return not is_ros_channel(ch.encoding, s.encoding if s is not None else None)
+
     def _store(self, key: tuple[int, int]) -> tuple[Any, str, bool]:
         """(typestore, type name, is ros1) for the messages of channel ``key``."""
         hit = self._stores.get(key)
@@ -419,41 +476,7 @@ class McapStreamBag(Bag):
         s = self._schemas.get((key[0], ch.schema_id))
         if s is None:
             raise ReaderError(f"{self.path}: channel {ch.topic} has no schema")
-        name = normalize_typename(s.name)
-        ros1 = ch.encoding == "ros1" or s.encoding == "ros1msg"
-        if ch.encoding not in ("ros1", "cdr"):
-            raise ReaderError(f"{self.path}: channel {ch.topic} has message encoding "
-                              f"'{ch.encoding}' (scanfusion reads ros1 and cdr)")
-        builtin = ros1_store() if ros1 else ros2_store()
-        text = s.data.decode("utf-8", errors="replace")
-        if not text.strip():
-            if name not in builtin.types:
-                raise ReaderError(f"{self.path}: schema {s.name} is empty and unknown")
-            store = builtin
-        else:
-            from rosbags.typesys import (
-                Stores,
-                get_types_from_idl,
-                get_types_from_msg,
-                get_typestore,
-            )
-
-            store = get_typestore(Stores.EMPTY)
-            try:
-                if s.encoding == "ros2idl":
-                    sep = "=" * 80 + "\n"
-                    types: dict[str, Any] = {}
-                    parts = text.split(sep)[1:] if text.startswith(sep + "IDL: ") else [text]
-                    for part in parts:
-                        idl = part.split("\n", 1)[1] if part.startswith("IDL: ") else part
-                        types.update(get_types_from_idl(idl))
-                    store.register(types)
-                else:
-                    store.register(get_types_from_msg(text, name))
-            except Exception as err:
-                raise ReaderError(f"{self.path}: schema {s.name} cannot be parsed "
-                                  f"({error_text(err)})") from err
-        hit = (store, name, ros1)
+        hit = schema_store(str(self.path), ch.topic, s.name, s.encoding, s.data, ch.encoding)
         self._stores[key] = hit
         return hit
 
@@ -471,7 +494,7 @@ class McapStreamBag(Bag):
                 continue
             key, t, data = item
             ch = self._channels[key]
-            if wanted is not None and ch.topic not in wanted:
+            if (wanted is not None and ch.topic not in wanted) or self._foreign(key):
                 continue
             if after is not None and after.seen(ch.topic, t):
                 continue

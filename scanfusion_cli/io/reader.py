@@ -262,10 +262,17 @@ def _resume_ros1(src: Source, stats: ReadStats) -> Bag:
     return RecoveredRos1Bag(src.path, stats=stats, scan=False)
 
 
-def _mcap_ros1(src: Source, resume: Resume | None) -> Bag:
-    from scanfusion_cli.io.mcap_ros1 import McapRos1Bag
+def _mcap_bag(src: Source, resume: Resume | None) -> Bag:
+    from scanfusion_cli.io.mcap_bag import McapBag
 
-    return McapRos1Bag(src.path, resume=resume)
+    return McapBag(src.path, src.format, resume=resume)
+
+
+def _mcap_mixed(src: Source, resume: Resume | None) -> Bag:
+    """A ros2 MCAP that mixes in channels of other encodings (AnyReader refuses those)."""
+    from scanfusion_cli.io.mcap_bag import McapBag
+
+    return McapBag(src.path, src.format, resume=resume, only_foreign=True)
 
 
 def _mcap_files(src: Source) -> list[Path]:
@@ -315,8 +322,9 @@ READERS: dict[str, ReaderEntry] = {
     "rosbag2-sqlite3": ReaderEntry((_any_reader,)),
     "rosbag2-mcap": _MCAP,
     "db3": ReaderEntry((_any_reader,)),
-    "mcap-ros2": _MCAP,
-    "mcap-ros1": ReaderEntry((_mcap_ros1,), recover=_recover_mcap, resume=_resume_mcap),
+    "mcap-ros2": ReaderEntry((_mcap_mixed, _any_reader), recover=_recover_mcap,
+                             resume=_resume_mcap),
+    "mcap-ros1": ReaderEntry((_mcap_bag,), recover=_recover_mcap, resume=_resume_mcap),
     "pcap": ReaderEntry((_packets,)),
     "velodyne-raw": ReaderEntry((_packets,)),
 }

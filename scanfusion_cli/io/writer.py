@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Iterable
+import struct
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -65,12 +66,52 @@ def format_for(path: str | Path, fmt: str | None = None) -> str:
     raise WriterError(f"{path}: cannot tell the output format from '{suffix}'; use --format")
 
 
+#: Header stamps (builtin_interfaces/Time, ROS 1 time) are serialised with seconds as int32 by
+#: rosbags, in CDR and ROS 1 alike.
+STAMP_SEC_RANGE = (-(2**31), 2**31 - 1)
+
+
+class StampError(WriterError):
+    """A time the output format cannot hold."""
+
+
+def describe_time(t_ns: int, prefix: str = "t = ") -> str:
+    """``t = 1700000000.000 s (2023-11-14 22:13:20 UTC)``; the date where it exists."""
+    from datetime import datetime, timezone
+
+    text = f"{prefix}{t_ns * 1e-9:.3f} s" if t_ns >= 0 else f"{prefix}{t_ns} ns"
+    try:
+        when = datetime.fromtimestamp(t_ns // 1_000_000_000, tz=timezone.utc)  # noqa: UP017
+    except (OverflowError, ValueError, OSError):
+        return text
+    return f"{text} ({when:%Y-%m-%d %H:%M:%S} UTC)"
+
+
+def _header_stamps(msg: Any) -> Iterator[tuple[str, int]]:
+    """(field, seconds) of the stamps a message carries in its headers (also those of a
+    TFMessage's transforms)."""
+    header = getattr(msg, "header", None)
+    stamp = getattr(header, "stamp", None)
+    if stamp is not None:
+        yield "header.stamp", int(getattr(stamp, "sec", 0))
+    for k, tr in enumerate(getattr(msg, "transforms", None) or ()):
+        st = getattr(getattr(tr, "header", None), "stamp", None)
+        if st is not None:
+            yield f"transforms[{k}].header.stamp", int(getattr(st, "sec", 0))
+
+
 class BagWriter:
     """Base of the writers: atomic commit (:class:`~scanfusion_cli.io.outputs.Output`), topic
-    registry, context management."""
+    registry, context management.
+
+    Times a format cannot hold (a log time outside :attr:`LOG_TIME_RANGE`; a header stamp
+    outside int32 seconds, 1901-12-13 to 2038-01-19) raise :class:`StampError`, one line."""
 
     #: the output is a folder (rosbag2)
     directory = False
+    #: log times the format holds, ns (MCAP: uint64; rosbag2: int64 >= 0)
+    LOG_TIME_RANGE = (0, 2**63 - 1)
+    LOG_TIME_TEXT = "log times from 1970 on"
     #: the writer creates the temporary itself (rosbags' writers refuse an existing path)
     creates_tmp = False
 
@@ -119,11 +160,30 @@ class BagWriter:
         """Write one message (a ROS 2 store object) stamped ``stamp_ns`` (int ns)."""
         if self.topics.get(topic) != msg.__msgtype__:
             self.add_topic(topic, msg.__msgtype__)  # registers it, or refuses a type clash
+        stamp_ns = int(stamp_ns)
+        lo, hi = self.LOG_TIME_RANGE
+        if not lo <= stamp_ns <= hi:
+            raise StampError(f"{self.path}: the {topic} message at {describe_time(stamp_ns)} "
+                             f"cannot be stored: this format holds {self.LOG_TIME_TEXT}")
         try:
-            self._write(topic, int(stamp_ns), msg)
+            self._write(topic, stamp_ns, msg)
         except OSError as err:
             raise oserror(self.path, err) from err
+        except (struct.error, OverflowError) as err:
+            raise self._stamp_error(topic, stamp_ns, msg, err) from err
         self.count += 1
+
+    def _stamp_error(self, topic: str, stamp_ns: int, msg: Any, err: Exception) -> WriterError:
+        lo, hi = STAMP_SEC_RANGE
+        for name, sec in _header_stamps(msg):
+            if not lo <= sec <= hi:
+                return StampError(
+                    f"{self.path}: the {topic} message at {describe_time(stamp_ns)} has "
+                    f"{name} = {describe_time(sec * 1_000_000_000, '')}, which cannot be stored: "
+                    f"ROS message stamps hold seconds as a 32-bit integer (1901-12-13 to "
+                    f"2038-01-19 UTC)")
+        return WriterError(f"{self.path}: the {topic} message at {describe_time(stamp_ns)} "
+                           f"cannot be serialised ({type(err).__name__}: {err})")
 
     def close(self) -> None:
         """Complete the file and move it into place."""
@@ -162,6 +222,9 @@ class BagWriter:
 
 class McapWriter(BagWriter):
     """MCAP, profile ros2, cdr messages, ros2msg schemas, zstd chunks."""
+
+    LOG_TIME_RANGE = (0, 2**64 - 1)
+    LOG_TIME_TEXT = "log times from 1970 to 2554 (unsigned 64-bit nanoseconds)"
 
     def __init__(self, path: str | Path, *, force: bool = False,
                  inputs: Iterable[PathLike] = (), compression: str = "zstd",
@@ -254,6 +317,9 @@ class Ros1BagWriter(_RosbagsWriter):
     """ROS 1 bag v2.0 (Noetic definitions), uncompressed or bz2. Types the Noetic store lacks
     (tf2_msgs/TFMessage) are registered from their ROS 2 definitions (see :mod:`.typestore`)."""
 
+    LOG_TIME_RANGE = (0, 2**32 * 1_000_000_000 - 1)  # record time: uint32 s, uint32 ns
+    LOG_TIME_TEXT = "log times from 1970 to 2106-02-07 (ROS 1 time: unsigned 32-bit seconds)"
+
     def __init__(self, path: str | Path, *, force: bool = False,
                  inputs: Iterable[PathLike] = (), compression: str = "none") -> None:
         from rosbags.rosbag1 import Writer
@@ -304,6 +370,15 @@ class Rosbag2Writer(_RosbagsWriter):
         """Where rosbags writes the folder."""
         return self.tmp
 
+    def metadata(self, name: str, data: dict[str, str]) -> None:
+        """Kept in metadata.yaml's ``custom_data`` (and a .db3's own metadata table), as
+        ``<name>.<key>: value``."""
+        try:
+            for k, v in data.items():
+                self._writer.set_custom_data(f"{name}.{k}", str(v))
+        except Exception as err:  # rosbags' WriterError
+            raise self._out.error(err) from err
+
     def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         data = self._store.serialize_cdr(msg, self.topics[topic])
         self._writer.write(self._conns[topic], stamp_ns, bytes(data))
@@ -318,6 +393,7 @@ class Rosbag2Writer(_RosbagsWriter):
             name_max = os.pathconf(folder, "PC_NAME_MAX")
         except (OSError, ValueError):
             name_max = 255
+        renamed = {}
         for f in sorted(folder.iterdir()):
             if f.name.startswith(folder.name):
                 rest = f.name[len(folder.name):]
@@ -326,7 +402,11 @@ class Rosbag2Writer(_RosbagsWriter):
                     stem = stem[:-1]
                 new = stem + rest
                 f.rename(folder / new)
-                text = text.replace(f.name, new)
+                renamed[f.name] = new
+        for old, new in renamed.items():
+            text = text.replace(old, new)
+            if new.endswith(".db3"):
+                _rename_in_db3(folder / new, renamed)
         meta.write_text(text, encoding="utf-8")
 
 
@@ -348,12 +428,33 @@ class Db3Writer(Rosbag2Writer):
         super()._finish()
         folder = self._folder
         (db3,) = [f for f in folder.iterdir() if f.suffix == ".db3"]
+        # the name it had in the folder: the file's own metadata table lists it
+        _rename_in_db3(db3, {db3.name: self.path.name})
         db3.rename(self.tmp)
         shutil.rmtree(folder)
 
     def _drop(self) -> None:
         super()._drop()
         shutil.rmtree(self._folder, ignore_errors=True)
+
+
+def _rename_in_db3(db3: Path, renamed: dict[str, str]) -> None:
+    """The copy of metadata.yaml a sqlite3 storage file keeps in its ``metadata`` table names
+    the storage files too: give them their final names."""
+    import sqlite3
+
+    con = sqlite3.connect(db3)
+    try:
+        rows = con.execute("SELECT id, metadata FROM metadata").fetchall()
+        for rid, text in rows:
+            for old, new in renamed.items():
+                text = text.replace(old, new)
+            con.execute("UPDATE metadata SET metadata = ? WHERE id = ?", (text, rid))
+        con.commit()
+    except sqlite3.Error as err:
+        raise WriterError(f"{db3.name}: cannot complete the storage file ({err})") from err
+    finally:
+        con.close()
 
 
 def open_writer(path: str | Path, fmt: str | None = None, *, force: bool = False,

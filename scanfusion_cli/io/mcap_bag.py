@@ -1,10 +1,13 @@
-"""A bare MCAP of profile ``ros1`` with its summary, as a :class:`~scanfusion_cli.io.base.Bag`:
-mcap's reader, rosbags' ROS 1 deserialiser, with types built from the ``ros1msg`` schema text
-the file carries (rosbags' AnyReader refuses this profile).
+"""A bare MCAP with its summary, read with mcap's reader, as a
+:class:`~scanfusion_cli.io.base.Bag`: types are built from the schemas the file carries
+(:mod:`.mcap_schema`), messages deserialised by rosbags (ROS 1 or CDR).
 
-Without a usable summary (a file cut short) the registry of :mod:`.reader` reads the file
-record by record (:mod:`.mcap_recover`) instead; a read error mid-way goes on there when
-``skip_bad`` is set and a ``resume`` reader is given.
+The registry of :mod:`.reader` uses it for MCAPs of profile ``ros1`` (rosbags' AnyReader refuses
+that profile) and for those of profile ``ros2`` that mix in channels of other encodings
+(protobuf, json: AnyReader refuses the whole file then): those channels are left out, with one
+note in :attr:`BagInfo.notes` and :attr:`ReadStats.notes`. Without a usable summary (a file cut
+short) the registry reads the file record by record (:mod:`.mcap_recover`) instead; a read error
+mid-way goes on there when ``skip_bad`` is set and a ``resume`` reader is given.
 """
 
 from __future__ import annotations
@@ -27,13 +30,21 @@ from scanfusion_cli.io.base import (
     undecodable,
     wrap_read_error,
 )
+from scanfusion_cli.io.mcap_schema import foreign_note, is_ros_channel, schema_store
 from scanfusion_cli.io.typestore import normalize_typename
 
 
-class McapRos1Bag(Bag):
-    """See the module docstring."""
+class NothingForeign(ReaderError):
+    """``only_foreign`` was asked and every channel is a ROS one (the registry then prefers
+    rosbags' reader)."""
 
-    def __init__(self, path: Path, resume: Resume | None = None) -> None:
+
+class McapBag(Bag):
+    """See the module docstring. fmt: :attr:`BagInfo.format`; only_foreign: refuse
+    (NothingForeign) a file whose channels are all ROS ones."""
+
+    def __init__(self, path: Path, fmt: str = "mcap", resume: Resume | None = None,
+                 only_foreign: bool = False) -> None:
         from mcap.reader import make_reader
 
         self.path = path
@@ -45,13 +56,25 @@ class McapRos1Bag(Bag):
             summary = self._reader.get_summary()
             if summary is None:
                 raise ReaderError("no summary")
-            self._stores: dict[int, tuple[Any, str]] = {}
+            self._stores: dict[int, tuple[Any, str, bool]] = {}
+            foreign = {}
+            for ch in summary.channels.values():
+                sch = summary.schemas.get(ch.schema_id)
+                if not is_ros_channel(ch.message_encoding, sch.encoding if sch else None):
+                    foreign[ch.id] = (ch.topic, sch.encoding if sch else ch.message_encoding)
+            if only_foreign and not foreign:
+                raise NothingForeign("every channel holds ROS messages")
+            self._foreign = set(foreign)
+            self._topics = sorted({ch.topic for ch in summary.channels.values()
+                                   if ch.id not in self._foreign})
             counts: dict[str, int] = {}
             types: dict[str, str] = {}
             start = end = 0
             if summary.statistics is not None:
                 st = summary.statistics
                 for cid, n in st.channel_message_counts.items():
+                    if cid in self._foreign or cid not in summary.channels:
+                        continue
                     ch = summary.channels[cid]
                     sch = summary.schemas.get(ch.schema_id)
                     counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
@@ -59,20 +82,27 @@ class McapRos1Bag(Bag):
                 start, end = int(st.message_start_time), int(st.message_end_time)
             else:  # no statistics: count by reading
                 first = True
-                for sch, ch, m in self._iter_raw(None):
+                for sch, ch, m in self._iter_raw(self._topics):
                     counts[ch.topic] = counts.get(ch.topic, 0) + 1
                     types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
                     if first:
                         start, first = m.log_time, False
                     start, end = min(start, m.log_time), max(end, m.log_time)
+        except NothingForeign:
+            self._file.close()
+            raise
         except Exception as err:
             self._file.close()
             raise ReaderError(f"{path}: cannot open as MCAP ({error_text(err)})") from err
+        note = foreign_note(foreign.values())
+        if note:
+            self.stats.notes.append(note)
         total = sum(counts.values())
         self.info = BagInfo(
-            path=str(path), format="mcap-ros1", storage="mcap", size_bytes=file_size(path),
+            path=str(path), format=fmt, storage="mcap", size_bytes=file_size(path),
             start_ns=start if total else 0, end_ns=end if total else 0, message_count=total,
             topics=tuple(TopicInfo(t, types[t], counts[t]) for t in sorted(counts)),
+            notes=(note,) if note else (),
         )
 
     def _iter_raw(self, topics: list[str] | None) -> Iterator[Any]:
@@ -82,33 +112,22 @@ class McapRos1Bag(Bag):
         reader = make_reader(self._file, validate_crcs=True)  # a flipped bit must not pass
         yield from reader.iter_messages(topics=topics, log_time_order=True)
 
-    def _typestore(self, schema: Any) -> tuple[Any, str]:
-        hit = self._stores.get(schema.id)
+    def _typestore(self, schema: Any, channel: Any) -> tuple[Any, str, bool]:
+        hit = self._stores.get(channel.id)
         if hit is None:
-            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-            name = normalize_typename(schema.name)
-            if schema.encoding != "ros1msg":
-                raise ReaderError(
-                    f"{self.path}: schema {schema.name} has encoding '{schema.encoding}', "
-                    f"a ros1 MCAP needs ros1msg"
-                )
-            store = get_typestore(Stores.EMPTY)
-            try:
-                store.register(get_types_from_msg(schema.data.decode("utf-8"), name))
-            except Exception as err:
-                raise ReaderError(
-                    f"{self.path}: schema {schema.name} cannot be parsed ({error_text(err)})"
-                ) from err
-            hit = (store, name)
-            self._stores[schema.id] = hit
+            hit = schema_store(str(self.path), channel.topic, schema.name, schema.encoding,
+                               schema.data, channel.message_encoding)
+            self._stores[channel.id] = hit
         return hit
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
                  after: ResumePoint | None = None) -> Iterator[Message]:
-        wanted = None if topics is None else sorted(set(topics))
+        wanted = sorted(set(self._topics) if topics is None else set(topics) & set(self._topics))
+        if not wanted:
+            return
         it = self._iter_raw(wanted)
         stats = self.stats
+        foreign = self._foreign
         at_last: dict[str, int] = {}  # as in AnyBag.messages
         while True:
             try:
@@ -129,11 +148,14 @@ class McapRos1Bag(Bag):
                 finally:
                     resume.close()
                 return
+            if channel.id in foreign:  # a topic shared by a ROS and a foreign channel
+                continue
             try:
                 if schema is None:
                     raise ReaderError(f"channel {channel.topic} has no schema")
-                store, name = self._typestore(schema)
-                msg = store.deserialize_ros1(m.data, name)
+                store, name, ros1 = self._typestore(schema, channel)
+                msg = store.deserialize_ros1(m.data, name) if ros1 else \
+                    store.deserialize_cdr(m.data, name)
             except Exception as err:
                 if skip_bad:
                     stats.skip_message(channel.topic, m.log_time, err)
