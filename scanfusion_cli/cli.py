@@ -165,15 +165,43 @@ def sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
-def _load_config(params: str | None, sets: tuple[str, ...]) -> Any:
+def _load_config(params: str | None, sets: tuple[str, ...], base: Any = None) -> Any:
+    """Defaults (or ``base``), the --params file, the --set overrides. A --params that is a
+    scanfusion result (an MCAP, rosbag2 folder or .db3 with `scanfusion` metadata) gives the
+    parameters it was made with."""
     from scanfusion_cli.config import load_config
 
-    return load_config(params, sets)
+    if params is not None:
+        made = _result_config(Path(params))
+        if made is not None:
+            return load_config(None, sets, base=made)
+    return load_config(params, sets, base=base)
+
+
+def _result_config(path: Path) -> Any:
+    """The effective parameters stored in a result, None when ``path`` is no bag (a YAML file);
+    a bag without them is a ConfigError."""
+    from scanfusion_cli.config import ConfigError
+    from scanfusion_cli.io import ReaderError
+    from scanfusion_cli.io.reader import sniff
+    from scanfusion_cli.io.results import run_metadata
+
+    try:
+        sniff(path)
+    except ReaderError:
+        return None  # not a bag: a parameter file (load_config reports its problems)
+    meta = run_metadata(path)
+    if meta is None:
+        raise ConfigError(f"{path} is a bag without `scanfusion` metadata (only the MCAP, "
+                          f"rosbag2 and .db3 outputs of fuse and extract carry it), not a "
+                          f"parameter file")
+    return meta.to_config()
 
 
 params_option = click.option(
     "--params", "params_file", type=click.Path(readable=False), default=None,
-    help="YAML parameter file (plain, rosparam dump, or ROS 2 `node: ros__parameters:`).")
+    help="YAML parameter file (plain, rosparam dump, or ROS 2 `node: ros__parameters:`), or a "
+         "scanfusion result (.mcap, rosbag2, .db3): the parameters it was made with.")
 set_option = click.option(
     "--set", "sets", multiple=True, metavar="NAME=VALUE",
     help="Override one parameter (repeatable), e.g. --set planar_points=100.")
@@ -203,17 +231,30 @@ lidar_model_option = click.option(
 @click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
 @lidar_model_option
 def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
-    """Summarise a bag: format, storage, duration, start/end, topics with type, count, rate.
-    Also reads Velodyne .pcap captures and raw packet files."""
+    """Summarise a bag: format, storage, duration, start/end, topics with type, count and rate
+    (each topic's own: its message count less one over the time from its first to its last
+    message). A ROS 1 bag also gets `rosbag info`'s version, compression, chunk count and
+    message types with md5sums (ROS 1 type names); a scanfusion result its `scanfusion`
+    metadata (version, input, strategies, the parameters that differ from the defaults:
+    `scanfusion params --from PATH` prints them all). Also reads Velodyne .pcap captures and
+    raw packet files."""
     from scanfusion_cli.io import open_bag
+    from scanfusion_cli.io.ros1_format import ros1_name
 
     with open_bag(path, lidar_model=lidar_model) as bag:
-        i = bag.info
+        i = bag.info.with_spans(bag.topic_spans())
+        details = bag.details()
+    meta_rows, meta_json = _result_metadata(path)
     if as_json:
-        click.echo(json.dumps(i.as_dict(), indent=2))
+        out = i.as_dict()
+        out["details"] = [list(r) for r in details]
+        out.update(meta_json)
+        click.echo(json.dumps(out, indent=2))
         return
-    rows = [
-        ("path", i.path),
+    ros1 = i.format == "rosbag1"
+    rows = [("path", i.path)]
+    rows += [r for r in details if r[0] == "version"]
+    rows += [
         ("format", f"{i.format} (storage {i.storage})"),
         ("size", _human_size(i.size_bytes)),
         ("duration", _fmt_duration(i.duration_ns)),
@@ -221,11 +262,15 @@ def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
     if i.message_count:
         rows += [("start", _fmt_time(i.start_ns)), ("end", _fmt_time(i.end_ns))]
     rows.append(("messages", str(i.message_count)))
+    rows += [r for r in details if r[0] != "version"]
     if i.damage:
         rows.append(("damage", i.damage))
     rows += [("note", note) for note in i.notes]
+    rows += meta_rows
+    last = None
     for k, v in rows:
-        click.echo(f"{k + ':':<12}{v}")
+        click.echo(f"{(k + ':') if k != last else '':<13}{v}")
+        last = k
     if i.topics:
         wn = max(len(t.name) for t in i.topics)
         wc = max(len(str(t.count)) for t in i.topics)
@@ -233,9 +278,51 @@ def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
             rate = t.rate_hz(i.duration_ns)
             rate_s = f" @ {rate:7.2f} Hz" if rate else " " * 13
             head = "topics:" if j == 0 else ""
-            click.echo(f"{head:<12}{t.name:<{wn}}  {t.count:>{wc}} msgs{rate_s} : {t.msgtype}")
+            name = ros1_name(t.msgtype) if ros1 else t.msgtype
+            click.echo(f"{head:<13}{t.name:<{wn}}  {t.count:>{wc}} msgs{rate_s} : {name}")
     else:
-        click.echo(f"{'topics:':<12}none")
+        click.echo(f"{'topics:':<13}none")
+
+
+def _result_metadata(path: Path) -> tuple[list[tuple[str, str]], dict[str, Any]]:
+    """`info`'s rows and JSON of a result's `scanfusion` (and `scanfusion_sim`) metadata."""
+    from scanfusion_cli.io.results import read_metadata, run_metadata
+
+    rows: list[tuple[str, str]] = []
+    out: dict[str, Any] = {}
+    try:
+        meta = run_metadata(path)
+    except ScanfusionError as err:
+        rows.append(("metadata", _one_line(err)))
+        out["scanfusion"] = {"error": _one_line(err)}
+        meta = None
+    if meta is not None:
+        from scanfusion_cli.config import SPECS
+
+        rows.append(("result", meta.describe()))
+        changed = [f"{k}={v}" for k, v in meta.config.items()
+                   if k in SPECS and v != SPECS[k].default]
+        unknown = sorted(k for k in meta.config if k not in SPECS)
+        text = (f"{len(meta.config)} effective values; {len(changed)} differ from the "
+                f"defaults" + (f": {', '.join(changed)}" if changed else ""))
+        if unknown:
+            text += f"; unknown to this version: {', '.join(unknown)}"
+        rows.append(("parameters", f"{text} (`scanfusion params --from {path}`: all as YAML)"))
+        out["scanfusion"] = {"version": meta.version, "input": meta.input,
+                             "lidar_topic": meta.lidar_topic, "radar_topic": meta.radar_topic,
+                             "algorithms": list(meta.algorithms), "namespace": meta.namespace,
+                             "config": meta.config}
+    try:
+        sim = read_metadata(path, "scanfusion_sim")
+    except ScanfusionError:
+        sim = None
+    if sim:
+        rows.append(("simulated", f"scenario {sim.get('scenario', '?')}, seed "
+                                  f"{sim.get('seed', '?')}, {sim.get('frames', '?')} frames "
+                                  f"from frame {sim.get('first_frame', '?')} (simulator "
+                                  f"{sim.get('sim_version', '?')})"))
+        out["scanfusion_sim"] = sim
+    return rows, out
 
 
 # -------------------------------------------------------------------------------- params
@@ -246,28 +333,51 @@ def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
                    "one only with --force) or, with - or no value, to stdout.")
 @click.option("--ros2-node", default=None, metavar="NODE",
               help="With --yaml: nest the values as NODE: ros__parameters: (a ROS 2 file).")
+@click.option("--from", "from_result", type=click.Path(path_type=Path, readable=False),
+              default=None, metavar="RESULT",
+              help="Start from the parameters a result was made with (its `scanfusion` "
+                   "metadata: an MCAP, rosbag2 folder or .db3 of fuse/extract) and print "
+                   "them as YAML (or write them with --yaml FILE): --params reads it back, so "
+                   "the run can be repeated exactly.")
 @params_option
 @set_option
 @click.option("--force", is_flag=True, help="With --yaml FILE: replace an existing FILE.")
-def params(yaml_out: str | None, ros2_node: str | None, params_file: str | None,
-           sets: tuple[str, ...], force: bool) -> None:
-    """List every parameter: default (or effective) value, unit, valid range and meaning."""
+def params(yaml_out: str | None, ros2_node: str | None, from_result: Path | None,
+           params_file: str | None, sets: tuple[str, ...], force: bool) -> None:
+    """List every parameter: default (or effective) value, unit, valid range and meaning.
+
+    \b
+    With --from RESULT: the parameters RESULT was made with, as YAML (then --params and --set
+    apply on top of them). --params also takes a result directly."""
     from scanfusion_cli.config import SPECS, dump_yaml
 
+    inputs = [p for p in (params_file, from_result) if p is not None]
     if yaml_out is not None and yaml_out != "-":  # before any work: refuse what is not ours
         from scanfusion_cli.io.outputs import check_output
 
-        check_output(yaml_out, force, inputs=[params_file] if params_file else [])
-    cfg = _load_config(params_file, sets)
+        check_output(yaml_out, force, inputs=inputs)
+    header = ""
+    base = None
+    if from_result is not None:
+        from scanfusion_cli.config import ConfigError
+        from scanfusion_cli.io.results import run_metadata
+
+        meta = run_metadata(from_result)
+        if meta is None:
+            raise ConfigError(f"{from_result}: no `scanfusion` metadata (only the MCAP, "
+                              f"rosbag2 and .db3 outputs of fuse and extract carry it)")
+        base = meta.to_config()
+        header = f"# the parameters of {from_result}: {meta.describe()}\n"
+        yaml_out = yaml_out or "-"
+    cfg = _load_config(params_file, sets, base=base)
     if yaml_out is not None:
-        text = dump_yaml(cfg, ros2_node)
+        text = header + dump_yaml(cfg, ros2_node)
         if yaml_out == "-":
             click.echo(text, nl=False)
         else:
             from scanfusion_cli.io.outputs import write_output
 
-            write_output(yaml_out, text, force=force,
-                         inputs=[params_file] if params_file else [])
+            write_output(yaml_out, text, force=force, inputs=inputs)
             click.echo(f"wrote {yaml_out}", err=True)
         return
     values = cfg.as_dict()

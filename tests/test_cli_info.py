@@ -48,11 +48,12 @@ def test_info_text(bags, fmt):
     assert rows["messages"] == str(2 * FRAMES)
     topics = {m.group(1): m.groups()[1:] for ln in lines if (m := TOPIC_LINE.match(ln))}
     assert set(topics) == {"/velodyne_points", "/mpr_scan"}
-    assert topics["/velodyne_points"][2] == "sensor_msgs/msg/PointCloud2"
-    assert topics["/mpr_scan"][2] == "sensor_msgs/msg/LaserScan"
+    msg = "/" if fmt == "bag" else "/msg/"  # a ROS 1 bag shows ROS 1 type names, as rosbag info
+    assert topics["/velodyne_points"][2] == f"sensor_msgs{msg}PointCloud2"
+    assert topics["/mpr_scan"][2] == f"sensor_msgs{msg}LaserScan"
     for count, rate, _ in topics.values():
         assert int(count) == FRAMES
-        assert float(rate) == pytest.approx(10.0, rel=0.05)  # a 10 Hz topic
+        assert rate == "10.00"  # each topic's own span: 20 intervals of 0.1 s
 
 
 @pytest.mark.parametrize("fmt", FORMATS)
@@ -70,9 +71,9 @@ def test_info_json(bags, fmt):
     assert {n: (t["type"], t["count"]) for n, t in topics.items()} == {
         "/velodyne_points": ("sensor_msgs/msg/PointCloud2", FRAMES),
         "/mpr_scan": ("sensor_msgs/msg/LaserScan", FRAMES)}
-    for t in topics.values():
-        assert t["rate_hz"] == pytest.approx(10.0, rel=0.05)
-        assert t["rate_hz"] == pytest.approx((FRAMES - 1) / DURATION_S, abs=1e-3)
+    for t in topics.values():  # over each topic's own first to last message, not the bag's
+        assert t["rate_hz"] == 10.0
+        assert t["last_ns"] - t["first_ns"] == (FRAMES - 1) * 100_000_000
 
 
 def test_info_real_velodyne_packets(realdata):

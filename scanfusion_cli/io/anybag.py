@@ -53,6 +53,7 @@ class AnyBag(Bag):
         from rosbags.highlevel import AnyReader
 
         self.path = path
+        self.format, self.storage = fmt, storage
         self.stats = ReadStats()
         self._resume = resume
         self._linkdir: tempfile.TemporaryDirectory[str] | None = None
@@ -149,6 +150,34 @@ class AnyBag(Bag):
                 stats.last_time_ns = t
             yield Message(topic, msgtype, t, msg)
 
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        """From the index (ROS 1), the message indexes (MCAP storage) or one SQL query per
+        storage file (sqlite3); else by reading every message."""
+        if self.storage == "sqlite3":
+            files = [self.path] if self.path.is_file() else sorted(self.path.glob("*.db3"))
+            spans = _sqlite_spans(files)
+        elif self.storage == "mcap":
+            from scanfusion_cli.io.mcap_bag import mcap_spans
+
+            spans = mcap_spans([self.path] if self.path.is_file()
+                               else sorted(self.path.glob("*.mcap")))
+        else:
+            spans = self._ros1_spans()
+        return spans if spans is not None else super().topic_spans()
+
+    def _ros1_spans(self) -> dict[str, tuple[int, int]] | None:
+        spans: dict[str, tuple[int, int]] = {}
+        for reader in getattr(self._reader, "readers", []):
+            indexes = getattr(reader, "indexes", None)
+            if not isinstance(indexes, dict):
+                return None
+            for con in reader.connections:
+                times = [int(x.time) for x in indexes.get(con.id, ())]
+                if times:
+                    lo, hi = spans.get(con.topic, (times[0], times[0]))
+                    spans[con.topic] = (min(lo, min(times)), max(hi, max(times)))
+        return spans or None
+
     def _by_suffix(self, path: Path, fmt: str) -> Path:
         """rosbags picks its reader by the file's suffix; we go by content. A file whose name
         does not say what it is (`run.BAG`, `recording`) is opened through a symlink that does."""
@@ -171,3 +200,28 @@ class AnyBag(Bag):
         except Exception:
             pass
         self._cleanup_link()
+
+
+def _sqlite_spans(files: list[Path]) -> dict[str, tuple[int, int]] | None:
+    """(first, last) timestamp per topic of rosbag2 sqlite3 storage files."""
+    import sqlite3
+
+    spans: dict[str, tuple[int, int]] = {}
+    for f in files:
+        try:
+            con = sqlite3.connect(f"file:{f}?mode=ro", uri=True)
+            try:
+                rows = con.execute(
+                    "SELECT topics.name, MIN(messages.timestamp), MAX(messages.timestamp) "
+                    "FROM messages JOIN topics ON messages.topic_id = topics.id "
+                    "GROUP BY topics.name").fetchall()
+            finally:
+                con.close()
+        except sqlite3.Error:
+            return None
+        for name, lo, hi in rows:
+            if lo is None:
+                continue
+            a, b = spans.get(name, (int(lo), int(hi)))
+            spans[str(name)] = (min(a, int(lo)), max(b, int(hi)))
+    return spans

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -59,17 +59,25 @@ def file_size(path: Path) -> int:
 
 @dataclass(frozen=True, slots=True)
 class TopicInfo:
-    """One topic: name, type (rosbags' ``pkg/msg/Name`` form), message count."""
+    """One topic: name, type (rosbags' ``pkg/msg/Name`` form), message count, and (once
+    :meth:`Bag.topic_spans` was asked, see :meth:`BagInfo.with_spans`) the log times of its
+    first and last message."""
 
     name: str
     msgtype: str
     count: int
+    first_ns: int | None = None
+    last_ns: int | None = None
 
-    def rate_hz(self, duration_ns: int) -> float:
-        """Mean message rate over the bag's duration (0 for a single message)."""
-        if self.count < 2 or duration_ns <= 0:
+    def rate_hz(self, duration_ns: int | None = None) -> float:
+        """Mean message rate: (count - 1) over the span from the topic's own first to its last
+        message; where that span is not known, over ``duration_ns`` (the bag's). 0 for a
+        single message or no span."""
+        span = (self.last_ns - self.first_ns if self.first_ns is not None
+                and self.last_ns is not None else duration_ns)
+        if self.count < 2 or span is None or span <= 0:
             return 0.0
-        return (self.count - 1) / (duration_ns * 1e-9)
+        return (self.count - 1) / (span * 1e-9)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +106,12 @@ class BagInfo:
                 return t
         return None
 
+    def with_spans(self, spans: Mapping[str, tuple[int, int]]) -> BagInfo:
+        """A copy whose topics carry their (first, last) log times from ``spans``."""
+        topics = tuple(replace(t, first_ns=spans[t.name][0], last_ns=spans[t.name][1])
+                       if t.name in spans else t for t in self.topics)
+        return replace(self, topics=topics)
+
     def as_dict(self) -> dict[str, Any]:
         return {
             "path": self.path, "format": self.format, "storage": self.storage,
@@ -105,6 +119,7 @@ class BagInfo:
             "duration_s": self.duration_ns * 1e-9, "message_count": self.message_count,
             "damage": self.damage, "notes": list(self.notes),
             "topics": [{"name": t.name, "type": t.msgtype, "count": t.count,
+                        "first_ns": t.first_ns, "last_ns": t.last_ns,
                         "rate_hz": round(t.rate_hz(self.duration_ns), 3)} for t in self.topics],
         }
 
@@ -193,6 +208,20 @@ class Bag:
 
     def close(self) -> None:
         pass
+
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        """(first, last) log time of every topic, ns. Readers with an index or summary answer
+        from it; this default reads every message once."""
+        spans: dict[str, tuple[int, int]] = {}
+        for m in self.messages(skip_bad=True):
+            lo, hi = spans.get(m.topic, (m.log_time_ns, m.log_time_ns))
+            spans[m.topic] = (min(lo, m.log_time_ns), max(hi, m.log_time_ns))
+        return spans
+
+    def details(self) -> list[tuple[str, str]]:
+        """Rows of what this format has to say beyond :attr:`info` (``scanfusion info``: a
+        ROS 1 bag's version, compression and message types, as ``rosbag info`` gives them)."""
+        return []
 
     def __enter__(self) -> Bag:
         return self

@@ -172,5 +172,52 @@ class McapBag(Bag):
                 stats.last_time_ns = t
             yield Message(topic, name, t, msg)
 
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        spans = mcap_spans([self.path])
+        if spans is None:
+            return super().topic_spans()
+        return {t: v for t, v in spans.items() if t in self._topics}
+
     def close(self) -> None:
         self._file.close()
+
+
+def mcap_spans(paths: Iterable[Path]) -> dict[str, tuple[int, int]] | None:
+    """(first, last) log time per topic of MCAP files, from their summaries' chunk indexes and
+    the message index records they point to (a few bytes per message; no chunk is read).
+    None when a file lacks a summary or message indexes (the caller then reads the messages)."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    spans: dict[str, tuple[int, int]] = {}
+    for path in paths:
+        try:
+            with path.open("rb") as f:
+                summary = make_reader(f).get_summary()
+                if summary is None or not summary.chunk_indexes:
+                    return None
+                counted = 0
+                for ci in summary.chunk_indexes:
+                    if not ci.message_index_offsets:
+                        return None
+                    for cid, offset in ci.message_index_offsets.items():
+                        f.seek(offset)
+                        op, _length, ch, size = struct.unpack("<BQHI", f.read(15))
+                        if op != 0x07 or ch != cid or size % 16:
+                            return None
+                        times = struct.unpack(f"<{size // 8}Q", f.read(size))[::2]
+                        if not times:
+                            continue
+                        counted += len(times)
+                        topic = summary.channels[cid].topic
+                        lo, hi = spans.get(topic, (times[0], times[0]))
+                        spans[topic] = (min(lo, min(times)), max(hi, max(times)))
+                stats = summary.statistics
+                if stats is not None and counted != stats.message_count:
+                    return None  # messages outside chunks: not indexed
+        except (OSError, struct.error, KeyError, ValueError):
+            return None
+        except Exception:  # mcap's own errors: a damaged summary
+            return None
+    return spans

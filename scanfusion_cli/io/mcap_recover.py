@@ -243,12 +243,16 @@ class McapStreamBag(Bag):
         start = end = 0
         damage = None
         chunks = 0
+        self._spans: dict[str, tuple[int, int]] | None = {} if scan else None
         if scan:
             first = True
+            spans: dict[tuple[int, int], tuple[int, int]] = {}
             for kind, item in self._walk(count_only=True, skip_bad=False):
                 if kind == "msg":
                     key, t, _ = item
                     counts[key] += 1
+                    lo, hi = spans.get(key, (t, t))
+                    spans[key] = (min(lo, t), max(hi, t))
                     if first:
                         start = end = t
                         first = False
@@ -259,6 +263,14 @@ class McapStreamBag(Bag):
                     damage = item
         by_topic: dict[str, list[Any]] = {}
         foreign = [key for key in counts if self._foreign(key)]
+        if scan:
+            by_name: dict[str, tuple[int, int]] = {}
+            for key, (lo, hi) in spans.items():
+                if key not in foreign:
+                    topic = self._channels[key].topic
+                    a, b = by_name.get(topic, (lo, hi))
+                    by_name[topic] = (min(a, lo), max(b, hi))
+            self._spans = by_name
         note = foreign_note((self._channels[k].topic, self._channels[k].encoding)
                             for k in foreign)
         for key in foreign:
@@ -454,6 +466,9 @@ class McapStreamBag(Bag):
             pass
         out.sort(key=lambda ev: ev[1][1])
         return out
+
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        return dict(self._spans) if self._spans is not None else super().topic_spans()
 
     # ------------------------------------------------------------------------- decoding
     def _msgtype(self, key: tuple[int, int]) -> str:

@@ -64,6 +64,10 @@ class PacketFileBag(Bag):
             topics=(TopicInfo(TOPIC, "sensor_msgs/msg/PointCloud2", count),) if count else (),
         )
 
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        i = self.info
+        return {TOPIC: (i.start_ns, i.end_ns)} if i.message_count else {}
+
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
                  after: ResumePoint | None = None) -> Iterator[Message]:
         if topics is not None and TOPIC not in set(topics):

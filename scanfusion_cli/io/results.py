@@ -131,6 +131,25 @@ class RunMetadata:
     raw: dict[str, str] = field(default_factory=dict)
 
 
+    def to_config(self) -> Any:
+        """The effective parameters as a :class:`~scanfusion_cli.config.Config`, each value
+        checked as a parameter file's would be (a ConfigError names this file)."""
+        from scanfusion_cli.config import Config, check_consistency, coerce
+
+        where = f"{self.path} (its `{RUN_METADATA}` metadata, scanfusion {self.version}): "
+        values = {k: coerce(k, v, where) for k, v in self.config.items()}
+        cfg = Config().updated(values)
+        check_consistency(cfg)
+        return cfg
+
+    def describe(self) -> str:
+        """One line: version, input, topics, strategies."""
+        radar = f", radar {self.radar_topic}" if self.radar_topic else ""
+        algs = ", ".join(self.algorithms) or "none (extract)"
+        return (f"scanfusion {self.version or '?'} from {self.input or '?'} (LiDAR "
+                f"{self.lidar_topic or '?'}{radar}); strategies {algs}")
+
+
 def run_metadata(path: str | Path) -> RunMetadata | None:
     """The ``scanfusion`` record of ``path`` (None when it has none). Raises MetadataError
     when the record is malformed."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import bz2
 import struct
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 from scanfusion_cli.io.base import ROS1_MAGIC
@@ -135,3 +136,26 @@ def stamp_ns(b: bytes) -> int:
     """A ROS 1 ``time`` field (sec:u32, nsec:u32) as int ns."""
     sec, nsec = struct.unpack("<II", b)
     return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def ros1_name(msgtype: str) -> str:
+    """'sensor_msgs/msg/LaserScan' -> 'sensor_msgs/LaserScan' (ROS 1's form)."""
+    parts = msgtype.split("/")
+    return f"{parts[0]}/{parts[-1]}" if len(parts) == 3 and parts[1] == "msg" else msgtype
+
+
+def ros1_details(chunks: int, kinds: Mapping[str, Sequence[int]],
+                 types: Iterable[tuple[str, str]]) -> list[tuple[str, str]]:
+    """``rosbag info``'s rows of a bag: version, compression (per kind: its chunks and, when
+    compressed, the compressed share of the bytes), chunk count, the message types (ROS 1
+    names) with their md5sums. kinds: compression -> (chunks, compressed bytes, uncompressed
+    bytes); types: (type, md5sum) of the connections."""
+    comp = []
+    for kind, (n, packed, raw) in sorted(kinds.items(), key=lambda kv: -kv[1][0]):
+        share = f"; {100.0 * packed / raw:.2f}%" if kind != "none" and raw else ""
+        comp.append(f"{kind} [{n}/{chunks} chunks{share}]")
+    rows = [("version", "2.0"), ("compression", ", ".join(comp) or "none [0/0 chunks]"),
+            ("chunks", str(chunks))]
+    rows += [("types", f"{name} [{digest}]")
+             for name, digest in sorted({(ros1_name(t), d) for t, d in types})]
+    return rows

@@ -49,6 +49,7 @@ from scanfusion_cli.io.ros1_format import (
     index_pos,
     read_record,
     record_op,
+    ros1_details,
 )
 from scanfusion_cli.io.typestore import normalize_typename
 
@@ -70,19 +71,27 @@ class RecoveredRos1Bag(Bag):
         self.stats = stats if stats is not None else ReadStats()
         self._reason = reason
         self._conns: dict[int, Connection] = {}
+        self._md5: dict[int, str] = {}
         self._stores: dict[int, tuple[Any, str]] = {}
+        #: compression -> [chunks, compressed bytes, uncompressed bytes] of the last walk
+        self._kinds: dict[str, list[int]] = {}
+        self._spans: dict[int, tuple[int, int]] = {}
         counts: dict[int, int] = {}
         start, end = None, None
         damage = None
         if scan:
+            spans = self._spans
             for kind, item in self._walk(count_only=True):
                 if kind == "msg":
                     cid, t, _ = item
                     counts[cid] = counts.get(cid, 0) + 1
                     start = t if start is None else min(start, t)
                     end = t if end is None else max(end, t)
+                    lo, hi = spans.get(cid, (t, t))
+                    spans[cid] = (min(lo, t), max(hi, t))
                 elif kind == "damage":
                     damage = item
+        self._scanned = scan
         topics: dict[str, list[Any]] = {}
         for cid, n in counts.items():
             topic, msgtype, _ = self._conns[cid]
@@ -135,6 +144,7 @@ class RecoveredRos1Bag(Bag):
             return
         index_at = index_pos(view)
         indexed = 0 < index_at < end
+        self._kinds = {}
         chunk_no = 0
         n_msgs = 0
         while pos < end:
@@ -174,6 +184,11 @@ class RecoveredRos1Bag(Bag):
                                      f"({n_msgs} messages) before it recovered")
                     return
                 chunk_no += 1
+                entry = self._kinds.setdefault(
+                    hdr.get("compression", b"none").decode("latin-1"), [0, 0, 0])
+                entry[0] += 1
+                entry[1] += dlen
+                entry[2] += size
                 n_msgs += sum(1 for it in items if it[0] == "msg")
                 yield from items
             elif op == OP_CONN:
@@ -244,6 +259,29 @@ class RecoveredRos1Bag(Bag):
         except (KeyError, struct.error, RecordError, UnicodeDecodeError):
             return
         self._conns.setdefault(cid, (topic, msgtype, msgdef))
+        md5 = f.get("md5sum")
+        if md5 is not None and cid not in self._md5:
+            self._md5[cid] = md5.decode("latin-1")
+
+    @property
+    def md5sums(self) -> dict[int, str]:
+        """The md5sum each connection record gives its type: connection id -> md5."""
+        return self._md5
+
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        if not self._scanned:
+            return super().topic_spans()
+        out: dict[str, tuple[int, int]] = {}
+        for cid, (lo, hi) in self._spans.items():
+            topic = self._conns[cid][0]
+            a, b = out.get(topic, (lo, hi))
+            out[topic] = (min(a, lo), max(b, hi))
+        return out
+
+    def details(self) -> list[tuple[str, str]]:
+        return ros1_details(sum(v[0] for v in self._kinds.values()), self._kinds,
+                            ((t, self._md5.get(cid, "?")) for cid, (_, t, _) in
+                             self._conns.items()))
 
     def _msg(self, hdr: dict[str, bytes], data: memoryview, count_only: bool
              ) -> Iterator[tuple[str, Any]]:

@@ -41,11 +41,13 @@ from scanfusion_cli.io.ros1_format import (
     OP_CHUNK,
     OP_CHUNK_INFO,
     OP_CONN,
+    OP_INDEX,
     RecordError,
     decompress_chunk,
     header_fields,
     read_record,
     record_op,
+    ros1_details,
     stamp_ns,
 )
 from scanfusion_cli.io.ros1_recover import RecoveredRos1Bag
@@ -160,18 +162,27 @@ class IndexedRos1Bag(Bag):
             raise RecordError(f"the file ends inside the record at byte {pos}")
         return data
 
+    def _header(self, fd: int, pos: int) -> tuple[dict[str, bytes], int, int]:
+        """(header fields, header length, data length) of the record at ``pos``."""
+        (hlen,) = struct.unpack("<I", self._pread(fd, 4, pos))
+        if hlen > _MAX_HEADER:
+            raise RecordError(f"a record header of {hlen} bytes at byte {pos}")
+        rec = header_fields(self._pread(fd, hlen, pos + 4))
+        (dlen,) = struct.unpack("<I", self._pread(fd, 4, pos + 4 + hlen))
+        return rec, hlen, dlen
+
+    def _chunk_header(self, fd: int, ch: _ChunkInfo) -> tuple[dict[str, bytes], int, int]:
+        rec, hlen, dlen = self._header(fd, ch.pos)
+        if record_op(rec) != OP_CHUNK:
+            raise RecordError(f"no chunk at byte {ch.pos}")
+        return rec, hlen, dlen
+
     def _load(self, fd: int, ch: _ChunkInfo, wanted: set[int]
               ) -> list[tuple[int, int, int, bytes]]:
         """(time, order, connection, payload) of the chunk's messages on ``wanted``. The chunk
         is read with pread, not mapped: a mapping would keep every page read in the process's
         resident memory until the kernel reclaims it."""
-        (hlen,) = struct.unpack("<I", self._pread(fd, 4, ch.pos))
-        if hlen > _MAX_HEADER:
-            raise RecordError(f"a chunk header of {hlen} bytes")
-        rec = header_fields(self._pread(fd, hlen, ch.pos + 4))
-        if record_op(rec) != OP_CHUNK:
-            raise RecordError(f"no chunk at byte {ch.pos}")
-        (dlen,) = struct.unpack("<I", self._pread(fd, 4, ch.pos + 4 + hlen))
+        rec, hlen, dlen = self._chunk_header(fd, ch)
         (size,) = struct.unpack("<I", rec["size"])
         raw = decompress_chunk(rec.get("compression", b"none"),
                                self._pread(fd, dlen, ch.pos + 8 + hlen), size)
@@ -222,6 +233,58 @@ class IndexedRos1Bag(Bag):
                     yield Message(topic, msgtype, t, msg)
         finally:
             os.close(fd)
+
+
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        """From the index data records after each chunk (the time of every message, 12 bytes
+        each; no chunk is decompressed)."""
+        conns = self._records.connections
+        spans: dict[str, tuple[int, int]] = {}
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            for ch in self._chunks:
+                _, hlen, dlen = self._chunk_header(fd, ch)
+                pos = ch.pos + 8 + hlen + dlen
+                for _ in range(len(ch.conns)):
+                    rec, ihlen, idlen = self._header(fd, pos)
+                    if record_op(rec) != OP_INDEX:
+                        break
+                    (cid,) = struct.unpack("<I", rec["conn"])
+                    data = self._pread(fd, idlen, pos + 8 + ihlen)
+                    times = [stamp_ns(data[k:k + 8]) for k in range(0, len(data) - 11, 12)]
+                    pos += 8 + ihlen + idlen
+                    if times and cid in conns:
+                        topic = conns[cid][0]
+                        lo, hi = spans.get(topic, (times[0], times[0]))
+                        spans[topic] = (min(lo, min(times)), max(hi, max(times)))
+        except (OSError, RecordError, KeyError, struct.error):
+            return super().topic_spans()
+        finally:
+            os.close(fd)
+        return spans
+
+    def details(self) -> list[tuple[str, str]]:
+        """``rosbag info``'s rows: version, compression (per kind: chunks, compressed share),
+        chunk count, and the message types with their md5sums."""
+        kinds: dict[str, list[int]] = {}  # compression -> [chunks, compressed, uncompressed]
+        fd = os.open(self.path, os.O_RDONLY)
+        try:
+            for ch in self._chunks:
+                rec, _, dlen = self._chunk_header(fd, ch)
+                kind = rec.get("compression", b"none").decode("latin-1")
+                (size,) = struct.unpack("<I", rec["size"])
+                entry = kinds.setdefault(kind, [0, 0, 0])
+                entry[0] += 1
+                entry[1] += dlen
+                entry[2] += size
+        except (OSError, RecordError, KeyError, struct.error):
+            pass
+        finally:
+            os.close(fd)
+        md5 = self._records.md5sums
+        return ros1_details(len(self._chunks), kinds,
+                            ((t, md5.get(cid, "?")) for cid, (_, t, _) in
+                             self._records.connections.items()))
 
 
 __all__ = ["IndexUnusable", "IndexedRos1Bag"]
