@@ -529,3 +529,19 @@ def test_simulate_writes_a_db3_file(tmp_path: Path) -> None:
         assert (bag.info.format, bag.info.storage) == ("db3", "sqlite3")
         assert bag.info.message_count == len(list(bag.messages()))
     assert os.listdir(tmp_path) == ["r2.db3"]
+
+
+def test_force_replaces_a_rosbag2_folder_whole(tmp_path: Path, data: dict[str, Path]) -> None:
+    out = tmp_path / "rb"
+    code, _, err = cli("extract", data["bag"], "-o", out, "--format", "rosbag2")
+    assert code == 0, err
+    first = sorted(p.name for p in out.iterdir())
+    (out / "stale.txt").write_text("from an earlier run")  # a rosbag2 folder still
+    code, _, err = cli("extract", data["bag"], "-o", out, "--format", "rosbag2")
+    one_error(code, err, "exists", "--force")
+    code, _, err = cli("extract", data["bag"], "-o", out, "--format", "rosbag2", "--force")
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == first  # the old folder is gone whole
+    assert temporaries(tmp_path) == []
+    with open_bag(out) as bag:
+        assert bag.info.message_count > 0
