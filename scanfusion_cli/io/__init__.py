@@ -1,9 +1,15 @@
 """Input and output: any bag in, typed messages and numpy arrays out; MCAP or bag files written.
 
-- :func:`open_bag` (reader) opens every supported format by what the path is;
+- :func:`open_bag` (:mod:`.reader`) opens every supported format by what the path is, through
+  its registry of readers (:data:`.reader.READERS`); the types they share (:class:`Bag`,
+  :class:`BagInfo`, :class:`Message`, ReadStats, ResumePoint, the errors) are in :mod:`.base`;
 - :mod:`.messages` converts PointCloud2 and LaserScan messages to :class:`Cloud` and :class:`Scan`;
 - :mod:`.velodyne` decodes raw VLP-16 packets;
-- :func:`open_writer` writes MCAP (the output contract), ROS 1 bags or rosbag2 folders.
+- :func:`open_writer` writes MCAP (the output contract), ROS 1 bags, rosbag2 folders or bare
+  .db3 files; every output file of every command goes through :mod:`.outputs` (atomic, never
+  over an input or anything but a regular file, one writer at a time);
+- :mod:`.results` reads back what was written: the run's metadata, and where a damaged
+  result ends.
 """
 
 from scanfusion_cli.io.base import Bag, BagInfo, Message, ReaderError, TopicError, TopicInfo
