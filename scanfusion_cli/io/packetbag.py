@@ -12,8 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from scanfusion_cli.io.messages import cloud_to_msg
-from scanfusion_cli.io.reader import (
+from scanfusion_cli.io.base import (
     Bag,
     BagInfo,
     Message,
@@ -22,6 +21,7 @@ from scanfusion_cli.io.reader import (
     ResumePoint,
     TopicInfo,
 )
+from scanfusion_cli.io.messages import cloud_to_msg
 from scanfusion_cli.io.typestore import ros2_store
 from scanfusion_cli.io.velodyne import PACKET_SIZE, PacketError, read_packet_file
 
@@ -63,6 +63,10 @@ class PacketFileBag(Bag):
             start_ns=start, end_ns=end, message_count=count,
             topics=(TopicInfo(TOPIC, "sensor_msgs/msg/PointCloud2", count),) if count else (),
         )
+
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        i = self.info
+        return {TOPIC: (i.start_ns, i.end_ns)} if i.message_count else {}
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
                  after: ResumePoint | None = None) -> Iterator[Message]:

@@ -1,0 +1,223 @@
+"""A bare MCAP with its summary, read with mcap's reader, as a
+:class:`~scanfusion_cli.io.base.Bag`: types are built from the schemas the file carries
+(:mod:`.mcap_schema`), messages deserialised by rosbags (ROS 1 or CDR).
+
+The registry of :mod:`.reader` uses it for MCAPs of profile ``ros1`` (rosbags' AnyReader refuses
+that profile) and for those of profile ``ros2`` that mix in channels of other encodings
+(protobuf, json: AnyReader refuses the whole file then): those channels are left out, with one
+note in :attr:`BagInfo.notes` and :attr:`ReadStats.notes`. Without a usable summary (a file cut
+short) the registry reads the file record by record (:mod:`.mcap_recover`) instead; a read error
+mid-way goes on there when ``skip_bad`` is set and a ``resume`` reader is given.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Any
+
+from scanfusion_cli.io.base import (
+    Bag,
+    BagInfo,
+    Message,
+    ReaderError,
+    ReadStats,
+    Resume,
+    ResumePoint,
+    TopicInfo,
+    error_text,
+    file_size,
+    undecodable,
+    wrap_read_error,
+)
+from scanfusion_cli.io.mcap_schema import foreign_note, is_ros_channel, schema_store
+from scanfusion_cli.io.typestore import normalize_typename
+
+
+class NothingForeign(ReaderError):
+    """``only_foreign`` was asked and every channel is a ROS one (the registry then prefers
+    rosbags' reader)."""
+
+
+class McapBag(Bag):
+    """See the module docstring. fmt: :attr:`BagInfo.format`; only_foreign: refuse
+    (NothingForeign) a file whose channels are all ROS ones."""
+
+    def __init__(self, path: Path, fmt: str = "mcap", resume: Resume | None = None,
+                 only_foreign: bool = False) -> None:
+        from mcap.reader import make_reader
+
+        self.path = path
+        self.stats = ReadStats()
+        self._resume = resume
+        self._file = path.open("rb")
+        try:
+            self._reader = make_reader(self._file)
+            summary = self._reader.get_summary()
+            if summary is None:
+                raise ReaderError("no summary")
+            self._stores: dict[int, tuple[Any, str, bool]] = {}
+            foreign = {}
+            for ch in summary.channels.values():
+                sch = summary.schemas.get(ch.schema_id)
+                if not is_ros_channel(ch.message_encoding, sch.encoding if sch else None):
+                    foreign[ch.id] = (ch.topic, sch.encoding if sch else ch.message_encoding)
+            if only_foreign and not foreign:
+                raise NothingForeign("every channel holds ROS messages")
+            self._foreign = set(foreign)
+            self._topics = sorted({ch.topic for ch in summary.channels.values()
+                                   if ch.id not in self._foreign})
+            counts: dict[str, int] = {}
+            types: dict[str, str] = {}
+            start = end = 0
+            if summary.statistics is not None:
+                st = summary.statistics
+                for cid, n in st.channel_message_counts.items():
+                    if cid in self._foreign or cid not in summary.channels:
+                        continue
+                    ch = summary.channels[cid]
+                    sch = summary.schemas.get(ch.schema_id)
+                    counts[ch.topic] = counts.get(ch.topic, 0) + int(n)
+                    types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
+                start, end = int(st.message_start_time), int(st.message_end_time)
+            else:  # no statistics: count by reading
+                first = True
+                for sch, ch, m in self._iter_raw(self._topics):
+                    counts[ch.topic] = counts.get(ch.topic, 0) + 1
+                    types[ch.topic] = normalize_typename(sch.name) if sch else "unknown"
+                    if first:
+                        start, first = m.log_time, False
+                    start, end = min(start, m.log_time), max(end, m.log_time)
+        except NothingForeign:
+            self._file.close()
+            raise
+        except Exception as err:
+            self._file.close()
+            raise ReaderError(f"{path}: cannot open as MCAP ({error_text(err)})") from err
+        note = foreign_note(foreign.values())
+        if note:
+            self.stats.notes.append(note)
+        total = sum(counts.values())
+        self.info = BagInfo(
+            path=str(path), format=fmt, storage="mcap", size_bytes=file_size(path),
+            start_ns=start if total else 0, end_ns=end if total else 0, message_count=total,
+            topics=tuple(TopicInfo(t, types[t], counts[t]) for t in sorted(counts)),
+            notes=(note,) if note else (),
+        )
+
+    def _iter_raw(self, topics: list[str] | None) -> Iterator[Any]:
+        self._file.seek(0)
+        from mcap.reader import make_reader
+
+        reader = make_reader(self._file, validate_crcs=True)  # a flipped bit must not pass
+        yield from reader.iter_messages(topics=topics, log_time_order=True)
+
+    def _typestore(self, schema: Any, channel: Any) -> tuple[Any, str, bool]:
+        hit = self._stores.get(channel.id)
+        if hit is None:
+            hit = schema_store(str(self.path), channel.topic, schema.name, schema.encoding,
+                               schema.data, channel.message_encoding)
+            self._stores[channel.id] = hit
+        return hit
+
+    def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
+                 after: ResumePoint | None = None) -> Iterator[Message]:
+        wanted = sorted(set(self._topics) if topics is None else set(topics) & set(self._topics))
+        if not wanted:
+            return
+        it = self._iter_raw(wanted)
+        stats = self.stats
+        foreign = self._foreign
+        at_last: dict[str, int] = {}  # as in AnyBag.messages
+        while True:
+            try:
+                schema, channel, m = next(it)
+            except StopIteration:
+                return
+            except ImportError:
+                raise
+            except Exception as err:
+                resume = self._resume(stats) if skip_bad and self._resume else None
+                if resume is None:
+                    raise wrap_read_error(self.path, err, stats) from err
+                stats.notes.append(f"read error ({type(err).__name__}: {error_text(err)}): "
+                                   f"went on record by record")
+                try:
+                    yield from resume.messages(topics, skip_bad=True,
+                                               after=ResumePoint(stats.last_time_ns, at_last))
+                finally:
+                    resume.close()
+                return
+            if channel.id in foreign:  # a topic shared by a ROS and a foreign channel
+                continue
+            try:
+                if schema is None:
+                    raise ReaderError(f"channel {channel.topic} has no schema")
+                store, name, ros1 = self._typestore(schema, channel)
+                msg = store.deserialize_ros1(m.data, name) if ros1 else \
+                    store.deserialize_cdr(m.data, name)
+            except Exception as err:
+                if skip_bad:
+                    stats.skip_message(channel.topic, m.log_time, err)
+                    continue
+                raise undecodable(self.path, channel.topic, m.log_time, error_text(err)
+                                  ) from err
+            t = int(m.log_time)
+            topic = channel.topic
+            if stats.last_time_ns == t:
+                at_last[topic] = at_last.get(topic, 0) + 1
+            else:
+                at_last.clear()
+                at_last[topic] = 1
+                stats.last_time_ns = t
+            yield Message(topic, name, t, msg)
+
+    def topic_spans(self) -> dict[str, tuple[int, int]]:
+        spans = mcap_spans([self.path])
+        if spans is None:
+            return super().topic_spans()
+        return {t: v for t, v in spans.items() if t in self._topics}
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def mcap_spans(paths: Iterable[Path]) -> dict[str, tuple[int, int]] | None:
+    """(first, last) log time per topic of MCAP files, from their summaries' chunk indexes and
+    the message index records they point to (a few bytes per message; no chunk is read).
+    None when a file lacks a summary or message indexes (the caller then reads the messages)."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    spans: dict[str, tuple[int, int]] = {}
+    for path in paths:
+        try:
+            with path.open("rb") as f:
+                summary = make_reader(f).get_summary()
+                if summary is None or not summary.chunk_indexes:
+                    return None
+                counted = 0
+                for ci in summary.chunk_indexes:
+                    if not ci.message_index_offsets:
+                        return None
+                    for cid, offset in ci.message_index_offsets.items():
+                        f.seek(offset)
+                        op, _length, ch, size = struct.unpack("<BQHI", f.read(15))
+                        if op != 0x07 or ch != cid or size % 16:
+                            return None
+                        times = struct.unpack(f"<{size // 8}Q", f.read(size))[::2]
+                        if not times:
+                            continue
+                        counted += len(times)
+                        topic = summary.channels[cid].topic
+                        lo, hi = spans.get(topic, (times[0], times[0]))
+                        spans[topic] = (min(lo, min(times)), max(hi, max(times)))
+                stats = summary.statistics
+                if stats is not None and counted != stats.message_count:
+                    return None  # messages outside chunks: not indexed
+        except (OSError, struct.error, KeyError, ValueError):
+            return None
+        except Exception:  # mcap's own errors: a damaged summary
+            return None
+    return spans
