@@ -1,8 +1,9 @@
 import numpy as np
 import numpy.typing as npt
 
-def fit(pts: npt.NDArray[np.float64], need: int, h: int, thr: float, min_left: float,
-        rng: np.random.Generator, max_gap: float, occlusion: bool, chord: float,
+def max_draws(n_points: int, need: int, h: int) -> int: ...
+def fit(pts: npt.NDArray[np.float64], need: int, h: int, thr: float, nr_points_factor: float,
+        draws: npt.NDArray[np.float64], max_gap: float, occlusion: bool, chord: float,
         clear_factor: float, open_bearings: npt.NDArray[np.float64]
         ) -> tuple[npt.NDArray[np.int32], npt.NDArray[np.float64], npt.NDArray[np.float64],
                    npt.NDArray[np.int64]]: ...

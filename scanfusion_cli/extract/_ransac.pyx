@@ -290,8 +290,9 @@ cdef bint _holds(_Fit F, int64_t[::1] members, Py_ssize_t k, Line L) noexcept no
     return c >= F.R.need
 
 
-cdef void _draw(_Fit F, const double[:, ::1] u, Py_ssize_t h) noexcept nogil:
-    """The h hypotheses of a step from uniform draws u (2, h): a first point uniform over the m
+cdef void _draw(_Fit F, const double *u, Py_ssize_t h) noexcept nogil:
+    """The h hypotheses of a step from 2 h uniform draws u (the first h for the first points,
+    the next h for the second ones, as ``Generator.random((2, h))``): a first point uniform over the m
     working points, the second 1 to m - 1 on (infinite lines), or with runs planar_points / 4
     to planar_points on in bearing order (local pairs); a coincident pair is a NaN line (inlier
     of nothing)."""
@@ -301,8 +302,8 @@ cdef void _draw(_Fit F, const double[:, ::1] u, Py_ssize_t h) noexcept nogil:
         lo = max(1, hi // 4)
     cdef double xa, ya, xb, yb, nx, ny, nn
     for i in range(h):
-        a = <Py_ssize_t>(u[0, i] * m)
-        b = (<Py_ssize_t>(u[1, i] * (hi - lo + 1)) + a + lo) % m
+        a = <Py_ssize_t>(u[i] * m)
+        b = (<Py_ssize_t>(u[h + i] * (hi - lo + 1)) + a + lo) % m
         xa = F.ax[a]
         ya = F.ay[a]
         xb = F.ax[b]
@@ -450,11 +451,19 @@ cdef double _median(const double[:, ::1] pts, const int64_t[::1] idx, Py_ssize_t
     return (lo + hi) / 2.0
 
 
-def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr, double min_left,
-        object rng, double max_gap, bint occlusion, double chord, double clear_factor,
-        const double[::1] open_bearings):
+def max_draws(Py_ssize_t n_points, Py_ssize_t need, Py_ssize_t h):
+    """The uniform draws a fit of n_points (finite) points can consume at most: 2 h a step,
+    and every step but the last removes at least ``need`` points."""
+    return 2 * h * (n_points // max(need, 1) + 2)
+
+
+def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
+        double nr_points_factor, const double[::1] draws, double max_gap, bint occlusion,
+        double chord, double clear_factor, const double[::1] open_bearings):
     """Sequential RANSAC over (N, 2) float64 points (see the ransac module); max_gap < 0: no
-    runs (infinite lines). Returns (labels (N,) int32, lines (K, 3) float64 (nx, ny, c) with
+    runs (infinite lines). ``draws``: the uniform draws of the seed's generator, at least
+    :func:`max_draws` of them. Stops when fewer than max(nr_points_factor * finite points,
+    need) points are left. Returns (labels (N,) int32, lines (K, 3) float64 (nx, ny, c) with
     c >= 0, segments (K, 2, 2) float64, inlier counts (K,) int64)."""
     cdef Py_ssize_t n_in = pts.shape[0], i, j, n0 = 0, n_open = open_bearings.shape[0]
     labels = np.full(n_in, -1, dtype=np.int32)
@@ -469,6 +478,9 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr, dou
             n0 += 1
     if n0 < 2:
         return labels, np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
+    if draws.shape[0] < max_draws(n0, need, h):
+        raise ValueError("fewer uniform draws than a fit can consume")
+    cdef double min_left = max(nr_points_factor * n0, <double>need)
     bearing_np = np.empty(n0 + n_open, dtype=np.float64)
     cdef double[::1] bearing = bearing_np
     cdef double b
@@ -555,14 +567,13 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr, dou
     cdef unsigned char[::1] free_ = free_np
     _set_alive(F, free_, n0)
     lines, segments, counts = [], [], []
-    cdef double[:, ::1] u
-    cdef Py_ssize_t winner = 0, score, k
+    cdef Py_ssize_t winner = 0, score, k, step = 0
     cdef Line L
     cdef double c, t, t0, t1, fx, fy, nx, ny
     while F.m >= min_left and F.m >= 2:
-        u = rng.random((2, h))
         with nogil:
-            _draw(F, u, h)
+            _draw(F, &draws[2 * h * step], h)
+            step += 1
             score = _score(F, h, &winner)
             k = _refit(F, score, &L) if score >= need else 0
         if k == 0:

@@ -66,6 +66,7 @@ the projections of the extreme inliers onto the line.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import numpy as np
@@ -191,14 +192,33 @@ def fit_lines(
     """
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 2)
     need = max(int(planar_points), 2)
-    n0 = int(np.count_nonzero(np.isfinite(pts).all(axis=1)))
-    min_left = max(float(nr_points_factor) * n0, float(need))
+    h = max(int(max_iterations), 1)
     ob = np.zeros(0)
     if occlusion and max_gap_angle is not None and open_bearings is not None:
         ob = np.asarray(open_bearings, dtype=np.float64).reshape(-1)
         ob = np.ascontiguousarray(ob[np.isfinite(ob)])
     labels, lines, segments, counts = _ransac.fit(
-        pts, need, max(int(max_iterations), 1), float(distance_threshold), min_left,
-        np.random.default_rng(seed), -1.0 if max_gap_angle is None else float(max_gap_angle),
-        bool(occlusion), float(min_chord), CLEAR_FACTOR, ob)
+        pts, need, h, float(distance_threshold), float(nr_points_factor),
+        uniform_draws(seed, _ransac.max_draws(pts.shape[0], need, h)),
+        -1.0 if max_gap_angle is None else float(max_gap_angle), bool(occlusion),
+        float(min_chord), CLEAR_FACTOR, ob)
     return LineSet(labels=labels, lines=lines, segments=segments, inlier_counts=counts)
+
+
+#: per seed, a generator and the uniform draws it has made so far (the start of its stream)
+_DRAWS: dict[int, tuple[np.random.Generator, F64]] = {}
+_DRAWS_LOCK = threading.Lock()
+
+
+def uniform_draws(seed: int, count: int) -> F64:
+    """The first ``count`` (or more) uniform draws of ``numpy.random.default_rng(seed)``, the
+    stream a fit consumes (``random((2, h))`` a step), kept per seed: a generator costs 20-40 us
+    to make, more than a fit's search steps. Read only."""
+    with _DRAWS_LOCK:
+        gen, pool = _DRAWS.get(seed) or (np.random.default_rng(seed), np.zeros(0))
+        if pool.size < count:
+            more = gen.random(max(count - pool.size, 4096, pool.size))
+            pool = np.concatenate((pool, more))
+            pool.flags.writeable = False
+            _DRAWS[seed] = (gen, pool)
+        return pool
