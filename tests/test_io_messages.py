@@ -225,3 +225,29 @@ def test_scan_to_msg_round_trip_through_cdr():
     np.testing.assert_array_equal(back.intensities, scan.intensities)
     assert back.angle_min == pytest.approx(-np.pi)
     assert back.stamp_ns == STAMP0 + 42
+
+
+@pytest.mark.parametrize("frame_id", ["", "v", "ve", "vel", "velodyne", "radär_link"])
+@pytest.mark.parametrize("n", [0, 1, 720])
+def test_direct_scan_encoders_are_the_serialisers_bytes(frame_id: str, n: int) -> None:
+    # scan_cdr / scan_ros1 write a LaserScan's bytes without building the message: they must be
+    # rosbags' own serialisation of scan_to_msg, for every frame_id length (the padding before
+    # the floats) and beam count, with +inf ranges and an infinite range_max
+    from scanfusion_cli.io.messages import scan_cdr, scan_ros1, scan_to_msg
+    from scanfusion_cli.io.typestore import ensure_ros1_type, ros1_store, ros2_store, to_ros1
+    from scanfusion_cli.types import Scan
+
+    rng = np.random.default_rng(n + len(frame_id))
+    r = rng.uniform(0.0, 10.0, n).astype(np.float32)
+    r[::7] = np.inf
+    scan = Scan(stamp_ns=STAMP0 + 123_456_789, frame_id=frame_id, angle_min=-np.pi,
+                angle_increment=2 * np.pi / max(n, 1), ranges=r,
+                intensities=rng.integers(0, 4, n).astype(np.float32), range_min=0.4,
+                range_max=np.inf if n == 1 else 100.0, scan_time=0.1, time_increment=1e-4)
+    store = ros2_store()
+    msg = scan_to_msg(scan, store)
+    assert scan_cdr(scan) == bytes(store.serialize_cdr(msg, "sensor_msgs/msg/LaserScan"))
+    ensure_ros1_type("sensor_msgs/msg/LaserScan")
+    ros1 = ros1_store().serialize_ros1(to_ros1(msg, "sensor_msgs/msg/LaserScan"),
+                                       "sensor_msgs/msg/LaserScan")
+    assert scan_ros1(scan) == bytes(ros1)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import operator
+import struct
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -358,6 +359,48 @@ def scan_to_msg(scan: Scan, typestore: Any) -> Any:
         ranges=np.ascontiguousarray(scan.ranges, dtype=np.float32),
         intensities=np.ascontiguousarray(scan.intensities, dtype=np.float32),
     )
+
+
+_F32_MAX = float(np.finfo(np.float32).max)
+_SCAN_HEAD_ROS2 = struct.Struct("<4siI")  # encapsulation (CDR, little endian), sec, nanosec
+_SCAN_FLOATS = struct.Struct("<7f")
+
+
+def _scan_fields(scan: Scan) -> tuple[bytes, bytes, bytes, bytes]:
+    """(frame_id as UTF-8, the seven float32 fields, ranges and intensities as float32 bytes)."""
+    rmax = float(scan.range_max) if np.isfinite(scan.range_max) else _F32_MAX
+    floats = _SCAN_FLOATS.pack(float(scan.angle_min), float(scan.angle_max),
+                               float(scan.angle_increment), float(scan.time_increment),
+                               float(scan.scan_time), float(scan.range_min), rmax)
+    return (scan.frame_id.encode(), floats,
+            np.ascontiguousarray(scan.ranges, dtype="<f4").tobytes(),
+            np.ascontiguousarray(scan.intensities, dtype="<f4").tobytes())
+
+
+def scan_cdr(scan: Scan) -> bytes:
+    """The CDR bytes (little endian, as an MCAP or rosbag2 stores them) of the
+    sensor_msgs/msg/LaserScan of ``scan``: what ``serialize_cdr(scan_to_msg(scan, store))``
+    gives, without building the message. A stamp outside int32 seconds raises struct.error."""
+    frame, floats, ranges, inten = _scan_fields(scan)
+    sec, nsec = divmod(int(scan.stamp_ns), 1_000_000_000)
+    name = frame + b"\0"
+    pad = -(12 + len(name)) % 4  # the floats are 4-aligned (after the header's 12 bytes)
+    n = len(scan.ranges)
+    return b"".join((_SCAN_HEAD_ROS2.pack(b"\x00\x01\x00\x00", sec, nsec),
+                     struct.pack("<I", len(name)), name, b"\0" * pad, floats,
+                     struct.pack("<I", n), ranges, struct.pack("<I", len(scan.intensities)),
+                     inten))
+
+
+def scan_ros1(scan: Scan) -> bytes:
+    """The ROS 1 serialisation of the sensor_msgs/LaserScan of ``scan`` (header seq 0): what
+    ``serialize_ros1(to_ros1(scan_to_msg(scan, store)))`` gives. A stamp outside uint32
+    seconds raises struct.error."""
+    frame, floats, ranges, inten = _scan_fields(scan)
+    sec, nsec = divmod(int(scan.stamp_ns), 1_000_000_000)
+    return b"".join((struct.pack("<IIII", 0, sec, nsec, len(frame)), frame, floats,
+                     struct.pack("<I", len(scan.ranges)), ranges,
+                     struct.pack("<I", len(scan.intensities)), inten))
 
 
 # -------------------------------------------------------------------------------------- clouds
