@@ -21,7 +21,13 @@ from typing import Any, ClassVar
 import click
 
 from scanfusion_cli import __version__
-from scanfusion_cli.errors import EXIT_INTERRUPTED, EXIT_PARTIAL, Interrupted, ScanfusionError
+from scanfusion_cli.errors import (
+    EXIT_INTERRUPTED,
+    EXIT_PARTIAL,
+    EXIT_SOME_FAILED,
+    Interrupted,
+    ScanfusionError,
+)
 
 EXIT_HELP = f"""
 \b
@@ -33,6 +39,8 @@ Exit codes:
   {EXIT_PARTIAL}    partial result: the input is damaged; the output is a valid file holding
        everything before the damage (with --keep-going: everything but the skipped
        messages); the last stderr line, "scanfusion: partial result: ...", says where
+  {EXIT_SOME_FAILED}    `sweep`, `batch`: some tasks failed (their rows in the table say why); the
+       others' results are complete
   {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM): "scanfusion: interrupted: ..." says what is
        left; see `scanfusion fuse --help`
 """
@@ -104,6 +112,7 @@ def main() -> None:
       scanfusion fuse run.bag -o run_fused.mcap    virtual scans + three fusions
       scanfusion metrics run_fused.mcap            A_Radar and source shares per frame
       scanfusion sweep run.bag --param planar_points --values 50:400:50 -o sweep/
+      scanfusion batch bags/ -o fused/              fuse every bag of a folder
       scanfusion params                            every parameter, default, unit, range
     """
 
@@ -685,76 +694,260 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
 
 
 # --------------------------------------------------------------------------------- sweep
-@main.command()
-@click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
-@click.option("--param", required=True, help="The numeric parameter to vary (see `params`).")
-@click.option("--values", "values_text", required=True, metavar="LIST|START:STOP:STEP",
-              help="Values: a,b,c or START:STOP:STEP (STOP included when on the grid).")
-@click.option("--algorithm", type=click.Choice(["all", "heuristic", "model", "gridbased"],
-                                               case_sensitive=False), default=None,
-              help="Strategies to run [default: all].")
+MANY_HELP = f"""
+\b
+IN: bag files, rosbag2 folders (with metadata.yaml), or folders holding them (their bag files
+and rosbag2 folders, one level deep).
+\b
+Engines: --jobs N local worker processes [default: the cores this process may use], or
+--scheduler tcp://HOST:8786, a running dask.distributed cluster (`dask scheduler`, then
+`dask worker tcp://HOST:8786` on each machine; see docs/scale.md). The workers read the bags
+themselves: they must see them at the same paths (shared storage). A task sends paths and
+parameters and gets back a few rows of numbers, never a cloud. An unreachable scheduler is
+one error line within 10 s.
+\b
+Progress: a bar on a terminal, otherwise a line every few seconds as tasks complete.
+Resumable: each finished task's result is kept in OUT/runs/, keyed by the input's identity
+(path, size, modification time), the full effective parameters and the scanfusion version;
+a rerun reuses exactly the results whose key matches and computes the rest.
+\b
+Ctrl-C / SIGTERM: the workers are stopped (a cluster's tasks cancelled), exit {EXIT_INTERRUPTED};
+OUT/runs/ keeps every finished result and no temporary; the same command then does the rest.
+If the command itself is killed (SIGKILL), its local workers exit too.
+\b
+Exit codes: 0 every task ok; {EXIT_PARTIAL} some inputs are damaged (their rows say partial, with
+what was used); {EXIT_SOME_FAILED} some tasks failed (their rows say failed, with the reason; the
+others are complete; a rerun retries only those); 1 nothing was run (bad option, input or
+output; one line says what).
+"""
+
+jobs_option = click.option(
+    "--jobs", "-j", type=click.IntRange(min=1), default=None,
+    help="Local worker processes [default: the cores this process may use].")
+scheduler_option = click.option(
+    "--scheduler", default=None, metavar="ADDRESS",
+    help="Run the tasks on a dask.distributed cluster, e.g. tcp://host:8786.")
+algorithm_option = click.option(
+    "--algorithm", type=click.Choice(["all", "heuristic", "model", "gridbased"],
+                                     case_sensitive=False), default=None,
+    help="Strategies to run [default: all, or Fusion_Algorithm].")
+inputs_argument = click.argument("inputs", metavar="IN...", nargs=-1, required=True,
+                                 type=click.Path(path_type=Path, readable=False))
+
+
+def _algorithms(algorithm: str | None) -> tuple[str, ...] | None:
+    if algorithm is None:
+        return None
+    a = algorithm.lower()
+    return ("heuristic", "model", "gridbased") if a == "all" else (a,)
+
+
+def _executor(jobs: int | None, scheduler: str | None) -> Any:
+    from scanfusion_cli.executors import DaskExecutor, LocalExecutor
+
+    if scheduler:
+        if jobs is not None:
+            raise click.UsageError("give --jobs or --scheduler, not both (a cluster's workers "
+                                   "set its parallelism)")
+        return DaskExecutor(scheduler, key=lambda t: t.key)
+    return LocalExecutor(jobs)
+
+
+@contextmanager
+def task_progress(total: int, label: str, interval_s: float = 5.0
+                  ) -> Iterator[Callable[[int, int], None] | None]:
+    """Progress of tasks: a bar on a terminal; elsewhere (a log file, a batch job) a plain
+    line "LABEL: DONE/TOTAL tasks done, S s" at most every ``interval_s`` as tasks complete,
+    and when the last one does."""
+    import time
+
+    if sys.stderr.isatty():
+        with progress_bar(total, label) as bar:
+            yield bar
+        return
+    state = {"first": -1, "last": time.monotonic(), "start": time.monotonic()}
+
+    def update(done: int, n: int) -> None:
+        if state["first"] < 0:
+            state["first"] = done  # the results reused at the start: nothing to say yet
+            return
+        now = time.monotonic()
+        if done >= n or now - state["last"] >= interval_s:
+            state["last"] = now
+            click.echo(f"{label}: {done}/{n} tasks done, {now - state['start']:.0f} s",
+                       err=True)
+
+    yield update
+
+
+def _some_failed(what: str, n_failed: int, total: int, first: str, table: str) -> None:
+    click.echo(f"scanfusion: some {what} failed: {n_failed} of {total} (first: "
+               f"{_one_line(first)[:300]}); their rows in {table} say failed, with the reason; "
+               f"the others are complete, and a rerun retries only the failed ones", err=True)
+    sys.exit(EXIT_SOME_FAILED)
+
+
+@main.command(epilog=MANY_HELP)
+@inputs_argument
+@click.option("--param", "params_swept", multiple=True, required=True,
+              help="A numeric parameter to vary (see `params`); repeat --param/--values pairs "
+                   "for a grid.")
+@click.option("--values", "values_texts", multiple=True, required=True,
+              metavar="LIST|START:STOP:STEP",
+              help="Its values: a,b,c or START:STOP:STEP (STOP included when on the grid); "
+                   "at most 10000 per parameter.")
+@algorithm_option
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
-              help="Output directory: runs/ (one table per value), sweep.csv, sweep.png.")
-@click.option("--jobs", "-j", type=int, default=None,
-              help="Worker processes [default: one per core].")
+              help="Output directory: runs/, sweep.csv, sweep.png, sweep.svg, params.yaml.")
+@jobs_option
+@scheduler_option
 @params_option
 @set_option
 @area_option
 @scenario_option
 @lidar_topic_option
 @radar_topic_option
-@click.option("--keep-mcap", is_flag=True, help="Keep each value's fused MCAP in runs/.")
-def sweep(input_path: Path, param: str, values_text: str, algorithm: str | None, out_dir: Path,
-          jobs: int | None, params_file: str | None, sets: tuple[str, ...], area_c: str | None,
-          scenario: str | None, lidar_topic: str | None, radar_topic: str | None,
-          keep_mcap: bool) -> None:
-    """Run fuse + metrics for every value of one parameter, on all cores, resumably: a value
-    whose table exists in OUT/runs/ is not recomputed (rerun after Ctrl-C to finish). Writes
-    the tidy table OUT/sweep.csv (value, strategy, topic, aerosol count, mean A_Radar, shares)
-    and OUT/sweep.png.
-
-    \b
-    Ctrl-C / SIGTERM stops the workers at once (exit code 130): OUT/runs/ keeps one complete
-    table per value finished so far and no temporary; the same command then computes only
-    the missing values. A value whose input turns out damaged fails the sweep (exit 1)."""
+@click.option("--keep-mcap", is_flag=True, help="Keep each task's fused MCAP in runs/.")
+def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
+          values_texts: tuple[str, ...], algorithm: str | None, out_dir: Path,
+          jobs: int | None, scheduler: str | None, params_file: str | None,
+          sets: tuple[str, ...], area_c: str | None, scenario: str | None,
+          lidar_topic: str | None, radar_topic: str | None, keep_mcap: bool) -> None:
+    """Run fuse + metrics for every bag and every combination of the swept parameters' values
+    (the product of the --param/--values pairs), resumably. Writes the tidy table OUT/sweep.csv
+    (one row per bag x combination x strategy x topic: bag, input, one column per swept
+    parameter, strategy, kind, topic, aerosol count, mean A_Radar, shares, status, reason) and
+    the figure OUT/sweep.png + .svg drawn from it (one row of panels per bag)."""
     from scanfusion_cli import sweep as sweep_mod
     from scanfusion_cli.io import open_bag
 
+    if len(params_swept) != len(values_texts):
+        raise click.UsageError(f"--param and --values come in pairs: got {len(params_swept)} "
+                               f"--param and {len(values_texts)} --values")
     click.get_current_context().meta[INTERRUPT_NOTE] = (
-        f"the values finished so far are kept in {out_dir / 'runs'} (one complete table each, "
-        f"no temporaries); run the same command again to compute only the missing ones")
+        f"the workers were stopped (a cluster's tasks cancelled); the results finished so far "
+        f"are kept in {out_dir / 'runs'} (one complete table each, no temporaries); run the "
+        f"same command again to compute only the missing ones")
     cfg = _load_config(params_file, sets)
-    values = sweep_mod.parse_values(param, values_text)
-    algs = None
-    if algorithm is not None:
-        a = algorithm.lower()
-        algs = ("heuristic", "model", "gridbased") if a == "all" else (a,)
-    area, windows, _, _ = _truth(area_c, scenario)
-    with open_bag(input_path) as bag:  # fail fast on a bad input, before the workers start
-        bag.find_topic("lidar", lidar_topic)
-        bag.find_topic("radar", radar_topic)
-    with progress_bar(len(values), f"sweep {param}") as prog, sigterm_as_interrupt():
-        res = sweep_mod.sweep(input_path, param, values, out_dir, config=cfg, algorithms=algs,
-                              lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
-                              windows=windows,
-                              executor=sweep_mod.PoolExecutor(jobs), keep_mcap=keep_mcap,
-                              progress=prog)
-    click.echo(f"swept {param} over {len(res.values)} values ({res.computed} computed, "
-               f"{res.reused} reused from {out_dir / 'runs'})", err=True)
+    grid = [(p, sweep_mod.parse_values(p, v)) for p, v in zip(params_swept, values_texts,
+                                                               strict=True)]
+    combos = sweep_mod.combinations(grid)
+    area, windows, _, t0 = _truth(area_c, scenario)
+    bags = sweep_mod.find_bags(inputs, exclude=out_dir)
+    for b in bags:  # fail fast on a bad input, before the workers start
+        with open_bag(b) as bag:
+            bag.find_topic("lidar", lidar_topic)
+            bag.find_topic("radar", radar_topic)
+    executor = _executor(jobs, scheduler)
+    with task_progress(len(combos) * len(bags), "sweep") as prog, sigterm_as_interrupt():
+        res = sweep_mod.sweep(bags, grid, out_dir, config=cfg,
+                              algorithms=_algorithms(algorithm), lidar_topic=lidar_topic,
+                              radar_topic=radar_topic, area=area, windows=windows, t0_ns=t0,
+                              executor=executor, keep_mcap=keep_mcap, progress=prog)
+    what = " x ".join(p for p, _ in grid)
+    n = f"{res.combinations} {'values' if len(grid) == 1 else 'combinations'}"
+    if len(bags) > 1:
+        n += f" x {len(bags)} bags"
+    click.echo(f"swept {what} over {n} ({res.computed} computed, {res.reused} reused from "
+               f"{out_dir / 'runs'})", err=True)
+    if res.stale:
+        click.echo(f"  note: {res.stale} earlier results in {out_dir / 'runs'} of the same bag "
+                   f"and values were made from another input, parameters or version: "
+                   f"recomputed", err=True)
     _sweep_summary(res.table, area is not None)
     click.echo(f"wrote {res.table}" + (f" and {res.plot}" if res.plot else ""), err=True)
+    total = res.computed + res.reused
+    if res.failed:
+        _some_failed("tasks", res.failed, total, res.first_failure, res.table)
+    if res.partial:
+        click.echo(f"scanfusion: partial result: {res.partial} of {total} tasks read a damaged "
+                   f"input (first: {_one_line(res.first_partial)[:300]}); their rows say "
+                   f"partial", err=True)
+        sys.exit(EXIT_PARTIAL)
 
 
 def _sweep_summary(table_path: str, has_area: bool) -> None:
     import pandas as pd
 
+    from scanfusion_cli.config import SPECS
+
     t = pd.read_csv(table_path)
-    fused = t[t["source"] == "fused"]
+    params = [c for c in t.columns if c in SPECS]
+    fused = t[(t["source"] == "fused") & (t["status"] != "failed")]
+    if not len(fused):
+        return
+    index = params if t["bag"].nunique() == 1 else ["bag", *params]
     metric = "aerosol_count" if has_area else "mean_a_radar"
-    pivot = fused.pivot_table(index="value", columns=["strategy", "kind"], values=metric)
-    with pd.option_context("display.width", 160, "display.max_columns", 20):
-        click.echo(f"{metric} per value (rows) and strategy/scan (columns):")
+    pivot = fused.pivot_table(index=index, columns=["strategy", "kind"], values=metric)
+    with pd.option_context("display.width", 160, "display.max_columns", 20,
+                           "display.max_rows", 60):
+        click.echo(f"{metric} per {' x '.join(index)} (rows) and strategy/scan (columns):")
         click.echo(pivot.round(3).to_string())
+
+
+# --------------------------------------------------------------------------------- batch
+@main.command(epilog=MANY_HELP)
+@inputs_argument
+@click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
+              help="Output directory: one fused output per bag, batch.csv, runs/.")
+@algorithm_option
+@click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default="mcap",
+              show_default=True, help="Format of each bag's output.")
+@jobs_option
+@scheduler_option
+@params_option
+@set_option
+@area_option
+@scenario_option
+@lidar_topic_option
+@radar_topic_option
+@keep_going_option
+@click.option("--force", is_flag=True,
+              help="Replace outputs in OUT that this batch did not make.")
+def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: str,
+          jobs: int | None, scheduler: str | None, params_file: str | None,
+          sets: tuple[str, ...], area_c: str | None, scenario: str | None,
+          lidar_topic: str | None, radar_topic: str | None, keep_going: bool,
+          force: bool) -> None:
+    """`fuse` every bag (+ the aerosol count in A_C with --area-c or --scenario), resumably:
+    one output per bag in OUT (named by its stem; clashing stems are told apart by the file
+    name, then the parent folder), and OUT/batch.csv, one row per bag: frames, paired frames,
+    mean A_Radar and source shares per strategy and scan, the status (ok, partial: a damaged
+    input, the output holds the frames before the damage; failed: no output) and its reason.
+    One bad bag never stops the others."""
+    from scanfusion_cli.batch import batch as run_batch
+    from scanfusion_cli.sweep import find_bags
+
+    click.get_current_context().meta[INTERRUPT_NOTE] = (
+        f"the workers were stopped (a cluster's tasks cancelled); the bags finished so far are "
+        f"kept in {out_dir} (their records in {out_dir / 'runs'}, no temporaries); run the "
+        f"same command again to do only the others")
+    cfg = _load_config(params_file, sets)
+    area, windows, _, t0 = _truth(area_c, scenario)
+    bags = find_bags(inputs, exclude=out_dir)
+    executor = _executor(jobs, scheduler)
+    with task_progress(len(bags), "batch") as prog, sigterm_as_interrupt():
+        res = run_batch(bags, out_dir, config=cfg, algorithms=_algorithms(algorithm),
+                        lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
+                        windows=windows, t0_ns=t0, fmt=fmt, keep_going=keep_going,
+                        force=force, executor=executor, progress=prog)
+    click.echo(f"batch of {len(res.rows)} bags ({res.computed} computed, {res.reused} reused): "
+               f"{res.ok} ok, {res.partial} partial, {res.failed} failed", err=True)
+    wb = max(len(str(r["bag"])) for r in res.rows)
+    for r in res.rows:
+        frames = "" if r.get("frames") is None else f"{int(r['frames'])} frames, " \
+                                                     f"{int(r['paired'] or 0)} paired"
+        why = f": {_one_line(r['reason'])[:200]}" if r["reason"] else ""
+        click.echo(f"  {r['bag']:<{wb}}  {r['status']:<7} {frames}{why}")
+    click.echo(f"wrote {res.table}", err=True)
+    if res.failed:
+        _some_failed("bags", res.failed, len(res.rows),
+                     next(r["reason"] for r in res.rows if r["status"] == "failed"), res.table)
+    if res.partial:
+        click.echo(f"scanfusion: partial result: {res.partial} of {len(res.rows)} bags are "
+                   f"damaged; their outputs hold the frames before the damage (see "
+                   f"{res.table})", err=True)
+        sys.exit(EXIT_PARTIAL)
 
 
 # ----------------------------------------------------------------------------------- map

@@ -12,6 +12,7 @@ EXIT_OK = 0
 EXIT_ERROR = 1  # bad input, bad parameters: nothing (new) was written
 EXIT_USAGE = 2  # click's own code for a bad command line
 EXIT_PARTIAL = 3  # damaged input: a valid output of everything before the damage was written
+EXIT_SOME_FAILED = 4  # sweep/batch: some tasks failed (their rows say why); the others are done
 EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM: see `fuse --help` for what is left on disk
 
 

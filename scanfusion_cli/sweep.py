@@ -1,45 +1,74 @@
-"""`scanfusion sweep`: fuse + metrics for every value of one parameter, as independent tasks.
+"""`scanfusion sweep`: fuse + metrics over a grid of parameters and one or more bags.
 
-Each task is a pure function of its inputs (bag, configuration, value) that writes its own result
-file (``runs/<param>=<value>.csv``, atomically), so that
+The grid is the product of the swept parameters' values (``--param A --values ...`` repeated);
+every (bag, combination) is one task (:mod:`scanfusion_cli.tasks`), mapped by an executor
+(:mod:`scanfusion_cli.executors`: local processes by default, or a dask.distributed cluster).
 
-- a finished value is never recomputed: a rerun (after Ctrl-C, a crash, or with more values)
-  does only what is missing;
-- the engine that maps tasks is swappable: :class:`SerialExecutor`, :class:`PoolExecutor` (local
-  processes, the default) or anything with the same ``map`` (Dask's ``client.map`` fits).
+Files in the output directory OUT:
 
-Interrupts: the workers of :class:`PoolExecutor` ignore SIGINT (a Ctrl-C in the terminal reaches
-the whole process group; the parent alone handles it) and die at once on SIGTERM. On
-KeyboardInterrupt the parent terminates and reaps them, then removes the temporaries they left
-in ``runs/``: what stays is one complete table per finished value, and a rerun computes the
-others. A task whose fuse ends early (damaged input) raises SweepError: its value gets no table.
+- ``runs/<bag>_<values>-<key>.csv``: one table per finished task (one row per strategy and
+  scan topic), written as the task completes. ``key`` digests everything that made it (the
+  input's identity, the full configuration, the version: :func:`scanfusion_cli.tasks.task_key`),
+  so a rerun reuses exactly the tasks whose inputs and parameters are unchanged and computes
+  the rest: after Ctrl-C, a crash, with more values, or a changed bag. A table that cannot be
+  read back is recomputed.
+- ``sweep.csv``: the tidy table, one row per bag x combination x strategy x topic: ``bag``
+  (the bag's label), ``input`` (its path), one column per swept parameter named as the
+  parameter (the exact values), then strategy, kind, topic, source, frames, aerosol_count,
+  mean_a_radar, the shares, ``status`` (ok; partial: the input is damaged and its table holds
+  the frames before the damage; failed: one row with the ``reason`` and no numbers).
+- ``sweep.png`` and ``sweep.svg``: drawn from ``sweep.csv`` as saved (never from memory).
+- ``params.yaml``: the base parameters (``--params`` reads it back).
 
-The tidy table ``sweep.csv`` (one row per value, strategy and topic) is assembled from the task
-files; the plot is drawn from that table.
+Every file is written atomically (a temporary beside it, then a rename): a full disk or an
+interrupt leaves the previous complete file or none, and the error names the file.
+Interrupts: on KeyboardInterrupt the executor stops its workers (or cancels the cluster's
+tasks) and the temporaries left in ``runs/`` are removed; the finished tables stay.
 """
 
 from __future__ import annotations
 
-import os
-import signal
-from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+import itertools
+import math
+import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-import numpy as np
+from scanfusion_cli.config import SPECS, Config, ConfigError, check_consistency, coerce
+from scanfusion_cli.executors import Executor, LocalExecutor, SerialExecutor
+from scanfusion_cli.tasks import (
+    FuseSpec,
+    Outcome,
+    SweepError,
+    Task,
+    failed,
+    input_identity,
+    run_sweep_task,
+    task_key,
+    write_atomic,
+    write_csv_atomic,
+    write_text_atomic,
+)
 
-from scanfusion_cli.config import SPECS, Config, ConfigError, coerce
-from scanfusion_cli.errors import ScanfusionError
+__all__ = ["LocalExecutor", "SerialExecutor", "SweepError", "SweepResult", "bag_labels",
+           "find_bags", "parse_values", "sweep"]
+
+#: At most this many values per swept parameter, and tasks (bags x combinations) per sweep.
+MAX_VALUES = 10_000
+MAX_TASKS = 100_000
+#: Suffixes of the bag files a folder of bags is searched for (rosbag2 folders: metadata.yaml).
+BAG_SUFFIXES = (".bag", ".mcap", ".db3", ".pcap", ".pcapng")
+
+Grid = Sequence[tuple[str, Sequence[Any]]]
+Progress = Callable[[int, int], None]
 
 
-class SweepError(ScanfusionError):
-    """A sweep cannot run (bad values, a task failed)."""
-
-
+# ----------------------------------------------------------------------------- values
 def parse_values(name: str, text: str) -> list[Any]:
-    """'a,b,c' or 'START:STOP:STEP' (STOP included when on the grid) -> validated values."""
+    """'a,b,c' or 'START:STOP:STEP' (STOP included when on the grid) -> validated values,
+    duplicates dropped, at most :data:`MAX_VALUES`. Raises ConfigError."""
     spec = SPECS.get(name)
     if spec is None:
         coerce(name, 0)  # raises ConfigError with the closest name
@@ -47,6 +76,7 @@ def parse_values(name: str, text: str) -> list[Any]:
     if spec.kind is str:
         raise ConfigError(f"{name} is not numeric; sweep varies numeric parameters only")
     text = text.strip()
+    raw: list[Any]
     if ":" in text:
         parts = text.split(":")
         if len(parts) != 3:
@@ -56,150 +86,165 @@ def parse_values(name: str, text: str) -> list[Any]:
         except ValueError:
             raise ConfigError(f"--values expects numbers in START:STOP:STEP, got '{text}'"
                               ) from None
+        if not all(math.isfinite(v) for v in (start, stop, step)):
+            raise ConfigError(f"--values {text}: START, STOP and STEP must be finite numbers")
         if step <= 0 or stop < start:
             raise ConfigError(f"--values {text}: STEP must be > 0 and STOP >= START")
-        n = int(np.floor((stop - start) / step + 1e-9)) + 1
-        if n > 10_000:
-            raise ConfigError(f"--values {text} gives {n} values; at most 10000")
-        raw: list[Any] = [start + i * step for i in range(n)]
-        raw = [round(v, 12) for v in raw]
+        span = (stop - start) / step  # may be inf (1:1e308:1e-308)
+        if not span < MAX_VALUES:
+            raise ConfigError(f"--values {text} gives more than {MAX_VALUES} values (at most "
+                              f"{MAX_VALUES} per parameter): take a larger STEP")
+        n = math.floor(span + 1e-9) + 1
+        # 12 significant digits: 0.1 + 2 * 0.1 is 0.3, and tiny steps keep their values
+        raw = [float(f"{start + i * step:.12g}") for i in range(n)]
     else:
         raw = [v for v in (p.strip() for p in text.split(",")) if v]
         if not raw:
             raise ConfigError("--values is empty")
+        if len(raw) > MAX_VALUES:
+            raise ConfigError(f"--values gives {len(raw)} values; at most {MAX_VALUES} per "
+                              f"parameter")
     values = [coerce(name, v, "--values ") for v in raw]
     out: list[Any] = []
+    seen: set[Any] = set()
     for v in values:
-        if v not in out:
+        if v not in seen:
+            seen.add(v)
             out.append(v)
     return out
 
 
+def combinations(grid: Grid) -> list[tuple[tuple[str, Any], ...]]:
+    """The product of the grid's values, first parameter slowest, as ((name, value), ...)."""
+    names = [n for n, _ in grid]
+    if not names:
+        raise SweepError("no parameter to sweep")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SweepError(f"--param {dup[0]} is given twice; give all its values in one "
+                         f"--values")
+    total = 1
+    for n, vals in grid:
+        if not vals:
+            raise SweepError(f"no values to sweep for {n}")
+        total *= len(vals)
+        if total > MAX_TASKS:
+            raise SweepError(f"the grid has more than {MAX_TASKS} combinations; sweep fewer "
+                             f"values")
+    return [tuple(zip(names, combo, strict=True))
+            for combo in itertools.product(*(list(v) for _, v in grid))]
+
+
+# ------------------------------------------------------------------------------ inputs
+def find_bags(inputs: Iterable[str | Path], *, exclude: str | Path | None = None
+              ) -> list[Path]:
+    """The bags named by ``inputs``: files, rosbag2 folders (they have metadata.yaml), or
+    folders holding them (their files with a bag suffix and their rosbag2 folders, one level
+    deep; a rosbag2 folder is never searched as a folder of bags). ``exclude``: a folder whose
+    contents are skipped when a folder is searched (the output directory). Duplicates (the
+    same resolved path) are dropped. Raises SweepError for a missing input or an empty
+    folder."""
+    out: list[Path] = []
+    seen: set[Path] = set()
+    skip = Path(exclude).resolve() if exclude is not None else None
+
+    def add(p: Path) -> None:
+        r = p.resolve()
+        if r not in seen:
+            seen.add(r)
+            out.append(p)
+
+    for item in inputs:
+        p = Path(item)
+        try:
+            if not p.exists():
+                raise SweepError(f"{p}: no such file or directory")
+            if p.is_dir() and not (p / "metadata.yaml").is_file():
+                found = []
+                for c in sorted(p.iterdir()):
+                    if skip is not None and c.resolve().parent == skip:
+                        continue
+                    if c.is_dir() and (c / "metadata.yaml").is_file():
+                        found.append(c)
+                    elif c.is_file() and c.suffix.lower() in BAG_SUFFIXES:
+                        found.append(c)
+                if not found:
+                    raise SweepError(f"{p}: a folder holding no bag (no {', '.join(BAG_SUFFIXES)}"
+                                     f" file and no rosbag2 folder with metadata.yaml)")
+                for c in found:
+                    add(c)
+            else:
+                add(p)
+        except OSError as err:
+            raise SweepError(f"{p}: cannot read ({err.strerror or err})") from err
+    if not out:
+        raise SweepError("no input bag given")
+    return out
+
+
+_UNSAFE = re.compile(r"[^A-Za-z0-9._+=,-]+")
+
+
+def _safe(text: str, limit: int = 80) -> str:
+    return _UNSAFE.sub("_", text)[:limit].strip("._") or "bag"
+
+
+def bag_labels(paths: Sequence[Path]) -> list[str]:
+    """A short unique label per bag, for tables and output names: its stem; where stems
+    clash, the file name; then the parent folder and the file name; then a digest of the
+    resolved path. The same set of inputs always gets the same labels."""
+    def stem(p: Path) -> str:
+        return _safe(p.stem if p.suffix.lower() in BAG_SUFFIXES else p.name)
+
+    rules: list[Callable[[Path], str]] = [
+        stem,
+        lambda p: _safe(p.name),
+        lambda p: _safe(f"{p.resolve().parent.name}_{p.name}"),
+        lambda p: _safe(f"{p.stem}-{task_key({'path': str(p.resolve())})[:8]}"),
+    ]
+    labels = [stem(p) for p in paths]
+    for rule in rules[1:]:
+        clashing = {lab for lab in labels if labels.count(lab) > 1}
+        if not clashing:
+            break
+        labels = [rule(p) if lab in clashing else lab for p, lab in zip(paths, labels,
+                                                                        strict=True)]
+    return labels
+
+
+# ------------------------------------------------------------------------------- sweep
 @dataclass(frozen=True, slots=True)
-class SweepTask:
-    """One (bag, parameter value) run. Pure: everything it needs is in here."""
-
-    input: str
-    result: str  # the task's own table (.csv), written atomically
-    config: Config
-    param: str
-    value: Any
-    algorithms: tuple[str, ...]
-    lidar_topic: str | None
-    radar_topic: str | None
-    area: Any  # metrics.Area | None
-    windows: tuple[tuple[str, float, float], ...]
-    keep_mcap: bool
+class SweepResult:
+    table: str  # sweep.csv
+    plot: str | None  # sweep.png (sweep.svg beside it)
+    computed: int
+    reused: int
+    failed: int
+    partial: int
+    stale: int  # computed tasks that had an older result from another input or configuration
+    combinations: int
+    bags: tuple[str, ...]
+    first_failure: str = ""
+    first_partial: str = ""
 
 
-def run_task(task: SweepTask) -> str:
-    """fuse -> metrics for one value; writes ``task.result``; returns its path."""
-    import pandas as pd
-
-    from scanfusion_cli.metrics import evaluate, write_table
-    from scanfusion_cli.pipeline import fuse
-
-    result = Path(task.result)
-    mcap = result.with_suffix(".mcap")
-    tmp_mcap = mcap if task.keep_mcap else \
-        result.with_name(f".{result.stem}.work-{os.getpid()}.mcap")
-    try:
-        res = fuse(task.input, tmp_mcap, config=task.config, algorithms=task.algorithms,
-                   lidar_topic=task.lidar_topic, radar_topic=task.radar_topic, force=True,
-                   handle_signals=False)
-        if not res.complete:
-            if task.keep_mcap:
-                tmp_mcap.unlink(missing_ok=True)
-            raise SweepError(f"{task.param} = {task.value}: the input is damaged "
-                             f"({res.partial or f'{res.skipped} messages skipped'}); no table "
-                             f"written for this value")
-        ev = evaluate(tmp_mcap, area=task.area, windows=task.windows)
-    finally:
-        if not task.keep_mcap and tmp_mcap.exists():
-            tmp_mcap.unlink()
-    totals = pd.DataFrame(ev.totals())
-    totals.insert(0, "value", task.value)
-    totals.insert(0, "param", task.param)
-    totals["has_area"] = task.area is not None
-    write_table(totals, result, force=True)
-    return str(result)
+def _fmt_value(v: Any) -> str:
+    return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-class Executor(Protocol):
-    """What sweep needs of an engine: map a function over tasks, yielding results as done."""
-
-    def map(self, fn: Callable[[SweepTask], str], tasks: Sequence[SweepTask]) -> Iterator[str]:
-        ...
+def _combo_label(combo: tuple[tuple[str, Any], ...]) -> str:
+    return _safe(",".join(f"{k}={_fmt_value(v)}" for k, v in combo), 120)
 
 
-class SerialExecutor:
-    def map(self, fn: Callable[[SweepTask], str], tasks: Sequence[SweepTask]) -> Iterator[str]:
-        for t in tasks:
-            yield fn(t)
-
-
-def _worker_init() -> None:
-    """In each worker: leave SIGINT to the parent, and die at once on SIGTERM (the parent
-    cleans up). A forked worker would otherwise inherit the parent's Python handlers."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-class PoolExecutor:
-    """Local worker processes (one per core by default)."""
-
-    def __init__(self, jobs: int | None = None) -> None:
-        self.jobs = max(1, jobs or os.cpu_count() or 1)
-
-    def map(self, fn: Callable[[SweepTask], str], tasks: Sequence[SweepTask]) -> Iterator[str]:
-        if self.jobs == 1 or len(tasks) <= 1:
-            yield from SerialExecutor().map(fn, tasks)
-            return
-        pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(tasks)),
-                                   initializer=_worker_init)
-        try:
-            pending: set[Future[str]] = {pool.submit(fn, t) for t in tasks}
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in done:
-                    yield f.result()
-        except BaseException:
-            _stop_pool(pool)
-            raise
-        pool.shutdown(wait=True)
-
-
-def _stop_pool(pool: ProcessPoolExecutor) -> None:
-    """Cancel what has not started, terminate the running workers and reap them: no orphan
-    keeps computing (or writing) after the parent has given up."""
-    # the worker processes (a private attribute, stable since Python 3.2; without it the
-    # workers finish their current task and exit by themselves)
-    procs = list((getattr(pool, "_processes", None) or {}).values())
-    pool.shutdown(wait=False, cancel_futures=True)
-    for p in procs:
-        try:
-            p.terminate()
-        except (OSError, AttributeError):
-            pass
-    for p in procs:
-        try:
-            p.join(timeout=10)
-            if p.is_alive():
-                p.kill()
-                p.join(timeout=5)
-        except (OSError, AttributeError, AssertionError):
-            pass
-
-
-def _remove_temporaries(runs: Path) -> None:
+def remove_temporaries(folder: Path) -> None:
     """The work files of tasks that did not finish (their fused MCAP and its writer's
     temporary, a table's temporary): never a finished table."""
+    import shutil
+
     for pattern in (".*.work-*", ".*.tmp-*"):
-        for p in runs.glob(pattern):
+        for p in folder.glob(pattern):
             try:
                 if p.is_dir() and not p.is_symlink():
-                    import shutil
-
                     shutil.rmtree(p, ignore_errors=True)
                 else:
                     p.unlink(missing_ok=True)
@@ -207,24 +252,78 @@ def _remove_temporaries(runs: Path) -> None:
                 pass
 
 
-@dataclass(frozen=True, slots=True)
-class SweepResult:
-    table: str  # the tidy table
-    plot: str | None
-    computed: int
-    reused: int
-    values: tuple[Any, ...]
+def prepare_out_dir(out: Path, sub: str = "runs") -> Path:
+    """Create OUT and OUT/<sub>; SweepError naming what is in the way."""
+    runs = out / sub
+    try:
+        if out.exists() and not out.is_dir():
+            raise SweepError(f"{out}: exists and is not a directory; choose another -o")
+        runs.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise SweepError(f"{out}: cannot create the output directory "
+                         f"({err.strerror or err})") from err
+    return runs
 
 
-def value_tag(value: Any) -> str:
-    text = f"{value:g}" if isinstance(value, float) else str(value)
-    return text.replace("/", "_")
+def read_table(path: Path, required: Iterable[str] = ()) -> Any:
+    """A task's or a sweep's table, floats exactly as written; None when it cannot be read
+    or lacks a column (an empty, cut or foreign file: the task is recomputed)."""
+    import pandas as pd
+
+    # pandas 3 parses floats exactly by default (and deprecates the option); pandas 2 needs it
+    exact = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+    try:
+        t = pd.read_csv(path, **exact)
+    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
+        return None
+    if len(t) == 0 or not set(required) <= set(t.columns):
+        return None
+    for col in ("status", "reason"):
+        if col in t.columns:
+            t[col] = ["" if pd.isna(v) else str(v) for v in t[col]]
+    return t
+
+
+def drive(executor: Executor, fn: Callable[[Task], Outcome], tasks: Sequence[Task],
+          on_done: Callable[[Task, Outcome], None], tick: Callable[[], None]) -> None:
+    """Run ``tasks`` on ``executor``; ``on_done`` for each as it completes (in this process).
+    The executor is closed (workers stopped, cluster tasks cancelled) on any exception."""
+    gen = executor.run(fn, tasks)
+    try:
+        for i, out in gen:
+            on_done(tasks[i], out)
+            tick()
+    finally:
+        gen.close()
+
+
+TOTAL_COLUMNS = ("strategy", "kind", "topic", "source", "frames", "aerosol_count",
+                 "mean_a_radar", "share_lidar", "share_radar", "share_fused", "mean_returns",
+                 "share_on_line")
+
+
+def _task_frame(task: Task, bag_path: str, out: Outcome, has_area: bool) -> Any:
+    """A task's table: its totals (or, failed, one row without numbers) with the bag, the
+    swept values and the status."""
+    import pandas as pd
+
+    if out.rows:
+        t = pd.DataFrame([dict(r) for r in out.rows], columns=list(TOTAL_COLUMNS))
+    else:
+        t = pd.DataFrame([dict.fromkeys(TOTAL_COLUMNS)])
+    t.insert(0, "input", bag_path)
+    t.insert(0, "bag", task.bag)
+    for j, (name, value) in enumerate(task.combo):
+        t.insert(2 + j, name, value)
+    t["has_area"] = has_area
+    t["status"] = out.status
+    t["reason"] = out.reason
+    return t
 
 
 def sweep(
-    input_path: str | Path,
-    param: str,
-    values: Iterable[Any],
+    inputs: str | Path | Sequence[str | Path],
+    grid: Grid | Mapping[str, Sequence[Any]],
     out_dir: str | Path,
     *,
     config: Config | None = None,
@@ -233,60 +332,136 @@ def sweep(
     radar_topic: str | None = None,
     area: Any = None,
     windows: Sequence[tuple[str, float, float]] = (),
+    t0_ns: int | None = None,
     executor: Executor | None = None,
     keep_mcap: bool = False,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Progress | None = None,
     plot: bool = True,
 ) -> SweepResult:
-    """Run fuse + metrics for each value of ``param`` (resumable); write ``sweep.csv``."""
+    """fuse + metrics for every bag x combination of ``grid`` (resumable); writes sweep.csv
+    (and the figure, and params.yaml). Raises SweepError / ConfigError for bad values or an
+    output that cannot be written; a task that fails gets a failed row instead."""
     import pandas as pd
 
-    from scanfusion_cli.config import check_consistency
-    from scanfusion_cli.metrics import write_table
+    from scanfusion_cli.config import dump_yaml
 
     cfg = config or Config()
-    vals = [coerce(param, v) for v in values]
-    if not vals:
-        raise SweepError("no values to sweep")
-    algs = algorithms if algorithms is not None else cfg.sync.algorithms
-    out = Path(out_dir)
-    runs = out / "runs"
-    try:
-        runs.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise SweepError(f"{out}: cannot create the output directory ({err.strerror})") from err
-    _remove_temporaries(runs)  # leftovers of a run that was killed
-    tasks: list[SweepTask] = []
-    files: list[Path] = []
-    for v in vals:
-        c = cfg.updated({param: v})
+    pairs = list(grid.items()) if isinstance(grid, Mapping) else list(grid)
+    pairs = [(n, [coerce(n, v) for v in vals]) for n, vals in pairs]
+    combos = combinations(pairs)
+    params = [n for n, _ in pairs]
+    paths = find_bags([inputs] if isinstance(inputs, str | Path) else inputs,
+                      exclude=out_dir)
+    if len(paths) * len(combos) > MAX_TASKS:
+        raise SweepError(f"{len(combos)} combinations x {len(paths)} bags = "
+                         f"{len(paths) * len(combos)} tasks; at most {MAX_TASKS}")
+    labels = bag_labels(paths)
+    configs = []
+    for combo in combos:
+        c = cfg.updated(dict(combo))
         try:
             check_consistency(c)
         except ConfigError as err:
-            raise SweepError(f"{param} = {v}: {err}") from err
-        res = runs / f"{param}={value_tag(v)}.csv"
-        files.append(res)
-        if not res.exists():
-            tasks.append(SweepTask(str(input_path), str(res), c, param, v, tuple(algs),
-                                   lidar_topic, radar_topic, area, tuple(windows), keep_mcap))
-    reused = len(vals) - len(tasks)
-    done = reused
+            what = ", ".join(f"{k} = {_fmt_value(v)}" for k, v in combo)
+            raise SweepError(f"{what}: {err}") from err
+        configs.append(c)
+    out = Path(out_dir)
+    runs = prepare_out_dir(out)
+    remove_temporaries(runs)  # leftovers of a run that was killed
+    spec = FuseSpec(algorithms=tuple(algorithms) if algorithms is not None else None,
+                    lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
+                    windows=tuple(windows), t0_ns=t0_ns)
+    has_area = area is not None
+    required = ["bag", *params, "topic", "status"]
+
+    slots: list[tuple[Task, str, Path]] = []  # (task, input path, its table)
+    todo: list[Task] = []
+    stale = 0
+    tables: dict[str, Any] = {}
+    for path, label in zip(paths, labels, strict=True):
+        ident = input_identity(path)
+        for combo, c in zip(combos, configs, strict=True):
+            key = task_key({"task": "sweep", "input": ident, "config": c.as_dict(),
+                            "spec": spec})
+            name = f"{label}_{_combo_label(combo)}"
+            table = runs / f"{name}-{key}.csv"
+            task = Task(key=key, input=str(path.resolve()), bag=label, config=c, spec=spec,
+                        combo=combo, work_dir=str(runs.resolve()),
+                        keep_mcap=str(table.with_suffix(".mcap").resolve()) if keep_mcap
+                        else "")
+            slots.append((task, task.input, table))
+            t = read_table(table, required) if table.exists() else None
+            if t is not None:
+                tables[key] = t
+            else:
+                todo.append(task)
+                if any(p != table for p in runs.glob(f"{name}-*.csv")):
+                    stale += 1
+    total = len(slots)
+    state = {"done": total - len(todo)}
     if progress:
-        progress(done, len(vals))
-    ex = executor or PoolExecutor()
+        progress(state["done"], total)
+
+    def tick() -> None:
+        state["done"] += 1
+        if progress:
+            progress(state["done"], total)
+
+    table_of = {t.key: (p, f) for t, p, f in slots}
+
+    def on_done(task: Task, res: Outcome) -> None:
+        path, file = table_of[task.key]
+        frame = _task_frame(task, path, res, has_area)
+        if res.usable:
+            write_csv_atomic(frame, file, f"the tables finished so far are kept in {runs}; "
+                                          f"free some space and run the same command again")
+            frame = read_table(file, required)  # as a rerun will read it back
+            if frame is None:
+                raise SweepError(f"{file}: cannot read the table just written back")
+        tables[task.key] = frame
+
     try:
-        for _ in ex.map(run_task, tasks):
-            done += 1
-            if progress:
-                progress(done, len(vals))
+        drive(executor or LocalExecutor(), run_sweep_task, todo, on_done, tick)
     except BaseException:
-        _remove_temporaries(runs)
+        remove_temporaries(runs)
         raise
-    table = pd.concat([pd.read_csv(f) for f in files], ignore_index=True)
-    table_path = write_table(table, out / "sweep.csv", force=True)
+    for t, p, _ in slots:  # an executor that skipped a task (cannot happen): a failed row
+        if t.key not in tables:
+            tables[t.key] = _task_frame(t, p, failed("not run"), has_area)
+    table = pd.concat([tables[t.key] for t, _, _ in slots], ignore_index=True)
+    front = ["bag", "input", *params]
+    table = table[front + [c for c in table.columns if c not in front]]
+    table_path = write_csv_atomic(table, out / "sweep.csv")
+    write_text_atomic(out / "params.yaml",
+                      f"# base parameters of this sweep (swept: {', '.join(params)}); "
+                      f"--params reads this file\n" + dump_yaml(cfg))
     plot_path = None
     if plot:
-        from scanfusion_cli.plots import plot_sweep
+        plot_path = str(save_sweep_figure(table_path, out / "sweep.png"))
+    status = [(str(tables[t.key]["status"].iloc[0]), str(tables[t.key]["reason"].iloc[0]))
+              for t, _, _ in slots]
+    n_failed = sum(1 for s, _ in status if s == "failed")
+    n_partial = sum(1 for s, _ in status if s == "partial")
+    return SweepResult(str(table_path), plot_path, len(todo), total - len(todo), n_failed,
+                       n_partial, stale, len(combos), tuple(labels),
+                       next((r for s, r in status if s == "failed"), ""),
+                       next((r for s, r in status if s == "partial"), ""))
 
-        plot_path = str(plot_sweep(table, out / "sweep.png"))
-    return SweepResult(str(table_path), plot_path, len(tasks), reused, tuple(vals))
+
+def save_sweep_figure(table_path: str | Path, png: Path) -> Path:
+    """Draw the figure from the saved table at ``table_path``; write png and svg atomically."""
+    from scanfusion_cli.plots import close, sweep_figure
+
+    table = read_table(Path(table_path))
+    if table is None:
+        raise SweepError(f"{table_path}: cannot read the sweep table back to draw it")
+    fig = sweep_figure(table)
+    try:
+        for fmt in ("png", "svg"):
+            def draw(tmp: Path, fmt: str = fmt) -> None:
+                fig.savefig(tmp, format=fmt, dpi=130, bbox_inches="tight")
+
+            write_atomic(png.with_suffix(f".{fmt}"), draw)
+    finally:
+        close(fig)
+    return png.with_suffix(".png")

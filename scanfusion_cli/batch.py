@@ -1,0 +1,215 @@
+"""`scanfusion batch`: fuse (+ the aerosol count in A_C, given an area) every bag of a list.
+
+Inputs as for `sweep` (:func:`scanfusion_cli.sweep.find_bags`): files, rosbag2 folders, or
+folders holding them. Each bag is one task (:func:`scanfusion_cli.tasks.run_batch_task`) on the
+same executors as `sweep` (local processes by default, or a dask.distributed cluster: then the
+workers write the outputs, so OUT must be on storage they all see).
+
+Files in OUT:
+
+- ``<bag>.mcap`` (or ``.bag``, or a rosbag2 folder ``<bag>``): the fused output of each bag;
+  ``<bag>`` is its label (its stem; clashing stems are told apart by the file name, then the
+  parent folder, then a digest of the path: :func:`scanfusion_cli.sweep.bag_labels`).
+- ``batch.csv``: one row per bag: bag, input, output, status (ok; partial: the input is damaged
+  and the output holds the frames before the damage; failed: no output), reason, frames,
+  paired, unpaired, and per strategy and fused scan ``mean_a_radar_<strategy>_<scan>``,
+  ``share_lidar_...``, ``share_radar_...``, ``share_fused_...`` (and ``aerosol_count_...``, with
+  the LiDAR scans' ``aerosol_count_lidar_<scan>`` baselines, when an area is given).
+- ``runs/<bag>-<key>.json``: the record of each finished bag (its row and its output's
+  identity), keyed like sweep's tables by the input's identity and the full configuration.
+
+Resumable: a bag whose record matches (same input, parameters, version) and whose output is
+still the one recorded is not redone; a changed input or parameter, a deleted or replaced
+output, and a failed bag are. One bad bag never stops the others. An output already in OUT that
+this batch did not make is refused (a failed row) unless ``force``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from scanfusion_cli.config import Config
+from scanfusion_cli.executors import Executor, LocalExecutor
+from scanfusion_cli.sweep import bag_labels, drive, find_bags, prepare_out_dir
+from scanfusion_cli.tasks import (
+    FuseSpec,
+    Outcome,
+    SweepError,
+    Task,
+    failed,
+    input_identity,
+    run_batch_task,
+    task_key,
+    write_csv_atomic,
+    write_text_atomic,
+)
+
+BASE_COLUMNS = ("bag", "input", "output", "status", "reason", "frames", "paired", "unpaired")
+SHARE_COLUMNS = ("mean_a_radar", "share_lidar", "share_radar", "share_fused")
+SUFFIX = {"mcap": ".mcap", "bag": ".bag", "rosbag2": ""}
+
+
+@dataclass(frozen=True, slots=True)
+class BatchResult:
+    table: str  # batch.csv
+    computed: int
+    reused: int
+    ok: int
+    partial: int
+    failed: int
+    rows: tuple[dict[str, Any], ...]
+
+
+def _row(task: Task, out: Outcome) -> dict[str, Any]:
+    """The bag's row of batch.csv from its task's outcome."""
+    info = out.info
+    row: dict[str, Any] = {"bag": task.bag, "input": task.input, "output": task.output,
+                           "status": out.status, "reason": out.reason,
+                           "frames": info.get("frames"), "paired": info.get("paired"),
+                           "unpaired": info.get("unpaired")}
+    if not out.usable:
+        row["output"] = ""
+    for r in out.rows:
+        tag = f"{r['strategy']}_{r['kind']}"
+        for c in SHARE_COLUMNS:
+            row[f"{c}_{tag}"] = r.get(c)
+        if r.get("aerosol_count") is not None:
+            row[f"aerosol_count_{tag}"] = r["aerosol_count"]
+    for kind, n in sorted(info.get("lidar_aerosol", {}).items()):
+        row[f"aerosol_count_lidar_{kind}"] = n
+    return row
+
+
+def _leftovers(output: Path) -> None:
+    """The writer's temporaries of ``output`` left by a worker that was killed."""
+    import shutil
+
+    for p in output.parent.glob(f".{output.name}.tmp-*"):
+        try:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
+def batch(
+    inputs: Sequence[str | Path],
+    out_dir: str | Path,
+    *,
+    config: Config | None = None,
+    algorithms: tuple[str, ...] | None = None,
+    lidar_topic: str | None = None,
+    radar_topic: str | None = None,
+    area: Any = None,
+    windows: Sequence[tuple[str, float, float]] = (),
+    t0_ns: int | None = None,
+    fmt: str = "mcap",
+    keep_going: bool = False,
+    force: bool = False,
+    executor: Executor | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> BatchResult:
+    """fuse every bag of ``inputs`` into ``out_dir`` (resumable); writes batch.csv. Raises
+    SweepError for what stops the whole batch (no input, an output directory that cannot be
+    made or written); a bag that fails gets a failed row instead."""
+    import pandas as pd
+
+    if fmt not in SUFFIX:
+        raise SweepError(f"unknown output format '{fmt}': choose one of {', '.join(SUFFIX)}")
+    cfg = config or Config()
+    out = Path(out_dir)
+    paths = find_bags(inputs, exclude=out)
+    labels = bag_labels(paths)
+    runs = prepare_out_dir(out)
+    spec = FuseSpec(algorithms=tuple(algorithms) if algorithms is not None else None,
+                    lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
+                    windows=tuple(windows), t0_ns=t0_ns, keep_going=keep_going)
+    tasks: list[Task] = []
+    rows: dict[str, dict[str, Any]] = {}
+    todo: list[Task] = []
+    records: dict[str, Path] = {}
+    for path, label in zip(paths, labels, strict=True):
+        output = (out / f"{label}{SUFFIX[fmt]}").resolve()
+        try:
+            ident = input_identity(path)
+        except SweepError as err:
+            task = Task(key=label, input=str(path), bag=label, config=cfg, spec=spec,
+                        output=str(output), fmt=fmt)
+            tasks.append(task)
+            rows[task.key] = _row(task, failed(str(err)))
+            continue
+        key = task_key({"task": "batch", "input": ident, "config": cfg.as_dict(),
+                        "spec": spec, "fmt": fmt, "output": str(output)})
+        task = Task(key=key, input=str(path.resolve()), bag=label, config=cfg, spec=spec,
+                    output=str(output), fmt=fmt)
+        tasks.append(task)
+        record = runs / f"{label}-{key}.json"
+        records[key] = record
+        _leftovers(output)
+        row = _reusable(record, output)
+        if row is not None:
+            rows[key] = row
+            continue
+        if (output.exists() or output.is_symlink()) and not force and \
+                not any(runs.glob(f"{label}-*.json")):
+            rows[key] = _row(task, failed(f"{output} exists and was not made by this batch; "
+                                          f"pass --force to replace it"))
+            continue
+        todo.append(task)
+    total = len(tasks)
+    state = {"done": total - len(todo)}
+    if progress:
+        progress(state["done"], total)
+
+    def tick() -> None:
+        state["done"] += 1
+        if progress:
+            progress(state["done"], total)
+
+    def on_done(task: Task, res: Outcome) -> None:
+        row = _row(task, res)
+        rows[task.key] = row
+        if res.usable:
+            record = {"row": row, "output": input_identity(task.output)}
+            write_text_atomic(records[task.key], json.dumps(record, indent=1) + "\n",
+                              f"the bags finished so far are kept in {out}; free some space "
+                              f"and run the same command again")
+
+    try:
+        drive(executor or LocalExecutor(), run_batch_task, todo, on_done, tick)
+    finally:
+        for t in todo:
+            _leftovers(Path(t.output))
+    ordered = [rows[t.key] for t in tasks]
+    table = pd.DataFrame(ordered)
+    cols = list(BASE_COLUMNS) + sorted(c for c in table.columns if c not in BASE_COLUMNS)
+    table = table.reindex(columns=cols)
+    table_path = write_csv_atomic(table, out / "batch.csv")
+    st = [r["status"] for r in ordered]
+    return BatchResult(str(table_path), len(todo), total - len(todo), st.count("ok"),
+                       st.count("partial"), st.count("failed"), tuple(ordered))
+
+
+def _reusable(record: Path, output: Path) -> dict[str, Any] | None:
+    """The recorded row, when the record is whole and the output is still the one recorded."""
+    if not record.is_file():
+        return None
+    try:
+        data = json.loads(record.read_text(encoding="utf-8"))
+        row, ident = data["row"], data["output"]
+        if not isinstance(row, dict) or row.get("status") not in ("ok", "partial"):
+            return None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # damaged: recompute
+    try:
+        if input_identity(output) != ident:
+            return None
+    except SweepError:
+        return None
+    return row

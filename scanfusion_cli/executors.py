@@ -1,0 +1,256 @@
+"""Engines that map the tasks of `sweep` and `batch`: in this process, local worker processes,
+or a dask.distributed cluster. Each yields ``(index, Outcome)`` as tasks complete, in
+completion order; a task that raises, or whose worker dies, gives a ``failed`` outcome with the
+reason, and the others go on.
+
+- :class:`SerialExecutor`: one after the other, in this process.
+- :class:`LocalExecutor` (the default): ``jobs`` worker processes. Workers leave SIGINT to the
+  parent (a Ctrl-C reaches the whole process group) and die at once on SIGTERM; on an exception
+  or KeyboardInterrupt in the parent they are terminated and reaped. When the parent is killed
+  outright (SIGKILL, an OOM kill) its workers exit too: on Linux the kernel sends them SIGKILL
+  (``prctl(PR_SET_PDEATHSIG)``), elsewhere a thread in each worker watches its parent's pid.
+  A worker that dies (killed, crashed) breaks the pool: the tasks it left unfinished are tried
+  once more in a new pool, then failed.
+- :class:`DaskExecutor`: ``Client.map`` on a running scheduler (``tcp://host:8786``) and
+  ``as_completed``; dask itself retries a task whose worker died. An unreachable scheduler is a
+  SweepError within ``timeout_s``; on KeyboardInterrupt the client cancels its tasks.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Generator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Protocol
+
+from scanfusion_cli.tasks import Outcome, SweepError, failed
+
+TaskFn = Callable[[Any], Outcome]
+Results = Generator[tuple[int, Outcome], None, None]
+
+
+class Executor(Protocol):
+    """What sweep and batch need of an engine."""
+
+    def run(self, fn: TaskFn, tasks: Sequence[Any]) -> Results:
+        ...
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
+def _reason(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _call(fn: TaskFn, task: Any) -> Outcome:
+    try:
+        return fn(task)
+    except Exception as err:  # a bug or an environment error: this task's failed row
+        return failed(_reason(err))
+
+
+class SerialExecutor:
+    """Every task in this process, one after the other."""
+
+    def run(self, fn: TaskFn, tasks: Sequence[Any]) -> Results:
+        for i, t in enumerate(tasks):
+            yield i, _call(fn, t)
+
+
+# ------------------------------------------------------------------ local worker processes
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this (worker) process exit when ``parent_pid`` is gone."""
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            armed = libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:  # the parent died before the death signal was armed
+        os._exit(1)
+    if not armed:
+        def watch() -> None:
+            while os.getppid() == parent_pid:
+                time.sleep(0.5)
+            os._exit(1)
+
+        threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _worker_init(parent_pid: int) -> None:
+    """In each worker: leave SIGINT to the parent, die at once on SIGTERM (the parent cleans
+    up; a forked worker would otherwise inherit the parent's Python handlers), and die with
+    the parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _die_with_parent(parent_pid)
+
+
+def _mp_context() -> Any:
+    import multiprocessing as mp
+
+    # fork on Linux: the worker's parent is this process (what the death check watches) and
+    # start-up is fast; spawn elsewhere (fork is unsafe on macOS)
+    return mp.get_context("fork" if sys.platform.startswith("linux") else "spawn")
+
+
+class LocalExecutor:
+    """``jobs`` local worker processes (default: the cores this process may use)."""
+
+    def __init__(self, jobs: int | None = None) -> None:
+        if jobs is not None and jobs < 1:
+            raise SweepError(f"--jobs must be at least 1, got {jobs}")
+        self.jobs = jobs or usable_cores()
+
+    def run(self, fn: TaskFn, tasks: Sequence[Any]) -> Results:
+        if self.jobs == 1 or len(tasks) <= 1:
+            yield from SerialExecutor().run(fn, tasks)
+            return
+        todo = list(range(len(tasks)))
+        tries = dict.fromkeys(todo, 0)
+        while todo:
+            pool = ProcessPoolExecutor(max_workers=min(self.jobs, len(todo)),
+                                       mp_context=_mp_context(), initializer=_worker_init,
+                                       initargs=(os.getpid(),))
+            retry: list[int] = []
+            try:
+                pending: dict[Future[Outcome], int] = {pool.submit(fn, tasks[i]): i
+                                                       for i in todo}
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        i = pending.pop(f)
+                        try:
+                            out = f.result()
+                        except BrokenProcessPool:
+                            tries[i] += 1
+                            if tries[i] < 2:
+                                retry.append(i)
+                                continue
+                            out = failed("its worker process died twice (killed, or out of "
+                                         "memory)")
+                        except Exception as err:
+                            out = failed(_reason(err))
+                        yield i, out
+            except BaseException:
+                _stop_pool(pool)
+                raise
+            if retry:
+                _stop_pool(pool)
+            else:
+                pool.shutdown(wait=True)
+            todo = sorted(retry)
+
+
+def _stop_pool(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started, terminate the running workers and reap them: no orphan
+    keeps computing (or writing) after the parent has given up."""
+    # the worker processes (a private attribute, stable since Python 3.2; without it the
+    # workers finish their current task and exit by themselves)
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        try:
+            p.terminate()
+        except (OSError, AttributeError):
+            pass
+    for p in procs:
+        try:
+            p.join(timeout=10)
+            if p.is_alive():
+                p.kill()
+                p.join(timeout=5)
+        except (OSError, AttributeError, AssertionError):
+            pass
+
+
+# ------------------------------------------------------------------------ dask.distributed
+def connect(address: str, timeout_s: float = 10.0) -> Any:
+    """A dask.distributed Client of the scheduler at ``address``; SweepError if unreachable."""
+    import logging
+
+    try:
+        from distributed import Client
+    except ImportError as err:  # never masked: say what is missing
+        raise SweepError(f"--scheduler needs dask.distributed ({err}); pip install "
+                         f"'dask[distributed]'") from err
+    # the client logs its connection attempts; the one line below says what matters
+    for name in ("distributed.client", "distributed.core", "distributed.comm"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    try:
+        return Client(address, timeout=timeout_s, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as err:
+        raise SweepError(
+            f"cannot reach the dask scheduler at {address} within {timeout_s:g} s "
+            f"({' '.join(str(err).split())[:200]}); start one with `dask scheduler` (and "
+            f"workers with `dask worker {address}`), or leave out --scheduler to run here"
+        ) from err
+
+
+class DaskExecutor:
+    """The tasks on a dask.distributed cluster (``Client.map`` + ``as_completed``).
+
+    key(task) names each task on the scheduler (its cache key: the same task is the same
+    computation). The workers need scanfusion installed, and the inputs at the same paths."""
+
+    def __init__(self, address: str, *, timeout_s: float = 10.0,
+                 key: Callable[[Any], str] | None = None) -> None:
+        self.address = address
+        self.timeout_s = timeout_s
+        self.key = key
+
+    def run(self, fn: TaskFn, tasks: Sequence[Any]) -> Results:
+        if not tasks:
+            return
+        from distributed import as_completed
+
+        client = connect(self.address, self.timeout_s)
+        futures: list[Any] = []
+        try:
+            keys = ([f"scanfusion-{self.key(t)}" for t in tasks] if self.key is not None
+                    else None)
+            futures = client.map(fn, list(tasks), key=keys, pure=False)
+            index = {f.key: i for i, f in enumerate(futures)}
+            for fut in as_completed(futures):
+                i = index[fut.key]
+                if fut.status == "error":
+                    exc = fut.exception()
+                    out = failed(_reason(exc) if exc is not None else "failed on the cluster")
+                elif fut.status == "cancelled":
+                    out = failed("cancelled on the cluster")
+                else:
+                    try:
+                        out = fut.result()
+                    except Exception as err:
+                        out = failed(_reason(err))
+                fut.release()
+                yield i, out
+        except BaseException:
+            try:
+                client.cancel(futures)
+            except Exception:
+                pass
+            raise
+        finally:
+            try:
+                client.close(timeout=5)
+            except Exception:
+                pass
