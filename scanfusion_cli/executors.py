@@ -183,15 +183,43 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
 
 
 # ------------------------------------------------------------------------ dask.distributed
+def _host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of a tcp:// or tls:// address (or a bare host:port); None for other
+    schemes (left to dask). Raises SweepError for an address of no such form."""
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme not in ("tcp", "tls"):
+        return None
+    host, _, port = rest.rstrip("/").rpartition(":")
+    host = host.strip("[]")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise SweepError(f"--scheduler {address}: expected tcp://HOST:PORT (a dask "
+                         f"scheduler's address, e.g. tcp://127.0.0.1:8786)")
+    return host, int(port)
+
+
 def connect(address: str, timeout_s: float = 10.0) -> Any:
-    """A dask.distributed Client of the scheduler at ``address``; SweepError if unreachable."""
+    """A dask.distributed Client of the scheduler at ``address``; SweepError if unreachable
+    (a port that refuses at once, a host that does not answer within ``timeout_s``)."""
     import logging
+    import socket
 
     try:
         from distributed import Client
     except ImportError as err:  # never masked: say what is missing
         raise SweepError(f"--scheduler needs dask.distributed ({err}); pip install "
                          f"'dask[distributed]'") from err
+    hint = (f"start one with `dask scheduler` (and workers with `dask worker {address}`), or "
+            f"leave out --scheduler to run here")
+    hp = _host_port(address)
+    if hp is not None:  # dask would retry a refused port until its timeout: ask once
+        try:
+            socket.create_connection(hp, timeout=timeout_s).close()
+        except OSError as err:
+            why = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+            raise SweepError(f"cannot reach the dask scheduler at {address} ({why}); "
+                             f"{hint}") from err
     # the client logs its connection attempts; the one line below says what matters
     for name in ("distributed.client", "distributed.core", "distributed.comm"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
@@ -200,9 +228,7 @@ def connect(address: str, timeout_s: float = 10.0) -> Any:
     except (OSError, TimeoutError, ValueError) as err:
         raise SweepError(
             f"cannot reach the dask scheduler at {address} within {timeout_s:g} s "
-            f"({' '.join(str(err).split())[:200]}); start one with `dask scheduler` (and "
-            f"workers with `dask worker {address}`), or leave out --scheduler to run here"
-        ) from err
+            f"({' '.join(str(err).split())[:200]}); is it a dask scheduler? {hint}") from err
 
 
 class DaskExecutor:
@@ -213,6 +239,7 @@ class DaskExecutor:
 
     def __init__(self, address: str, *, timeout_s: float = 10.0,
                  key: Callable[[Any], str] | None = None) -> None:
+        _host_port(address)  # a malformed address: one line now, not after the preflight
         self.address = address
         self.timeout_s = timeout_s
         self.key = key

@@ -140,9 +140,9 @@ def find_bags(inputs: Iterable[str | Path], *, exclude: str | Path | None = None
               ) -> list[Path]:
     """The bags named by ``inputs``: files, rosbag2 folders (they have metadata.yaml), or
     folders holding them (their files with a bag suffix and their rosbag2 folders, one level
-    deep; a rosbag2 folder is never searched as a folder of bags). ``exclude``: a folder whose
-    contents are skipped when a folder is searched (the output directory). Duplicates (the
-    same resolved path) are dropped. Raises SweepError for a missing input or an empty
+    deep; a rosbag2 folder is never searched as a folder of bags). ``exclude``: the output
+    directory, never taken as a bag nor searched for bags. Duplicates (the same resolved path)
+    are dropped. Raises SweepError for a missing input or an empty
     folder."""
     out: list[Path] = []
     seen: set[Path] = set()
@@ -160,9 +160,12 @@ def find_bags(inputs: Iterable[str | Path], *, exclude: str | Path | None = None
             if not p.exists():
                 raise SweepError(f"{p}: no such file or directory")
             if p.is_dir() and not (p / "metadata.yaml").is_file():
+                if skip is not None and p.resolve() == skip:
+                    raise SweepError(f"{p}: the folder of the input bags is also the output "
+                                     f"directory; give another -o")
                 found = []
                 for c in sorted(p.iterdir()):
-                    if skip is not None and c.resolve().parent == skip:
+                    if skip is not None and c.resolve() == skip:
                         continue
                     if c.is_dir() and (c / "metadata.yaml").is_file():
                         found.append(c)
@@ -321,6 +324,17 @@ def _task_frame(task: Task, bag_path: str, out: Outcome, has_area: bool) -> Any:
     return t
 
 
+def _cached(task: Task, file: Path, has_area: bool) -> Any:
+    """The task's table from a saved one (None if unreadable): its numbers and status, with
+    this sweep's bag label and swept columns."""
+    t = read_table(file, [*TOTAL_COLUMNS, "status", "reason"])
+    if t is None or t["status"].iloc[0] not in ("ok", "partial"):
+        return None
+    rows = tuple(t[list(TOTAL_COLUMNS)].to_dict("records"))
+    return _task_frame(task, task.input, Outcome(str(t["status"].iloc[0]),
+                                                 str(t["reason"].iloc[0]), rows), has_area)
+
+
 def sweep(
     inputs: str | Path | Sequence[str | Path],
     grid: Grid | Mapping[str, Sequence[Any]],
@@ -372,7 +386,6 @@ def sweep(
                     lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
                     windows=tuple(windows), t0_ns=t0_ns)
     has_area = area is not None
-    required = ["bag", *params, "topic", "status"]
 
     slots: list[tuple[Task, str, Path]] = []  # (task, input path, its table)
     todo: list[Task] = []
@@ -390,7 +403,11 @@ def sweep(
                         keep_mcap=str(table.with_suffix(".mcap").resolve()) if keep_mcap
                         else "")
             slots.append((task, task.input, table))
-            t = read_table(table, required) if table.exists() else None
+            # the same key under another name (another label, other swept parameters)
+            # is the same result
+            found = [table] if table.exists() else sorted(runs.glob(f"*-{key}.csv"))
+            t = next((f for f in (_cached(task, f, has_area) for f in found)
+                      if f is not None), None)
             if t is not None:
                 tables[key] = t
             else:
@@ -415,7 +432,7 @@ def sweep(
         if res.usable:
             write_csv_atomic(frame, file, f"the tables finished so far are kept in {runs}; "
                                           f"free some space and run the same command again")
-            frame = read_table(file, required)  # as a rerun will read it back
+            frame = _cached(task, file, has_area)  # as a rerun will read it back
             if frame is None:
                 raise SweepError(f"{file}: cannot read the table just written back")
         tables[task.key] = frame
