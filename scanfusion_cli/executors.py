@@ -256,7 +256,7 @@ class DaskExecutor:
                     else None)
             futures = client.map(fn, list(tasks), key=keys, pure=False)
             index = {f.key: i for i, f in enumerate(futures)}
-            for fut in as_completed(futures):
+            for fut in as_completed(futures, loop=client.loop):
                 i = index[fut.key]
                 if fut.status == "error":
                     exc = fut.exception()

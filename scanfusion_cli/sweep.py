@@ -194,24 +194,25 @@ def _safe(text: str, limit: int = 80) -> str:
 
 def bag_labels(paths: Sequence[Path]) -> list[str]:
     """A short unique label per bag, for tables and output names: its stem; where stems
-    clash, the file name; then the parent folder and the file name; then a digest of the
-    resolved path. The same set of inputs always gets the same labels."""
+    clash, the file name (run.bag, run.mcap); then the parent folder and the stem (a_run,
+    b_run); then the parent and the file name; then the stem and a digest of the resolved
+    path. The same set of inputs always gets the same labels, in any order."""
     def stem(p: Path) -> str:
         return _safe(p.stem if p.suffix.lower() in BAG_SUFFIXES else p.name)
 
     rules: list[Callable[[Path], str]] = [
-        stem,
         lambda p: _safe(p.name),
+        lambda p: _safe(f"{p.resolve().parent.name}_{stem(p)}"),
         lambda p: _safe(f"{p.resolve().parent.name}_{p.name}"),
-        lambda p: _safe(f"{p.stem}-{task_key({'path': str(p.resolve())})[:8]}"),
+        lambda p: _safe(f"{stem(p)}-{task_key({'path': str(p.resolve())})[:8]}"),
     ]
     labels = [stem(p) for p in paths]
-    for rule in rules[1:]:
+    for rule in rules:
         clashing = {lab for lab in labels if labels.count(lab) > 1}
         if not clashing:
             break
-        labels = [rule(p) if lab in clashing else lab for p, lab in zip(paths, labels,
-                                                                        strict=True)]
+        labels = [rule(p) if lab in clashing else lab
+                  for p, lab in zip(paths, labels, strict=True)]
     return labels
 
 

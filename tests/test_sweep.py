@@ -200,7 +200,7 @@ def test_bag_labels_tell_clashing_stems_apart(tmp_path: Path) -> None:
     paths = [tmp_path / "a" / "run.bag", tmp_path / "b" / "run.bag", tmp_path / "a" /
              "run.mcap", tmp_path / "c" / "fog.mcap"]
     labels = bag_labels(paths)
-    assert labels == ["a_run.bag", "b_run.bag", "run.mcap", "fog"]
+    assert labels == ["a_run", "b_run", "run.mcap", "fog"]
     assert bag_labels(paths[::-1]) == labels[::-1]  # the same bag gets the same label
     assert len(set(bag_labels([tmp_path / "x" / "r.bag", tmp_path / "y" / "x" / "r.bag",
                                tmp_path / "x" / "x" / "r.bag"]))) == 3

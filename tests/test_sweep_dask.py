@@ -1,0 +1,158 @@
+"""`sweep` and `batch` on a dask.distributed cluster: a LocalCluster of two worker processes
+(one thread each) on this machine, reached through its tcp:// address exactly as a cluster of
+several machines is (the command line runs in its own process with --scheduler).
+
+- a grid over two bags gives, byte for byte, the table of the local run;
+- a batch of three bags, one cut short: its row says partial, the others ok;
+- the stale cache (a folder used before for another bag) is recomputed on the cluster too;
+- a failing bag gets a failed row; Ctrl-C cancels the cluster's tasks and keeps the finished;
+- an unreachable scheduler is one line, at once."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+from test_batch import SAMPLES, SCANFUSION, three_bags
+
+from scanfusion_cli.errors import EXIT_INTERRUPTED, EXIT_PARTIAL, EXIT_SOME_FAILED
+
+
+@pytest.fixture(scope="module")
+def cluster() -> Iterator[Any]:
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, processes=True, threads_per_worker=1,
+                      dashboard_address=None) as c:
+        yield c
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([SCANFUSION, *args], capture_output=True, text=True, timeout=300)
+
+
+def dask(cluster: Any) -> Any:
+    from scanfusion_cli.executors import DaskExecutor
+
+    return DaskExecutor(cluster.scheduler_address, key=lambda t: t.key)
+
+
+def test_grid_over_two_bags_on_the_cluster_equals_the_local_run(tmp_path: Path,
+                                                                cluster: Any) -> None:
+    """The local run through the command line (worker processes); the cluster's from the
+    command line too, with --scheduler: sweep.csv is the same, byte for byte."""
+    grid = ["--param", "planar_points", "--values", "30,300", "--param", "dF", "--values",
+            "0.2,0.4", "--algorithm", "heuristic"]
+    bags = [str(SAMPLES / "fog_static.mcap"), str(SAMPLES / "fog_room.mcap")]
+    local = run_cli("sweep", *bags, *grid, "-o", str(tmp_path / "local"), "--jobs", "2")
+    assert local.returncode == 0, local.stderr
+    remote = run_cli("sweep", *bags, *grid, "-o", str(tmp_path / "dask"), "--scheduler",
+                     cluster.scheduler_address)
+    assert remote.returncode == 0, remote.stderr
+    assert "(8 computed, 0 reused" in remote.stderr
+    a = (tmp_path / "local" / "sweep.csv").read_bytes()
+    assert a == (tmp_path / "dask" / "sweep.csv").read_bytes()
+    assert len(pd.read_csv(tmp_path / "dask" / "sweep.csv")) == 2 * 4 * 8
+
+
+def test_batch_of_three_bags_one_damaged_on_the_cluster(tmp_path: Path, cluster: Any) -> None:
+    bags = three_bags(tmp_path / "bags")
+    r = run_cli("batch", str(bags), "-o", str(tmp_path / "out"), "--algorithm", "heuristic",
+                "--scheduler", cluster.scheduler_address)
+    assert r.returncode == EXIT_PARTIAL, r.stderr
+    t = pd.read_csv(tmp_path / "out" / "batch.csv", keep_default_na=False)
+    assert list(zip(t["bag"], t["status"], t["frames"], strict=True)) == [
+        ("cut", "partial", 6), ("room", "ok", 20), ("static", "ok", 10)]
+    assert "cut short" in t["reason"][0]
+
+
+def test_stale_cache_is_recomputed_on_the_cluster(tmp_path: Path, cluster: Any) -> None:
+    from scanfusion_cli.sweep import sweep
+
+    out = tmp_path / "s"
+    grid = {"planar_points": [30, 300]}
+    kw: dict[str, Any] = {"algorithms": ("heuristic",), "executor": dask(cluster),
+                          "plot": False}
+    first = sweep(SAMPLES / "fog_static.mcap", grid, out, **kw)
+    assert (first.computed, first.reused) == (2, 0)
+    other = sweep(SAMPLES / "fog_room.mcap", grid, out, **kw)
+    assert (other.computed, other.reused) == (2, 0)
+    t = pd.read_csv(other.table)
+    assert set(t["bag"]) == {"fog_room"}
+    assert (t.loc[t["source"] == "lidar", "frames"] == 20).all()  # fog_room's, not fog_static's
+    same = sweep(SAMPLES / "fog_room.mcap", grid, out, **kw)
+    assert (same.computed, same.reused) == (0, 2)
+
+
+def test_a_failing_bag_on_the_cluster_gets_its_row(tmp_path: Path, cluster: Any) -> None:
+    bags = tmp_path / "bags"
+    bags.mkdir()
+    (bags / "good.mcap").write_bytes((SAMPLES / "fog_static.mcap").read_bytes())
+    (bags / "junk.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\0" * 64)
+    r = run_cli("batch", str(bags), "-o", str(tmp_path / "out"), "--algorithm", "heuristic",
+                "--scheduler", cluster.scheduler_address)
+    assert r.returncode == EXIT_SOME_FAILED, r.stderr
+    t = pd.read_csv(tmp_path / "out" / "batch.csv", keep_default_na=False)
+    assert list(t["status"]) == ["ok", "failed"] and "junk.mcap" in t["reason"][1]
+
+
+def test_ctrl_c_cancels_the_cluster_tasks_and_keeps_the_finished(tmp_path: Path,
+                                                                 cluster: Any) -> None:
+    from distributed import Client
+
+    from scanfusion_cli.sweep import sweep
+
+    out = tmp_path / "s"
+    values = [10, 20, 30, 40, 50, 60, 70, 80]  # 8 tasks of about a second
+    cmd = [SCANFUSION, "sweep", str(SAMPLES / "fog_room.mcap"), "--param", "planar_points",
+           "--values", ",".join(map(str, values)), "--algorithm", "heuristic", "-o", str(out),
+           "--scheduler", cluster.scheduler_address]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not list((out / "runs").glob("*.csv")):
+        assert p.poll() is None, p.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == EXIT_INTERRUPTED, err
+    assert err.splitlines()[-1].startswith("scanfusion: interrupted: the workers were stopped")
+    assert "Traceback" not in err
+    done = len(list((out / "runs").glob("*.csv")))
+    assert 0 < done < len(values)
+    with Client(cluster.scheduler_address, set_as_default=False) as client:
+        deadline = time.monotonic() + 10
+        while any(client.processing().values()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert not any(client.processing().values())  # nothing left running for it
+    again = sweep(SAMPLES / "fog_room.mcap", {"planar_points": values}, out,
+                  algorithms=("heuristic",), executor=dask(cluster), plot=False)
+    assert (again.computed, again.reused) == (len(values) - done, done)
+
+
+def test_unreachable_scheduler_is_one_line_at_once(tmp_path: Path) -> None:
+    import socket
+
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    t0 = time.monotonic()
+    r = run_cli("sweep", str(SAMPLES / "fog_static.mcap"), "--param", "dF", "--values", "0.2",
+                "-o", str(tmp_path / "s"), "--scheduler", f"tcp://127.0.0.1:{port}")
+    assert time.monotonic() - t0 < 10
+    assert r.returncode == 1
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"scanfusion: error: cannot reach the dask scheduler at tcp://127.0.0.1:{port}"), \
+        r.stderr
+    bad = run_cli("batch", str(SAMPLES / "fog_static.mcap"), "-o", str(tmp_path / "b"),
+                  "--scheduler", "my-laptop")
+    assert bad.returncode == 1 and "expected tcp://HOST:PORT" in bad.stderr, bad.stderr
+    assert len(bad.stderr.splitlines()) == 1
+
