@@ -116,24 +116,24 @@ def test_parse_values_and_area() -> None:
 def test_sweep_is_resumable_and_tidy(tmp_path: Path) -> None:
     truth = scenario_truth("fog_static")
     out = tmp_path / "sw"
-    r1 = sweep(SAMPLES / "fog_static.mcap", "planar_points", [30, 300], out, area=truth.area,
+    r1 = sweep(SAMPLES / "fog_static.mcap", {"planar_points": [30, 300]}, out, area=truth.area,
                algorithms=("heuristic", "gridbased"), executor=SerialExecutor())
     assert (r1.computed, r1.reused) == (2, 0)
     table = pd.read_csv(r1.table)
-    assert set(table["value"]) == {30, 300}
+    assert set(table["planar_points"]) == {30, 300}
     assert set(table["strategy"].dropna()) >= {"heuristic", "gridbased"}
     assert {"aerosol_count", "mean_a_radar", "share_lidar", "share_radar", "share_fused"} \
         <= set(table.columns)
     assert Path(r1.plot or "").exists()
     # a rerun with one more value computes only that one
-    r2 = sweep(SAMPLES / "fog_static.mcap", "planar_points", [30, 300, 100], out,
+    r2 = sweep(SAMPLES / "fog_static.mcap", {"planar_points": [30, 300, 100]}, out,
                area=truth.area, algorithms=("heuristic", "gridbased"), executor=SerialExecutor())
     assert (r2.computed, r2.reused) == (1, 2)
-    assert set(pd.read_csv(r2.table)["value"]) == {30, 100, 300}
+    assert set(pd.read_csv(r2.table)["planar_points"]) == {30, 100, 300}
 
 
 def test_sweep_without_area_still_has_every_other_column(tmp_path: Path) -> None:
-    r = sweep(SAMPLES / "fog_room.mcap", "dF", [0.2, 0.4], tmp_path / "sw",
+    r = sweep(SAMPLES / "fog_room.mcap", {"dF": [0.2, 0.4]}, tmp_path / "sw",
               algorithms=("heuristic",), executor=SerialExecutor(), plot=False)
     t = pd.read_csv(r.table)
     assert (t["aerosol_count"] == 0).all() and not t["has_area"].any()

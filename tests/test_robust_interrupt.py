@@ -188,7 +188,7 @@ def test_sweep_interrupted_then_resumed(tmp_path: Path, short_run: Path, how: st
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-    lines = err.splitlines()
+    lines = [ln for ln in err.splitlines() if not ln.startswith("sweep: ")]  # no progress
     assert len(lines) == 1 and lines[0].startswith("scanfusion: interrupted: "), err
     assert "run the same command again" in lines[0]
     time.sleep(0.2)
@@ -199,12 +199,12 @@ def test_sweep_interrupted_then_resumed(tmp_path: Path, short_run: Path, how: st
     assert done < len(VALUES)
     for f in files:  # only complete tables
         t = pd.read_csv(out / "runs" / f)
-        assert len(t) > 0 and {"param", "value", "topic"} <= set(t.columns)
+        assert len(t) > 0 and {"bag", "planar_points", "topic"} <= set(t.columns)
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr
     assert (f"over {len(VALUES)} values ({len(VALUES) - done} computed, {done} reused"
             in again.stderr), again.stderr
-    assert len(pd.read_csv(out / "sweep.csv")["value"].unique()) == len(VALUES)
+    assert len(pd.read_csv(out / "sweep.csv")["planar_points"].unique()) == len(VALUES)
 
 
 # --------------------------------------------------------------------------- full disk
