@@ -135,6 +135,8 @@ def batch(
     todo: list[Task] = []
     records: dict[str, Path] = {}
     for path, label in zip(paths, labels, strict=True):
+        if f"{label}{SUFFIX[fmt]}" in ("runs", "batch.csv"):  # our own files' names
+            label += "_bag"
         output = (out / f"{label}{SUFFIX[fmt]}").resolve()
         try:
             ident = input_identity(path)

@@ -269,6 +269,26 @@ def test_figure_shows_every_bag_and_line_and_keeps_its_legend_off_the_data(
     assert Path(r.plot or "").is_file() and Path(r.plot or "").with_suffix(".svg").is_file()
 
 
+def test_a_failed_task_gets_its_row_and_the_others_go_on(tmp_path: Path) -> None:
+    from bagfactory import synthetic_run, write_bag
+
+    noradar = write_bag(tmp_path / "noradar.mcap", "mcap", synthetic_run(3, 300, radar=False))
+    r = sweep([noradar, SAMPLES / "fog_static.mcap"], {"dF": [0.2]}, tmp_path / "s",
+              algorithms=HEUR, executor=LocalExecutor(2))
+    assert (r.computed, r.failed, r.partial) == (2, 1, 0)
+    t = pd.read_csv(r.table, keep_default_na=False)
+    bad = t[t["bag"] == "noradar"]
+    assert len(bad) == 1 and bad["status"].iloc[0] == "failed"
+    assert "radar" in bad["reason"].iloc[0] and "noradar.mcap" in bad["reason"].iloc[0]
+    assert (t.loc[t["bag"] == "fog_static", "status"] == "ok").all()
+    assert r.first_failure == bad["reason"].iloc[0]
+    assert Path(r.plot or "").is_file()
+    assert len(list((tmp_path / "s" / "runs").glob("*.csv"))) == 1  # a failure is not kept
+    again = sweep([noradar, SAMPLES / "fog_static.mcap"], {"dF": [0.2]}, tmp_path / "s",
+                  algorithms=HEUR, executor=SerialExecutor(), plot=False)
+    assert (again.computed, again.reused, again.failed) == (1, 1, 1)  # retried
+
+
 def test_a_task_that_raises_gets_a_failed_outcome() -> None:
     outs = dict(LocalExecutor(2).run(_task_that_fails_on_odd, [0, 1, 2, 3]))
     assert {i: o.status for i, o in outs.items()} == {0: "ok", 1: "failed", 2: "ok",
