@@ -392,6 +392,12 @@ def sweep(
     todo: list[Task] = []
     stale = 0
     tables: dict[str, Any] = {}
+    by_key: dict[str, list[Path]] = {}  # the saved tables: <name>-<key>.csv
+    by_name: dict[str, list[Path]] = {}
+    for f in sorted(runs.glob("*.csv")):
+        name, _, k = f.stem.rpartition("-")
+        by_key.setdefault(k, []).append(f)
+        by_name.setdefault(name, []).append(f)
     for path, label in zip(paths, labels, strict=True):
         ident = input_identity(path)
         for combo, c in zip(combos, configs, strict=True):
@@ -406,14 +412,14 @@ def sweep(
             slots.append((task, task.input, table))
             # the same key under another name (another label, other swept parameters)
             # is the same result
-            found = [table] if table.exists() else sorted(runs.glob(f"*-{key}.csv"))
+            found = sorted(by_key.get(key, ()), key=lambda f: f != table)  # its own first
             t = next((f for f in (_cached(task, f, has_area) for f in found)
                       if f is not None), None)
             if t is not None:
                 tables[key] = t
             else:
                 todo.append(task)
-                if any(p != table for p in runs.glob(f"{name}-*.csv")):
+                if any(p != table for p in by_name.get(name, ())):
                     stale += 1
     total = len(slots)
     state = {"done": total - len(todo)}
