@@ -298,6 +298,27 @@ def test_a_task_that_raises_gets_a_failed_outcome() -> None:
         "RuntimeError: odd task 5"
 
 
+def test_a_worker_that_dies_is_replaced_and_its_task_tried_again(tmp_path: Path) -> None:
+    """A worker killed in the middle of a task (an OOM kill) breaks the pool: its task and
+    the others unfinished run again in a new pool; a task that kills its worker every time
+    fails with that reason."""
+    marker = tmp_path / "died-once"
+    tasks = [(str(marker), "once"), (str(marker), "fine"), (str(marker), "always")]
+    outs = dict(LocalExecutor(2).run(_task_that_kills_its_worker, tasks))
+    assert marker.exists()
+    assert outs[0].status == "ok" and outs[1].status == "ok"
+    assert outs[2].status == "failed" and "died twice" in outs[2].reason
+
+
+def _task_that_kills_its_worker(task: tuple[str, str]) -> Outcome:
+    marker, how = task
+    if how == "always" or (how == "once" and not os.path.exists(marker)):
+        Path(marker).touch()
+        time.sleep(1.0)  # the other tasks of its pool finish first
+        os._exit(9)
+    return Outcome("ok")
+
+
 def _task_that_fails_on_odd(i: int) -> Outcome:
     if i % 2:
         raise RuntimeError(f"odd task {i}")
