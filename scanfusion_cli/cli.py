@@ -854,6 +854,9 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
         click.echo(f"  note: {res.stale} earlier results in {out_dir / 'runs'} of the same bag "
                    f"and values were made from another input, parameters or version: "
                    f"recomputed", err=True)
+    if res.damaged:
+        click.echo(f"  note: {res.damaged} saved tables in {out_dir / 'runs'} could not be read "
+                   f"(empty, cut short or not ours): computed again", err=True)
     _sweep_summary(res.table, area is not None)
     click.echo(f"wrote {res.table}" + (f" and {res.plot}" if res.plot else ""), err=True)
     total = res.computed + res.reused

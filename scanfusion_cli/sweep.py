@@ -226,6 +226,7 @@ class SweepResult:
     failed: int
     partial: int
     stale: int  # computed tasks that had an older result from another input or configuration
+    damaged: int  # computed tasks whose saved table could not be read (empty, cut, foreign)
     combinations: int
     bags: tuple[str, ...]
     first_failure: str = ""
@@ -390,7 +391,7 @@ def sweep(
 
     slots: list[tuple[Task, str, Path]] = []  # (task, input path, its table)
     todo: list[Task] = []
-    stale = 0
+    stale = damaged = 0
     tables: dict[str, Any] = {}
     by_key: dict[str, list[Path]] = {}  # the saved tables: <name>-<key>.csv
     by_name: dict[str, list[Path]] = {}
@@ -419,7 +420,8 @@ def sweep(
                 tables[key] = t
             else:
                 todo.append(task)
-                if any(p != table for p in by_name.get(name, ())):
+                damaged += bool(found)
+                if any(p != table for p in by_name.get(name, ()) if p not in found):
                     stale += 1
     total = len(slots)
     state = {"done": total - len(todo)}
@@ -467,7 +469,7 @@ def sweep(
     n_failed = sum(1 for s, _ in status if s == "failed")
     n_partial = sum(1 for s, _ in status if s == "partial")
     return SweepResult(str(table_path), plot_path, len(todo), total - len(todo), n_failed,
-                       n_partial, stale, len(combos), tuple(labels),
+                       n_partial, stale, damaged, len(combos), tuple(labels),
                        next((r for s, r in status if s == "failed"), ""),
                        next((r for s, r in status if s == "partial"), ""))
 

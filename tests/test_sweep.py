@@ -106,7 +106,7 @@ def test_a_damaged_cached_table_is_computed_again(tmp_path: Path) -> None:
         cached.write_text(damage)
         r = sweep(SAMPLES / "fog_static.mcap", grid, out, algorithms=HEUR,
                   executor=SerialExecutor(), plot=False)
-        assert (r.computed, r.reused) == (1, 0), repr(damage)
+        assert (r.computed, r.reused, r.damaged, r.stale) == (1, 0, 1, 0), repr(damage)
         pd.testing.assert_frame_equal(table(r.table), expected)
 
 
