@@ -35,7 +35,7 @@ from scanfusion_cli.maps import build_map, spike_share  # noqa: E402
 from scanfusion_cli.metrics import evaluate, scenario_truth  # noqa: E402
 from scanfusion_cli.pipeline import fuse  # noqa: E402
 from scanfusion_cli.sim.simulate import simulate  # noqa: E402
-from scanfusion_cli.sweep import PoolExecutor, sweep  # noqa: E402
+from scanfusion_cli.sweep import LocalExecutor, sweep  # noqa: E402
 
 SEED = 7
 #: planar_points without any line: more than the beams of a scan.
@@ -84,9 +84,13 @@ def table_fig19_20(work: Path, tables: Path, plan: Plan, jobs: int, cfg: Config)
     bag = _sim("fog_static", work, plan.fog_static)
     truth = scenario_truth("fog_static")
     log(f"sweep planar_points over {len(plan.planar_points)} values")
-    res = sweep(bag, "planar_points", plan.planar_points, work / "sweep_planar_points",
-                config=cfg, area=truth.area, executor=PoolExecutor(jobs), plot=False)
-    _write_csv(pd.read_csv(res.table), tables / "fig19_20_sweep.csv")
+    res = sweep(bag, {"planar_points": plan.planar_points}, work / "sweep_planar_points",
+                config=cfg, area=truth.area, executor=LocalExecutor(jobs), plot=False)
+    # this table's layout: param, value (the swept planar_points), then the totals
+    t = pd.read_csv(res.table).rename(columns={"planar_points": "value"})
+    t = t.drop(columns=["bag", "input", "status", "reason"])
+    t.insert(0, "param", "planar_points")
+    _write_csv(t, tables / "fig19_20_sweep.csv")
 
 
 def table_fig14_15(work: Path, tables: Path, plan: Plan, cfg: Config) -> None:

@@ -721,17 +721,17 @@ others are complete; a rerun retries only those); 1 nothing was run (bad option,
 output; one line says what).
 """
 
-jobs_option = click.option(
+task_jobs_option = click.option(
     "--jobs", "-j", type=click.IntRange(min=1), default=None,
     help="Local worker processes [default: the cores this process may use].")
 scheduler_option = click.option(
     "--scheduler", default=None, metavar="ADDRESS",
     help="Run the tasks on a dask.distributed cluster, e.g. tcp://host:8786.")
-algorithm_option = click.option(
+task_algorithm_option = click.option(
     "--algorithm", type=click.Choice(["all", "heuristic", "model", "gridbased"],
                                      case_sensitive=False), default=None,
     help="Strategies to run [default: all, or Fusion_Algorithm].")
-inputs_argument = click.argument("inputs", metavar="IN...", nargs=-1, required=True,
+bags_argument = click.argument("inputs", metavar="IN...", nargs=-1, required=True,
                                  type=click.Path(path_type=Path, readable=False))
 
 
@@ -788,7 +788,7 @@ def _some_failed(what: str, n_failed: int, total: int, first: str, table: str) -
 
 
 @main.command(epilog=MANY_HELP)
-@inputs_argument
+@bags_argument
 @click.option("--param", "params_swept", multiple=True, required=True,
               help="A numeric parameter to vary (see `params`); repeat --param/--values pairs "
                    "for a grid.")
@@ -796,10 +796,10 @@ def _some_failed(what: str, n_failed: int, total: int, first: str, table: str) -
               metavar="LIST|START:STOP:STEP",
               help="Its values: a,b,c or START:STOP:STEP (STOP included when on the grid); "
                    "at most 10000 per parameter.")
-@algorithm_option
+@task_algorithm_option
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Output directory: runs/, sweep.csv, sweep.png, sweep.svg, params.yaml.")
-@jobs_option
+@task_jobs_option
 @scheduler_option
 @params_option
 @set_option
@@ -890,13 +890,13 @@ def _sweep_summary(table_path: str, has_area: bool) -> None:
 
 # --------------------------------------------------------------------------------- batch
 @main.command(epilog=MANY_HELP)
-@inputs_argument
+@bags_argument
 @click.option("-o", "--output", "out_dir", required=True, type=click.Path(path_type=Path),
               help="Output directory: one fused output per bag, batch.csv, runs/.")
-@algorithm_option
+@task_algorithm_option
 @click.option("--format", "fmt", type=click.Choice(["mcap", "bag", "rosbag2"]), default="mcap",
               show_default=True, help="Format of each bag's output.")
-@jobs_option
+@task_jobs_option
 @scheduler_option
 @params_option
 @set_option
