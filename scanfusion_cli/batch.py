@@ -34,7 +34,13 @@ from typing import Any
 
 from scanfusion_cli.config import Config
 from scanfusion_cli.executors import Executor, LocalExecutor
-from scanfusion_cli.sweep import bag_labels, drive, find_bags, prepare_out_dir
+from scanfusion_cli.sweep import (
+    bag_labels,
+    drive,
+    find_bags,
+    prepare_out_dir,
+    remove_temporaries,
+)
 from scanfusion_cli.tasks import (
     FuseSpec,
     Outcome,
@@ -84,20 +90,6 @@ def _row(task: Task, out: Outcome) -> dict[str, Any]:
     return row
 
 
-def _leftovers(output: Path) -> None:
-    """The writer's temporaries of ``output`` left by a worker that was killed."""
-    import shutil
-
-    for p in output.parent.glob(f".{output.name}.tmp-*"):
-        try:
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
-        except OSError:
-            pass
-
-
 def batch(
     inputs: Sequence[str | Path],
     out_dir: str | Path,
@@ -127,6 +119,7 @@ def batch(
     paths = find_bags(inputs, exclude=out)
     labels = bag_labels(paths)
     runs = prepare_out_dir(out)
+    remove_temporaries(out)  # what the workers of a killed batch left
     spec = FuseSpec(algorithms=tuple(algorithms) if algorithms is not None else None,
                     lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
                     windows=tuple(windows), t0_ns=t0_ns, keep_going=keep_going)
@@ -153,7 +146,6 @@ def batch(
         tasks.append(task)
         record = runs / f"{label}-{key}.json"
         records[key] = record
-        _leftovers(output)
         row = _reusable(record, output)
         if row is not None:
             rows[key] = row
@@ -185,9 +177,8 @@ def batch(
 
     try:
         drive(executor or LocalExecutor(), run_batch_task, todo, on_done, tick)
-    finally:
-        for t in todo:
-            _leftovers(Path(t.output))
+    finally:  # what the workers left when they were stopped
+        remove_temporaries(out)
     ordered = [rows[t.key] for t in tasks]
     table = pd.DataFrame(ordered)
     cols = list(BASE_COLUMNS) + sorted(c for c in table.columns if c not in BASE_COLUMNS)

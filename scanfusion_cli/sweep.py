@@ -47,7 +47,6 @@ from scanfusion_cli.tasks import (
     input_identity,
     run_sweep_task,
     task_key,
-    write_atomic,
     write_csv_atomic,
     write_text_atomic,
 )
@@ -242,19 +241,46 @@ def _combo_label(combo: tuple[tuple[str, Any], ...]) -> str:
 
 
 def remove_temporaries(folder: Path) -> None:
-    """The work files of tasks that did not finish (their fused MCAP and its writer's
-    temporary, a table's temporary): never a finished table."""
+    """What tasks that did not finish left in ``folder``: their work MCAPs (``.*.work-*``, and
+    the writer's temporaries of them) and the temporaries of processes that are gone; never a
+    finished table, nor a live process's temporary."""
     import shutil
 
-    for pattern in (".*.work-*", ".*.tmp-*"):
-        for p in folder.glob(pattern):
-            try:
-                if p.is_dir() and not p.is_symlink():
-                    shutil.rmtree(p, ignore_errors=True)
-                else:
-                    p.unlink(missing_ok=True)
-            except OSError:
-                pass
+    from scanfusion_cli.io.outputs import remove_stale_temporaries
+
+    for p in folder.glob(".*.work-*"):
+        try:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
+        except OSError:
+            pass
+    remove_stale_temporaries(folder)
+    _remove_unheld_locks(folder)
+
+
+def _remove_unheld_locks(folder: Path) -> None:
+    """The output lock files (:mod:`scanfusion_cli.io.outputs`) that no process holds: those of
+    workers that were stopped or killed. Each is taken, then removed while held, as its own
+    holder does when it finishes."""
+    import fcntl
+    import os
+
+    from scanfusion_cli.io.outputs import LOCK_SUFFIX, TEMP_PREFIX
+
+    for p in folder.glob(f"{TEMP_PREFIX}*{LOCK_SUFFIX}"):
+        try:
+            fd = os.open(p, os.O_RDWR | os.O_CLOEXEC | os.O_NOFOLLOW)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            p.unlink()
+        except OSError:
+            pass  # held: a live writer's
+        finally:
+            os.close(fd)
 
 
 def prepare_out_dir(out: Path, sub: str = "runs") -> Path:
@@ -271,17 +297,17 @@ def prepare_out_dir(out: Path, sub: str = "runs") -> Path:
 
 
 def read_table(path: Path, required: Iterable[str] = ()) -> Any:
-    """A task's or a sweep's table, floats exactly as written; None when it cannot be read
-    or lacks a column (an empty, cut or foreign file: the task is recomputed)."""
+    """A task's or a sweep's table (:func:`scanfusion_cli.metrics.read_table`); None when it
+    cannot be read or lacks a column (an empty, cut or foreign file: the task is computed
+    again)."""
     import pandas as pd
 
-    # pandas 3 parses floats exactly by default (and deprecates the option); pandas 2 needs it
-    exact = {} if int(pd.__version__.split(".")[0]) >= 3 else {"float_precision": "round_trip"}
+    from scanfusion_cli.metrics import MetricsError
+    from scanfusion_cli.metrics import read_table as read
+
     try:
-        t = pd.read_csv(path, **exact)
-    except (OSError, ValueError, pd.errors.ParserError, pd.errors.EmptyDataError):
-        return None
-    if len(t) == 0 or not set(required) <= set(t.columns):
+        t = read(path, list(required))
+    except MetricsError:
         return None
     for col in ("status", "reason"):
         if col in t.columns:
@@ -475,19 +501,15 @@ def sweep(
 
 
 def save_sweep_figure(table_path: str | Path, png: Path) -> Path:
-    """Draw the figure from the saved table at ``table_path``; write png and svg atomically."""
-    from scanfusion_cli.plots import close, sweep_figure
+    """Draw the figure from the saved table at ``table_path``; png and svg (atomically)."""
+    from scanfusion_cli.io.outputs import WriterError
+    from scanfusion_cli.plots import save, sweep_figure
 
     table = read_table(Path(table_path))
     if table is None:
         raise SweepError(f"{table_path}: cannot read the sweep table back to draw it")
-    fig = sweep_figure(table)
     try:
-        for fmt in ("png", "svg"):
-            def draw(tmp: Path, fmt: str = fmt) -> None:
-                fig.savefig(tmp, format=fmt, dpi=130, bbox_inches="tight")
-
-            write_atomic(png.with_suffix(f".{fmt}"), draw)
-    finally:
-        close(fig)
-    return png.with_suffix(".png")
+        return save(sweep_figure(table), png)
+    except WriterError as err:
+        raise SweepError(f"{err}; the tables are complete in {png.parent}: free some space "
+                         f"and run the same command again to draw it") from err

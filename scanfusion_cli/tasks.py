@@ -18,14 +18,14 @@ windows, the kind of task, the table layout (:data:`TABLE_SCHEMA`) and the scanf
 A result is reused only under the same key, so a changed input, parameter or version
 recomputes; the key is in the result's file name.
 
-:func:`write_atomic` is the one place where sweep and batch write their artefacts (tables,
-figures, parameter files): a temporary beside the target, renamed into place when complete,
-so a target is either absent, its previous complete version, or the new complete one.
+:func:`write_atomic` is the one place where sweep and batch write their tables and parameter
+files, through :mod:`scanfusion_cli.io.outputs` (the figures go through
+:func:`scanfusion_cli.plots.save`, the same way): a target is either absent, its previous
+complete version, or the new complete one.
 """
 
 from __future__ import annotations
 
-import errno
 import hashlib
 import inspect
 import json
@@ -49,36 +49,19 @@ class SweepError(ScanfusionError):
 
 
 # ------------------------------------------------------------------------ atomic writes
-_NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
-
-
 def write_atomic(path: str | Path, write: Callable[[Path], object], what: str = "") -> Path:
-    """Write ``path`` through ``write(tmp)`` into a temporary beside it, then rename.
+    """Write ``path`` through ``write(tmp)`` by the rules of :mod:`scanfusion_cli.io.outputs`
+    (a temporary beside it, synced, renamed into place; only a regular file is replaced). An
+    error leaves ``path`` as it was and becomes a SweepError naming ``path`` (a full disk says
+    so), with ``what`` added (what is kept, what to do)."""
+    from scanfusion_cli.io.outputs import WriterError, open_output
 
-    On any error the temporary is removed and ``path`` is left as it was; an OSError becomes a
-    SweepError naming ``path`` (a full disk says so). ``what`` is added to that message (what
-    is kept, what to do).
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name[:200]}.tmp-{os.getpid()}")
     try:
-        write(tmp)
-        os.replace(tmp, path)
-    except OSError as err:
-        cause = err.strerror or str(err)
-        if err.errno in _NO_SPACE:
-            msg = f"{path}: no space left on the device while writing it ({cause})"
-        else:
-            msg = f"{path}: cannot write ({cause})"
-        raise SweepError(msg + (f"; {what}" if what else "")) from err
-    finally:
-        try:
-            tmp.unlink()
-        except FileNotFoundError:
-            pass
-        except OSError:
-            pass
-    return path
+        with open_output(path, force=True) as out:
+            write(out.tmp)
+    except WriterError as err:
+        raise SweepError(f"{err}" + (f"; {what}" if what else "")) from err
+    return Path(path)
 
 
 def write_text_atomic(path: str | Path, text: str, what: str = "") -> Path:
@@ -225,7 +208,7 @@ def run_sweep_task(task: Task) -> Outcome:
             if res.frames == 0:
                 return failed(damage or f"{task.input}: no LiDAR frame was read")
             ev = evaluate(mcap, area=task.spec.area, windows=task.spec.windows,
-                          t0_ns=task.spec.t0_ns)
+                          t0_ns=task.spec.t0_ns, complete=True)
         except ScanfusionError as err:
             return failed(str(err))
     finally:
@@ -253,7 +236,7 @@ def run_batch_task(task: Task) -> Outcome:
             from scanfusion_cli.metrics import evaluate
 
             ev = evaluate(task.output, area=task.spec.area, windows=task.spec.windows,
-                          t0_ns=task.spec.t0_ns)
+                          t0_ns=task.spec.t0_ns, complete=True)
             for t in ev.totals():
                 aerosol[(t["strategy"] or t["source"], t["kind"])] = int(t["aerosol_count"])
     except ScanfusionError as err:
