@@ -833,12 +833,12 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
                                                                strict=True)]
     combos = sweep_mod.combinations(grid)
     area, windows, _, t0 = _truth(area_c, scenario)
+    executor = _executor(jobs, scheduler)  # an unreachable scheduler: one line at once
     bags = sweep_mod.find_bags(inputs, exclude=out_dir)
     for b in bags:  # fail fast on a bad input, before the workers start
         with open_bag(b) as bag:
             bag.find_topic("lidar", lidar_topic)
             bag.find_topic("radar", radar_topic)
-    executor = _executor(jobs, scheduler)
     with task_progress(len(combos) * len(bags), "sweep") as prog, sigterm_as_interrupt():
         res = sweep_mod.sweep(bags, grid, out_dir, config=cfg,
                               algorithms=_algorithms(algorithm), lidar_topic=lidar_topic,
@@ -927,8 +927,8 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
         f"same command again to do only the others")
     cfg = _load_config(params_file, sets)
     area, windows, _, t0 = _truth(area_c, scenario)
-    bags = find_bags(inputs, exclude=out_dir)
     executor = _executor(jobs, scheduler)
+    bags = find_bags(inputs, exclude=out_dir)
     with task_progress(len(bags), "batch") as prog, sigterm_as_interrupt():
         res = run_batch(bags, out_dir, config=cfg, algorithms=_algorithms(algorithm),
                         lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,

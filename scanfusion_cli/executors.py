@@ -199,27 +199,40 @@ def _host_port(address: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
+def _hint(address: str) -> str:
+    return (f"start one with `dask scheduler` (and workers with `dask worker {address}`), or "
+            f"leave out --scheduler to run here")
+
+
+def probe(address: str, timeout_s: float = 10.0) -> None:
+    """SweepError at once when nothing listens at a tcp:// ``address`` (dask itself would
+    retry a refused port until its timeout) or the host is unknown; within ``timeout_s`` when
+    the host does not answer."""
+    import socket
+
+    hp = _host_port(address)
+    if hp is None:
+        return
+    try:
+        socket.create_connection(hp, timeout=timeout_s).close()
+    except OSError as err:
+        why = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
+        raise SweepError(f"cannot reach the dask scheduler at {address} ({why}); "
+                         f"{_hint(address)}") from err
+
+
 def connect(address: str, timeout_s: float = 10.0) -> Any:
     """A dask.distributed Client of the scheduler at ``address``; SweepError if unreachable
     (a port that refuses at once, a host that does not answer within ``timeout_s``)."""
     import logging
-    import socket
 
     try:
         from distributed import Client
     except ImportError as err:  # never masked: say what is missing
         raise SweepError(f"--scheduler needs dask.distributed ({err}); pip install "
                          f"'dask[distributed]'") from err
-    hint = (f"start one with `dask scheduler` (and workers with `dask worker {address}`), or "
-            f"leave out --scheduler to run here")
-    hp = _host_port(address)
-    if hp is not None:  # dask would retry a refused port until its timeout: ask once
-        try:
-            socket.create_connection(hp, timeout=timeout_s).close()
-        except OSError as err:
-            why = "timed out" if isinstance(err, TimeoutError) else (err.strerror or str(err))
-            raise SweepError(f"cannot reach the dask scheduler at {address} ({why}); "
-                             f"{hint}") from err
+    hint = _hint(address)
+    probe(address, timeout_s)
     # the client logs its connection attempts; the one line below says what matters
     for name in ("distributed.client", "distributed.core", "distributed.comm"):
         logging.getLogger(name).setLevel(logging.CRITICAL)
@@ -239,7 +252,7 @@ class DaskExecutor:
 
     def __init__(self, address: str, *, timeout_s: float = 10.0,
                  key: Callable[[Any], str] | None = None) -> None:
-        _host_port(address)  # a malformed address: one line now, not after the preflight
+        probe(address, timeout_s)  # one line now, not after the preflight
         self.address = address
         self.timeout_s = timeout_s
         self.key = key
