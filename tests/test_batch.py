@@ -119,11 +119,9 @@ def test_clashing_stems_and_outputs_not_made_by_the_batch(tmp_path: Path) -> Non
 @pytest.mark.parametrize("fmt", ["mcap", "bag", "rosbag2"])
 def test_batch_writes_every_output_format_from_other_input_formats(tmp_path: Path,
                                                                    fmt: str) -> None:
-    """A ROS 1 bag (with /tf, /tf_static and /odom) and a rosbag2 folder in, each format out.
-    (ROS 1 output of a bag with /tf is issue 13's item 1, not yet on this branch: the ROS 1
-    output takes the rosbag2 input only.)"""
+    """A ROS 1 bag (with /tf, /tf_static and /odom) and a rosbag2 folder in, each format out."""
     r2 = write_bag(tmp_path / "in" / "synth", "rosbag2-sqlite3", synthetic_run(4, 400))
-    ins = [r2] if fmt == "bag" else [SAMPLES / "corridor.bag", r2]
+    ins = [SAMPLES / "corridor.bag", r2]
     res = batch(ins, tmp_path / "out", fmt=fmt, algorithms=("heuristic",),
                 executor=SerialExecutor())
     assert [r["status"] for r in res.rows] == ["ok"] * len(ins), res.rows
