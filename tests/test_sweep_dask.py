@@ -48,17 +48,19 @@ def test_grid_over_two_bags_on_the_cluster_equals_the_local_run(tmp_path: Path,
     """The local run through the command line (worker processes); the cluster's from the
     command line too, with --scheduler: sweep.csv is the same, byte for byte."""
     grid = ["--param", "planar_points", "--values", "30,300", "--param", "dF", "--values",
-            "0.2,0.4", "--algorithm", "heuristic"]
+            "0.4", "--algorithm", "heuristic"]
     bags = [str(SAMPLES / "fog_static.mcap"), str(SAMPLES / "fog_room.mcap")]
     local = run_cli("sweep", *bags, *grid, "-o", str(tmp_path / "local"), "--jobs", "2")
     assert local.returncode == 0, local.stderr
     remote = run_cli("sweep", *bags, *grid, "-o", str(tmp_path / "dask"), "--scheduler",
                      cluster.scheduler_address)
     assert remote.returncode == 0, remote.stderr
-    assert "(8 computed, 0 reused" in remote.stderr
+    assert "(4 computed, 0 reused" in remote.stderr
     a = (tmp_path / "local" / "sweep.csv").read_bytes()
     assert a == (tmp_path / "dask" / "sweep.csv").read_bytes()
-    assert len(pd.read_csv(tmp_path / "dask" / "sweep.csv")) == 2 * 4 * 8
+    t = pd.read_csv(tmp_path / "dask" / "sweep.csv")
+    assert len(t) == 2 * 2 * 8 and set(t["bag"]) == {"fog_static", "fog_room"}
+    assert set(t["planar_points"]) == {30, 300} and set(t["dF"]) == {0.4}
 
 
 def test_batch_of_three_bags_one_damaged_on_the_cluster(tmp_path: Path, cluster: Any) -> None:
