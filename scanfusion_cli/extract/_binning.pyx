@@ -42,16 +42,15 @@ cdef extern from "_scanpass.h":
                       double hi2, int64_t *idx, float *x, float *y, float *z) noexcept nogil
     void sf_bins(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *a,
                  int32_t *bins) noexcept nogil
+    void sf_prep(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *z,
+                 const float *a, int32_t *bins, unsigned char *near, float *r_out,
+                 double *t_out, unsigned char *flags_out) noexcept nogil
     void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *idx, const float *x,
-                       const float *y, const float *z, const float *a, const char *ring,
-                       ptrdiff_t ring_stride, int32_t *bins, float *r_out, double *t_out,
-                       unsigned char *flags_out, int32_t *ring_out, int64_t *slam_i,
-                       float *slam_r, int64_t *obst_i, float *obst_r, int64_t *ring_count,
-                       double *ring_tsum, int64_t *ring_pick, float *ring_best) noexcept nogil
-
-#: ring values x bins up to which scan_pass also keeps every ring's cut pick (the cut then
-#: needs no second pass); above it, ring_picks gathers the candidates' picks.
-MAX_RING_PICKS = 256 * 2048
+                       const float *y, const unsigned char *near, const char *ring,
+                       ptrdiff_t ring_stride, int32_t *bins, const float *r_in,
+                       const double *t_in, unsigned char *flags, int32_t *ring_out,
+                       int64_t *slam_i, float *slam_r, int64_t *obst_i, float *obst_r,
+                       int64_t *ring_count, double *ring_tsum) noexcept nogil
 
 #: rad: a bound on the error of the polynomial arctangent of _fastatan.h (measured 7.4e-7 in
 #: float32; tests/test_kernels.py checks it on 10^6 points).
@@ -107,8 +106,7 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) uint8 1 where r2 <= cut_max^2;
     ``slam`` / ``obst``: ((n,) int64 input index per bin, -1 for none; (n,) float32 range,
     +inf for none); ``ring_count`` / ``ring_tsum``: (R,) per ring value, over the cut_ok
-    points (R = 0 without a ring field); ``ring_picks``: with a ring field and R x n up to
-    MAX_RING_PICKS, ((R, n) int64, (R, n) float32) every ring's cut pick, else None.
+    points (R = 0 without a ring field).
     """
     cdef Py_ssize_t i, k = 0, m = xyz.shape[0]
     cdef bint has_ring = ring is not None
@@ -127,19 +125,16 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     rings = np.empty(m, dtype=np.int32)
     flags = np.empty(m, dtype=np.uint8)
     kxyz = np.empty((4, m), dtype=np.float32)  # x, y, z of the kept points, their azimuths
+    near = np.empty(m, dtype=np.uint8)
     slam_i = np.full(n, -1, dtype=np.int64)
     slam_r = np.full(n, -np.inf, dtype=np.float32)
     obst_i = np.full(n, -1, dtype=np.int64)
     obst_r = np.full(n, np.inf, dtype=np.float32)
     r_cnt = np.zeros(rmax + 1, dtype=np.int64)
     r_sum = np.zeros(rmax + 1, dtype=np.float64)
-    picks = None
-    if has_ring and (rmax + 1) * n <= MAX_RING_PICKS:
-        picks = (np.full((rmax + 1, n), -1, dtype=np.int64),
-                 np.full((rmax + 1, n), np.inf, dtype=np.float32))
     if m == 0:
         return _pass_result(index, bins, rng, tan, rings, flags, 0, slam_i, slam_r, obst_i,
-                            obst_r, r_cnt, r_sum, picks)
+                            obst_r, r_cnt, r_sum)
     cdef int64_t[::1] o_idx = index
     cdef int32_t[::1] o_bin = bins
     cdef float[::1] o_r = rng
@@ -150,17 +145,9 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     cdef int64_t[::1] s_i = slam_i, b_i = obst_i, rc = r_cnt
     cdef float[::1] s_r = slam_r, b_r = obst_r
     cdef double[::1] rs = r_sum
-    cdef int64_t[:, ::1] rp
-    cdef float[:, ::1] rb
-    cdef int64_t *p_rp = NULL
-    cdef float *p_rb = NULL
+    cdef unsigned char[::1] o_near = near
     cdef int64_t *p_rc = NULL
     cdef double *p_rs = NULL
-    if picks is not None:
-        rp = picks[0]
-        rb = picks[1]
-        p_rp = &rp[0, 0]
-        p_rb = &rb[0, 0]
     if rmax >= 0:
         p_rc = &rc[0]
         p_rs = &rs[0]
@@ -176,22 +163,23 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
         k = sf_keep(<const char *>&xyz[0, 0], xyz.strides[0], xyz.strides[1], m, lo2, hi2,
                     &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0])
         sf_atan2f_approx(&o_xyz[1, 0], &o_xyz[0, 0], &o_xyz[3, 0], k)
-        sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0],
-                      &o_xyz[3, 0], ring_p, ring_stride, &o_bin[0], &o_r[0], &o_t[0],
-                      &o_fl[0], &o_ring[0], &s_i[0], &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs,
-                      p_rp, p_rb)
+        sf_prep(&R, k, &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0], &o_xyz[3, 0], &o_bin[0],
+                &o_near[0], &o_r[0], &o_t[0], &o_fl[0])
+        sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_near[0], ring_p,
+                      ring_stride, &o_bin[0], &o_r[0], &o_t[0], &o_fl[0], &o_ring[0], &s_i[0],
+                      &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs)
     return _pass_result(index, bins, rng, tan, rings, flags, k, slam_i, slam_r, obst_i,
-                        obst_r, r_cnt, r_sum, picks)
+                        obst_r, r_cnt, r_sum)
 
 
 cdef dict _pass_result(index, bins, rng, tan, rings, flags, Py_ssize_t k, slam_i, slam_r,
-                       obst_i, obst_r, r_cnt, r_sum, picks):
+                       obst_i, obst_r, r_cnt, r_sum):
     slam_r[slam_i < 0] = np.inf
     return {
         "index": index[:k], "bin": bins[:k], "r": rng[:k], "t": tan[:k],
         "ring": rings[:k], "cut_ok": flags[:k] & 1,
         "slam": (slam_i, slam_r), "obst": (obst_i, obst_r),
-        "ring_count": r_cnt, "ring_tsum": r_sum, "ring_picks": picks,
+        "ring_count": r_cnt, "ring_tsum": r_sum,
     }
 
 

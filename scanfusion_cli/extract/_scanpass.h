@@ -9,7 +9,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "_fastatan.h"
+#include "_fastatan.h"  /* and SF_CLONES */
 
 /* Keep the points whose float64 r2 = x^2 + y^2 satisfies r2 > 0, r2 >= lo2 and r2 <= hi2 and
  * whose z is finite (NaN fails every test). xyz rows are s0 bytes apart, coordinates s1 bytes
@@ -37,6 +37,24 @@ static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t
     return k;
 }
 
+/* c ? a : b without a jump (gcc turns a float select feeding a store into a branch, and which
+ * point wins a bin is unpredictable: half of them mispredicted) */
+static inline float sf_selectf(int c, float a, float b)
+{
+    uint32_t ua, ub, mask = -(uint32_t)(c != 0);
+    __builtin_memcpy(&ua, &a, sizeof ua);
+    __builtin_memcpy(&ub, &b, sizeof ub);
+    ua = (ua & mask) | (ub & ~mask);
+    __builtin_memcpy(&a, &ua, sizeof a);
+    return a;
+}
+
+static inline int64_t sf_selecti(int c, int64_t a, int64_t b)
+{
+    int64_t mask = -(int64_t)(c != 0);
+    return (a & mask) | (b & ~mask);
+}
+
 typedef struct {
     int n;            /* bins */
     double scale, shift, margin;  /* bin rule: u = atan2 * scale + shift; margin: the bound */
@@ -48,17 +66,22 @@ typedef struct {
  * floor(atan2(y, x) * n / 2pi + n / 2 + 1/2), n taken back to 0, with the library's atan2
  * where a lies within the bound (margin) of a bin edge. NaN coordinates and (0, 0) give a bin
  * in [0, n) (any). */
+static inline int sf_bin_exact(const sf_rules *R, float x, float y)
+{
+    double u = atan2((double)y, (double)x) * R->scale + R->shift;  /* >= 0.5 */
+    if (!(u > 0.0 && u < R->n + 1.0))
+        u = 0.0;  /* NaN or infinite coordinates: any bin */
+    int b = (int)u;
+    return b - ((b >= R->n) ? R->n : 0);
+}
+
 static inline int sf_bin(const sf_rules *R, float a, float x, float y)
 {
     double u = a * R->scale + R->shift;  /* in [0.5 - 1e-3, n + 0.5 + 1e-3] */
     int b = (int)u;  /* u > 0: truncation is floor */
     double f = u - (double)b;
-    if (!(f >= R->margin && f <= 1.0 - R->margin)) {  /* near an edge, or NaN */
-        u = atan2((double)y, (double)x) * R->scale + R->shift;  /* >= 0.5 */
-        if (!(u > 0.0 && u < R->n + 1.0))
-            u = 0.0;  /* NaN or infinite coordinates: any bin */
-        b = (int)u;
-    }
+    if (!(f >= R->margin && f <= 1.0 - R->margin))  /* near an edge, or NaN */
+        return sf_bin_exact(R, x, y);
     return b - ((b >= R->n) ? R->n : 0);
 }
 
@@ -70,33 +93,59 @@ static void sf_bins(const sf_rules *R, ptrdiff_t k, const float *restrict x,
         bins[j] = sf_bin(R, a[j], x[j], y[j]);
 }
 
-/* Per kept point j (k of them, x, y, z, their polynomial azimuths a): its bin (the double-
- * precision rule: the library's atan2 where a lies within the bound of a bin edge), range r,
- * tangent t = z / r, flags (bit 0: r2 <= cut2, bit 1: r2 <= obst2) and ring; the SLAM scan's
- * furthest and the obstacle scan's nearest point per bin (the later point on equal ranges);
- * per ring value the cut_ok points and their sum of t; and, when rings and ring_best are given
- * (R = rmax + 1 rings), per ring and bin the nearest cut_ok point (ring_best[rg * n + b]). */
+/* Per kept point j (k of them: x, y, z and their polynomial azimuths a), without jumps so that
+ * gcc vectorises it: the bin by the fast azimuth, near[j] = 1 where that lies within the bound
+ * of a bin edge (or is NaN: sf_bins_picks decides those with the library's atan2), the range r
+ * (float32 of the float64 sqrt), t = z / r, and flags: bit 0 r2 <= cut2, bit 1 r2 <= obst2,
+ * bit 2 z within the room heights, bit 3 within the object heights. */
+SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restrict x,
+                              const float *restrict y, const float *restrict z,
+                              const float *restrict a, int32_t *restrict bins,
+                              unsigned char *restrict near, float *restrict r_out,
+                              double *restrict t_out, unsigned char *restrict flags_out)
+{
+    const int n = R->n;
+    const double scale = R->scale, shift = R->shift, lo = R->margin, hi = 1.0 - R->margin;
+    for (ptrdiff_t j = 0; j < k; j++) {
+        double u = a[j] * scale + shift;
+        int b = (int)u;
+        double f = u - (double)b;
+        near[j] = !((f >= lo) & (f <= hi));
+        bins[j] = b - ((b >= n) ? n : 0);
+        double r2 = (double)x[j] * x[j] + (double)y[j] * y[j];
+        double rd = sqrt(r2);
+        r_out[j] = (float)rd;
+        t_out[j] = z[j] / rd;
+        float zf = z[j];
+        flags_out[j] = (unsigned char)((r2 <= R->cut2) | ((r2 <= R->obst2) << 1)
+                                       | (((zf >= R->room_lo) & (zf <= R->room_hi)) << 2)
+                                       | (((zf >= R->obj_lo) & (zf <= R->obj_hi)) << 3));
+    }
+}
+
+/* After sf_prep, per kept point j: the bin of the points near an edge by the library's atan2,
+ * the ring (from the input, -1 without), then the SLAM scan's furthest and the obstacle scan's
+ * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points and
+ * their sum of t. Flags keep only bits 0 and 1. */
 static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restrict idx,
                           const float *restrict x, const float *restrict y,
-                          const float *restrict z, const float *restrict a,
+                          const unsigned char *restrict near,
                           const char *ring, ptrdiff_t ring_stride,
-                          int32_t *restrict bins, float *restrict r_out,
-                          double *restrict t_out, unsigned char *restrict flags_out,
+                          int32_t *restrict bins, const float *restrict r_in,
+                          const double *restrict t_in, unsigned char *restrict flags,
                           int32_t *restrict ring_out,
                           int64_t *restrict slam_i, float *restrict slam_r,
                           int64_t *restrict obst_i, float *restrict obst_r,
-                          int64_t *restrict ring_count, double *restrict ring_tsum,
-                          int64_t *restrict ring_pick, float *restrict ring_best)
+                          int64_t *restrict ring_count, double *restrict ring_tsum)
 {
-    const int n = R->n;
     for (ptrdiff_t j = 0; j < k; j++) {
-        int b = sf_bin(R, a[j], x[j], y[j]);
-        double r2 = (double)x[j] * x[j] + (double)y[j] * y[j];
-        double rd = sqrt(r2);
-        float r = (float)rd;
-        double t = z[j] / rd;
-        int in_cut = r2 <= R->cut2;
-        int in_obst = r2 <= R->obst2;
+        int b = bins[j];
+        if (near[j]) {
+            b = sf_bin_exact(R, x[j], y[j]);
+            bins[j] = b;
+        }
+        float r = r_in[j];
+        unsigned char fl = flags[j];
         int64_t i = idx[j];
         int rg = -1;
         if (ring) {
@@ -104,28 +153,18 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
             __builtin_memcpy(&v, ring + i * ring_stride, sizeof v);
             rg = v;
         }
-        bins[j] = b;
-        r_out[j] = r;
-        t_out[j] = t;
-        flags_out[j] = (unsigned char)(in_cut | (in_obst << 1));
         ring_out[j] = rg;
-        float zf = z[j];
-        /* selects, not jumps: which point wins a bin is unpredictable */
-        int c = in_cut & (zf >= R->room_lo) & (zf <= R->room_hi) & (r >= slam_r[b]);
-        slam_r[b] = c ? r : slam_r[b];
-        slam_i[b] = c ? i : slam_i[b];
-        c = in_obst & (zf >= R->obj_lo) & (zf <= R->obj_hi) & (r <= obst_r[b]);
-        obst_r[b] = c ? r : obst_r[b];
-        obst_i[b] = c ? i : obst_i[b];
-        if (ring && in_cut) {
+        flags[j] = fl & 3;
+        /* selects, not jumps (sf_selectf): which point wins a bin is unpredictable */
+        int c = ((fl & 5) == 5) & (r >= slam_r[b]);
+        slam_r[b] = sf_selectf(c, r, slam_r[b]);
+        slam_i[b] = sf_selecti(c, i, slam_i[b]);
+        c = ((fl & 10) == 10) & (r <= obst_r[b]);
+        obst_r[b] = sf_selectf(c, r, obst_r[b]);
+        obst_i[b] = sf_selecti(c, i, obst_i[b]);
+        if (ring && (fl & 1)) {
             ring_count[rg] += 1;
-            ring_tsum[rg] += t;
-            if (ring_best) {
-                ptrdiff_t q = (ptrdiff_t)rg * n + b;
-                c = r <= ring_best[q];
-                ring_best[q] = c ? r : ring_best[q];
-                ring_pick[q] = c ? i : ring_pick[q];
-            }
+            ring_tsum[rg] += t_in[j];
         }
     }
 }

@@ -247,7 +247,6 @@ class _Kept(NamedTuple):
     cut_ok: npt.NDArray[np.uint8]  # (K,) 1: within the cut's range
     ring_count: npt.NDArray[np.int64]  # (R,) cut_ok points per ring value
     ring_tsum: F64  # (R,) their sum of t
-    ring_picks: tuple[npt.NDArray[np.int64], F32] | None  # (R, n) every ring's cut pick
 
 
 _Pick = tuple[npt.NDArray[np.int64], F32]  # (n,) input index (-1 none), (n,) range (inf)
@@ -268,17 +267,14 @@ def _nearest_horizontal_ring(kept: _Kept, n: int) -> tuple[int, tuple[float, flo
     mag = np.abs(mean)
     cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG].astype(np.int32)
     stats, picks, ranges = _binning.ring_picks(kept.bins, kept.r, kept.point, kept.ring,
-                                               kept.cut_ok, kept.t, cand, cnt[cand], n,
-                                               kept.ring_picks is None)
+                                               kept.cut_ok, kept.t, cand, cnt[cand], n, True)
     med = np.array([_median_deg(lo, hi) for lo, hi in stats[:, :2].tolist()])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
     best = int(tied[np.argmax(med[tied])])
     ring = int(cand[best])
     spread = (_deg(float(stats[best, 2])), _deg(float(stats[best, 3])))
-    if picks is None or ranges is None:
-        assert kept.ring_picks is not None
-        return ring, spread, (kept.ring_picks[0][ring], kept.ring_picks[1][ring])
+    assert picks is not None and ranges is not None
     return ring, spread, (picks[best], ranges[best])
 
 
@@ -305,18 +301,15 @@ def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
     if not has_ring:
         rings = infer_rings(np.arctan(kept.t))  # all finite here
         on = kept.cut_ok.view(bool)
-        kept = kept._replace(ring=rings, ring_picks=None,
+        kept = kept._replace(ring=rings,
                              ring_count=np.bincount(rings[on], minlength=1),
                              ring_tsum=np.bincount(rings[on], weights=kept.t[on],
                                                    minlength=1).astype(np.float64))
     if not kept.ring_count.any():  # no point within the cut's range
         return _binning.pick_band(kept.bins, kept.r, kept.point, kept.t, kept.cut_ok, -1.0, n), None
     if cut_ring >= 0:
-        if kept.ring_picks is not None and int(cut_ring) < kept.ring_count.size:
-            pick = (kept.ring_picks[0][cut_ring], kept.ring_picks[1][cut_ring])
-        else:
-            pick = _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
-                                      int(cut_ring), n)
+        pick = _binning.pick_ring(kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok,
+                                  int(cut_ring), n)
         if int(cut_ring) >= kept.ring_count.size or not kept.ring_count[cut_ring]:
             present = np.flatnonzero(kept.ring_count)
             return pick, EmptyScanWarning(
@@ -409,7 +402,7 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
         float(params.room_height_max), float(params.object_height_min),
         float(params.object_height_max))
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
-                 k["ring_count"], k["ring_tsum"], k["ring_picks"])
+                 k["ring_count"], k["ring_tsum"])
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
         warnings.warn(cut_problem, stacklevel=2)
