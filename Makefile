@@ -7,7 +7,10 @@ JOBS   ?= 2
 
 .PHONY: install build-deps demo test lint figures figures-ci bench fuzz samples clean
 
-$(STAMP): pyproject.toml
+KERNELS := $(wildcard scanfusion_cli/*/*.pyx scanfusion_cli/*/*.h)
+
+# the compiled kernels are rebuilt when their sources change (an editable install builds them)
+$(STAMP): pyproject.toml $(KERNELS)
 	@$(MAKE) --no-print-directory build-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
