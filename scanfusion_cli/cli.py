@@ -8,26 +8,30 @@ Heavy imports (numpy is fine; pandas, matplotlib) happen inside the commands tha
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import click
 
 from scanfusion_cli import __version__
 from scanfusion_cli.errors import (
+    EXIT_HANGUP,
     EXIT_INTERRUPTED,
     EXIT_PARTIAL,
     EXIT_SOME_FAILED,
     Interrupted,
     ScanfusionError,
 )
+
+if TYPE_CHECKING:
+    from scanfusion_cli.pipeline import RunResult
 
 EXIT_HELP = f"""
 \b
@@ -41,8 +45,12 @@ Exit codes:
        messages); the last stderr line, "scanfusion: partial result: ...", says where
   {EXIT_SOME_FAILED}    `sweep`, `batch`: some tasks failed (their rows in the table say why); the
        others' results are complete
+  {EXIT_HANGUP}  `fuse`/`extract` ended by SIGHUP (a closed terminal or ssh session): as 130
   {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM): "scanfusion: interrupted: ..." says what is
        left; see `scanfusion fuse --help`
+\b
+Output streams: results (info, the summary of fuse/extract, metrics tables) go to stdout;
+progress, warnings, notes, "wrote ..." and errors go to stderr.
 """
 
 
@@ -143,35 +151,90 @@ def _fmt_duration(ns: int) -> str:
 
 
 @contextmanager
-def progress_bar(total: int, label: str) -> Iterator[Callable[[int, int], None] | None]:
-    """A progress callback(done, total) drawing a bar on a terminal; None elsewhere."""
-    if not sys.stderr.isatty() or total <= 0:
-        yield None
+def progress_bar(total: int, label: str, *, lines: bool = False
+                 ) -> Iterator[Callable[[int, int], None] | None]:
+    """A progress callback(done, total) drawing a bar on a terminal. Elsewhere (a log, CI,
+    `tee`, nohup) None, or with ``lines`` a plain line every PROGRESS_EVERY_S seconds: done,
+    rate, ETA. ``total`` 0: the callback's own total."""
+    if not sys.stderr.isatty():
+        yield _progress_lines(label) if lines else None
         return
-    with click.progressbar(length=total, label=label, file=sys.stderr,
-                           show_eta=True, show_percent=True) as bar:
-        state = {"done": 0}
+    state: dict[str, Any] = {"done": 0, "bar": None}
 
-        def update(done: int, _total: int) -> None:
-            if done > state["done"]:
-                bar.update(done - state["done"])
-                state["done"] = done
+    def update(done: int, n: int) -> None:
+        if state["bar"] is None:
+            length = total or n
+            if length <= 0:
+                return
+            state["bar"] = stack.enter_context(click.progressbar(
+                length=length, label=label, file=sys.stderr, show_eta=True,
+                show_percent=True))
+        if done > state["done"]:
+            state["bar"].update(done - state["done"])
+            state["done"] = done
 
+    from contextlib import ExitStack
+
+    with ExitStack() as stack:
         yield update
 
 
+#: Seconds between two progress lines when stderr is not a terminal.
+PROGRESS_EVERY_S = 5.0
+
+
+def _progress_lines(label: str) -> Callable[[int, int], None]:
+    t0 = time.monotonic()
+    state = {"next": t0 + PROGRESS_EVERY_S}
+
+    def update(done: int, total: int) -> None:
+        now = time.monotonic()
+        if now < state["next"]:
+            return
+        state["next"] = now + PROGRESS_EVERY_S
+        rate = done / (now - t0) if now > t0 else 0.0
+        line = f"{label}: {done} frames"
+        if total > 0:
+            line += f" of ~{total} ({min(done / total, 1.0):.0%})"
+        line += f", {rate:.1f} frames/s"
+        if total > done and rate > 0:
+            line += f", ETA {_fmt_eta((total - done) / rate)}"
+        _echo_err(line)
+
+    return update
+
+
+def _fmt_eta(seconds: float) -> str:
+    m, s = divmod(int(seconds + 0.5), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def _echo_err(line: str) -> None:
+    """A line on stderr; nothing when stderr is gone (a terminal closed: SIGHUP)."""
+    try:
+        click.echo(line, err=True)
+    except OSError:
+        pass
+
+
 @contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises KeyboardInterrupt, so `kill` is handled like Ctrl-C."""
+def sigterm_as_interrupt(hangup: bool = False) -> Iterator[None]:
+    """SIGTERM (and with ``hangup`` SIGHUP, unless ignored: nohup) raises KeyboardInterrupt,
+    so `kill` is handled like Ctrl-C."""
 
     def handler(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    old = signal.signal(signal.SIGTERM, handler)
+    sigs = [signal.SIGTERM]
+    if hangup and signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        sigs.append(signal.SIGHUP)
+    old = {sig: signal.signal(sig, handler) for sig in sigs}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def _load_config(params: str | None, sets: tuple[str, ...], base: Any = None) -> Any:
@@ -419,94 +482,7 @@ def _wrap(text: str, width: int) -> list[str]:
 
 
 # ---------------------------------------------------------------------------- fuse/extract
-def _run_summary(res: Any, verb: str) -> None:
-    rate = res.frames / res.wall_seconds if res.wall_seconds > 0 else 0.0
-    click.echo(f"{verb} {res.frames} frames of {res.lidar_topic} in {res.wall_seconds:.1f} s "
-               f"({rate:.0f} frames/s)", err=True)
-    if res.frames:
-        beams = ", ".join(f"{k} {v / res.frames:.0f}" for k, v in res.beams_sum.items())
-        lines = res.lines_sum.get("slam", 0) / res.frames
-        cut_lines = res.lines_sum.get("cut", 0) / res.frames
-        click.echo(f"  mean points per cloud {res.points_sum / res.frames:.0f}; mean beams with "
-                   f"a return per scan: {beams}", err=True)
-        click.echo(f"  mean RANSAC lines per frame: 2D cut {cut_lines:.1f}, SLAM scan "
-                   f"{lines:.1f}", err=True)
-    if res.empty_frames:
-        click.echo(f"  {res.empty_frames} clouds were empty (their scans hold no return)",
-                   err=True)
-    if res.warnings:
-        click.echo(f"  warning: {res.warnings} frames: {res.warning_first}", err=True)
-    if res.radar_topic is not None:
-        by = " by log time" if res.sync_clock == "log" else ""
-        click.echo(f"  radar {res.radar_topic}: {res.radar_scans} scans; {res.paired} frames "
-                   f"paired{by} (|dt| mean {res.mean_pair_dt_s * 1e3:.0f} ms, max "
-                   f"{res.max_pair_dt_s * 1e3:.0f} ms), {res.unpaired} unpaired", err=True)
-        if res.unpaired:
-            if res.clocks_disagree and res.clock_skew_s is not None:
-                way_out = (f"the radar's header stamps are {res.clock_skew_s:+.3f} s off the "
-                           f"LiDAR's for messages logged together: if the sensors stamp with "
-                           f"different clocks, pair by log time with --set sync_clock=log")
-            else:
-                way_out = "raise it with --set sync_tolerance=SECONDS if the radar is slow"
-            click.echo(f"  warning: {res.unpaired} frames had no radar scan within "
-                       f"sync_tolerance: they have LiDAR scans but no fused scans; {way_out}",
-                       err=True)
-    if res.mount_disagrees and res.radar_mount is not None:
-        x, y, yaw = res.radar_mount
-        fix = res.rotation_calibration_deg + (res.mount_yaw_mismatch_deg or 0.0)
-        fix = (fix + 180.0) % 360.0 - 180.0
-        click.echo(f"  warning: /tf_static turns the radar frame '{res.radar_frame}' by "
-                   f"{math.degrees(yaw):+.1f} deg in '{res.lidar_frame}' ({math.hypot(x, y):.2f} "
-                   f"m from it), but the radar scans were turned by "
-                   f"{res.radar_offset_deg:+.1f} deg (MPR_Version + Rotation_calibration): if "
-                   f"/tf_static is right, --set Rotation_calibration={fix:g}", err=True)
-    if res.skipped:
-        what = f"{res.skipped - res.skipped_chunks} undecodable messages"
-        if res.skipped_chunks:
-            what += f" and {res.skipped_chunks} damaged chunks"
-        click.echo(f"  skipped {what} (first: {res.skipped_first})", err=True)
-    for note in res.notes:
-        click.echo(f"  note: {note}", err=True)
-    rows = res.share_table()
-    if rows:
-        click.echo(f"  {'strategy':<10} {'scan':<10} {'frames':>6} {'A_Radar':>8} "
-                   f"{'LiDAR':>7} {'radar':>7} {'fused':>7}", err=True)
-        for r in rows:
-            click.echo(f"  {r['strategy']:<10} {r['kind']:<10} {r['frames']:>6} "
-                       f"{r['mean_a_radar']:>8.3f} {r['share_lidar']:>7.1%} "
-                       f"{r['share_radar']:>7.1%} {r['share_fused']:>7.1%}", err=True)
-    stages = ", ".join(f"{k} {v:.2f}" for k, v in
-                       sorted(res.stage_seconds.items(), key=lambda kv: -kv[1]))
-    click.echo(f"  time per stage (s): {stages}", err=True)
-    size = Path(res.output)
-    if size.exists():
-        nbytes = size.stat().st_size if size.is_file() else sum(
-            p.stat().st_size for p in size.rglob("*") if p.is_file())
-        click.echo(f"wrote {res.output} ({_human_size(nbytes)}, {res.messages_written} "
-                   f"messages)", err=True)
-
-
 ABANDONED = "the output was abandoned: no file (and no temporary) was written"
-
-
-def _finish_run(res: Any) -> None:
-    if res.interrupted:
-        click.echo(f"scanfusion: interrupted: {res.output} is a valid file holding the "
-                   f"{res.frames} frames read so far", err=True)
-        sys.exit(EXIT_INTERRUPTED)
-    if res.partial:
-        click.echo(f"scanfusion: partial result: {_one_line(res.partial)}; {res.output} holds "
-                   f"the {res.frames} frames before the damage", err=True)
-        sys.exit(EXIT_PARTIAL)
-    if res.skipped:
-        what = f"{res.skipped - res.skipped_chunks} undecodable messages"
-        if res.skipped_chunks:
-            what += f" and {res.skipped_chunks} damaged chunks"
-        click.echo(f"scanfusion: partial result: skipped {what} (first: "
-                   f"{_one_line(res.skipped_first or '?')}); {res.output} holds the other "
-                   f"{res.frames} frames", err=True)
-        sys.exit(EXIT_PARTIAL)
-
 
 RUN_HELP = f"""
 \b
@@ -527,17 +503,85 @@ record, as `rosbag reindex` / `mcap recover` would. --keep-going skips undecodab
 and damaged chunks instead, counts them in the summary, goes on, and also exits {EXIT_PARTIAL}.
 A damaged index or summary alone loses nothing (the line says so) but still exits {EXIT_PARTIAL}.
 \b
-Ctrl-C / SIGTERM: the run stops after the message in hand; OUT is completed with every
-frame read so far, each with all its scans (a valid file), exit code {EXIT_INTERRUPTED}. A second
-Ctrl-C while that happens abandons the output: no OUT and no temporary are left (exit code
-{EXIT_INTERRUPTED} too).
+Ctrl-C / SIGTERM / SIGHUP: the run stops after the message in hand; OUT is completed with
+every frame read so far, each with all its scans (a valid file), exit code {EXIT_INTERRUPTED}
+({EXIT_HANGUP} for SIGHUP, a closed terminal or ssh session; under nohup SIGHUP is ignored).
+A second signal while that happens abandons the output: no OUT and no temporary are left
+(exit code {EXIT_INTERRUPTED} too).
+\b
+--jobs N: the frames are extracted and fused in N worker processes (default: the cores this
+process may use; bags of a few frames run in one). The output is byte for byte the one of
+--jobs 1, and the damage and signal rules above hold alike.
+\b
+--start / --end: seconds from the bag's first message (its log time), as `ros2 bag play
+--start-offset`; a message at exactly --start is in, one at exactly --end is out. /tf_static
+before --start is kept (it holds for the whole bag).
+\b
+Streams: the summary goes to stdout; progress (a bar on a terminal, else a line every few
+seconds), warnings, "wrote ..." and the last line of a partial run go to stderr.
 """
+
+
+def run_options(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """The options `fuse` and `extract` share."""
+    opts = [
+        click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
+                     help="Output file: .mcap (default contract), .bag (ROS 1) or a rosbag2 "
+                          "folder."),
+        params_option, set_option, lidar_topic_option,
+        click.option("--jobs", "-j", type=int, default=None, metavar="N",
+                     help="Worker processes for the frames [default: the cores this process "
+                          "may use]; the output is the same for any N."),
+        click.option("--start", "start_s", type=float, default=None, metavar="SECONDS",
+                     help="Begin at this time after the bag's first message (inclusive)."),
+        click.option("--end", "end_s", type=float, default=None, metavar="SECONDS",
+                     help="Stop at this time after the bag's first message (exclusive)."),
+        click.option("--passthrough", "passthrough", multiple=True, metavar="TOPIC",
+                     help="Copy this topic to the output (repeatable) [default: /tf, "
+                          "/tf_static and odometry, by type]."),
+        click.option("--no-passthrough", is_flag=True, help="Copy no other topic."),
+        format_option, force_option, keep_going_option, lidar_model_option,
+    ]
+    for opt in reversed(opts):
+        fn = opt(fn)
+    return fn
+
+
+def _run(command: str, input_path: Path, params_file: str | None, sets: tuple[str, ...],
+         passthrough: tuple[str, ...], no_passthrough: bool, jobs: int | None,
+         **fields: Any) -> None:
+    """`fuse` / `extract`: run, print the result's report, exit with its code."""
+    from scanfusion_cli import pipeline
+
+    click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
+    if passthrough and no_passthrough:
+        raise pipeline.PipelineError("give --passthrough TOPIC or --no-passthrough, not both")
+    cfg = _load_config(params_file, sets)
+    fields.update(config=cfg, jobs=pipeline.default_jobs() if jobs is None else jobs,
+                  passthrough=() if no_passthrough else (passthrough or None))
+    fn = pipeline.fuse if command == "fuse" else pipeline.extract
+    label = "fusing" if command == "fuse" else "extracting"
+    with progress_bar(0, label, lines=True) as prog, sigterm_as_interrupt(hangup=True):
+        res = fn(input_path, fields.pop("output"), progress=prog, **fields)
+    _report(res)
+
+
+def _report(res: RunResult) -> None:
+    """Print the result's lines (a vanished stderr, after SIGHUP, loses only them)."""
+    out, err = res.report()
+    for line in out:
+        try:
+            click.echo(line)
+        except OSError:
+            break
+    for line in err:
+        _echo_err(line)
+    if res.exit_code:
+        sys.exit(res.exit_code)
 
 
 @main.command(epilog=RUN_HELP)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-              help="Output file: .mcap (default contract), .bag (ROS 1) or a rosbag2 folder.")
 @click.option("--algorithm", "algorithm",
               type=click.Choice(["all", "heuristic", "model", "gridbased"],
                                 case_sensitive=False),
@@ -545,83 +589,27 @@ Ctrl-C while that happens abandons the output: no OUT and no temporary are left 
 @click.option("--namespace", default=None,
               help="Prefix of the fused topics (default /<strategy>/; with a single "
                    "--algorithm the document's plain names /fused_scan_2D, ...).")
-@params_option
-@set_option
-@lidar_topic_option
 @radar_topic_option
-@format_option
-@force_option
-@keep_going_option
-@lidar_model_option
-def fuse(input_path: Path, output: Path, algorithm: str | None, namespace: str | None,
-         params_file: str | None, sets: tuple[str, ...], lidar_topic: str | None,
-         radar_topic: str | None, fmt: str | None, force: bool, keep_going: bool,
-         lidar_model: str | None) -> None:
+@run_options
+def fuse(input_path: Path, algorithm: str | None, **kw: Any) -> None:
     """Fuse a bag's LiDAR and radar: writes the four virtual LiDAR scans, /mpr_scan_fixed and,
     per strategy, /<strategy>/fused_scan_2D, _obstacles and _slam (intensities = source of
     each beam: 0 none, 1 LiDAR, 2 radar, 3 fused). The effective parameters are stored in the
     output's metadata record `scanfusion`."""
-    from scanfusion_cli import pipeline
-
-    click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
-    cfg = _load_config(params_file, sets)
     algs = None
     if algorithm is not None:
         algorithm = algorithm.lower()
         algs = ("heuristic", "model", "gridbased") if algorithm == "all" else (algorithm,)
-    with open_total(input_path, lidar_topic) as total, progress_bar(total, "fusing") as prog, \
-            sigterm_as_interrupt():
-        res = pipeline.fuse(input_path, output, config=cfg, algorithms=algs,
-                            lidar_topic=lidar_topic, radar_topic=radar_topic,
-                            namespace=namespace, fmt=fmt, force=force, keep_going=keep_going,
-                            lidar_model=lidar_model, progress=prog)
-    _run_summary(res, "fused")
-    _finish_run(res)
+    _run("fuse", input_path, algorithms=algs, **kw)
 
 
 @main.command(epilog=RUN_HELP)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-              help="Output file (.mcap, .bag or a rosbag2 folder).")
-@params_option
-@set_option
-@lidar_topic_option
-@format_option
-@force_option
-@keep_going_option
-@lidar_model_option
-def extract(input_path: Path, output: Path, params_file: str | None, sets: tuple[str, ...],
-            lidar_topic: str | None, fmt: str | None, force: bool, keep_going: bool,
-            lidar_model: str | None) -> None:
+@run_options
+def extract(input_path: Path, **kw: Any) -> None:
     """The LiDAR half (velodyne_to_laserscan): the four virtual 2D scans of every cloud, with
     RANSAC line membership in intensities (1.0 on a line). Needs no radar."""
-    from scanfusion_cli import pipeline
-
-    click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
-    cfg = _load_config(params_file, sets)
-    with open_total(input_path, lidar_topic) as total, progress_bar(total, "extracting") as prog, \
-            sigterm_as_interrupt():
-        res = pipeline.extract(input_path, output, config=cfg, lidar_topic=lidar_topic, fmt=fmt,
-                               force=force, keep_going=keep_going, lidar_model=lidar_model,
-                               progress=prog)
-    _run_summary(res, "extracted")
-    _finish_run(res)
-
-
-@contextmanager
-def open_total(path: Path, lidar_topic: str | None) -> Iterator[int]:
-    """The number of LiDAR frames (for the progress bar); 0 when it cannot be known cheaply."""
-    if not sys.stderr.isatty():
-        yield 0
-        return
-    from scanfusion_cli.io import open_bag
-
-    try:
-        with open_bag(path) as bag:
-            total = bag.find_topic("lidar", lidar_topic).count
-    except ScanfusionError:
-        total = 0  # the run itself reports the problem
-    yield total
+    _run("extract", input_path, **kw)
 
 
 # ------------------------------------------------------------------------------- metrics

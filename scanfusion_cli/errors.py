@@ -14,6 +14,7 @@ EXIT_USAGE = 2  # click's own code for a bad command line
 EXIT_PARTIAL = 3  # damaged input: a valid output of everything before the damage was written
 EXIT_SOME_FAILED = 4  # sweep/batch: some tasks failed (their rows say why); the others are done
 EXIT_INTERRUPTED = 130  # SIGINT/SIGTERM: see `fuse --help` for what is left on disk
+EXIT_HANGUP = 129  # SIGHUP (128 + 1; a dropped ssh session): handled as SIGTERM otherwise
 
 
 class ScanfusionError(Exception):

@@ -26,7 +26,7 @@ from scanfusion_cli.config import (
 )
 from scanfusion_cli.io import open_bag, ros2_store, scan_from_msg
 from scanfusion_cli.io.messages import cloud_from_msg
-from scanfusion_cli.pipeline import Pairer, PipelineError, _Pending, extract, fuse
+from scanfusion_cli.pipeline import Frame, Pairer, PipelineError, extract, fuse
 from scanfusion_cli.types import Scan, full_circle
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
@@ -182,12 +182,12 @@ def _pair(lidar: list[int], radar: list[int], order: list[tuple[str, int]], tol_
     out: dict[int, int | None] = {}
     for kind, t in order:
         if kind == "l":
-            p.add_lidar(_Pending(t, None))
+            p.add_lidar(Frame(t, None))
         else:
-            p.add_radar(_scan(t))
-        for item, r, _ in p.ready():
+            p.add_radar(_scan(t), t)
+        for item, r, *_ in p.ready():
             out[item.stamp_ns] = None if r is None else r.stamp_ns
-    for item, r, _ in p.ready(final=True):
+    for item, r, *_ in p.ready(final=True):
         out[item.stamp_ns] = None if r is None else r.stamp_ns
     assert sorted(out) == sorted(lidar)
     return out
@@ -253,7 +253,7 @@ def test_fuse_with_a_1hz_radar_and_unpaired_frames_counted(tmp_path: Path) -> No
     res = fuse(bag, tmp_path / "a.mcap")
     assert (res.frames, res.paired, res.unpaired) == (30, 30, 0)
     assert res.radar_scans == 4  # at 0.02, 1.02, 2.02 and, after the last frame, 3.02 s
-    assert res.max_pair_dt_s <= 0.5 + 1e-9
+    assert res.pairing.max_dt_s <= 0.5 + 1e-9
     tight = fuse(bag, tmp_path / "b.mcap", config=load_config(overrides={"sync_tolerance": 0.1}))
     assert tight.paired + tight.unpaired == 30
     # frames at 0.0, 0.1 of each second pair with the scan at x.02; the rest are unpaired
@@ -323,9 +323,9 @@ def test_a_radar_on_another_clock_is_named_and_paired_by_log_time(tmp_path: Path
         radar_log_delay_ns=10_000_000))
     res = fuse(bag, tmp_path / "header.mcap", algorithms=("heuristic",))
     assert (res.frames, res.paired, res.unpaired, res.radar_scans) == (20, 0, 20, 20)
-    assert res.clock_skew_s == pytest.approx(1000.0 - 0.010, abs=1e-9)
-    assert res.clocks_disagree
-    assert res.radar_mount is None and not res.mount_disagrees  # no /tf_static to judge by
+    assert res.pairing.clock_skew_s == pytest.approx(1000.0 - 0.010, abs=1e-9)
+    assert res.pairing.clocks_disagree
+    assert res.mount.tf_static is None and not res.mount.disagrees  # no /tf_static to judge by
     r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "cli.mcap"),
                                   "--algorithm", "heuristic"], catch_exceptions=False)
     assert r.exit_code == 0
@@ -334,8 +334,8 @@ def test_a_radar_on_another_clock_is_named_and_paired_by_log_time(tmp_path: Path
     log_cfg = load_config(overrides={"sync_clock": "log"})
     res = fuse(bag, tmp_path / "log.mcap", config=log_cfg, algorithms=("heuristic",))
     assert (res.frames, res.paired, res.unpaired) == (20, 20, 0)
-    assert res.mean_pair_dt_s == pytest.approx(0.030) and res.max_pair_dt_s == pytest.approx(0.030)
-    assert not res.clocks_disagree
+    assert res.pairing.mean_dt_s == pytest.approx(0.030) and res.pairing.max_dt_s == pytest.approx(0.030)
+    assert not res.pairing.clocks_disagree
     lidar_stamps = [STAMP0 + i * 100_000_000 for i in range(20)]
     fused = _radar_ranges_of_fused(tmp_path / "log.mcap")
     assert sorted(fused) == lidar_stamps
@@ -359,9 +359,9 @@ def test_a_slow_radar_stamped_a_turn_before_it_is_logged_is_not_another_clock(
         25, radar_period_ns=10**9, radar_clock_ns=0, radar_log_delay_ns=10**9))
     res = fuse(bag, tmp_path / "a.mcap", algorithms=("heuristic",))
     assert (res.frames, res.paired, res.unpaired, res.radar_scans) == (25, 25, 0, 3)
-    assert res.clock_skew_s == pytest.approx(-1.0, abs=1e-9)
-    assert res.radar_period_s == pytest.approx(1.0, abs=1e-9)
-    assert not res.clocks_disagree
+    assert res.pairing.clock_skew_s == pytest.approx(-1.0, abs=1e-9)
+    assert res.pairing.radar_period_s == pytest.approx(1.0, abs=1e-9)
+    assert not res.pairing.clocks_disagree
     fused = _radar_ranges_of_fused(tmp_path / "a.mcap")
     for i in range(25):  # scan k at k + 0.02 s is the nearest in stamp to frames 10k-4..10k+5
         k = min(range(3), key=lambda k: abs(k * 10**9 + 20_000_000 - i * 100_000_000))
@@ -405,9 +405,9 @@ def test_a_radar_mount_in_tf_static_that_the_parameters_contradict_is_reported(
 
     bag = write_bag(tmp_path / "mount.mcap", "mcap", msgs())
     res = fuse(bag, tmp_path / "a.mcap", algorithms=("heuristic",))
-    assert (res.lidar_frame, res.radar_frame) == ("velodyne", "radar")
-    assert res.radar_mount == pytest.approx((0.0, -0.15, math.pi / 2), abs=1e-9)
-    assert res.mount_yaw_mismatch_deg == pytest.approx(90.0) and res.mount_disagrees
+    assert (res.mount.lidar_frame, res.mount.radar_frame) == ("velodyne", "radar")
+    assert res.mount.tf_static == pytest.approx((0.0, -0.15, math.pi / 2), abs=1e-9)
+    assert res.mount.yaw_mismatch_deg == pytest.approx(90.0) and res.mount.disagrees
     r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "cli.mcap"),
                                   "--algorithm", "heuristic"], catch_exceptions=False)
     assert r.exit_code == 0
@@ -416,11 +416,11 @@ def test_a_radar_mount_in_tf_static_that_the_parameters_contradict_is_reported(
     assert "--set Rotation_calibration=90" in r.stderr
     ok = fuse(bag, tmp_path / "b.mcap", algorithms=("heuristic",),
               config=load_config(overrides={"Rotation_calibration": 90.0}))
-    assert ok.mount_yaw_mismatch_deg == pytest.approx(0.0, abs=1e-9) and not ok.mount_disagrees
+    assert ok.mount.yaw_mismatch_deg == pytest.approx(0.0, abs=1e-9) and not ok.mount.disagrees
     # ORU radars are mounted turned by 180 deg: that part of the yaw counts too
     oru = fuse(bag, tmp_path / "c.mcap", algorithms=("heuristic",),
                config=load_config(overrides={"MPR_Version": "ORU"}))
-    assert oru.mount_yaw_mismatch_deg == pytest.approx(-90.0)
+    assert oru.mount.yaw_mismatch_deg == pytest.approx(-90.0)
     r = CliRunner().invoke(main, ["fuse", str(bag), "-o", str(tmp_path / "d.mcap"),
                                   "--algorithm", "heuristic", "--set", "MPR_Version=ORU"],
                            catch_exceptions=False)

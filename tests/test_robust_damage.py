@@ -410,7 +410,8 @@ def test_undecodable_message_keep_going(tmp_path: Path, check_mcap: Any) -> None
 
 def test_partial_result_through_a_real_process(tmp_path: Path, bags: dict[str, Path],
                                                check_mcap: Any) -> None:
-    """The same as a user sees it: a real process, exit 3, the summary then one last line."""
+    """The same as a user sees it: a real process, exit 3, the summary on stdout, one last
+    line on stderr."""
     src = bags["mcap"]
     lay = mcap_layout(src)
     bag = damaged(src, tmp_path / "cut.mcap", cut=lay["chunks"][2][0] + 4)
@@ -419,8 +420,8 @@ def test_partial_result_through_a_real_process(tmp_path: Path, bags: dict[str, P
                         "heuristic"], capture_output=True,
                        text=True, timeout=300)
     assert_partial(p.returncode, p.stderr, out, check_mcap, "cut short")
-    assert p.stdout == ""
-    assert p.stderr.splitlines()[0].startswith("fused ")  # the summary comes first
+    assert p.stdout.splitlines()[0].startswith("fused ")  # the summary: a result, on stdout
+    assert not any(line.startswith("fused ") for line in p.stderr.splitlines())
 
 
 def test_info_reports_the_damage(tmp_path: Path, bags: dict[str, Path]) -> None:

@@ -81,7 +81,7 @@ def fused_ok(tmp_path: Path, msgs: Msgs, check_mcap: Any, *, config: Config = CF
     bag = write_bag(tmp_path / f"in.{'bag' if fmt == 'bag' else 'mcap'}", fmt, msgs)
     out = tmp_path / "out.mcap"
     res = fuse(bag, out, config=config, algorithms=ALGS)
-    assert res.complete, (res.partial, res.skipped_first)
+    assert res.complete, (res.partial, res.damage.skipped_first)
     counts = check_mcap(out)
     scans: dict[str, list[Any]] = {}
     with open_bag(out) as b:
@@ -120,7 +120,7 @@ def empty_cloud(t: int) -> Any:
 
 def test_empty_clouds(tmp_path: Path, check_mcap: Any) -> None:
     res, scans = fused_ok(tmp_path, run(6, lambda i, t: empty_cloud(t), None), check_mcap)
-    assert res.frames == 6 and res.empty_frames == 6 and res.paired == 6
+    assert res.frames == 6 and res.scans.empty_frames == 6 and res.paired == 6
     for topic in LIDAR_SCAN_TOPICS.values():
         assert all(np.isinf(s.ranges).all() for s in scans[topic])
     # no LiDAR return at all: the fused scans hold only radar (or nothing)
@@ -168,7 +168,7 @@ def test_clouds_of_a_scanner_without_rings(tmp_path: Path, check_mcap: Any) -> N
 
     res, scans = fused_ok(tmp_path, run(4, livox, None), check_mcap)
     assert res.frames == 4 and res.warnings == 4
-    assert res.warning_first is not None and "no laser ring near horizontal" in res.warning_first
+    assert res.scans.warning_first is not None and "no laser ring near horizontal" in res.scans.warning_first
     for s in scans["/laser_scan_with_ransac_2D_cut"]:
         r = s.ranges[np.isfinite(s.ranges)]
         assert r.size > 100  # ~340 band points over 720 bins
@@ -335,6 +335,6 @@ def test_gap_of_minutes(tmp_path: Path, check_mcap: Any) -> None:
 
     res, scans = fused_ok(tmp_path, run(10, None, None, stamp=stamp), check_mcap)
     assert res.frames == 10 and res.paired == 10 and res.unpaired == 0
-    assert res.max_pair_dt_s < 0.1
+    assert res.pairing.max_dt_s < 0.1
     stamps = [s.stamp_ns for s in scans["/heuristic/fused_scan_slam"]]
     assert stamps == [stamp(i) for i in range(10)]

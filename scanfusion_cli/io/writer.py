@@ -26,7 +26,7 @@ from __future__ import annotations
 import os
 import shutil
 import struct
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +100,23 @@ def _header_stamps(msg: Any) -> Iterator[tuple[str, int]]:
             yield f"transforms[{k}].header.stamp", int(getattr(st, "sec", 0))
 
 
+def _encode_cdr(msg: Any, msgtype: str) -> bytes:
+    return bytes(ros2_store().serialize_cdr(msg, msgtype))
+
+
+def _encode_ros1(msg: Any, msgtype: str) -> bytes:
+    ensure_ros1_type(msgtype)
+    return bytes(ros1_store().serialize_ros1(to_ros1(msg, msgtype), msgtype))
+
+
+def encoder_for(kind: str) -> Callable[[Any, str], bytes]:
+    """How the writer of format ``kind`` (:data:`FORMATS`) serialises ``(msg, msgtype)``: the
+    bytes it stores (CDR; ROS 1 for "bag"). Pure, so another process can serialise for it:
+    :meth:`BagWriter.write_bytes` stores the result as :meth:`BagWriter.write` would. A stamp
+    the message cannot hold raises struct.error or OverflowError (``write`` says which)."""
+    return _encode_ros1 if kind == "bag" else _encode_cdr
+
+
 class BagWriter:
     """Base of the writers: atomic commit (:class:`~scanfusion_cli.io.outputs.Output`), topic
     registry, context management.
@@ -114,6 +131,8 @@ class BagWriter:
     LOG_TIME_TEXT = "log times from 1970 on"
     #: the writer creates the temporary itself (rosbags' writers refuse an existing path)
     creates_tmp = False
+    #: the format (FORMATS) it writes, for encoder_for
+    kind = "mcap"
 
     def __init__(self, path: str | Path, *, force: bool = False,
                  inputs: Iterable[PathLike] = ()) -> None:
@@ -129,7 +148,7 @@ class BagWriter:
     def _add(self, topic: str, msgtype: str) -> None:
         raise NotImplementedError
 
-    def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
+    def _write_bytes(self, topic: str, stamp_ns: int, data: bytes) -> None:
         raise NotImplementedError
 
     def _finish(self) -> None:
@@ -160,18 +179,31 @@ class BagWriter:
         """Write one message (a ROS 2 store object) stamped ``stamp_ns`` (int ns)."""
         if self.topics.get(topic) != msg.__msgtype__:
             self.add_topic(topic, msg.__msgtype__)  # registers it, or refuses a type clash
+        stamp_ns = self._log_time(topic, stamp_ns)
+        try:
+            data = encoder_for(self.kind)(msg, self.topics[topic])
+        except (struct.error, OverflowError) as err:
+            raise self._stamp_error(topic, stamp_ns, msg, err) from err
+        self.write_bytes(topic, msg.__msgtype__, stamp_ns, data)
+
+    def write_bytes(self, topic: str, msgtype: str, stamp_ns: int, data: bytes) -> None:
+        """Write one message of ``msgtype`` serialised by ``encoder_for(self.kind)``."""
+        if self.topics.get(topic) != msgtype:
+            self.add_topic(topic, msgtype)
+        stamp_ns = self._log_time(topic, stamp_ns)
+        try:
+            self._write_bytes(topic, stamp_ns, data)
+        except OSError as err:
+            raise oserror(self.path, err) from err
+        self.count += 1
+
+    def _log_time(self, topic: str, stamp_ns: int) -> int:
         stamp_ns = int(stamp_ns)
         lo, hi = self.LOG_TIME_RANGE
         if not lo <= stamp_ns <= hi:
             raise StampError(f"{self.path}: the {topic} message at {describe_time(stamp_ns)} "
                              f"cannot be stored: this format holds {self.LOG_TIME_TEXT}")
-        try:
-            self._write(topic, stamp_ns, msg)
-        except OSError as err:
-            raise oserror(self.path, err) from err
-        except (struct.error, OverflowError) as err:
-            raise self._stamp_error(topic, stamp_ns, msg, err) from err
-        self.count += 1
+        return stamp_ns
 
     def _stamp_error(self, topic: str, stamp_ns: int, msg: Any, err: Exception) -> WriterError:
         lo, hi = STAMP_SEC_RANGE
@@ -261,11 +293,10 @@ class McapWriter(BagWriter):
         )
         self._seq[topic] = 0
 
-    def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
-        data = self._store.serialize_cdr(msg, self.topics[topic])
+    def _write_bytes(self, topic: str, stamp_ns: int, data: bytes) -> None:
         self._writer.add_message(
             channel_id=self._channels[topic], log_time=stamp_ns, publish_time=stamp_ns,
-            data=bytes(data), sequence=self._seq[topic],
+            data=data, sequence=self._seq[topic],
         )
         self._seq[topic] += 1
 
@@ -343,10 +374,10 @@ class Ros1BagWriter(_RosbagsWriter):
         ensure_ros1_type(msgtype)
         super()._add(topic, msgtype)
 
-    def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
-        msgtype = self.topics[topic]
-        data = self._store.serialize_ros1(to_ros1(msg, msgtype), msgtype)
-        self._writer.write(self._conns[topic], stamp_ns, bytes(data))
+    kind = "bag"
+
+    def _write_bytes(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        self._writer.write(self._conns[topic], stamp_ns, data)
 
 
 class Rosbag2Writer(_RosbagsWriter):
@@ -379,9 +410,10 @@ class Rosbag2Writer(_RosbagsWriter):
         except Exception as err:  # rosbags' WriterError
             raise self._out.error(err) from err
 
-    def _write(self, topic: str, stamp_ns: int, msg: Any) -> None:
-        data = self._store.serialize_cdr(msg, self.topics[topic])
-        self._writer.write(self._conns[topic], stamp_ns, bytes(data))
+    kind = "rosbag2"
+
+    def _write_bytes(self, topic: str, stamp_ns: int, data: bytes) -> None:
+        self._writer.write(self._conns[topic], stamp_ns, data)
 
     def _finish(self) -> None:
         super()._finish()

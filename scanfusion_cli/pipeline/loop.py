@@ -1,0 +1,567 @@
+"""The run loop: :class:`FrameLoop`, one object per run, stepping message by message through
+the named steps read -> pair -> extract -> fuse -> write -> finish.
+
+- **read** (:meth:`FrameLoop.read`): a message becomes an event; a LiDAR message's extraction is
+  handed to the executor (a job), a radar scan is fixed and a passed-through message serialised
+  here (they are light);
+- **pair** (:meth:`FrameLoop.step`, :meth:`FrameLoop.pair`): by stamps alone, frames meet radar
+  scans (:class:`~.pairing.Pairer`); a decided pair becomes a fusion job;
+- **extract** and **fuse** run in the executor (this process, or workers: :mod:`.workers`);
+- **write** (:meth:`FrameLoop.flush`): every step appends the writes (and the counts) it makes
+  to one queue, in the order of a serial run; the queue is written from its head as the jobs
+  there are done, so the file is the same whatever computed it;
+- **finish** (:meth:`FrameLoop.finish`): the frames still waiting are paired with what has been
+  read, and the result is made.
+
+With workers a step does not wait for its jobs: it assumes they succeed (they nearly always
+do). Before each step the loop keeps a checkpoint (the pairer's state, the queue's length).
+When a job at the head of the queue turns out bad in a way that changes the run (a frame that
+cannot be decoded is not paired; without keep_going a bad message ends the run), the loop
+returns to the checkpoint of the step that made it and steps again from there with what it
+now knows; the writes of the jobs before it are already right. So the output is byte for byte
+the serial run's, for any number of workers, and memory is bounded by the jobs in flight.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, NamedTuple
+
+from scanfusion_cli.config import (
+    FUSED_KINDS,
+    LIDAR_SCAN_TOPICS,
+    RADAR_FIXED_TOPIC,
+    Config,
+    fused_topic,
+)
+from scanfusion_cli.pipeline.pairing import DECIDE_LAG_S, ClockCheck, Frame, Pairer
+from scanfusion_cli.pipeline.result import (
+    Damage,
+    Pairing,
+    RadarMount,
+    RunResult,
+    ScanStats,
+    ShareStats,
+    Timing,
+)
+from scanfusion_cli.pipeline.work import (
+    LASERSCAN,
+    Bad,
+    FrameOut,
+    FusedOut,
+    frame_stamp,
+    passthrough,
+    radar_scan,
+)
+from scanfusion_cli.pipeline.workers import Executor, Job
+
+if TYPE_CHECKING:
+    from scanfusion_cli.io import Bag, Message, TopicInfo
+    from scanfusion_cli.io.writer import BagWriter
+    from scanfusion_cli.pipeline.options import RunOptions
+    from scanfusion_cli.types import Scan
+
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """What a run reads and writes, worked out from the options and the bag (see runner.py)."""
+
+    input: Path
+    output: Path
+    options: RunOptions
+    lidar: TopicInfo
+    radar: TopicInfo | None
+    passthrough: tuple[str, ...]
+    namespace: str | None
+    window_ns: tuple[int | None, int | None]
+    total: int  # LiDAR frames expected (for progress; an estimate with a window)
+
+    @property
+    def config(self) -> Config:
+        return self.options.config
+
+    @property
+    def topics(self) -> list[str]:
+        return [self.lidar.name] + ([self.radar.name] if self.radar else []) + \
+            list(self.passthrough)
+
+    @property
+    def fused_topics(self) -> list[str]:
+        """In the order of fuse_frame's scans: per strategy, per FUSED_KINDS."""
+        return [fused_topic(a, k, self.namespace) for a in self.options.algorithms
+                for k in FUSED_KINDS]
+
+
+# ------------------------------------------------------------------------------- events
+class LidarEvent(NamedTuple):
+    seq: int
+    log_ns: int
+    stamp_ns: int  # from the header (the job's value says the same)
+    job: Job
+
+
+class RadarEvent(NamedTuple):
+    seq: int
+    log_ns: int
+    fixed: Scan | None
+    data: bytes
+    bad: Bad | None
+
+
+class OtherEvent(NamedTuple):
+    seq: int
+    log_ns: int
+    topic: str
+    tf_static: Any  # the message, when it is a /tf_static one (for the mount check)
+    stamp_ns: int
+    msgtype: str
+    data: bytes
+    bad: Bad | None
+
+
+class EndEvent(NamedTuple):
+    """The stream ended: at the bag's end, at damage (``read_error``), or at a signal."""
+
+    seq: int
+    read_error: str | None
+    signum: int | None
+
+
+class FinalEvent(NamedTuple):
+    """Finish: the frames still waiting are paired with what has been read."""
+
+    seq: int
+
+
+Event = LidarEvent | RadarEvent | OtherEvent | EndEvent | FinalEvent
+
+
+class _Checkpoint(NamedTuple):
+    pairer: tuple[Any, ...]
+    next_slot: int
+    stop: str | None
+    end: EndEvent | None
+    final_stop: str | None
+
+
+# ------------------------------------------------------------------------------- tallies
+@dataclass
+class _Tally:
+    """The run's counts, added to as the queue is written (so in the serial run's order)."""
+
+    frames: int = 0
+    empty_frames: int = 0
+    points_sum: int = 0
+    beams_sum: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LIDAR_SCAN_TOPICS, 0))
+    lines_sum: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LIDAR_SCAN_TOPICS, 0))
+    warnings: int = 0
+    warning_first: str | None = None
+    radar_scans: int = 0
+    paired: int = 0
+    unpaired: int = 0
+    dt_sum: float = 0.0
+    max_dt_s: float = 0.0
+    skipped: int = 0
+    skipped_first: str | None = None
+    lidar_frame: str | None = None
+    radar_frame: str | None = None
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    shares: dict[str, dict[str, ShareStats]] = field(default_factory=dict)
+
+    def add_time(self, stage: str, seconds: float) -> None:
+        self.stage_seconds[stage] = self.stage_seconds.get(stage, 0.0) + seconds
+
+    def skip(self, err: Bad) -> None:
+        self.skipped += 1
+        self.skipped_first = self.skipped_first or str(err)
+
+
+class FrameLoop:
+    """One run's state and its steps (see the module docstring)."""
+
+    def __init__(self, plan: RunPlan, bag: Bag, writer: BagWriter, executor: Executor,
+                 progress: Any = None) -> None:
+        from scanfusion_cli.io import ros2_store
+        from scanfusion_cli.io.writer import encoder_for
+        from scanfusion_cli.poses import TfCollector
+
+        self.plan, self.bag, self.writer, self.ex = plan, bag, writer, executor
+        self.progress = progress
+        cfg = plan.config
+        self.keep_going = plan.options.keep_going
+        self.by_log = cfg.sync.sync_clock == "log"
+        self.encode = encoder_for(writer.kind)
+        self.store = ros2_store()
+        self.pairer = Pairer(int(cfg.sync.sync_tolerance * 1e9), int(DECIDE_LAG_S * 1e9))
+        self.clocks = ClockCheck()
+        self.mounts = TfCollector()  # /tf_static only: where the radar sits on the LiDAR
+        self.tally = _Tally(shares={a: {k: ShareStats() for k in FUSED_KINDS}
+                                    for a in plan.options.algorithms})
+        self.fused_topics = plan.fused_topics
+        self.speculative = executor.workers > 0
+        self.queue: deque[tuple[Any, ...]] = deque()  # (kind, owner seq, ...): the writes
+        self.flushed = 0  # slots written: the absolute index of queue[0]
+        self.next_slot = 0  # the absolute index of the next slot a step makes
+        self.buffer: deque[tuple[Event, _Checkpoint]] = deque()  # the steps since queue[0]'s
+        self.fusions: dict[tuple[int, int], Job] = {}  # (frame seq, radar seq) -> job
+        self.stop: str | None = None  # a bad message ended the run (without keep_going)
+        self.end: EndEvent | None = None
+        self.final_stop: str | None = None
+        self.seq = 0
+
+    # ---------------------------------------------------------------------------- read
+    def read(self, m: Message) -> Event:
+        """A message as an event: the LiDAR's extraction submitted, the rest done here."""
+        seq = self.seq
+        self.seq += 1
+        plan = self.plan
+        if m.topic == plan.lidar.name:
+            job = self.ex.frame(m.msg, m.log_time_ns)
+            stamp = frame_stamp(m.msg, m.log_time_ns)
+            if stamp is None:  # an unreadable header: know now what the frame gives
+                stamp = self.ex.value(job).stamp_ns
+            return LidarEvent(seq, m.log_time_ns, stamp, job)
+        if plan.radar is not None and m.topic == plan.radar.name:
+            t0 = time.perf_counter()
+            from scanfusion_cli.io import scan_to_msg
+
+            try:
+                fixed = radar_scan(m.msg, m.log_time_ns, plan.config.fusion)
+            except Bad as err:
+                return RadarEvent(seq, m.log_time_ns, None, b"", err)
+            t1 = time.perf_counter()
+            data = self.encode(scan_to_msg(fixed, self.store), LASERSCAN)
+            self.tally.add_time("radar", t1 - t0)
+            self.tally.add_time("write", time.perf_counter() - t1)
+            return RadarEvent(seq, m.log_time_ns, fixed, data, None)
+        t0 = time.perf_counter()
+        static = m.msg if m.topic.endswith("tf_static") and m.msgtype == TF_TYPE else None
+        try:
+            stamp, msgtype, data = passthrough(m.topic, m.msgtype, m.msg, m.log_time_ns,
+                                               self.encode)
+        except Bad as err:
+            return OtherEvent(seq, m.log_time_ns, m.topic, static, 0, "", b"", err)
+        self.tally.add_time("write", time.perf_counter() - t0)
+        return OtherEvent(seq, m.log_time_ns, m.topic, static, stamp, msgtype, data, None)
+
+    # ---------------------------------------------------------------------------- pair
+    def step(self, ev: Event) -> None:
+        """The state change of one event: its writes queued, the pairer told, pairs fused."""
+        if self.speculative:
+            self.buffer.append((ev, _Checkpoint(self.pairer.snapshot(), self.next_slot,
+                                                self.stop, self.end, self.final_stop)))
+        if isinstance(ev, LidarEvent):
+            ok = self._on_lidar(ev)
+        elif isinstance(ev, RadarEvent):
+            ok = self._on_radar(ev)
+        elif isinstance(ev, OtherEvent):
+            ok = self._on_other(ev)
+        elif isinstance(ev, EndEvent):
+            self.end = ev
+            return
+        else:
+            if self.plan.radar is not None:
+                self.pair(ev.seq, final=True)
+            return
+        if ok and self.plan.radar is not None:
+            self.pair(ev.seq)
+
+    def _on_lidar(self, ev: LidarEvent) -> bool:
+        out: FrameOut | None = ev.job.value
+        if out is not None and out.bad is not None:
+            self._push(("lidar_bad", ev.seq, out))
+            if not self.keep_going:
+                self.stop = self._stop_text(out.bad)
+            return False
+        self._push(("lidar", ev.seq, ev))
+        if self.plan.radar is not None:
+            self.pairer.add_lidar(Frame(ev.stamp_ns, ev.job,
+                                        ev.log_ns if self.by_log else None, ev.seq))
+        return True
+
+    def _on_radar(self, ev: RadarEvent) -> bool:
+        self._push(("radar", ev.seq, ev))
+        if ev.bad is not None or ev.fixed is None:
+            if not self.keep_going and ev.bad is not None:
+                self.stop = self._stop_text(ev.bad)
+            return False
+        self.pairer.add_radar(ev.fixed, ev.log_ns if self.by_log else ev.fixed.stamp_ns, ev.seq)
+        return True
+
+    def _on_other(self, ev: OtherEvent) -> bool:
+        self._push(("other", ev.seq, ev))
+        if ev.bad is not None:
+            if not self.keep_going:
+                self.stop = self._stop_text(ev.bad)
+            return False
+        return True
+
+    def _stop_text(self, err: Bad) -> str:
+        return f"{self.plan.input}: {err}; --keep-going skips such messages"
+
+    def pair(self, owner: int, final: bool = False) -> None:
+        """The frames decided now get their radar scan: a fusion job each, or 'unpaired'."""
+        for item, scan, dt_ns, scan_seq in self.pairer.ready(final):
+            if self._slot_taken():  # written already (stepping again after a bad job)
+                continue
+            if scan is None:
+                self.queue.append(("unpaired", owner))
+                continue
+            key = (item.seq, scan_seq)
+            job = self.fusions.get(key)
+            if job is None:
+                job = self.fusions[key] = self.ex.fusion(item.data, scan_seq, scan)
+            out: FusedOut | None = job.value
+            if out is not None and out.bad is not None:
+                if self.keep_going:  # the frame keeps its LiDAR scans, gets no fused ones
+                    self.queue.append(("fused_bad", owner, out))
+                    continue
+                self.next_slot -= 1  # (no slot: the run ends here, the batch's rest lost)
+                if final:
+                    self.final_stop = f"{self.plan.input}: {out.bad}"
+                else:
+                    self.stop = self._stop_text(out.bad)
+                return
+            self.queue.append(("fused", owner, item, job, dt_ns, key))
+
+    def _slot_taken(self) -> bool:
+        """Count the next slot; True when it was written already (do not make it again)."""
+        self.next_slot += 1
+        return self.next_slot <= self.flushed
+
+    def _push(self, slot: tuple[Any, ...]) -> None:
+        if not self._slot_taken():
+            self.queue.append(slot)
+
+    # --------------------------------------------------------------------------- write
+    def flush(self) -> None:
+        """Write the queue from its head while the jobs there are done."""
+        q = self.queue
+        while q:
+            slot = q[0]
+            kind = slot[0]
+            if kind == "lidar":
+                job = slot[2].job
+                if not job.done:
+                    return
+                out = self.ex.value(job)
+                if out.bad is not None:  # assumed good: step again from its checkpoint
+                    self._rollback(slot[1])
+                    continue
+            elif kind == "fused":
+                job = slot[3]
+                if not job.done:
+                    return
+                out = self.ex.value(job)
+                if out.bad is not None and not self.keep_going:
+                    self._rollback(slot[1])
+                    continue
+            q.popleft()
+            self.flushed += 1
+            self._write(slot)
+        if self.speculative:
+            self._trim()
+
+    def _trim(self) -> None:
+        """Forget the checkpoints no bad job can return to any more."""
+        buf = self.buffer
+        if not self.queue:
+            buf.clear()
+            return
+        head = self.queue[0][1]
+        while buf and buf[0][0].seq < head:
+            buf.popleft()
+
+    def _rollback(self, owner: int) -> None:
+        """Return to the checkpoint before event ``owner`` and step again from there."""
+        buf = list(self.buffer)
+        i = next(k for k, (ev, _) in enumerate(buf) if ev.seq == owner)
+        ck = buf[i][1]
+        self.pairer.restore(ck.pairer)
+        self.next_slot, self.stop, self.end, self.final_stop = (
+            ck.next_slot, ck.stop, ck.end, ck.final_stop)
+        self.queue.clear()
+        self.buffer = deque(buf[:i])
+        for ev, _ in buf[i:]:
+            if self.stop is not None:
+                break
+            self.step(ev)
+        live = {id(s[3]) for s in self.queue if s[0] == "fused"}
+        self.fusions = {k: j for k, j in self.fusions.items() if id(j) in live}
+
+    def _write(self, slot: tuple[Any, ...]) -> None:
+        """Write one slot and count it."""
+        kind = slot[0]
+        t, w, ex = self.tally, self.writer, self.ex
+        t0 = time.perf_counter()
+        if kind == "lidar":
+            self._write_frame(slot[2], ex.value(slot[2].job))
+        elif kind == "lidar_bad":
+            out: Any = slot[2]
+            if t.lidar_frame is None and out.frame_id is not None:
+                t.lidar_frame = out.frame_id
+            if self.keep_going:
+                t.skip(out.bad)
+        elif kind == "radar":
+            ev: Any = slot[2]
+            if ev.bad is not None:
+                if self.keep_going:
+                    t.skip(ev.bad)
+                return
+            t.radar_scans += 1
+            t.radar_frame = t.radar_frame or ev.fixed.frame_id
+            w.write_bytes(RADAR_FIXED_TOPIC, LASERSCAN, ev.fixed.stamp_ns, ev.data)
+            self.clocks.add_radar(ev.fixed.stamp_ns, ev.log_ns)
+        elif kind == "other":
+            self._write_other(slot[2])
+        elif kind == "unpaired":
+            t.unpaired += 1
+        elif kind == "fused_bad":
+            t.skip(slot[2].bad)
+        else:
+            self._write_fused(slot[2], ex.value(slot[3]), slot[4])
+            self.fusions.pop(slot[5], None)
+        t.add_time("write", time.perf_counter() - t0)
+
+    def _write_frame(self, ev: LidarEvent, out: FrameOut) -> None:
+        t = self.tally
+        if out.stamp_ns != ev.stamp_ns:  # pragma: no cover - one function gives both
+            raise AssertionError(f"frame stamp {out.stamp_ns} != {ev.stamp_ns}")
+        if t.lidar_frame is None:
+            t.lidar_frame = out.frame_id
+        for text in out.warnings:
+            t.warnings += 1
+            t.warning_first = t.warning_first or text
+        for stage, sec in out.seconds:
+            t.add_time(stage, sec)
+        t.frames += 1
+        t.points_sum += out.points
+        if out.points == 0:
+            t.empty_frames += 1
+        for key, topic, beams, lines, data in zip(LIDAR_SCAN_TOPICS, LIDAR_SCAN_TOPICS.values(),
+                                                  out.beams, out.lines, out.encoded,
+                                                  strict=True):
+            t.beams_sum[key] += beams
+            t.lines_sum[key] += lines
+            self.writer.write_bytes(topic, LASERSCAN, out.stamp_ns, data)
+        if self.plan.radar is not None:
+            self.clocks.add_lidar(out.stamp_ns, ev.log_ns)
+        if self.progress is not None:
+            self.progress(t.frames, self.plan.total)
+
+    def _write_other(self, ev: OtherEvent) -> None:
+        if ev.tf_static is not None:
+            try:
+                self.mounts.add(TF_TYPE, ev.topic, ev.tf_static)
+            except (AttributeError, TypeError, ValueError):  # not ours to judge
+                pass
+        if ev.bad is not None:
+            if self.keep_going:
+                self.tally.skip(ev.bad)
+            return
+        self.writer.write_bytes(ev.topic, ev.msgtype, ev.stamp_ns, ev.data)
+
+    def _write_fused(self, item: Frame, out: FusedOut, dt_ns: int) -> None:
+        t = self.tally
+        for stage, sec in out.seconds:
+            t.add_time(stage, sec)
+        if out.bad is not None:  # keep_going: the frame gets no fused scans
+            t.skip(out.bad)
+            return
+        t.paired += 1
+        dt = dt_ns * 1e-9
+        t.dt_sum += dt
+        t.max_dt_s = max(t.max_dt_s, dt)
+        kinds = [(a, k) for a in self.plan.options.algorithms for k in FUSED_KINDS]
+        for (a, k), topic, counts, data in zip(kinds, self.fused_topics, out.counts,
+                                               out.encoded, strict=True):
+            t.shares[a][k].add_counts(counts)
+            self.writer.write_bytes(topic, LASERSCAN, item.stamp_ns, data)
+
+    def drain(self) -> None:
+        """Wait for every job in the queue and write it all."""
+        self.flush()
+        while self.queue:
+            self.ex.poll(block=True)
+            self.flush()
+
+    # -------------------------------------------------------------------------- finish
+    def finish(self, t_start: float) -> RunResult:
+        """The result of the run (after :meth:`drain` of the final step)."""
+        plan, t = self.plan, self.tally
+        d = self._damage()
+        pairing = None
+        if plan.radar is not None:
+            cfg = plan.config.sync
+            pairing = Pairing(radar_scans=t.radar_scans, paired=t.paired, unpaired=t.unpaired,
+                              max_dt_s=t.max_dt_s,
+                              mean_dt_s=t.dt_sum / t.paired if t.paired else 0.0,
+                              sync_clock=cfg.sync_clock, sync_tolerance_s=cfg.sync_tolerance,
+                              clock_skew_s=self.clocks.skew_s(),
+                              radar_period_s=self.clocks.radar_period_s())
+        return RunResult(
+            command="fuse" if plan.options.fusing else "extract",
+            input=str(plan.input), output=str(plan.output), lidar_topic=plan.lidar.name,
+            radar_topic=plan.radar.name if plan.radar else None,
+            algorithms=plan.options.algorithms,
+            scans=ScanStats(frames=t.frames, empty_frames=t.empty_frames,
+                            points_sum=t.points_sum, beams_sum=dict(t.beams_sum),
+                            lines_sum=dict(t.lines_sum), warnings=t.warnings,
+                            warning_first=t.warning_first),
+            pairing=pairing, mount=self._mount(), damage=d,
+            timing=Timing(stage_seconds=dict(t.stage_seconds),
+                          wall_seconds=time.perf_counter() - t_start, jobs=self.ex.workers or 1),
+            shares={a: {k: st.summary() for k, st in kinds.items()}
+                    for a, kinds in t.shares.items()},
+            messages_written=self.writer.count, output_bytes=_size(plan.output),
+            window_s=(plan.options.start_s, plan.options.end_s),
+        )
+
+    def partial(self) -> str | None:
+        """Why the run ended early (before the final pairing), as the serial run says it."""
+        if self.stop is not None:
+            return self.stop
+        if self.end is not None and self.end.read_error is not None:
+            return self.end.read_error
+        if self.bag.stats.damage:
+            return f"{self.plan.input}: {self.bag.stats.damage}"
+        return None
+
+    def _damage(self) -> Damage:
+        bag, t = self.bag, self.tally
+        partial = self.partial() or self.final_stop
+        notes = list(bag.stats.notes)
+        if partial is None and bag.info.damage:
+            notes.insert(0, bag.info.damage)
+        signum = self.end.signum if self.end is not None and self.stop is None else None
+        return Damage(partial=partial, interrupted=signum is not None, signal=signum,
+                      skipped=t.skipped + bag.stats.skipped,
+                      skipped_chunks=bag.stats.skipped_chunks,
+                      skipped_first=t.skipped_first or bag.stats.skipped_first,
+                      notes=tuple(notes))
+
+    def _mount(self) -> RadarMount:
+        t, f = self.tally, self.plan.config.fusion
+        tf = None
+        if t.lidar_frame and t.radar_frame and \
+                t.lidar_frame.lstrip("/") != t.radar_frame.lstrip("/"):
+            mount = self.mounts.relative(t.radar_frame, t.lidar_frame)
+            if mount is not None:
+                tf = (float(mount.x), float(mount.y), float(mount.yaw))
+        return RadarMount(lidar_frame=t.lidar_frame, radar_frame=t.radar_frame,
+                          offset_deg=f.radar_offset_deg,
+                          rotation_calibration_deg=f.Rotation_calibration, tf_static=tf)
+
+
+def _size(path: Path) -> int | None:
+    """Bytes of a file, or of a folder's files; None when it is not there (yet)."""
+    if not path.exists():
+        return None
+    if path.is_file():
+        return path.stat().st_size
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())

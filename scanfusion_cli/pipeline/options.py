@@ -1,0 +1,80 @@
+"""The options of one `fuse` or `extract` run: :class:`RunOptions`, one frozen record for both."""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+from scanfusion_cli.config import Config
+from scanfusion_cli.errors import ScanfusionError
+
+#: Message types copied to the output by default (the poses: the output alone can be mapped).
+PASSTHROUGH_TYPES = ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")
+
+
+class PipelineError(ScanfusionError):
+    """The pipeline cannot run on this input or with these options (e.g. no radar topic for
+    `fuse`, a time window outside the bag)."""
+
+
+def default_jobs() -> int:
+    """The cores this process may use (its CPU affinity), at least 1."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    """Everything a run needs besides its input and output paths.
+
+    algorithms: the strategies to fuse with; () runs `extract` (the LiDAR half, no radar).
+    namespace: prefix of the fused topics (None: ``/<strategy>/``; "": the document's names).
+    fmt: output format (None: by the output's suffix). force: replace an existing output.
+    keep_going: skip undecodable messages and damaged chunks instead of stopping.
+    lidar_model: decode raw packets as this model whatever their model byte says.
+    jobs: worker processes for the frames (1: all in this process; the output is the same).
+    start_s, end_s: the time window, seconds from the bag's first message (its log time):
+        a message logged at exactly ``start_s`` is in, one at exactly ``end_s`` is out.
+    passthrough: the other topics copied to the output; None: those of
+        :data:`PASSTHROUGH_TYPES` (/tf, /tf_static, /odom), () none.
+    """
+
+    config: Config = field(default_factory=Config)
+    algorithms: tuple[str, ...] = ()
+    lidar_topic: str | None = None
+    radar_topic: str | None = None
+    namespace: str | None = None
+    fmt: str | None = None
+    force: bool = False
+    keep_going: bool = False
+    lidar_model: str | None = None
+    jobs: int = 1
+    start_s: float | None = None
+    end_s: float | None = None
+    passthrough: tuple[str, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.jobs, int) or isinstance(self.jobs, bool) or self.jobs < 1:
+            raise PipelineError(f"--jobs must be at least 1 (worker processes), got {self.jobs}")
+        for name, v in (("--start", self.start_s), ("--end", self.end_s)):
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise PipelineError(f"{name} must be a finite number of seconds >= 0 (from the "
+                                    f"bag's first message), got {v}")
+        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
+            raise PipelineError(f"--end {self.end_s:g} s must be after --start "
+                                f"{self.start_s:g} s")
+
+    @property
+    def fusing(self) -> bool:
+        """`fuse` (True) or `extract` (False)."""
+        return bool(self.algorithms)
+
+    def window_ns(self, bag_start_ns: int) -> tuple[int | None, int | None]:
+        """The window's log times (ns): [start, end), None for an open side."""
+        def at(s: float | None) -> int | None:
+            return None if s is None else bag_start_ns + round(s * 1e9)
+
+        return at(self.start_s), at(self.end_s)

@@ -1,0 +1,381 @@
+"""What a `fuse` or `extract` run did: :class:`RunResult`, made of small frozen records, and the
+lines that report it.
+
+A result renders itself (:meth:`RunResult.report`): the summary (frames, scans, pairing, the
+source-share table, time per stage) is the run's result and goes to stdout; warnings, notes,
+damage, "wrote ..." and the last line of a partial or interrupted run are messages and go to
+stderr. The command line only prints those lines and exits with :attr:`RunResult.exit_code`.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_OK, EXIT_PARTIAL
+from scanfusion_cli.types import Source
+
+#: deg: a radar yaw from /tf_static further than this from the one applied is reported.
+MOUNT_YAW_TOL_DEG = 1.0
+
+
+class Shares(NamedTuple):
+    """Source shares of one fused topic over the run."""
+
+    frames: int
+    mean_a_radar: float  # mean over the frames of n_radar / (n_radar + n_lidar + n_fused)
+    share_lidar: float  # of all beams with a return, over the run
+    share_radar: float
+    share_fused: float
+
+
+@dataclass
+class ShareStats:
+    """Running sums of the source codes of one fused topic (an accumulator of the run)."""
+
+    frames: int = 0
+    a_radar_sum: float = 0.0
+    lidar: int = 0
+    radar: int = 0
+    fused: int = 0
+    none: int = 0
+
+    def add(self, codes: npt.NDArray[Any]) -> None:
+        """Add one fused scan's source codes (its ``intensities``)."""
+        self.add_counts(source_counts(codes))
+
+    def add_counts(self, counts: tuple[int, int, int, int]) -> None:
+        """Add one fused scan's beam counts per source code (none, LiDAR, radar, fused)."""
+        n_none, n_l, n_r, n_f = counts
+        self.frames += 1
+        self.lidar += n_l
+        self.radar += n_r
+        self.fused += n_f
+        self.none += n_none
+        valid = n_l + n_r + n_f
+        self.a_radar_sum += n_r / valid if valid else 0.0
+
+    def summary(self) -> Shares:
+        valid = self.lidar + self.radar + self.fused
+        return Shares(
+            frames=self.frames,
+            mean_a_radar=self.a_radar_sum / self.frames if self.frames else 0.0,
+            share_lidar=self.lidar / valid if valid else 0.0,
+            share_radar=self.radar / valid if valid else 0.0,
+            share_fused=self.fused / valid if valid else 0.0,
+        )
+
+
+def source_counts(codes: npt.NDArray[Any]) -> tuple[int, int, int, int]:
+    """(none, LiDAR, radar, fused) beam counts of a fused scan's source codes."""
+    counts = np.bincount(np.asarray(codes).astype(np.int64), minlength=4)
+    return (int(counts[Source.NONE]), int(counts[Source.LIDAR]), int(counts[Source.RADAR]),
+            int(counts[Source.FUSED]))
+
+
+@dataclass(frozen=True, slots=True)
+class ScanStats:
+    """The LiDAR half: frames read and what their virtual scans hold."""
+
+    frames: int = 0
+    empty_frames: int = 0  # clouds without a point
+    points_sum: int = 0
+    #: per LiDAR scan key (config.LIDAR_SCAN_TOPICS): beams with a return, summed over frames
+    beams_sum: Mapping[str, int] = field(default_factory=dict)
+    #: per LiDAR scan key: RANSAC lines, summed over frames
+    lines_sum: Mapping[str, int] = field(default_factory=dict)
+    warnings: int = 0  # warnings the extraction gave (ScanWarning and others), all frames
+    warning_first: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Pairing:
+    """How LiDAR frames met radar scans (`fuse` only)."""
+
+    radar_scans: int = 0
+    paired: int = 0
+    unpaired: int = 0
+    max_dt_s: float = 0.0  # |pairing time of the frame - that of its scan|
+    mean_dt_s: float = 0.0
+    sync_clock: str = "header"  # what frames were paired by (SyncParams.sync_clock)
+    sync_tolerance_s: float = 0.0
+    #: median (header stamp - log time) of the radar scans minus that of the LiDAR frames, s
+    #: (the first CLOCK_SAMPLES of each); None without both
+    clock_skew_s: float | None = None
+    radar_period_s: float | None = None  # median interval of those radar scans' log times
+
+    @property
+    def clocks_disagree(self) -> bool:
+        """Paired by header stamps, and those of the radar are further off the LiDAR's than
+        ``sync_tolerance`` for messages logged together, more than a radar's latency explains
+        (a scan stamped when its turn starts and logged when it ends is up to a period early):
+        the sensors may stamp with different clocks (then ``sync_clock=log`` pairs them)."""
+        if self.sync_clock != "header" or self.clock_skew_s is None:
+            return False
+        skew, tol = self.clock_skew_s, self.sync_tolerance_s
+        if abs(skew) <= tol:
+            return False
+        return not -((self.radar_period_s or 0.0) + tol) <= skew < 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class RadarMount:
+    """Where the radar sits: the yaw applied to it, and what /tf_static says."""
+
+    lidar_frame: str | None = None  # frame_id of the first LiDAR frame
+    radar_frame: str | None = None  # and of the first radar scan
+    offset_deg: float = 0.0  # the yaw applied to the radar (MPR_Version + Rotation_calibration)
+    rotation_calibration_deg: float = 0.0  # of which Rotation_calibration
+    #: the radar frame's pose in the LiDAR frame from /tf_static (x, y m, yaw rad), when the
+    #: bag links the two frames and they differ
+    tf_static: tuple[float, float, float] | None = None
+
+    @property
+    def yaw_mismatch_deg(self) -> float | None:
+        """/tf_static's yaw of the radar in the LiDAR frame minus the yaw applied to it
+        (degrees, in (-180, 180]), when /tf_static links them; None otherwise."""
+        if self.tf_static is None:
+            return None
+        d = (math.degrees(self.tf_static[2]) - self.offset_deg) % 360.0
+        return d - 360.0 if d > 180.0 else d
+
+    @property
+    def disagrees(self) -> bool:
+        """/tf_static turns the radar by more than MOUNT_YAW_TOL_DEG from the yaw applied."""
+        d = self.yaw_mismatch_deg
+        return d is not None and abs(d) > MOUNT_YAW_TOL_DEG
+
+
+@dataclass(frozen=True, slots=True)
+class Damage:
+    """What of the input did not make it into the output, and why."""
+
+    partial: str | None = None  # the run ended early at damage: what and where
+    interrupted: bool = False  # a first SIGINT/SIGTERM/SIGHUP ended it early
+    signal: int | None = None  # which one
+    skipped: int = 0  # messages and chunks left out (keep_going)
+    skipped_chunks: int = 0  # of which damaged chunks (their messages are not counted)
+    skipped_first: str | None = None
+    notes: tuple[str, ...] = ()  # damage that lost nothing, e.g. an index
+
+    @property
+    def complete(self) -> bool:
+        """True when every message of the input made it into the output."""
+        return self.partial is None and not self.interrupted and not self.skipped
+
+
+@dataclass(frozen=True, slots=True)
+class Timing:
+    stage_seconds: Mapping[str, float] = field(default_factory=dict)  # CPU s of each stage
+    wall_seconds: float = 0.0
+    jobs: int = 1  # worker processes used (1: all in this process)
+
+
+@dataclass(frozen=True, slots=True)
+class RunResult:
+    """What a `fuse` or `extract` run did (see the records); :meth:`report` renders it."""
+
+    command: str  # "fuse" or "extract"
+    input: str
+    output: str
+    lidar_topic: str
+    radar_topic: str | None
+    algorithms: tuple[str, ...]
+    scans: ScanStats
+    pairing: Pairing | None  # None for `extract`
+    mount: RadarMount
+    damage: Damage
+    timing: Timing
+    #: strategy -> fused kind -> shares
+    shares: Mapping[str, Mapping[str, Shares]] = field(default_factory=dict)
+    messages_written: int = 0
+    output_bytes: int | None = None  # size of the output (a rosbag2 folder: its files)
+    window_s: tuple[float | None, float | None] = (None, None)  # --start, --end
+
+    # flat views of the most used numbers (scripts, the benchmarks)
+    @property
+    def frames(self) -> int:
+        return self.scans.frames
+
+    @property
+    def paired(self) -> int:
+        return self.pairing.paired if self.pairing else 0
+
+    @property
+    def unpaired(self) -> int:
+        return self.pairing.unpaired if self.pairing else 0
+
+    @property
+    def radar_scans(self) -> int:
+        return self.pairing.radar_scans if self.pairing else 0
+
+    @property
+    def points_sum(self) -> int:
+        return self.scans.points_sum
+
+    @property
+    def warnings(self) -> int:
+        return self.scans.warnings
+
+    @property
+    def partial(self) -> str | None:
+        return self.damage.partial
+
+    @property
+    def interrupted(self) -> bool:
+        return self.damage.interrupted
+
+    @property
+    def skipped(self) -> int:
+        return self.damage.skipped
+
+    @property
+    def complete(self) -> bool:
+        return self.damage.complete
+
+    @property
+    def stage_seconds(self) -> Mapping[str, float]:
+        return self.timing.stage_seconds
+
+    @property
+    def wall_seconds(self) -> float:
+        return self.timing.wall_seconds
+
+    def share_table(self) -> list[dict[str, Any]]:
+        """Rows (strategy, kind, frames, mean_a_radar, share_lidar, share_radar, share_fused)."""
+        return [{"strategy": strat, "kind": kind, **sh._asdict()}
+                for strat, kinds in self.shares.items() for kind, sh in kinds.items()]
+
+    # ------------------------------------------------------------------------- rendering
+    @property
+    def exit_code(self) -> int:
+        """0 complete; EXIT_PARTIAL damaged input; 130 SIGINT/SIGTERM, 129 SIGHUP."""
+        d = self.damage
+        if d.interrupted:
+            return EXIT_HANGUP if d.signal == signal.SIGHUP else EXIT_INTERRUPTED
+        if d.partial or d.skipped:
+            return EXIT_PARTIAL
+        return EXIT_OK
+
+    def report(self) -> tuple[list[str], list[str]]:
+        """(stdout lines: the summary, stderr lines: warnings, notes, what was written, and
+        the last line of a run that ended early)."""
+        err = self._warning_lines()
+        if self.output_bytes is not None:
+            err.append(f"wrote {self.output} ({_human_size(self.output_bytes)}, "
+                       f"{self.messages_written} messages)")
+        last = self._outcome_line()
+        if last:
+            err.append(last)
+        return self._summary_lines(), err
+
+    def _summary_lines(self) -> list[str]:
+        s, t = self.scans, self.timing
+        verb = "fused" if self.command == "fuse" else "extracted"
+        rate = s.frames / t.wall_seconds if t.wall_seconds > 0 else 0.0
+        jobs = f", {t.jobs} jobs" if t.jobs > 1 else ""
+        out = [f"{verb} {s.frames} frames of {self.lidar_topic}{_window(self.window_s)} in "
+               f"{t.wall_seconds:.1f} s ({rate:.0f} frames/s{jobs})"]
+        if s.frames:
+            beams = ", ".join(f"{k} {v / s.frames:.0f}" for k, v in s.beams_sum.items())
+            out.append(f"  mean points per cloud {s.points_sum / s.frames:.0f}; mean beams "
+                       f"with a return per scan: {beams}")
+            out.append(f"  mean RANSAC lines per frame: 2D cut "
+                       f"{s.lines_sum.get('cut', 0) / s.frames:.1f}, SLAM scan "
+                       f"{s.lines_sum.get('slam', 0) / s.frames:.1f}")
+        if s.empty_frames:
+            out.append(f"  {s.empty_frames} clouds were empty (their scans hold no return)")
+        p = self.pairing
+        if p is not None:
+            by = " by log time" if p.sync_clock == "log" else ""
+            out.append(f"  radar {self.radar_topic}: {p.radar_scans} scans; {p.paired} frames "
+                       f"paired{by} (|dt| mean {p.mean_dt_s * 1e3:.0f} ms, max "
+                       f"{p.max_dt_s * 1e3:.0f} ms), {p.unpaired} unpaired")
+        rows = self.share_table()
+        if rows:
+            out.append(f"  {'strategy':<10} {'scan':<10} {'frames':>6} {'A_Radar':>8} "
+                       f"{'LiDAR':>7} {'radar':>7} {'fused':>7}")
+            out.extend(f"  {r['strategy']:<10} {r['kind']:<10} {r['frames']:>6} "
+                       f"{r['mean_a_radar']:>8.3f} {r['share_lidar']:>7.1%} "
+                       f"{r['share_radar']:>7.1%} {r['share_fused']:>7.1%}" for r in rows)
+        stages = ", ".join(f"{k} {v:.2f}" for k, v in
+                           sorted(t.stage_seconds.items(), key=lambda kv: -kv[1]))
+        out.append(f"  time per stage (s): {stages}")
+        return out
+
+    def _warning_lines(self) -> list[str]:
+        s, p, m, d = self.scans, self.pairing, self.mount, self.damage
+        out = []
+        if s.warnings:
+            out.append(f"scanfusion: warning: {s.warnings} frames: {s.warning_first}")
+        if p is not None and p.unpaired:
+            if p.clocks_disagree and p.clock_skew_s is not None:
+                way_out = (f"the radar's header stamps are {p.clock_skew_s:+.3f} s off the "
+                           f"LiDAR's for messages logged together: if the sensors stamp with "
+                           f"different clocks, pair by log time with --set sync_clock=log")
+            else:
+                way_out = "raise it with --set sync_tolerance=SECONDS if the radar is slow"
+            out.append(f"scanfusion: warning: {p.unpaired} frames had no radar scan within "
+                       f"sync_tolerance: they have LiDAR scans but no fused scans; {way_out}")
+        if m.disagrees and m.tf_static is not None:
+            x, y, yaw = m.tf_static
+            fix = m.rotation_calibration_deg + (m.yaw_mismatch_deg or 0.0)
+            fix = (fix + 180.0) % 360.0 - 180.0
+            out.append(f"scanfusion: warning: /tf_static turns the radar frame "
+                       f"'{m.radar_frame}' by {math.degrees(yaw):+.1f} deg in "
+                       f"'{m.lidar_frame}' ({math.hypot(x, y):.2f} m from it), but the radar "
+                       f"scans were turned by {m.offset_deg:+.1f} deg (MPR_Version + "
+                       f"Rotation_calibration): if /tf_static is right, "
+                       f"--set Rotation_calibration={fix:g}")
+        if d.skipped:
+            out.append(f"scanfusion: note: skipped {self._skipped_what()} (first: "
+                       f"{d.skipped_first})")
+        out.extend(f"scanfusion: note: {note}" for note in d.notes)
+        return out
+
+    def _skipped_what(self) -> str:
+        d = self.damage
+        what = f"{d.skipped - d.skipped_chunks} undecodable messages"
+        if d.skipped_chunks:
+            what += f" and {d.skipped_chunks} damaged chunks"
+        return what
+
+    def _outcome_line(self) -> str | None:
+        d, n = self.damage, self.scans.frames
+        if d.interrupted:
+            name = signal.Signals(d.signal).name if d.signal else "a signal"
+            return (f"scanfusion: interrupted: {self.output} is a valid file holding the {n} "
+                    f"frames read so far ({name})")
+        if d.partial:
+            return (f"scanfusion: partial result: {_one_line(d.partial)}; {self.output} holds "
+                    f"the {n} frames before the damage")
+        if d.skipped:
+            return (f"scanfusion: partial result: skipped {self._skipped_what()} (first: "
+                    f"{_one_line(d.skipped_first or '?')}); {self.output} holds the other "
+                    f"{n} frames")
+        return None
+
+
+def _window(window: tuple[float | None, float | None]) -> str:
+    start, end = window
+    if start is None and end is None:
+        return ""
+    return f" from {start or 0.0:g} s to " + ("the end" if end is None else f"{end:g} s")
+
+
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split()) or type(text).__name__
+
+
+def _human_size(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} GB"

@@ -1,0 +1,254 @@
+"""One run from its options to its result: :func:`run` plans it (topics, time window,
+passthrough), opens the bag and the writer, drives :class:`~.loop.FrameLoop` over the messages
+and handles signals."""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from scanfusion_cli import __version__
+from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, METADATA_NAME, RADAR_FIXED_TOPIC
+from scanfusion_cli.pipeline.loop import EndEvent, FinalEvent, FrameLoop, RunPlan
+from scanfusion_cli.pipeline.options import PASSTHROUGH_TYPES, PipelineError, RunOptions
+from scanfusion_cli.pipeline.result import RunResult
+from scanfusion_cli.pipeline.workers import (
+    Executor,
+    InlineExecutor,
+    ProcessExecutor,
+    WorkSpec,
+)
+
+Progress = Callable[[int, int], None]
+#: Signals that end a run early with a complete output (the first; a second abandons it).
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: Workers are started only for bags of at least this many LiDAR frames per worker: below,
+#: starting them (about 0.5 s each) costs more than they save.
+MIN_FRAMES_PER_WORKER = 16
+
+
+class _StopRequest:
+    """SIGINT / SIGTERM / SIGHUP during a run: the first sets :attr:`signum` (the loop stops at
+    the next message and completes the output), a second raises KeyboardInterrupt (the output
+    is abandoned). Only in the main thread, and never for a signal that is ignored (a worker
+    process of `sweep` ignores SIGINT: the parent handles it; `nohup` ignores SIGHUP)."""
+
+    def __init__(self, enabled: bool = True) -> None:
+        self.enabled = enabled
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> _StopRequest:
+        if self.enabled and threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                try:
+                    old = signal.getsignal(sig)
+                    if old is signal.SIG_IGN or old is None:
+                        continue
+                    signal.signal(sig, self._handler)
+                    self._old[sig] = old
+                except (ValueError, OSError):  # pragma: no cover - not the main interpreter
+                    pass
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+
+def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
+    """Check the options against the bag: topics, passthrough, window."""
+    from scanfusion_cli.io import TopicError
+
+    lidar = bag.find_topic("lidar", opts.lidar_topic)
+    radar = None
+    if opts.fusing:
+        try:
+            radar = bag.find_topic("radar", opts.radar_topic)
+        except TopicError as err:
+            if opts.radar_topic is None and "no radar topic" in str(err):
+                raise PipelineError(
+                    f"{inp}: no radar topic (no sensor_msgs/LaserScan): nothing to fuse "
+                    f"with; `scanfusion extract` makes the LiDAR scans without radar"
+                ) from err
+            raise
+    namespace = opts.namespace
+    if namespace is None and len(opts.algorithms) == 1:
+        namespace = ""
+    written = {*LIDAR_SCAN_TOPICS.values(), RADAR_FIXED_TOPIC,
+               *(f for a in opts.algorithms for f in _fused(a, namespace))}
+    passthrough = _passthrough(inp, opts, bag, lidar.name, radar.name if radar else None,
+                               written)
+    info = bag.info
+    window = opts.window_ns(info.start_ns)
+    total = lidar.count
+    if opts.start_s is not None or opts.end_s is not None:
+        dur = info.duration_ns
+        start = window[0] - info.start_ns if window[0] is not None else 0
+        if start > dur:
+            raise PipelineError(f"{inp}: --start {opts.start_s:g} s is after the bag's end: it "
+                                f"is {dur * 1e-9:.3f} s long (from its first message)")
+        end = dur + 1 if window[1] is None else min(window[1] - info.start_ns, dur + 1)
+        total = round(lidar.count * (end - start) / (dur + 1))
+    return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total)
+
+
+def _fused(strategy: str, namespace: str | None) -> list[str]:
+    from scanfusion_cli.config import fused_topic
+
+    return [fused_topic(strategy, k, namespace) for k in FUSED_KINDS]
+
+
+def _passthrough(inp: Path, opts: RunOptions, bag: Any, lidar: str, radar: str | None,
+                 written: set[str]) -> tuple[str, ...]:
+    """The topics copied: by type (default), none, or the ones named (checked)."""
+    from scanfusion_cli.io import ros2_store
+
+    info = bag.info
+    if opts.passthrough is None:
+        return tuple(t.name for t in info.topics if t.msgtype in PASSTHROUGH_TYPES
+                     and t.name not in written)
+    known = ros2_store().types
+    out = []
+    for name in opts.passthrough:
+        t = info.topic(name)
+        if t is None:
+            have = ", ".join(x.name for x in info.topics) or "none"
+            raise PipelineError(f"{inp}: --passthrough {name}: no such topic; topics: {have}")
+        if name in (lidar, radar):
+            raise PipelineError(f"{inp}: --passthrough {name}: it is the "
+                                f"{'LiDAR' if name == lidar else 'radar'} topic, which is "
+                                f"processed, not copied")
+        if name in written:
+            raise PipelineError(f"{inp}: --passthrough {name}: scanfusion writes that topic "
+                                f"itself")
+        if t.msgtype not in known:
+            raise PipelineError(f"{inp}: --passthrough {name}: its type {t.msgtype} is no "
+                                f"standard ROS 2 message type, which scanfusion cannot write")
+        if name not in out:
+            out.append(name)
+    return tuple(out)
+
+
+def _metadata(plan: RunPlan) -> dict[str, str]:
+    return {
+        "version": __version__,
+        "input": plan.input.name,
+        "lidar_topic": plan.lidar.name,
+        "radar_topic": plan.radar.name if plan.radar else "",
+        "algorithms": ",".join(plan.options.algorithms),
+        "namespace": "" if plan.namespace is None else plan.namespace,
+        "config": json.dumps(plan.config.as_dict(), sort_keys=True),
+    }
+
+
+def _executor(plan: RunPlan, kind: str) -> Executor:
+    import multiprocessing
+
+    opts = plan.options
+    spec = WorkSpec(topic=plan.lidar.name,
+                    packets=plan.lidar.msgtype == "velodyne_msgs/msg/VelodyneScan",
+                    lidar_model=opts.lidar_model, extract=plan.config.extract,
+                    fusion=plan.config.fusion, algorithms=opts.algorithms, out_kind=kind,
+                    warning_filters=tuple(warnings.filters))
+    workers = min(opts.jobs, plan.total // MIN_FRAMES_PER_WORKER)
+    if workers < 2 or multiprocessing.current_process().daemon:
+        return InlineExecutor(spec)  # (a daemon process may not start workers)
+    return ProcessExecutor(spec, workers)
+
+
+def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None,
+        handle_signals: bool = True) -> RunResult:
+    """A whole run (see the package docstring for what it guarantees)."""
+    from scanfusion_cli.io import ReaderError, open_bag, open_writer
+    from scanfusion_cli.io.writer import format_for
+
+    t_start = time.perf_counter()
+    with open_bag(inp, lidar_model=opts.lidar_model) as bag:
+        plan = plan_run(inp, out, opts, bag)
+        kind = format_for(out, opts.fmt)
+        with open_writer(out, opts.fmt, force=opts.force) as writer, \
+                _StopRequest(handle_signals) as stop:
+            writer.metadata(METADATA_NAME, _metadata(plan))
+            for topic in LIDAR_SCAN_TOPICS.values():
+                writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
+            if plan.radar:
+                writer.add_topic(RADAR_FIXED_TOPIC, "sensor_msgs/msg/LaserScan")
+            for topic in plan.fused_topics:
+                writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
+            ex = _executor(plan, kind)
+            try:
+                loop = FrameLoop(plan, bag, writer, ex, progress)
+                _stream(loop, plan, bag, stop, ReaderError)
+                partial = loop.partial()
+                if partial is not None and not loop.tally.frames:
+                    raise ReaderError(f"{partial} (no LiDAR frame could be read before it)")
+                if plan.window_ns != (None, None) and not loop.tally.frames and \
+                        partial is None:
+                    raise PipelineError(_empty_window(plan, bag))
+                loop.step(FinalEvent(loop.seq))
+                loop.drain()
+            except BaseException:
+                if isinstance(ex, ProcessExecutor):
+                    ex.terminate()
+                raise
+            ex.close()
+    return loop.finish(t_start)
+
+
+def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
+            reader_error: type[Exception]) -> None:
+    """Read, step and write every message of the window, then wait for all jobs."""
+    start_ns, end_ns = plan.window_ns
+    ex = loop.ex
+    read_error: str | None = None
+    signum: int | None = None
+    t0 = time.perf_counter()
+    try:
+        for m in bag.messages(plan.topics, skip_bad=plan.options.keep_going):
+            loop.tally.add_time("read", time.perf_counter() - t0)
+            if end_ns is not None and m.log_time_ns >= end_ns:
+                break
+            if start_ns is not None and m.log_time_ns < start_ns and not _latched(m):
+                t0 = time.perf_counter()
+                continue
+            loop.step(loop.read(m))
+            loop.flush()
+            while ex.busy and loop.stop is None:
+                ex.poll(block=True)
+                loop.flush()
+            if loop.stop is not None:
+                break
+            if stop.signum is not None:
+                signum = stop.signum
+                break
+            t0 = time.perf_counter()
+    except reader_error as err:
+        read_error = str(err)
+    if loop.stop is None:
+        loop.step(EndEvent(loop.seq, read_error, signum))
+    loop.drain()
+
+
+def _latched(m: Any) -> bool:
+    """/tf_static before the window: kept (a latched topic's messages hold for the whole bag)."""
+    return m.topic.endswith("tf_static") and m.msgtype == "tf2_msgs/msg/TFMessage"
+
+
+def _empty_window(plan: RunPlan, bag: Any) -> str:
+    o = plan.options
+    end = "the end" if o.end_s is None else f"{o.end_s:g} s"
+    return (f"{plan.input}: no LiDAR frame from {o.start_s or 0.0:g} s to {end} (the bag is "
+            f"{bag.info.duration_ns * 1e-9:.3f} s long, from its first message)")

@@ -1,0 +1,206 @@
+"""The heavy work of a run, per message, as pure functions: the main process calls them for
+`--jobs 1`, worker processes for more (:mod:`.workers`); either way the bytes written are the
+ones these functions return.
+
+- :func:`lidar_frame`: a LiDAR message (PointCloud2, or VelodyneScan packets) -> the cloud -> the
+  four virtual scans, serialised for the output (:class:`FrameOut`);
+- :func:`fuse_frame`: a frame's scans and its radar scan -> every strategy's three fused scans,
+  serialised (:class:`FusedOut`);
+- :func:`radar_scan` and :func:`passthrough`: the light work the main process does itself.
+
+A message that cannot be decoded or processed gives a :class:`Bad` (in the result, or raised
+by the light ones); any other exception is a bug and propagates.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, ExtractParams, FusionParams
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io.messages import stamp_ns as header_stamp_ns
+from scanfusion_cli.types import Scan
+
+if TYPE_CHECKING:
+    from scanfusion_cli.extract import VirtualScans
+
+Encode = Callable[[Any, str], bytes]
+LASERSCAN = "sensor_msgs/msg/LaserScan"
+
+
+class Bad(Exception):
+    """One message that cannot be decoded or processed: skipped with keep_going, else it ends
+    the run as a partial result. Its text says which message and why."""
+
+
+def _bad(text: str, cause: BaseException) -> Bad:
+    err = Bad(text)
+    err.__cause__ = cause
+    return err
+
+
+@dataclass(frozen=True, slots=True)
+class FrameOut:
+    """One LiDAR message's result.
+
+    bad: why it gave no frame (the other fields are then empty), else None. frame_id: the
+    cloud's frame (known as soon as it is decoded, even when extraction then fails). stamp_ns:
+    the frame's stamp. scans: the four scans restamped to it (what the fusions take; their
+    ``extra`` dropped on the way to another process). encoded: the four LaserScan messages
+    (LIDAR_SCAN_TOPICS order) as the output stores them. beams, lines: per scan, beams with a
+    return and RANSAC lines. warnings: the texts of the warnings the extraction gave.
+    seconds: CPU time per stage.
+    """
+
+    bad: Bad | None
+    frame_id: str | None = None
+    stamp_ns: int = 0
+    scans: VirtualScans | None = None
+    encoded: tuple[bytes, ...] = ()
+    points: int = 0
+    beams: tuple[int, ...] = ()
+    lines: tuple[int, ...] = ()
+    warnings: tuple[str, ...] = ()
+    seconds: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class FusedOut:
+    """One frame's fusions: bad (no fused scan at all), else per (strategy, kind), in the
+    order of the strategies and FUSED_KINDS, the message as stored and its beam counts per
+    source code (none, LiDAR, radar, fused)."""
+
+    bad: Bad | None
+    encoded: tuple[bytes, ...] = ()
+    counts: tuple[tuple[int, int, int, int], ...] = ()
+    seconds: tuple[tuple[str, float], ...] = ()
+
+
+def frame_stamp(msg: Any, log_ns: int) -> int | None:
+    """The stamp :func:`lidar_frame` gives the frame (header stamp; the log time for 0), from
+    the header alone; None when the header is unreadable (the message is bad then)."""
+    try:
+        t = header_stamp_ns(msg.header)
+    except Exception:  # a damaged bag's definition: lidar_frame says what is wrong
+        return None
+    return t if t > 0 else log_ns
+
+
+def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model: str | None,
+                params: ExtractParams, encode: Encode) -> FrameOut:
+    """Decode one LiDAR message and make its four virtual scans (see :class:`FrameOut`)."""
+    from scanfusion_cli.extract import extract_scans
+    from scanfusion_cli.extract.scans import ScanWarning
+    from scanfusion_cli.io import cloud_from_msg, decode_scan_msg, ros2_store, scan_to_msg
+
+    t0 = time.perf_counter()
+    try:
+        cloud = (decode_scan_msg(msg, model=lidar_model, where=topic) if packets
+                 else cloud_from_msg(msg))
+    except ScanfusionError as err:
+        return FrameOut(_bad(f"LiDAR message at t = {log_ns * 1e-9:.3f} s: {err}", err))
+    t1 = time.perf_counter()
+    stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else log_ns
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", ScanWarning)
+            vs = extract_scans(cloud, params)
+    except ScanfusionError as err:
+        return FrameOut(_bad(f"LiDAR cloud at t = {log_ns * 1e-9:.3f} s: {err}", err),
+                        frame_id=cloud.frame_id)
+    t2 = time.perf_counter()
+    store = ros2_store()
+    scans = []
+    beams, lines, encoded = [], [], []
+    for key in LIDAR_SCAN_TOPICS:
+        sc = getattr(vs, key)
+        if sc.stamp_ns != stamp:
+            sc = replace(sc, stamp_ns=stamp)
+        scans.append(sc)
+        beams.append(int(np.isfinite(sc.ranges).sum()))
+        ls = sc.extra.get("lines")
+        lines.append(len(ls.lines) if ls is not None else 0)
+        encoded.append(encode(scan_to_msg(sc, store), LASERSCAN))
+    t3 = time.perf_counter()
+    return FrameOut(
+        None, frame_id=cloud.frame_id, stamp_ns=stamp,
+        scans=vs if all(a is b for a, b in zip(vs, scans, strict=True)) else type(vs)(*scans),
+        encoded=tuple(encoded), points=len(cloud), beams=tuple(beams), lines=tuple(lines),
+        warnings=tuple(str(w.message) for w in caught),
+        seconds=(("decode", t1 - t0), ("extract", t2 - t1), ("write", t3 - t2)))
+
+
+def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
+               algorithms: tuple[str, ...], params: FusionParams, encode: Encode) -> FusedOut:
+    """Every strategy's three fused scans of one frame (all or none: a strategy that fails
+    leaves the frame without fused scans)."""
+    from scanfusion_cli.fusion import STRATEGIES
+    from scanfusion_cli.io import ros2_store, scan_to_msg
+    from scanfusion_cli.pipeline.result import source_counts
+
+    seconds = []
+    fused: list[Scan] = []
+    t0 = time.perf_counter()
+    for a in algorithms:
+        fn = STRATEGIES[a]
+        try:
+            fused.extend(fn(getattr(scans, src), radar, params) for src in FUSED_KINDS.values())
+        except ScanfusionError as err:
+            return FusedOut(_bad(f"fusing the frame at t = {stamp_ns * 1e-9:.3f} s ({a}): "
+                                 f"{err}", err))
+        t1 = time.perf_counter()
+        seconds.append((f"fuse:{a}", t1 - t0))
+        t0 = t1
+    store = ros2_store()
+    counts = tuple(source_counts(fs.intensities) for fs in fused)
+    encoded = tuple(encode(scan_to_msg(fs, store), LASERSCAN) for fs in fused)
+    seconds.append(("write", time.perf_counter() - t0))
+    return FusedOut(None, encoded, counts, tuple(seconds))
+
+
+def radar_scan(msg: Any, log_ns: int, params: FusionParams) -> Scan:
+    """A radar LaserScan as /mpr_scan_fixed (stamped with the log time when stamped 0)."""
+    from scanfusion_cli.fusion import fix_radar
+    from scanfusion_cli.io import scan_from_msg
+
+    try:
+        scan = scan_from_msg(msg)
+        if scan.stamp_ns <= 0:
+            scan = replace(scan, stamp_ns=log_ns)
+        return fix_radar(scan, params)
+    except ScanfusionError as err:
+        raise _bad(f"radar message at t = {log_ns * 1e-9:.3f} s: {err}", err) from err
+
+
+def passthrough(topic: str, msgtype: str, msg: Any, log_ns: int, encode: Encode
+                ) -> tuple[int, str, bytes]:
+    """(stamp, type, bytes) of a message copied to the output: stamped with its header stamp
+    (the log time when it has none or 0), serialised as it is when its fields allow (a message
+    of the bag's own typestore, ROS 1 or 2, with the same fields), else converted."""
+    from scanfusion_cli.io.typestore import to_ros2
+    from scanfusion_cli.io.writer import WriterError
+
+    where = f"{topic} message at t = {log_ns * 1e-9:.3f} s"
+    try:
+        hdr = getattr(msg, "header", None)
+        stamp = log_ns if hdr is None else header_stamp_ns(hdr)
+        stamp = stamp if stamp > 0 else log_ns
+    except Exception as err:  # a damaged bag's own definition of the type
+        raise _bad(f"{where} has no usable header ({type(err).__name__})", err) from err
+    try:
+        wtype = msg.__msgtype__
+        return stamp, wtype, encode(msg, wtype)
+    except WriterError:
+        raise
+    except Exception:  # other fields: convert them
+        try:
+            msg = to_ros2(msg, msgtype)
+        except Exception as err:  # a damaged bag's own definition of the type
+            raise _bad(f"{where} cannot be converted ({type(err).__name__})", err) from err
+        return stamp, msg.__msgtype__, encode(msg, msg.__msgtype__)
