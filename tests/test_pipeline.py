@@ -334,7 +334,9 @@ def test_a_radar_on_another_clock_is_named_and_paired_by_log_time(tmp_path: Path
     log_cfg = load_config(overrides={"sync_clock": "log"})
     res = fuse(bag, tmp_path / "log.mcap", config=log_cfg, algorithms=("heuristic",))
     assert (res.frames, res.paired, res.unpaired) == (20, 20, 0)
-    assert res.pairing.mean_dt_s == pytest.approx(0.030) and res.pairing.max_dt_s == pytest.approx(0.030)
+    assert res.pairing is not None
+    assert res.pairing.mean_dt_s == pytest.approx(0.030)
+    assert res.pairing.max_dt_s == pytest.approx(0.030)
     assert not res.pairing.clocks_disagree
     lidar_stamps = [STAMP0 + i * 100_000_000 for i in range(20)]
     fused = _radar_ranges_of_fused(tmp_path / "log.mcap")

@@ -168,7 +168,8 @@ def test_clouds_of_a_scanner_without_rings(tmp_path: Path, check_mcap: Any) -> N
 
     res, scans = fused_ok(tmp_path, run(4, livox, None), check_mcap)
     assert res.frames == 4 and res.warnings == 4
-    assert res.scans.warning_first is not None and "no laser ring near horizontal" in res.scans.warning_first
+    first = res.scans.warning_first
+    assert first is not None and "no laser ring near horizontal" in first
     for s in scans["/laser_scan_with_ransac_2D_cut"]:
         r = s.ranges[np.isfinite(s.ranges)]
         assert r.size > 100  # ~340 band points over 720 bins

@@ -9,9 +9,10 @@ failure is the serial run's failure, with its own traceback.
 
 Workers are fresh interpreters (``python -m scanfusion_cli.pipeline.workers``: no inherited
 threads, locks, file descriptors or main module) whose OMP/OpenBLAS/MKL threads are set to 1
-before they import numpy (N workers use N cores, not N times the cores). They ignore SIGINT
-and SIGHUP (the terminal sends those to the whole process group: the main process alone
-decides what to do) and exit when the main process closes their pipe or dies. Tasks travel as
+before they import numpy (N workers use N cores, not N times the cores). They run in a session
+of their own and ignore SIGINT and SIGHUP (a terminal's Ctrl-C or hang-up must reach the main
+process alone: it decides what to do), and exit when the main process closes their pipe or
+dies. Tasks travel as
 pickles with the clouds' bytes out of band (no copy in this process); sends never block the
 main process.
 """
@@ -194,7 +195,7 @@ class _Worker:
                 [sys.executable, "-m", "scanfusion_cli.pipeline.workers", str(task_r),
                  str(res_w)], pass_fds=(task_r, res_w), env=_worker_env(),
                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL)
+                stderr=subprocess.DEVNULL, start_new_session=True)
         except BaseException:
             for fd in (task_w, res_r):
                 os.close(fd)
