@@ -1,0 +1,255 @@
+"""`fuse`/`extract` options and signals: the time window (exact boundaries), which topics pass
+through, progress lines in logs, stdout vs stderr, SIGHUP (a real process, a real signal)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from bagfactory import STAMP0, make_cloud, make_scan, write_bag
+from click.testing import CliRunner
+
+from scanfusion_cli import cli
+from scanfusion_cli.cli import main
+from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, RADAR_FIXED_TOPIC, fused_topic
+from scanfusion_cli.io import open_bag, ros2_store, scan_from_msg
+from scanfusion_cli.pipeline import PipelineError, extract, fuse
+
+SCANFUSION = str(Path(sys.executable).with_name("scanfusion"))
+MS = 1_000_000
+S = 1_000_000_000
+T = ros2_store().types
+SLAM = LIDAR_SCAN_TOPICS["slam"]
+
+
+def _hdr(stamp: int, frame: str) -> Any:
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+        sec=stamp // S, nanosec=stamp % S), frame_id=frame)
+
+
+def _tf_static(stamp: int) -> Any:
+    tr = T["geometry_msgs/msg/TransformStamped"](
+        header=_hdr(stamp, "base_link"), child_frame_id="velodyne",
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.0, z=0.4),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+    return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
+
+
+def _odom(stamp: int) -> Any:
+    zero = T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
+    return T["nav_msgs/msg/Odometry"](
+        header=_hdr(stamp, "odom"), child_frame_id="base_link",
+        pose=T["geometry_msgs/msg/PoseWithCovariance"](
+            pose=T["geometry_msgs/msg/Pose"](
+                position=T["geometry_msgs/msg/Point"](x=0.0, y=0.0, z=0.0),
+                orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+            covariance=np.zeros(36)),
+        twist=T["geometry_msgs/msg/TwistWithCovariance"](
+            twist=T["geometry_msgs/msg/Twist"](linear=zero, angular=zero),
+            covariance=np.zeros(36)))
+
+
+def timed_run() -> Iterator[tuple[str, int, Any]]:
+    """/tf_static at 0 s (the bag's first message); LiDAR frames at 1.0, 1.1, ..., 1.9 s, each
+    with /odom 10 ms and a radar scan 30 ms after it: the last message is at 1.93 s."""
+    rng = np.random.default_rng(5)
+    yield "/tf_static", STAMP0, _tf_static(STAMP0)
+    for i in range(10):
+        t = STAMP0 + S + i * 100 * MS
+        yield "/velodyne_points", t, make_cloud(500, rng, stamp_ns=t)[0]
+        yield "/odom", t + 10 * MS, _odom(t + 10 * MS)
+        yield "/mpr_scan", t + 30 * MS, make_scan(200, rng, stamp_ns=t + 30 * MS)
+
+
+@pytest.fixture(scope="module")
+def timed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_bag(tmp_path_factory.mktemp("w") / "timed.mcap", "mcap", timed_run())
+
+
+def _topics(path: Path) -> tuple[Counter[str], list[int]]:
+    with open_bag(path) as bag:
+        msgs = list(bag.messages())
+    stamps = [scan_from_msg(m.msg).stamp_ns for m in msgs if m.topic == SLAM]
+    return Counter(m.topic for m in msgs), stamps
+
+
+FRAME = [STAMP0 + S + i * 100 * MS for i in range(10)]
+
+
+# ----------------------------------------------------------------------------- window
+def test_window_start_is_in_end_is_out(tmp_path: Path, timed: Path) -> None:
+    """[1.2 s, 1.5 s): the frame logged at exactly 1.2 s is in, the one at exactly 1.5 s out;
+    /tf_static from 0 s is kept; /odom and radar only inside."""
+    res = fuse(timed, tmp_path / "o.mcap", start_s=1.2, end_s=1.5)
+    counts, stamps = _topics(tmp_path / "o.mcap")
+    assert stamps == FRAME[2:5]
+    assert res.frames == 3 and res.radar_scans == 3 and res.paired == 3
+    assert counts["/tf_static"] == 1 and counts["/odom"] == 3
+    assert counts[RADAR_FIXED_TOPIC] == 3
+    assert counts[fused_topic("heuristic", "slam", None)] == 3
+    out, _ = res.report()
+    assert out[0].startswith("fused 3 frames of /velodyne_points from 1.2 s to 1.5 s in ")
+
+
+def test_window_one_nanosecond_either_side(tmp_path: Path, timed: Path) -> None:
+    """A start 1 ns after a frame leaves it out; an end 1 ns after a frame takes it in."""
+    res = extract(timed, tmp_path / "o.mcap", start_s=1.200000001, end_s=1.500000001)
+    _, stamps = _topics(tmp_path / "o.mcap")
+    assert stamps == FRAME[3:6] and res.frames == 3
+
+
+def test_window_open_ends(tmp_path: Path, timed: Path) -> None:
+    extract(timed, tmp_path / "a.mcap", end_s=1.1)
+    assert _topics(tmp_path / "a.mcap")[1] == FRAME[:1]
+    extract(timed, tmp_path / "b.mcap", start_s=1.85)
+    assert _topics(tmp_path / "b.mcap")[1] == FRAME[9:]
+    extract(timed, tmp_path / "c.mcap", start_s=0.0)
+    assert _topics(tmp_path / "c.mcap")[1] == FRAME
+
+
+def _cli(*args: str) -> Any:
+    return CliRunner().invoke(main, list(args), catch_exceptions=False)
+
+
+@pytest.mark.parametrize(("args", "text"), [
+    (["--start", "1.931"], "--start 1.931 s is after the bag's end: it is 1.930 s long"),
+    (["--start", "1.93"], "no LiDAR frame from 1.93 s to the end (the bag is 1.930 s long"),
+    (["--start", "1.5", "--end", "1.5"], "--end 1.5 s must be after --start 1.5 s"),
+    (["--start", "-1"], "--start must be a finite number of seconds >= 0"),
+    (["--end", "0.5"], "no LiDAR frame from 0 s to 0.5 s"),
+])
+def test_window_errors_are_one_line(tmp_path: Path, timed: Path, args: list[str],
+                                    text: str) -> None:
+    out = tmp_path / "o.mcap"
+    r = _cli("fuse", str(timed), "-o", str(out), *args)
+    lines = r.stderr.splitlines()
+    assert r.exit_code == 1 and len(lines) == 1, r.stderr
+    assert lines[0].startswith("scanfusion: error: ") and text in lines[0], lines[0]
+    assert not out.exists() and not list(tmp_path.glob(".o.mcap.tmp-*"))
+
+
+# ------------------------------------------------------------------------ passthrough
+def test_passthrough_default_none_and_named(tmp_path: Path, timed: Path) -> None:
+    fuse(timed, tmp_path / "d.mcap")
+    fuse(timed, tmp_path / "n.mcap", passthrough=())
+    fuse(timed, tmp_path / "o.mcap", passthrough=("/odom",))
+    d, n, o = (_topics(tmp_path / f"{x}.mcap")[0] for x in "dno")
+    assert d["/tf_static"] == 1 and d["/odom"] == 10
+    assert "/tf_static" not in n and "/odom" not in n and n[SLAM] == 10
+    assert "/tf_static" not in o and o["/odom"] == 10
+    r = _cli("fuse", str(timed), "-o", str(tmp_path / "c.mcap"), "--no-passthrough")
+    assert r.exit_code == 0 and "/odom" not in _topics(tmp_path / "c.mcap")[0]
+
+
+@pytest.mark.parametrize(("args", "text"), [
+    (["--passthrough", "/nope"], "--passthrough /nope: no such topic; topics: /mpr_scan, "),
+    (["--passthrough", "/velodyne_points"], "it is the LiDAR topic, which is processed"),
+    (["--passthrough", "/odom", "--no-passthrough"], "give --passthrough TOPIC or "
+                                                     "--no-passthrough, not both"),
+])
+def test_passthrough_errors_are_one_line(tmp_path: Path, timed: Path, args: list[str],
+                                         text: str) -> None:
+    r = _cli("fuse", str(timed), "-o", str(tmp_path / "o.mcap"), *args)
+    lines = r.stderr.splitlines()
+    assert r.exit_code == 1 and len(lines) == 1 and text in lines[0], r.stderr
+
+
+def test_passthrough_of_a_written_topic_is_refused(tmp_path: Path) -> None:
+    """A bag that holds a topic of ours already: copying it would clash with what we write."""
+    rng = np.random.default_rng(1)
+    msgs = [*timed_run(), (SLAM, STAMP0 + 5 * MS, make_scan(100, rng, stamp_ns=STAMP0))]
+    bag = write_bag(tmp_path / "in.mcap", "mcap", sorted(msgs, key=lambda m: m[1]))
+    with pytest.raises(PipelineError, match="scanfusion writes that topic itself"):
+        extract(bag, tmp_path / "o.mcap", passthrough=(SLAM,))
+    extract(bag, tmp_path / "o.mcap")  # by default it is not copied: ours replaces it
+    assert _topics(tmp_path / "o.mcap")[0][SLAM] == 10
+
+
+# ---------------------------------------------------------------- progress and streams
+def test_progress_lines_in_a_log_and_the_summary_on_stdout(
+        tmp_path: Path, timed: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """stderr is no terminal: a plain line per interval (0 s here: every frame) with frames,
+    share, rate and ETA; the summary on stdout; "wrote" on stderr."""
+    monkeypatch.setattr(cli, "PROGRESS_EVERY_S", 0.0)
+    r = _cli("fuse", str(timed), "-o", str(tmp_path / "o.mcap"), "--jobs", "1")
+    assert r.exit_code == 0
+    prog = [x for x in r.stderr.splitlines() if x.startswith("fusing: ")]
+    assert len(prog) == 10
+    assert prog[0].startswith("fusing: 1 frames of ~10 (10%), ") and "ETA " in prog[0]
+    assert prog[-1].startswith("fusing: 10 frames of ~10 (100%), ") and "frames/s" in prog[-1]
+    assert r.stdout.splitlines()[0].startswith("fused 10 frames of /velodyne_points in ")
+    assert "fusing:" not in r.stdout and "wrote " not in r.stdout
+    assert r.stderr.splitlines()[-1].startswith(f"wrote {tmp_path / 'o.mcap'} (")
+
+
+# ---------------------------------------------------------------------------- SIGHUP
+@pytest.fixture(scope="module")
+def long_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from scanfusion_cli.sim import simulate
+
+    path = tmp_path_factory.mktemp("sim") / "corridor.mcap"
+    simulate("corridor", path, seed=3, frames=60)
+    return path
+
+
+def _wait_for_frames(p: subprocess.Popen[str], out: Path, nbytes: int) -> None:
+    """Until the run's temporary output holds ``nbytes`` (frames are being written)."""
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline:
+        assert p.poll() is None, p.communicate()
+        tmps = list(out.parent.glob(f".{out.name}.tmp-*"))
+        if tmps and tmps[0].stat().st_size >= nbytes:
+            return
+        time.sleep(0.05)
+    pytest.fail("the run wrote nothing within 240 s")
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_sighup_completes_the_output_and_exits_129(tmp_path: Path, long_run: Path,
+                                                   check_mcap: Any, jobs: str) -> None:
+    out = tmp_path / "out.mcap"
+    p = subprocess.Popen([SCANFUSION, "fuse", str(long_run), "-o", str(out), "--jobs", jobs],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for_frames(p, out, 200_000)
+    p.send_signal(signal.SIGHUP)
+    stdout, stderr = p.communicate(timeout=240)
+    assert p.returncode == 129, stderr
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("scanfusion: interrupted: ") and last.endswith("(SIGHUP)"), stderr
+    assert "Traceback" not in stderr
+    counts = check_mcap(out)  # valid, complete, no temporary
+    lidar = {counts.get(t, 0) for t in LIDAR_SCAN_TOPICS.values()}
+    fused = {counts.get(fused_topic(a, k, None), 0) for a in ("heuristic", "model",
+                                                               "gridbased")
+             for k in FUSED_KINDS}
+    assert len(lidar) == 1 and lidar == fused, counts
+    k = lidar.pop()
+    assert 0 < k < 60
+    assert stdout.startswith(f"fused {k} frames of ")
+
+
+def test_sighup_under_nohup_is_ignored(tmp_path: Path, long_run: Path) -> None:
+    """SIGHUP ignored when the run starts (as `nohup` does): the run goes on to the end."""
+    out = tmp_path / "out.mcap"
+    p = subprocess.Popen([SCANFUSION, "extract", str(long_run), "-o", str(out), "--jobs", "2",
+                          "--end", "2.0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_IGN))
+    time.sleep(1.0)
+    os.kill(p.pid, signal.SIGHUP)  # (a run already done is a zombie until reaped: no error)
+    _, stderr = p.communicate(timeout=240)
+    assert p.returncode == 0, stderr
+    with open_bag(long_run) as bag:
+        t0 = bag.info.start_ns
+        want = sum(1 for m in bag.messages(["/velodyne_points"]) if m.log_time_ns < t0 + 2 * S)
+    assert _topics(out)[0][SLAM] == want
