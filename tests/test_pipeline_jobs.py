@@ -374,3 +374,38 @@ def test_late_results_in_any_order_give_the_serial_output(
     if keep_going:
         assert r1.frames == 30 - len(bad_frames)
     assert math.isfinite(r1.wall_seconds)
+
+
+def test_what_the_loop_holds_does_not_grow_with_the_bag(tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch
+                                                        ) -> None:
+    """Memory flat in the bag's length: the queue of writes, the checkpoints and the jobs in
+    flight stay under the same bound for 30 and for 120 frames (results handed back late)."""
+    from scanfusion_cli.pipeline import loop
+
+    peaks: dict[str, int] = {}
+    real_flush = loop.FrameLoop.flush
+
+    def flush(self: Any) -> None:
+        for key, n in (("queue", len(self.queue)), ("buffer", len(self.buffer)),
+                       ("jobs", len(self.ex.pending)), ("fusions", len(self.fusions))):
+            peaks[key] = max(peaks.get(key, 0), n)
+        real_flush(self)
+
+    monkeypatch.setattr(loop.FrameLoop, "flush", flush)
+    real_exec = runner._executor
+    seen = []
+    for frames in (30, 120):
+        peaks.clear()
+        bag = write_bag(tmp_path / f"{frames}.mcap", "mcap", run_with_poses(frames))
+        rng = random.Random(frames)
+        monkeypatch.setattr(runner, "_executor", lambda plan, kind, rng=rng: LateExecutor(
+            real_exec(plan, kind).spec, rng, lose=0.0))
+        res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=2, algorithms=("heuristic",))
+        assert res.frames == frames and res.paired == frames
+        seen.append(dict(peaks))
+    short, long = seen
+    assert long["jobs"] <= 6 and long["fusions"] <= 16
+    for key in ("queue", "buffer"):
+        assert long[key] <= 120, seen  # about 12 messages per frame, 5 frames in flight
+        assert long[key] <= short[key] + 24, seen

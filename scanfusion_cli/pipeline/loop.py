@@ -345,20 +345,13 @@ class FrameLoop:
         while q:
             slot = q[0]
             kind = slot[0]
-            if kind == "lidar":
-                job = slot[2].job
+            if kind in ("lidar", "fused"):
+                job = slot[2].job if kind == "lidar" else slot[3]
                 if not job.done:
-                    return
+                    break
                 out = self.ex.value(job)
-                if out.bad is not None:  # assumed good: step again from its checkpoint
-                    self._rollback(slot[1])
-                    continue
-            elif kind == "fused":
-                job = slot[3]
-                if not job.done:
-                    return
-                out = self.ex.value(job)
-                if out.bad is not None and not self.keep_going:
+                # assumed good, and it changes the run: step again from the checkpoint
+                if out.bad is not None and (kind == "lidar" or not self.keep_going):
                     self._rollback(slot[1])
                     continue
             q.popleft()

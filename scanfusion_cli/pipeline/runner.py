@@ -5,11 +5,13 @@ and handles signals."""
 from __future__ import annotations
 
 import json
+import pickle
 import signal
 import threading
 import time
 import warnings
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,9 +30,13 @@ from scanfusion_cli.pipeline.workers import (
 Progress = Callable[[int, int], None]
 #: Signals that end a run early with a complete output (the first; a second abandons it).
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
-#: Workers are started only for bags of at least this many LiDAR frames per worker: below,
-#: starting them (about 0.5 s each) costs more than they save.
-MIN_FRAMES_PER_WORKER = 16
+#: Workers are started only for bags of at least this many LiDAR frames per worker: a worker
+#: costs about 0.8 s of CPU to start (an interpreter, numpy, the typestore), what 100 frames of
+#: today's extraction save, and more once it is compiled.
+MIN_FRAMES_PER_WORKER = 100
+#: Writes waiting behind a job still running (a slow frame) before the reading waits too: what
+#: is held stays bounded whatever the other workers finish meanwhile.
+MAX_QUEUE = 256
 
 
 class _StopRequest:
@@ -161,12 +167,15 @@ def _executor(plan: RunPlan, kind: str) -> Executor:
     spec = WorkSpec(topic=plan.lidar.name,
                     packets=plan.lidar.msgtype == "velodyne_msgs/msg/VelodyneScan",
                     lidar_model=opts.lidar_model, extract=plan.config.extract,
-                    fusion=plan.config.fusion, algorithms=opts.algorithms, out_kind=kind,
-                    warning_filters=tuple(warnings.filters))
+                    fusion=plan.config.fusion, algorithms=opts.algorithms, out_kind=kind)
     workers = min(opts.jobs, plan.total // MIN_FRAMES_PER_WORKER)
     if workers < 2 or multiprocessing.current_process().daemon:
         return InlineExecutor(spec)  # (a daemon process may not start workers)
-    return ProcessExecutor(spec, workers)
+    try:
+        filters = pickle.dumps(warnings.filters)
+    except Exception:  # an unpicklable filter: the workers keep Python's defaults
+        filters = b""
+    return ProcessExecutor(replace(spec, warning_filters=filters), workers)
 
 
 def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None,
@@ -188,8 +197,10 @@ def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None
                 writer.add_topic(RADAR_FIXED_TOPIC, "sensor_msgs/msg/LaserScan")
             for topic in plan.fused_topics:
                 writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
-            ex = _executor(plan, kind)
+            ex: Executor = InlineExecutor(WorkSpec("", False, None, plan.config.extract,
+                                                   plan.config.fusion, (), kind))
             try:
+                ex = _executor(plan, kind)
                 loop = FrameLoop(plan, bag, writer, ex, progress)
                 _stream(loop, plan, bag, stop, ReaderError)
                 partial = loop.partial()
@@ -226,8 +237,9 @@ def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
                 continue
             loop.step(loop.read(m))
             loop.flush()
-            while ex.busy and loop.stop is None:
-                ex.poll(block=True)
+            while (ex.busy or len(loop.queue) > MAX_QUEUE) and loop.stop is None:
+                if not ex.poll(block=True):
+                    break
                 loop.flush()
             if loop.stop is not None:
                 break

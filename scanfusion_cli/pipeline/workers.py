@@ -54,7 +54,8 @@ class WorkSpec:
     fusion: FusionParams
     algorithms: tuple[str, ...]
     out_kind: str  # the output format, for io.writer.encoder_for
-    warning_filters: tuple[Any, ...] = ()  # the main process's, so warnings count alike
+    #: the main process's warnings.filters, pickled (so warnings count alike); b"": none
+    warning_filters: bytes = b""
 
 
 def compute_frame(spec: WorkSpec, msg: Any, log_ns: int) -> FrameOut:
@@ -259,12 +260,13 @@ class ProcessExecutor(Executor):
 
     def __init__(self, spec: WorkSpec, workers: int) -> None:
         super().__init__(spec)
+        self._workers: list[_Worker] = []
         try:
-            pickle.dumps(spec.warning_filters)
-        except Exception:
-            spec = replace(spec, warning_filters=())
-        self.spec = spec
-        self._workers = [_Worker(spec, i) for i in range(workers)]
+            for i in range(workers):
+                self._workers.append(_Worker(spec, i))
+        except BaseException:
+            self.terminate()
+            raise
         self.workers = workers
         self._backlog: deque[Job] = deque()
         self._next = 0  # the id of the next task
@@ -369,7 +371,7 @@ class ProcessExecutor(Executor):
                 w.task_fd = -1
         for w in self._workers:
             try:
-                w.proc.wait(timeout=2.0)
+                w.proc.wait(timeout=5.0)
             except Exception:  # subprocess.TimeoutExpired
                 w.proc.kill()
                 w.proc.wait(timeout=5.0)
@@ -485,7 +487,10 @@ def worker_main(task_fd: int, result_fd: int) -> None:
     except (EOFError, OSError):
         return
     if spec.warning_filters:
-        warnings.filters[:] = list(spec.warning_filters)  # type: ignore[index]
+        try:
+            warnings.filters[:] = pickle.loads(spec.warning_filters)  # type: ignore[index]
+        except Exception:  # a category this interpreter cannot import: keep the defaults
+            pass
     radar_cache: dict[int, Scan] = {}
     while True:
         try:
