@@ -510,8 +510,8 @@ A second signal while that happens abandons the output: no OUT and no temporary 
 (exit code {EXIT_INTERRUPTED} too).
 \b
 --jobs N: the frames are extracted and fused in N worker processes (default: the cores this
-process may use; bags of a few frames run in one). The output is byte for byte the one of
---jobs 1, and the damage and signal rules above hold alike.
+process may use; under 100 frames per worker they run in this one). The output is byte for
+byte the one of --jobs 1, and the damage and signal rules above hold alike.
 \b
 --start / --end: seconds from the bag's first message (its log time), as `ros2 bag play
 --start-offset`; a message at exactly --start is in, one at exactly --end is out. /tf_static
