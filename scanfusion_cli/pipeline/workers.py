@@ -316,9 +316,8 @@ class ProcessExecutor(Executor):
         frame_job, radar_seq, radar = job.args
         fv: FrameOut = frame_job.value
         assert fv.scans is not None
-        scans = type(fv.scans)(*(replace(s, extra={}) for s in fv.scans))
-        return ("fusion", replace(fv, scans=scans, encoded=()), radar_seq,
-                replace(radar, extra={}))
+        return ("fusion", fv.stamp_ns, tuple(map(pack_scan, fv.scans)), radar_seq,
+                pack_scan(radar))
 
     def poll(self, block: bool = False) -> bool:
         self._dispatch()
@@ -348,7 +347,7 @@ class ProcessExecutor(Executor):
             return
         job = w.jobs.pop(jid)
         if ok:
-            job.value = value
+            job.value = value if job.kind == "fusion" else _unpack_frame(value)
         else:
             job.failed = True
         self._resolved(job)
@@ -466,6 +465,29 @@ def _unwire(obj: Any) -> Any:
     return obj
 
 
+def pack_scan(s: Scan) -> tuple[Any, ...]:
+    """A Scan as plain values (its ``extra`` left out: the fusions read ranges, intensities
+    and the grid only), cheaper to pickle than the dataclass."""
+    return (s.stamp_ns, s.frame_id, s.angle_min, s.angle_increment, s.ranges, s.intensities,
+            s.range_min, s.range_max, s.scan_time, s.time_increment)
+
+
+def unpack_scan(t: tuple[Any, ...]) -> Scan:
+    return Scan(*t)
+
+
+def _pack_frame(out: FrameOut) -> tuple[Any, ...]:
+    scans = None if out.scans is None else tuple(map(pack_scan, out.scans))
+    return (replace(out, scans=None), scans)
+
+
+def _unpack_frame(value: tuple[Any, ...]) -> FrameOut:
+    from scanfusion_cli.extract import VirtualScans
+
+    out, scans = value
+    return out if scans is None else replace(out, scans=VirtualScans(*map(unpack_scan, scans)))
+
+
 def _recv_task(tasks: Any) -> Any:
     (nbuf,) = struct.unpack("!I", tasks.recv_bytes())
     data = tasks.recv_bytes()
@@ -500,13 +522,14 @@ def worker_main(task_fd: int, result_fd: int) -> None:
         try:
             if kind == "frame":
                 wire, log_ns = args
-                value: Any = compute_frame(spec, _unwire(wire), log_ns)
-                if value.scans is not None:  # the fusions need no extra (lines, points)
-                    value = replace(value, scans=type(value.scans)(
-                        *(replace(s, extra={}) for s in value.scans)))
+                value: Any = _pack_frame(compute_frame(spec, _unwire(wire), log_ns))
             else:
-                frame, radar_seq, radar = args
-                radar = radar_cache.setdefault(radar_seq, radar)  # its caches too
+                from scanfusion_cli.extract import VirtualScans
+
+                stamp, scans, radar_seq, radar = args
+                frame = FrameOut(None, stamp_ns=stamp,
+                                 scans=VirtualScans(*map(unpack_scan, scans)))
+                radar = radar_cache.setdefault(radar_seq, unpack_scan(radar))  # its caches too
                 if len(radar_cache) > 16:
                     del radar_cache[next(iter(radar_cache))]
                 value = compute_fusion(spec, frame, radar)
