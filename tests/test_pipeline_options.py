@@ -202,7 +202,7 @@ def long_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def _wait_for_frames(p: subprocess.Popen[str], out: Path, nbytes: int) -> None:
+def _wait_for_frames(p: subprocess.Popen[Any], out: Path, nbytes: int) -> None:
     """Until the run's temporary output holds ``nbytes`` (frames are being written)."""
     deadline = time.monotonic() + 240
     while time.monotonic() < deadline:
@@ -236,6 +236,22 @@ def test_sighup_completes_the_output_and_exits_129(tmp_path: Path, long_run: Pat
     k = lidar.pop()
     assert 0 < k < 60
     assert stdout.startswith(f"fused {k} frames of ")
+
+
+def test_sighup_with_the_terminal_gone(tmp_path: Path, long_run: Path, check_mcap: Any
+                                       ) -> None:
+    """The ssh session dropped: stdout and stderr lead nowhere (their reader has gone), then
+    SIGHUP. The output is completed all the same and the exit status is 129."""
+    out = tmp_path / "out.mcap"
+    p = subprocess.Popen([SCANFUSION, "fuse", str(long_run), "-o", str(out), "--jobs", "2"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    _wait_for_frames(p, out, 200_000)
+    assert p.stdout is not None and p.stderr is not None
+    p.stdout.close()
+    p.stderr.close()
+    p.send_signal(signal.SIGHUP)
+    assert p.wait(timeout=240) == 129
+    check_mcap(out)
 
 
 def test_sighup_under_nohup_is_ignored(tmp_path: Path, long_run: Path) -> None:
