@@ -141,6 +141,58 @@ class FinalEvent(NamedTuple):
 Event = LidarEvent | RadarEvent | OtherEvent | EndEvent | FinalEvent
 
 
+# -------------------------------------------------------------------------------- slots
+# What a step leaves to be written (and counted), in the serial run's order; ``owner`` is the
+# seq of the event whose step made it.
+class LidarSlot(NamedTuple):
+    """A frame's four LiDAR scans (its job may still run)."""
+
+    owner: int
+    ev: LidarEvent
+
+
+class LidarBadSlot(NamedTuple):
+    """A LiDAR message that gave no frame."""
+
+    owner: int
+    out: FrameOut
+
+
+class RadarSlot(NamedTuple):
+    owner: int
+    ev: RadarEvent
+
+
+class OtherSlot(NamedTuple):
+    owner: int
+    ev: OtherEvent
+
+
+class UnpairedSlot(NamedTuple):
+    owner: int
+
+
+class FusedSlot(NamedTuple):
+    """A paired frame's fused scans (its job may still run)."""
+
+    owner: int
+    item: Frame
+    job: Job
+    dt_ns: int
+    key: tuple[int, int]  # (frame seq, radar seq)
+
+
+class FusedBadSlot(NamedTuple):
+    """A frame whose fusion failed (keep_going: it keeps its LiDAR scans only)."""
+
+    owner: int
+    out: FusedOut
+
+
+Slot = (LidarSlot | LidarBadSlot | RadarSlot | OtherSlot | UnpairedSlot | FusedSlot
+        | FusedBadSlot)
+
+
 class _Checkpoint(NamedTuple):
     pairer: tuple[Any, ...]
     next_slot: int
@@ -204,7 +256,7 @@ class FrameLoop:
                                     for a in plan.options.algorithms})
         self.fused_topics = plan.fused_topics
         self.speculative = executor.workers > 0
-        self.queue: deque[tuple[Any, ...]] = deque()  # (kind, owner seq, ...): the writes
+        self.queue: deque[Slot] = deque()  # the writes, in order
         self.flushed = 0  # slots written: the absolute index of queue[0]
         self.next_slot = 0  # the absolute index of the next slot a step makes
         self.buffer: deque[tuple[Event, _Checkpoint]] = deque()  # the steps since queue[0]'s
@@ -274,18 +326,18 @@ class FrameLoop:
     def _on_lidar(self, ev: LidarEvent) -> bool:
         out: FrameOut | None = ev.job.value
         if out is not None and out.bad is not None:
-            self._push(("lidar_bad", ev.seq, out))
+            self._push(LidarBadSlot(ev.seq, out))
             if not self.keep_going:
                 self.stop = self._stop_text(out.bad)
             return False
-        self._push(("lidar", ev.seq, ev))
+        self._push(LidarSlot(ev.seq, ev))
         if self.plan.radar is not None:
             self.pairer.add_lidar(Frame(ev.stamp_ns, ev.job,
                                         ev.log_ns if self.by_log else None, ev.seq))
         return True
 
     def _on_radar(self, ev: RadarEvent) -> bool:
-        self._push(("radar", ev.seq, ev))
+        self._push(RadarSlot(ev.seq, ev))
         if ev.bad is not None or ev.fixed is None:
             if not self.keep_going and ev.bad is not None:
                 self.stop = self._stop_text(ev.bad)
@@ -294,7 +346,7 @@ class FrameLoop:
         return True
 
     def _on_other(self, ev: OtherEvent) -> bool:
-        self._push(("other", ev.seq, ev))
+        self._push(OtherSlot(ev.seq, ev))
         if ev.bad is not None:
             if not self.keep_going:
                 self.stop = self._stop_text(ev.bad)
@@ -310,7 +362,7 @@ class FrameLoop:
             if self._slot_taken():  # written already (stepping again after a bad job)
                 continue
             if scan is None:
-                self.queue.append(("unpaired", owner))
+                self.queue.append(UnpairedSlot(owner))
                 continue
             key = (item.seq, scan_seq)
             job = self.fusions.get(key)
@@ -319,7 +371,7 @@ class FrameLoop:
             out: FusedOut | None = job.value
             if out is not None and out.bad is not None:
                 if self.keep_going:  # the frame keeps its LiDAR scans, gets no fused ones
-                    self.queue.append(("fused_bad", owner, out))
+                    self.queue.append(FusedBadSlot(owner, out))
                     continue
                 self.next_slot -= 1  # (no slot: the run ends here, the batch's rest lost)
                 if final:
@@ -327,14 +379,14 @@ class FrameLoop:
                 else:
                     self.stop = self._stop_text(out.bad)
                 return
-            self.queue.append(("fused", owner, item, job, dt_ns, key))
+            self.queue.append(FusedSlot(owner, item, job, dt_ns, key))
 
     def _slot_taken(self) -> bool:
         """Count the next slot; True when it was written already (do not make it again)."""
         self.next_slot += 1
         return self.next_slot <= self.flushed
 
-    def _push(self, slot: tuple[Any, ...]) -> None:
+    def _push(self, slot: Slot) -> None:
         if not self._slot_taken():
             self.queue.append(slot)
 
@@ -344,15 +396,15 @@ class FrameLoop:
         q = self.queue
         while q:
             slot = q[0]
-            kind = slot[0]
-            if kind in ("lidar", "fused"):
-                job = slot[2].job if kind == "lidar" else slot[3]
+            if isinstance(slot, LidarSlot | FusedSlot):
+                job = slot.ev.job if isinstance(slot, LidarSlot) else slot.job
                 if not job.done:
                     break
                 out = self.ex.value(job)
                 # assumed good, and it changes the run: step again from the checkpoint
-                if out.bad is not None and (kind == "lidar" or not self.keep_going):
-                    self._rollback(slot[1])
+                if out.bad is not None and (isinstance(slot, LidarSlot)
+                                            or not self.keep_going):
+                    self._rollback(slot.owner)
                     continue
             q.popleft()
             self.flushed += 1
@@ -366,7 +418,7 @@ class FrameLoop:
         if not self.queue:
             buf.clear()
             return
-        head = self.queue[0][1]
+        head = self.queue[0].owner
         while buf and buf[0][0].seq < head:
             buf.popleft()
 
@@ -384,41 +436,40 @@ class FrameLoop:
             if self.stop is not None:
                 break
             self.step(ev)
-        live = {id(s[3]) for s in self.queue if s[0] == "fused"}
+        live = {id(s.job) for s in self.queue if isinstance(s, FusedSlot)}
         self.fusions = {k: j for k, j in self.fusions.items() if id(j) in live}
 
-    def _write(self, slot: tuple[Any, ...]) -> None:
+    def _write(self, slot: Slot) -> None:
         """Write one slot and count it."""
-        kind = slot[0]
-        t, w, ex = self.tally, self.writer, self.ex
+        t, w = self.tally, self.writer
         t0 = time.perf_counter()
-        if kind == "lidar":
-            self._write_frame(slot[2], ex.value(slot[2].job))
-        elif kind == "lidar_bad":
-            out: Any = slot[2]
-            if t.lidar_frame is None and out.frame_id is not None:
-                t.lidar_frame = out.frame_id
-            if self.keep_going:
-                t.skip(out.bad)
-        elif kind == "radar":
-            ev: Any = slot[2]
-            if ev.bad is not None:
-                if self.keep_going:
+        if isinstance(slot, LidarSlot):
+            self._write_frame(slot.ev, self.ex.value(slot.ev.job))
+        elif isinstance(slot, LidarBadSlot):
+            if t.lidar_frame is None and slot.out.frame_id is not None:
+                t.lidar_frame = slot.out.frame_id
+            if self.keep_going and slot.out.bad is not None:
+                t.skip(slot.out.bad)
+        elif isinstance(slot, RadarSlot):
+            ev = slot.ev
+            if ev.bad is not None or ev.fixed is None:
+                if self.keep_going and ev.bad is not None:
                     t.skip(ev.bad)
                 return
             t.radar_scans += 1
             t.radar_frame = t.radar_frame or ev.fixed.frame_id
             w.write_bytes(RADAR_FIXED_TOPIC, LASERSCAN, ev.fixed.stamp_ns, ev.data)
             self.clocks.add_radar(ev.fixed.stamp_ns, ev.log_ns)
-        elif kind == "other":
-            self._write_other(slot[2])
-        elif kind == "unpaired":
+        elif isinstance(slot, OtherSlot):
+            self._write_other(slot.ev)
+        elif isinstance(slot, UnpairedSlot):
             t.unpaired += 1
-        elif kind == "fused_bad":
-            t.skip(slot[2].bad)
+        elif isinstance(slot, FusedBadSlot):
+            if slot.out.bad is not None:
+                t.skip(slot.out.bad)
         else:
-            self._write_fused(slot[2], ex.value(slot[3]), slot[4])
-            self.fusions.pop(slot[5], None)
+            self._write_fused(slot.item, self.ex.value(slot.job), slot.dt_ns)
+            self.fusions.pop(slot.key, None)
         t.add_time("write", time.perf_counter() - t0)
 
     def _write_frame(self, ev: LidarEvent, out: FrameOut) -> None:
