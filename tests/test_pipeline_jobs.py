@@ -409,3 +409,14 @@ def test_what_the_loop_holds_does_not_grow_with_the_bag(tmp_path: Path,
     for key in ("queue", "buffer"):
         assert long[key] <= 120, seen  # about 12 messages per frame, 5 frames in flight
         assert long[key] <= short[key] + 24, seen
+
+
+@pytest.mark.parametrize("name", ["nebula_vlp16_velodynescan_ros2/1673400471837873222",
+                                  "einride_vlp16_recording_1000pkts.bin"],
+                         ids=["VelodyneScan packets", "raw packet file"])
+def test_real_recordings_jobs_2_equal_jobs_1(tmp_path: Path, realdata: Path, name: str,
+                                             small_bags_use_workers: None) -> None:
+    """Real VLP-16 data: raw VelodyneScan packets decoded in the workers (a rosbag2 folder),
+    and a packet capture's clouds."""
+    r1, _ = _both(realdata / name, tmp_path, fn=extract)
+    assert r1.frames >= 4 and r1.points_sum > 10_000 * r1.frames
