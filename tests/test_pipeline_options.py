@@ -202,39 +202,54 @@ def long_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def _wait_for_frames(p: subprocess.Popen[Any], out: Path, nbytes: int) -> None:
-    """Until the run's temporary output holds ``nbytes`` (frames are being written)."""
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline:
-        assert p.poll() is None, p.communicate()
-        tmps = list(out.parent.glob(f".{out.name}.tmp-*"))
-        if tmps and tmps[0].stat().st_size >= nbytes:
-            return
-        time.sleep(0.05)
-    pytest.fail("the run wrote nothing within 240 s")
+#: The CLI as a user starts it, but with workers for any bag size and a progress line per
+#: frame (stderr is a pipe): the test knows when frames are being fused.
+CLI = ("import sys; from scanfusion_cli.pipeline import runner; from scanfusion_cli import cli; "
+       "runner.MIN_FRAMES_PER_WORKER = 1; cli.PROGRESS_EVERY_S = 0.0; "
+       "sys.argv[0] = 'scanfusion'; cli.main()")
+
+
+def _start(*args: str, **kw: Any) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-c", CLI, *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _wait_for_frames(p: subprocess.Popen[str], frames: int) -> list[str]:
+    """Read stderr until the progress says ``frames`` frames are written; the lines read."""
+    assert p.stderr is not None
+    seen = []
+    for line in p.stderr:
+        seen.append(line)
+        words = line.split()
+        if len(words) > 1 and words[0].endswith("ing:") and int(words[1]) >= frames:
+            return seen
+    pytest.fail(f"the run ended before {frames} frames: {''.join(seen)}")
+
+
+def _one_count(counts: dict[str, int]) -> int:
+    """Every LiDAR and fused topic holds the same number of messages: that number."""
+    k = {counts.get(t, 0) for t in LIDAR_SCAN_TOPICS.values()} | \
+        {counts.get(fused_topic(a, kind, None), 0) for a in ("heuristic", "model", "gridbased")
+         for kind in FUSED_KINDS}
+    assert len(k) == 1, counts
+    return k.pop()
 
 
 @pytest.mark.parametrize("jobs", ["1", "2"])
 def test_sighup_completes_the_output_and_exits_129(tmp_path: Path, long_run: Path,
                                                    check_mcap: Any, jobs: str) -> None:
     out = tmp_path / "out.mcap"
-    p = subprocess.Popen([SCANFUSION, "fuse", str(long_run), "-o", str(out), "--jobs", jobs],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for_frames(p, out, 200_000)
+    p = _start("fuse", str(long_run), "-o", str(out), "--jobs", jobs)
+    seen = _wait_for_frames(p, 5)
     p.send_signal(signal.SIGHUP)
-    stdout, stderr = p.communicate(timeout=240)
+    stdout, rest = p.communicate(timeout=240)
+    stderr = "".join(seen) + rest
     assert p.returncode == 129, stderr
     last = stderr.strip().splitlines()[-1]
     assert last.startswith("scanfusion: interrupted: ") and last.endswith("(SIGHUP)"), stderr
     assert "Traceback" not in stderr
-    counts = check_mcap(out)  # valid, complete, no temporary
-    lidar = {counts.get(t, 0) for t in LIDAR_SCAN_TOPICS.values()}
-    fused = {counts.get(fused_topic(a, k, None), 0) for a in ("heuristic", "model",
-                                                               "gridbased")
-             for k in FUSED_KINDS}
-    assert len(lidar) == 1 and lidar == fused, counts
-    k = lidar.pop()
-    assert 0 < k < 60
+    k = _one_count(check_mcap(out))  # valid, complete, no temporary
+    assert 5 <= k < 60
     assert stdout.startswith(f"fused {k} frames of ")
 
 
@@ -243,15 +258,14 @@ def test_sighup_with_the_terminal_gone(tmp_path: Path, long_run: Path, check_mca
     """The ssh session dropped: stdout and stderr lead nowhere (their reader has gone), then
     SIGHUP. The output is completed all the same and the exit status is 129."""
     out = tmp_path / "out.mcap"
-    p = subprocess.Popen([SCANFUSION, "fuse", str(long_run), "-o", str(out), "--jobs", "2"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    _wait_for_frames(p, out, 200_000)
+    p = _start("fuse", str(long_run), "-o", str(out), "--jobs", "2")
+    _wait_for_frames(p, 5)
     assert p.stdout is not None and p.stderr is not None
     p.stdout.close()
     p.stderr.close()
     p.send_signal(signal.SIGHUP)
     assert p.wait(timeout=240) == 129
-    check_mcap(out)
+    assert 5 <= _one_count(check_mcap(out)) < 60
 
 
 def test_sighup_under_nohup_is_ignored(tmp_path: Path, long_run: Path) -> None:
@@ -269,3 +283,52 @@ def test_sighup_under_nohup_is_ignored(tmp_path: Path, long_run: Path) -> None:
         t0 = bag.info.start_ns
         want = sum(1 for m in bag.messages(["/velodyne_points"]) if m.log_time_ns < t0 + 2 * S)
     assert _topics(out)[0][SLAM] == want
+
+
+# ------------------------------------------------ Ctrl-C to the process group, with workers
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out.extend(int(x) for x in (task / "children").read_text().split())
+    return out
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split()[2]
+    except OSError:
+        return True
+    return state == "Z"
+
+
+@pytest.mark.parametrize("second", [False, True], ids=["Ctrl-C", "Ctrl-C then SIGTERM"])
+def test_ctrl_c_to_the_process_group_with_workers(tmp_path: Path, long_run: Path,
+                                                  check_mcap: Any, second: bool) -> None:
+    """What a terminal's Ctrl-C does: SIGINT to the whole foreground process group. The
+    workers (in a session of their own) keep serving the main process, which completes the
+    output (exit 130, every topic k frames); a second signal abandons it (no file, no
+    temporary). Either way no worker outlives the run."""
+    out = tmp_path / "out.mcap"
+    p = _start("fuse", str(long_run), "-o", str(out), "--jobs", "2", start_new_session=True)
+    seen = _wait_for_frames(p, 5)
+    workers = _children(p.pid)
+    assert len(workers) == 2
+    os.killpg(p.pid, signal.SIGINT)
+    if second:
+        p.send_signal(signal.SIGTERM)
+    stdout, rest = p.communicate(timeout=240)
+    stderr = "".join(seen) + rest
+    assert p.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    last = stderr.strip().splitlines()[-1]
+    deadline = time.monotonic() + 10
+    while not all(_gone(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert all(_gone(w) for w in workers)
+    if second:
+        assert last.startswith("scanfusion: interrupted: the output was abandoned"), stderr
+        assert not out.exists() and not list(tmp_path.glob(".out.mcap.tmp-*"))
+        return
+    assert last.startswith("scanfusion: interrupted: ") and last.endswith("(SIGINT)"), stderr
+    assert 5 <= _one_count(check_mcap(out)) < 60
+    assert stdout.startswith("fused ") and ", 2 jobs)" in stdout.splitlines()[0]
