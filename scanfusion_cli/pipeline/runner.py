@@ -175,7 +175,10 @@ def _executor(plan: RunPlan, kind: str) -> Executor:
         filters = pickle.dumps(warnings.filters)
     except Exception:  # an unpicklable filter: the workers keep Python's defaults
         filters = b""
-    return ProcessExecutor(replace(spec, warning_filters=filters), workers)
+    try:
+        return ProcessExecutor(replace(spec, warning_filters=filters), workers)
+    except OSError:  # no interpreter to start (an embedded Python), no fds left: one process
+        return InlineExecutor(spec)
 
 
 def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None,
@@ -197,26 +200,28 @@ def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None
                 writer.add_topic(RADAR_FIXED_TOPIC, "sensor_msgs/msg/LaserScan")
             for topic in plan.fused_topics:
                 writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
-            ex: Executor = InlineExecutor(WorkSpec("", False, None, plan.config.extract,
-                                                   plan.config.fusion, (), kind))
+            ex = _executor(plan, kind)
             try:
-                ex = _executor(plan, kind)
                 loop = FrameLoop(plan, bag, writer, ex, progress)
                 _stream(loop, plan, bag, stop, ReaderError)
-                partial = loop.partial()
-                if partial is not None and not loop.tally.frames:
-                    raise ReaderError(f"{partial} (no LiDAR frame could be read before it)")
-                if plan.window_ns != (None, None) and not loop.tally.frames and \
-                        partial is None:
-                    raise PipelineError(_empty_window(plan, bag))
-                loop.step(FinalEvent(loop.seq))
-                loop.drain()
+                _finish(loop, plan, bag, ReaderError)
             except BaseException:
                 if isinstance(ex, ProcessExecutor):
-                    ex.terminate()
+                    ex.terminate()  # (abandoned: their results are not needed)
                 raise
             ex.close()
     return loop.finish(t_start)
+
+
+def _finish(loop: FrameLoop, plan: RunPlan, bag: Any, reader_error: type[Exception]) -> None:
+    """After the stream: refuse a run without a frame, then pair what still waits."""
+    partial = loop.partial()
+    if partial is not None and not loop.tally.frames:
+        raise reader_error(f"{partial} (no LiDAR frame could be read before it)")
+    if plan.window_ns != (None, None) and not loop.tally.frames and partial is None:
+        raise PipelineError(_empty_window(plan, bag))
+    loop.step(FinalEvent(loop.seq))
+    loop.drain()
 
 
 def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
