@@ -22,6 +22,7 @@ from scanfusion_cli import cli
 from scanfusion_cli.cli import main
 from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, RADAR_FIXED_TOPIC, fused_topic
 from scanfusion_cli.io import open_bag, ros2_store, scan_from_msg
+from scanfusion_cli.io.outputs import temporaries
 from scanfusion_cli.pipeline import PipelineError, extract, fuse
 
 SCANFUSION = str(Path(sys.executable).with_name("scanfusion"))
@@ -135,7 +136,7 @@ def test_window_errors_are_one_line(tmp_path: Path, timed: Path, args: list[str]
     lines = r.stderr.splitlines()
     assert r.exit_code == 1 and len(lines) == 1, r.stderr
     assert lines[0].startswith("scanfusion: error: ") and text in lines[0], lines[0]
-    assert not out.exists() and not list(tmp_path.glob(".o.mcap.tmp-*"))
+    assert not out.exists() and not temporaries(tmp_path)
 
 
 # ------------------------------------------------------------------------ passthrough
@@ -327,7 +328,7 @@ def test_ctrl_c_to_the_process_group_with_workers(tmp_path: Path, long_run: Path
     assert all(_gone(w) for w in workers)
     if second:
         assert last.startswith("scanfusion: interrupted: the output was abandoned"), stderr
-        assert not out.exists() and not list(tmp_path.glob(".out.mcap.tmp-*"))
+        assert not out.exists() and not temporaries(tmp_path)
         return
     assert last.startswith("scanfusion: interrupted: ") and last.endswith("(SIGINT)"), stderr
     assert 5 <= _one_count(check_mcap(out)) < 60

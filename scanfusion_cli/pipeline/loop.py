@@ -50,19 +50,21 @@ from scanfusion_cli.pipeline.result import (
 from scanfusion_cli.pipeline.work import (
     LASERSCAN,
     Bad,
+    Encoded,
     FrameOut,
     FusedOut,
+    encode_scan,
     frame_stamp,
     passthrough,
     radar_scan,
 )
 from scanfusion_cli.pipeline.workers import Executor, Job
+from scanfusion_cli.types import Scan
 
 if TYPE_CHECKING:
     from scanfusion_cli.io import Bag, Message, TopicInfo
     from scanfusion_cli.io.writer import BagWriter
     from scanfusion_cli.pipeline.options import RunOptions
-    from scanfusion_cli.types import Scan
 
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 
@@ -109,7 +111,7 @@ class RadarEvent(NamedTuple):
     seq: int
     log_ns: int
     fixed: Scan | None
-    data: bytes
+    data: Encoded
     bad: Bad | None
 
 
@@ -120,7 +122,7 @@ class OtherEvent(NamedTuple):
     tf_static: Any  # the message, when it is a /tf_static one (for the mount check)
     stamp_ns: int
     msgtype: str
-    data: bytes
+    data: Encoded
     bad: Bad | None
 
 
@@ -280,14 +282,12 @@ class FrameLoop:
             return LidarEvent(seq, m.log_time_ns, stamp, job)
         if plan.radar is not None and m.topic == plan.radar.name:
             t0 = time.perf_counter()
-            from scanfusion_cli.io import scan_to_msg
-
             try:
                 fixed = radar_scan(m.msg, m.log_time_ns, plan.config.fusion)
             except Bad as err:
                 return RadarEvent(seq, m.log_time_ns, None, b"", err)
             t1 = time.perf_counter()
-            data = self.encode(scan_to_msg(fixed, self.store), LASERSCAN)
+            data = encode_scan(fixed, self.encode)
             self.tally.add_time("radar", t1 - t0)
             self.tally.add_time("write", time.perf_counter() - t1)
             return RadarEvent(seq, m.log_time_ns, fixed, data, None)
@@ -441,7 +441,7 @@ class FrameLoop:
 
     def _write(self, slot: Slot) -> None:
         """Write one slot and count it."""
-        t, w = self.tally, self.writer
+        t = self.tally
         t0 = time.perf_counter()
         if isinstance(slot, LidarSlot):
             self._write_frame(slot.ev, self.ex.value(slot.ev.job))
@@ -458,7 +458,7 @@ class FrameLoop:
                 return
             t.radar_scans += 1
             t.radar_frame = t.radar_frame or ev.fixed.frame_id
-            w.write_bytes(RADAR_FIXED_TOPIC, LASERSCAN, ev.fixed.stamp_ns, ev.data)
+            self._put(RADAR_FIXED_TOPIC, LASERSCAN, ev.fixed.stamp_ns, ev.data)
             self.clocks.add_radar(ev.fixed.stamp_ns, ev.log_ns)
         elif isinstance(slot, OtherSlot):
             self._write_other(slot.ev)
@@ -492,7 +492,7 @@ class FrameLoop:
                                                   strict=True):
             t.beams_sum[key] += beams
             t.lines_sum[key] += lines
-            self.writer.write_bytes(topic, LASERSCAN, out.stamp_ns, data)
+            self._put(topic, LASERSCAN, out.stamp_ns, data)
         if self.plan.radar is not None:
             self.clocks.add_lidar(out.stamp_ns, ev.log_ns)
         if self.progress is not None:
@@ -508,7 +508,7 @@ class FrameLoop:
             if self.keep_going:
                 self.tally.skip(ev.bad)
             return
-        self.writer.write_bytes(ev.topic, ev.msgtype, ev.stamp_ns, ev.data)
+        self._put(ev.topic, ev.msgtype, ev.stamp_ns, ev.data)
 
     def _write_fused(self, item: Frame, out: FusedOut, dt_ns: int) -> None:
         t = self.tally
@@ -525,7 +525,19 @@ class FrameLoop:
         for (a, k), topic, counts, data in zip(kinds, self.fused_topics, out.counts,
                                                out.encoded, strict=True):
             t.shares[a][k].add_counts(counts)
-            self.writer.write_bytes(topic, LASERSCAN, item.stamp_ns, data)
+            self._put(topic, LASERSCAN, item.stamp_ns, data)
+
+    def _put(self, topic: str, msgtype: str, stamp_ns: int, data: Encoded) -> None:
+        """Write one message: its bytes; or, where a stamp did not fit the format, the message
+        through the writer's own ``write``, which says so (StampError, one line)."""
+        if isinstance(data, bytes):
+            self.writer.write_bytes(topic, msgtype, stamp_ns, data)
+        elif isinstance(data, Scan):
+            from scanfusion_cli.io import scan_to_msg
+
+            self.writer.write(topic, stamp_ns, scan_to_msg(data, self.store))
+        else:
+            self.writer.write(topic, stamp_ns, data)
 
     def drain(self) -> None:
         """Wait for every job in the queue and write it all."""

@@ -172,7 +172,7 @@ class Damage:
 
 @dataclass(frozen=True, slots=True)
 class Timing:
-    stage_seconds: Mapping[str, float] = field(default_factory=dict)  # CPU s of each stage
+    stage_seconds: Mapping[str, float] = field(default_factory=dict)  # wall s per stage
     wall_seconds: float = 0.0
     jobs: int = 1  # worker processes used (1: all in this process)
 

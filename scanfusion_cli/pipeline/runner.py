@@ -191,7 +191,7 @@ def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None
     with open_bag(inp, lidar_model=opts.lidar_model) as bag:
         plan = plan_run(inp, out, opts, bag)
         kind = format_for(out, opts.fmt)
-        with open_writer(out, opts.fmt, force=opts.force) as writer, \
+        with open_writer(out, opts.fmt, force=opts.force, inputs=(inp,)) as writer, \
                 _StopRequest(handle_signals) as stop:
             writer.metadata(METADATA_NAME, _metadata(plan))
             for topic in LIDAR_SCAN_TOPICS.values():

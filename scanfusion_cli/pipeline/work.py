@@ -14,6 +14,7 @@ by the light ones); any other exception is a bug and propagates.
 
 from __future__ import annotations
 
+import struct
 import time
 import warnings
 from collections.abc import Callable
@@ -32,6 +33,19 @@ if TYPE_CHECKING:
 
 Encode = Callable[[Any, str], bytes]
 LASERSCAN = "sensor_msgs/msg/LaserScan"
+#: A message as the output stores it, or, when the format cannot hold one of its stamps, what
+#: it was made of (a Scan, or the message itself): the writer's own ``write`` then says why.
+Encoded = bytes | Scan | Any
+
+
+def encode_scan(scan: Scan, encode: Encode) -> bytes | Scan:
+    """A scan as the output stores it (the scan itself when a stamp does not fit)."""
+    from scanfusion_cli.io import ros2_store, scan_to_msg
+
+    try:
+        return encode(scan_to_msg(scan, ros2_store()), LASERSCAN)
+    except (struct.error, OverflowError):
+        return scan
 
 
 class Bad(Exception):
@@ -53,16 +67,16 @@ class FrameOut:
     cloud's frame (known as soon as it is decoded, even when extraction then fails). stamp_ns:
     the frame's stamp. scans: the four scans restamped to it (what the fusions take; their
     ``extra`` dropped on the way to another process). encoded: the four LaserScan messages
-    (LIDAR_SCAN_TOPICS order) as the output stores them. beams, lines: per scan, beams with a
-    return and RANSAC lines. warnings: the texts of the warnings the extraction gave.
-    seconds: CPU time per stage.
+    (LIDAR_SCAN_TOPICS order) as the output stores them (see :data:`Encoded`). beams, lines:
+    per scan, beams with a return and RANSAC lines. warnings: the texts of the warnings the
+    extraction gave. seconds: wall time per stage.
     """
 
     bad: Bad | None
     frame_id: str | None = None
     stamp_ns: int = 0
     scans: VirtualScans | None = None
-    encoded: tuple[bytes, ...] = ()
+    encoded: tuple[bytes | Scan, ...] = ()
     points: int = 0
     beams: tuple[int, ...] = ()
     lines: tuple[int, ...] = ()
@@ -77,7 +91,7 @@ class FusedOut:
     source code (none, LiDAR, radar, fused)."""
 
     bad: Bad | None
-    encoded: tuple[bytes, ...] = ()
+    encoded: tuple[bytes | Scan, ...] = ()
     counts: tuple[tuple[int, int, int, int], ...] = ()
     seconds: tuple[tuple[str, float], ...] = ()
 
@@ -97,7 +111,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
     """Decode one LiDAR message and make its four virtual scans (see :class:`FrameOut`)."""
     from scanfusion_cli.extract import extract_scans
     from scanfusion_cli.extract.scans import ScanWarning
-    from scanfusion_cli.io import cloud_from_msg, decode_scan_msg, ros2_store, scan_to_msg
+    from scanfusion_cli.io import cloud_from_msg, decode_scan_msg
 
     t0 = time.perf_counter()
     try:
@@ -115,7 +129,6 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
         return FrameOut(_bad(f"LiDAR cloud at t = {log_ns * 1e-9:.3f} s: {err}", err),
                         frame_id=cloud.frame_id)
     t2 = time.perf_counter()
-    store = ros2_store()
     scans = []
     beams, lines, encoded = [], [], []
     for key in LIDAR_SCAN_TOPICS:
@@ -126,7 +139,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
         beams.append(int(np.isfinite(sc.ranges).sum()))
         ls = sc.extra.get("lines")
         lines.append(len(ls.lines) if ls is not None else 0)
-        encoded.append(encode(scan_to_msg(sc, store), LASERSCAN))
+        encoded.append(encode_scan(sc, encode))
     t3 = time.perf_counter()
     return FrameOut(
         None, frame_id=cloud.frame_id, stamp_ns=stamp,
@@ -141,7 +154,6 @@ def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
     """Every strategy's three fused scans of one frame (all or none: a strategy that fails
     leaves the frame without fused scans)."""
     from scanfusion_cli.fusion import STRATEGIES
-    from scanfusion_cli.io import ros2_store, scan_to_msg
     from scanfusion_cli.pipeline.result import source_counts
 
     seconds = []
@@ -157,9 +169,8 @@ def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
         t1 = time.perf_counter()
         seconds.append((f"fuse:{a}", t1 - t0))
         t0 = t1
-    store = ros2_store()
     counts = tuple(source_counts(fs.intensities) for fs in fused)
-    encoded = tuple(encode(scan_to_msg(fs, store), LASERSCAN) for fs in fused)
+    encoded = tuple(encode_scan(fs, encode) for fs in fused)
     seconds.append(("write", time.perf_counter() - t0))
     return FusedOut(None, encoded, counts, tuple(seconds))
 
@@ -179,10 +190,11 @@ def radar_scan(msg: Any, log_ns: int, params: FusionParams) -> Scan:
 
 
 def passthrough(topic: str, msgtype: str, msg: Any, log_ns: int, encode: Encode
-                ) -> tuple[int, str, bytes]:
+                ) -> tuple[int, str, Encoded]:
     """(stamp, type, bytes) of a message copied to the output: stamped with its header stamp
     (the log time when it has none or 0), serialised as it is when its fields allow (a message
-    of the bag's own typestore, ROS 1 or 2, with the same fields), else converted."""
+    of the bag's own typestore, ROS 1 or 2, with the same fields), else converted; the message
+    itself in place of the bytes when the format cannot hold one of its stamps."""
     from scanfusion_cli.io.typestore import to_ros2
     from scanfusion_cli.io.writer import WriterError
 
@@ -198,9 +210,14 @@ def passthrough(topic: str, msgtype: str, msg: Any, log_ns: int, encode: Encode
         return stamp, wtype, encode(msg, wtype)
     except WriterError:
         raise
+    except (struct.error, OverflowError):  # a stamp the format cannot hold
+        return stamp, wtype, msg
     except Exception:  # other fields: convert them
         try:
             msg = to_ros2(msg, msgtype)
         except Exception as err:  # a damaged bag's own definition of the type
             raise _bad(f"{where} cannot be converted ({type(err).__name__})", err) from err
-        return stamp, msg.__msgtype__, encode(msg, msg.__msgtype__)
+        try:
+            return stamp, msg.__msgtype__, encode(msg, msg.__msgtype__)
+        except (struct.error, OverflowError):
+            return stamp, msg.__msgtype__, msg
