@@ -212,9 +212,9 @@ def test_mixed_encodings_are_read_with_those_channels_left_out(tmp_path: Path) -
         assert [m.topic for m in bag.messages()] == [LIDAR_TOPIC, RADAR_TOPIC] * 4
     code, out, err = cli("info", path)
     assert code == 0 and "3 channels of other encodings" in out, err
-    code, _, err = cli("fuse", path, "-o", tmp_path / "f.mcap", "--algorithm", "heuristic")
+    code, out, err = cli("fuse", path, "-o", tmp_path / "f.mcap", "--algorithm", "heuristic")
     assert code == 0, err
-    assert "fused 4 frames" in err and "note: 3 channels of other encodings" in err
+    assert "fused 4 frames" in out and "note: 3 channels of other encodings" in err
     # cut short (no summary): the record-by-record reader leaves them out too
     bad = cut(path, tmp_path / "mixed_cut.mcap", 0.8)
     with open_bag(bad) as bag:

@@ -420,3 +420,29 @@ def test_real_recordings_jobs_2_equal_jobs_1(tmp_path: Path, realdata: Path, nam
     and a packet capture's clouds."""
     r1, _ = _both(realdata / name, tmp_path, fn=extract)
     assert r1.frames >= 4 and r1.points_sum > 10_000 * r1.frames
+
+
+@pytest.mark.parametrize("out_name", ["o.mcap", "o.bag"])
+def test_a_stamp_the_output_cannot_hold_is_the_same_one_line(tmp_path: Path, out_name: str,
+                                                             small_bags_use_workers: None
+                                                             ) -> None:
+    """Clouds stamped 0 and logged in 2040 (their scans' header stamps overflow ROS's int32
+    seconds), serialised in the workers: the writer's own StampError, as with one job."""
+    from scanfusion_cli.io.outputs import temporaries
+    from scanfusion_cli.io.writer import StampError
+
+    rng = np.random.default_rng(1)
+    y2040 = 2_208_988_800 * 1_000_000_000
+    msgs = []
+    for i in range(4):
+        t = y2040 + i * 100 * MS
+        msgs.append(("/velodyne_points", t, make_cloud(300, rng, stamp_ns=0)[0]))
+        msgs.append(("/mpr_scan", t + 30 * MS, make_scan(200, rng, stamp_ns=(i * 100 + 30) * MS)))
+    bag = write_bag(tmp_path / "in.mcap", "mcap", msgs)
+    errors = []
+    for jobs in (1, 2):
+        with pytest.raises(StampError) as ei:
+            fuse(bag, tmp_path / out_name, jobs=jobs, algorithms=("heuristic",))
+        errors.append(str(ei.value))
+        assert not (tmp_path / out_name).exists() and temporaries(tmp_path) == []
+    assert errors[0] == errors[1] and "2038-01-19" in errors[0], errors
