@@ -182,8 +182,6 @@ class _Worker:
     def __init__(self, spec: WorkSpec, index: int) -> None:
         import subprocess
         import sys
-        from multiprocessing.connection import Connection
-
         task_r, task_w = os.pipe()
         res_r, res_w = os.pipe()
         try:
@@ -205,7 +203,7 @@ class _Worker:
             os.close(task_r)
             os.close(res_w)
         self.task_fd = task_w
-        self.results = Connection(res_r, writable=False)
+        self.results = FrameReader(res_r)
         self.out: deque[memoryview] = deque(_frames(spec))
         self.jobs: dict[int, Job] = {}
         self.alive = True
@@ -250,7 +248,9 @@ def _frames(obj: Any) -> list[memoryview]:
     out = []
     for p in parts:
         mv = memoryview(p).cast("B")
-        out.append(memoryview(struct.pack("!i", len(mv))))
+        n = len(mv)
+        out.append(memoryview(struct.pack("!i", n) if n <= 0x7FFFFFFF
+                              else struct.pack("!iQ", -1, n)))
         out.append(mv)
     return out
 
@@ -341,7 +341,7 @@ class ProcessExecutor(Executor):
 
     def _receive(self, w: _Worker) -> None:
         try:
-            jid, ok, value = pickle.loads(w.results.recv_bytes())
+            jid, ok, value = pickle.loads(w.results.frame())
         except (EOFError, OSError, pickle.UnpicklingError):
             self._lost(w)
             return
@@ -488,10 +488,41 @@ def _unpack_frame(value: tuple[Any, ...]) -> FrameOut:
     return out if scans is None else replace(out, scans=VirtualScans(*map(unpack_scan, scans)))
 
 
-def _recv_task(tasks: Any) -> Any:
-    (nbuf,) = struct.unpack("!I", tasks.recv_bytes())
-    data = tasks.recv_bytes()
-    bufs = [tasks.recv_bytes() for _ in range(nbuf)]
+class FrameReader:
+    """Reads the length-prefixed frames of :func:`_frames` from a pipe, each straight into a
+    buffer of its size (one copy; multiprocessing's Connection makes three)."""
+
+    def __init__(self, fd: int) -> None:
+        self._f = os.fdopen(fd, "rb", buffering=0)
+
+    def fileno(self) -> int:
+        return self._f.fileno()
+
+    def _exactly(self, n: int) -> bytearray:
+        buf = bytearray(n)
+        view = memoryview(buf)
+        got = 0
+        while got < n:
+            k = self._f.readinto(view[got:])
+            if not k:
+                raise EOFError
+            got += k
+        return buf
+
+    def frame(self) -> bytearray:
+        (n,) = struct.unpack("!i", self._exactly(4))
+        if n == -1:  # (a frame over 2 GiB)
+            (n,) = struct.unpack("!Q", self._exactly(8))
+        return self._exactly(n)
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def _recv_task(tasks: FrameReader) -> Any:
+    (nbuf,) = struct.unpack("!I", tasks.frame())
+    data = tasks.frame()
+    bufs = [tasks.frame() for _ in range(nbuf)]
     return pickle.loads(data, buffers=bufs)
 
 
@@ -502,7 +533,7 @@ def worker_main(task_fd: int, result_fd: int) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
-    tasks = Connection(task_fd, writable=False)
+    tasks = FrameReader(task_fd)
     results = Connection(result_fd, readable=False)
     try:
         spec: WorkSpec = _recv_task(tasks)
