@@ -287,7 +287,7 @@ class FrameLoop:
             except Bad as err:
                 return RadarEvent(seq, m.log_time_ns, None, b"", err)
             t1 = time.perf_counter()
-            data = encode_scan(fixed, self.encode)
+            data = encode_scan(fixed, self.writer.kind)
             self.tally.add_time("radar", t1 - t0)
             self.tally.add_time("write", time.perf_counter() - t1)
             return RadarEvent(seq, m.log_time_ns, fixed, data, None)

@@ -38,12 +38,14 @@ LASERSCAN = "sensor_msgs/msg/LaserScan"
 Encoded = bytes | Scan | Any
 
 
-def encode_scan(scan: Scan, encode: Encode) -> bytes | Scan:
-    """A scan as the output stores it (the scan itself when a stamp does not fit)."""
-    from scanfusion_cli.io import ros2_store, scan_to_msg
+def encode_scan(scan: Scan, kind: str) -> bytes | Scan:
+    """A scan as the output of format ``kind`` stores it, the LaserScan's bytes written
+    directly (io.messages.scan_cdr / scan_ros1: what the writer's serialiser gives for
+    scan_to_msg); the scan itself when a stamp does not fit the format."""
+    from scanfusion_cli.io.messages import scan_cdr, scan_ros1
 
     try:
-        return encode(scan_to_msg(scan, ros2_store()), LASERSCAN)
+        return scan_ros1(scan) if kind == "bag" else scan_cdr(scan)
     except (struct.error, OverflowError):
         return scan
 
@@ -107,8 +109,9 @@ def frame_stamp(msg: Any, log_ns: int) -> int | None:
 
 
 def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model: str | None,
-                params: ExtractParams, encode: Encode) -> FrameOut:
-    """Decode one LiDAR message and make its four virtual scans (see :class:`FrameOut`)."""
+                params: ExtractParams, out_kind: str) -> FrameOut:
+    """Decode one LiDAR message and make its four virtual scans (see :class:`FrameOut`);
+    out_kind: the output format the scans are serialised for (io.writer.FORMATS)."""
     from scanfusion_cli.extract import extract_scans
     from scanfusion_cli.extract.scans import ScanWarning
     from scanfusion_cli.io import cloud_from_msg, decode_scan_msg
@@ -139,7 +142,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
         beams.append(int(np.isfinite(sc.ranges).sum()))
         ls = sc.extra.get("lines")
         lines.append(len(ls.lines) if ls is not None else 0)
-        encoded.append(encode_scan(sc, encode))
+        encoded.append(encode_scan(sc, out_kind))
     t3 = time.perf_counter()
     return FrameOut(
         None, frame_id=cloud.frame_id, stamp_ns=stamp,
@@ -150,7 +153,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
 
 
 def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
-               algorithms: tuple[str, ...], params: FusionParams, encode: Encode) -> FusedOut:
+               algorithms: tuple[str, ...], params: FusionParams, out_kind: str) -> FusedOut:
     """Every strategy's three fused scans of one frame (all or none: a strategy that fails
     leaves the frame without fused scans)."""
     from scanfusion_cli.fusion import STRATEGIES
@@ -170,7 +173,7 @@ def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
         seconds.append((f"fuse:{a}", t1 - t0))
         t0 = t1
     counts = tuple(source_counts(fs.intensities) for fs in fused)
-    encoded = tuple(encode_scan(fs, encode) for fs in fused)
+    encoded = tuple(encode_scan(fs, out_kind) for fs in fused)
     seconds.append(("write", time.perf_counter() - t0))
     return FusedOut(None, encoded, counts, tuple(seconds))
 

@@ -59,19 +59,15 @@ class WorkSpec:
 
 
 def compute_frame(spec: WorkSpec, msg: Any, log_ns: int) -> FrameOut:
-    from scanfusion_cli.io.writer import encoder_for
-
     return lidar_frame(msg, log_ns=log_ns, topic=spec.topic, packets=spec.packets,
                        lidar_model=spec.lidar_model, params=spec.extract,
-                       encode=encoder_for(spec.out_kind))
+                       out_kind=spec.out_kind)
 
 
 def compute_fusion(spec: WorkSpec, frame: FrameOut, radar: Scan) -> FusedOut:
-    from scanfusion_cli.io.writer import encoder_for
-
     assert frame.scans is not None
     return fuse_frame(frame.scans, frame.stamp_ns, radar, algorithms=spec.algorithms,
-                      params=spec.fusion, encode=encoder_for(spec.out_kind))
+                      params=spec.fusion, out_kind=spec.out_kind)
 
 
 class Job:
