@@ -45,7 +45,11 @@ def encode_scan(scan: Scan, kind: str) -> bytes | Scan:
     from scanfusion_cli.io.messages import scan_cdr, scan_ros1
 
     try:
-        return scan_ros1(scan) if kind == "bag" else scan_cdr(scan)
+        if kind != "bag":
+            return scan_cdr(scan)
+        if not -(2**31) <= scan.stamp_ns // 1_000_000_000 < 2**31:
+            return scan  # scan_ros1 would take a uint32 second, the store's serialiser not
+        return scan_ros1(scan)
     except (struct.error, OverflowError):
         return scan
 
