@@ -27,7 +27,6 @@ complete version, or the new complete one.
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import os
 import tempfile
@@ -168,9 +167,7 @@ def failed(reason: str) -> Outcome:
 
 def _fuse_kwargs() -> dict[str, Any]:
     """One job per task: tasks already run in parallel (no oversubscription)."""
-    from scanfusion_cli.pipeline import fuse
-
-    return {"jobs": 1} if "jobs" in inspect.signature(fuse).parameters else {}
+    return {"jobs": 1}
 
 
 def _damage(res: Any) -> str:
@@ -179,7 +176,7 @@ def _damage(res: Any) -> str:
                f"frames before it were used)"
     if res.skipped:
         return f"damaged input: {res.skipped} messages or chunks skipped (first: " \
-               f"{' '.join(str(res.skipped_first or '?').split())})"
+               f"{' '.join(str(res.damage.skipped_first or '?').split())})"
     return ""
 
 

@@ -269,15 +269,16 @@ def test_sweep_tasks_fuse_in_their_own_process(tmp_path: Path,
                                                small_bags_use_workers: None) -> None:
     """`sweep` runs a pool of its own: its fuse calls start no workers."""
     from scanfusion_cli import sweep
+    from scanfusion_cli.executors import SerialExecutor
 
     def refuse(*a: Any, **kw: Any) -> None:
         raise AssertionError("a sweep task started frame workers")
 
     monkeypatch.setattr(workers.ProcessExecutor, "__init__", refuse)
     bag = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(20, 300))
-    res = sweep.sweep(bag, "planar_points", [50, 80], tmp_path / "sw", algorithms=("model",),
-                      executor=sweep.SerialExecutor(), plot=False)
-    assert res.computed == 2
+    res = sweep.sweep(bag, {"planar_points": [50, 80]}, tmp_path / "sw", algorithms=("model",),
+                      executor=SerialExecutor(), plot=False)
+    assert res.computed == 2 and res.failed == 0
 
 
 # --------------------------------------------------- the speculative loop, in one process
