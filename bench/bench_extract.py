@@ -21,7 +21,7 @@ import numpy as np
 
 from scanfusion_cli.config import ExtractParams
 from scanfusion_cli.extract import LineSet, extract_scans, fit_lines
-from scanfusion_cli.extract.scans import RUN_GAP_BEAMS, WALL_MARGIN_FACTOR
+from scanfusion_cli.extract.scans import MIN_CHORD_FACTOR, RUN_GAP_BEAMS, WALL_MARGIN_FACTOR
 from scanfusion_cli.types import Cloud
 
 
@@ -90,7 +90,9 @@ def run(n_frames: int = 50) -> dict[str, float]:
     obst_pts = np.column_stack(
         (obst.ranges * np.cos(obst.angles), obst.ranges * np.sin(obst.angles))
     )[np.isfinite(obst.ranges)]
-    gap = (RUN_GAP_BEAMS + 1) * 2 * np.pi / params.scan_size_param
+    n = params.scan_size_param
+    inc = 2 * np.pi / n
+    gap = (RUN_GAP_BEAMS + 1) * inc
     kw: dict[str, Any] = {
         "planar_points": params.planar_points,
         "max_iterations": params.maxIterations,
@@ -98,11 +100,18 @@ def run(n_frames: int = 50) -> dict[str, float]:
         "nr_points_factor": params.nr_points_factor,
         "seed": params.ransac_seed,
         "max_gap_angle": gap,
+        "occlusion": True,
+        "min_chord": MIN_CHORD_FACTOR * 2.0 * params.distanceThreshold,
     }
 
+    def open_rays(scan: Any) -> np.ndarray:
+        return -np.pi + inc * np.flatnonzero(~np.isfinite(scan.ranges))
+
+    cut_open, slam_open = open_rays(scans.cut), open_rays(scans.slam)
+
     def ransac() -> None:
-        fit_lines(cut_pts, **kw)
-        lines = fit_lines(slam_pts, **kw)
+        fit_lines(cut_pts, **kw, open_bearings=cut_open)
+        lines = fit_lines(slam_pts, **kw, open_bearings=slam_open)
         lines.near(obst_pts, params.distanceThreshold,
                    WALL_MARGIN_FACTOR * params.distanceThreshold)
 
@@ -121,6 +130,37 @@ def run(n_frames: int = 50) -> dict[str, float]:
         "cut_lines": float(len(cut_lines)),
         "slam_lines": float(len(slam_lines)),
     }
+
+
+def run_corridor(n_frames: int = 30, repeats: int = 3) -> dict[str, float]:
+    """``extract_scans`` on ``n_frames`` simulated corridor frames (the whole-fuse benchmark's
+    scenario from t = 10 s: 28,800-point clouds with realistic walls and clutter), one core:
+    ms per frame (the mean over the frames, best of ``repeats`` passes)."""
+    import tempfile
+    import time
+    from pathlib import Path
+
+    from scanfusion_cli.io import cloud_from_msg, open_bag
+    from scanfusion_cli.sim.simulate import simulate
+
+    with tempfile.TemporaryDirectory(prefix="bench_extract_") as tmp:
+        bag = Path(tmp) / "corridor.mcap"
+        simulate("corridor", bag, frames=n_frames, seed=0, start_s=10.0, force=True)
+        clouds = []
+        with open_bag(bag) as b:
+            lidar = b.find_topic("lidar", None)
+            for m in b.messages([lidar.name]):
+                c = cloud_from_msg(m.msg)
+                clouds.append(Cloud(c.stamp_ns, c.frame_id, np.array(c.xyz),
+                                    ring=None if c.ring is None else np.array(c.ring)))
+    params = ExtractParams()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for c in clouds:
+            extract_scans(c, params)
+        best = min(best, (time.perf_counter() - t0) / len(clouds))
+    return {"frames": float(len(clouds)), "ms": 1e3 * best}
 
 
 if __name__ == "__main__":

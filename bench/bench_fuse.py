@@ -12,8 +12,8 @@ of 28,800 points at 10 Hz, the MPR at 5 Hz, /tf and /odom at 50 Hz) into a bag o
 (b) ``scanfusion_cli.pipeline.fuse(bag, out.mcap)`` with the default configuration (all three
     strategies), wall time of the call (opening the bag to the closed, fsync'ed output).
 
-The best of each is kept. Targets: frames / time(b) >= 100 frames/s on one core (10x the
-sensor's real time) and time(b) / time(a) <= 10, judged on wall time; the same figures in CPU
+The best of each is kept. Targets: frames / time(b) >= 200 frames/s on one core (20x the
+sensor's real time) and, for the zstd MCAP, time(b) / time(a) <= 3, judged on wall time; the same figures in CPU
 time of the child are the cross-check on a shared machine (other work holding the CPU inflates
 wall time, not CPU time; ``cpu_share`` = CPU / wall of the fastest fuse). The per-stage
 seconds of the fastest fuse (``RunResult.stage_seconds``) show where the time goes.
@@ -57,8 +57,8 @@ from typing import Any
 SCENARIO = "corridor"
 #: Seconds into the scenario where the simulated window starts (the robot is driving by then).
 START_S = 10.0
-TARGET_FPS = 100.0
-TARGET_READ_RATIO = 10.0
+TARGET_FPS = 200.0
+TARGET_READ_RATIO = 3.0
 TARGET_MEM_GROWTH = 0.10
 MIN_FREE_BYTES = 10 * 10**9
 SUFFIX = {"mcap": ".mcap", "bag": ".bag"}

@@ -51,11 +51,15 @@ BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 
-SECTIONS = ("reader", "extract", "fusion", "sim", "fuse", "memory")
+SECTIONS = ("reader", "extract", "fusion", "sim", "fuse", "latency", "jobs", "scale", "memory")
 TITLES = {"reader": "Reader", "extract": "Extraction", "fusion": "Fusion",
-          "sim": "Simulator", "fuse": "Whole fuse", "memory": "Streaming memory"}
+          "sim": "Simulator", "fuse": "Whole fuse", "latency": "One-frame latency",
+          "jobs": "fuse --jobs", "scale": "Cluster scaling", "memory": "Streaming memory"}
 READ_TARGET = 1.2
-EXTRACT_TARGET_MS = 5.0
+EXTRACT_TARGET_MS = 1.0  # the benchmark frame
+EXTRACT_CORRIDOR_TARGET_MS = 2.0  # the simulated corridor frames
+LATENCY_TARGET_S = 1.0  # `scanfusion fuse` of a one-frame bag, warm cache
+JOBS_TARGET = 1.7  # --jobs 2 over --jobs 1 on this 2-core machine
 #: "grid-based within a few times the others": read as <= 5x each of the other strategies.
 GRID_FEW_TIMES = 5.0
 PROFILE_TOP = 12
@@ -64,21 +68,27 @@ PROFILE_TOP = 12
 SIZES: dict[str, dict[str, dict[str, Any]]] = {
     "full": {
         "reader": {"frames": 300, "points": 28800, "repeats": 5},
-        "extract": {"n_frames": 50},
+        "extract": {"n_frames": 50, "corridor_frames": 30},
         "fusion": {"repeats": 200},
         "sim": {"n_frames": 20},
         "fuse": {"frames": 300, "repeats": 3},
         "memory": {"short": 600, "long": 6000},
         "profile": {"frames": 100},
+        "latency": {"repeats": 5},
+        "jobs": {"frames": 600, "jobs": 2},
+        "scale": {"tasks": 8},
     },
     "quick": {
         "reader": {"frames": 30, "points": 28800, "repeats": 2},
-        "extract": {"n_frames": 5},
+        "extract": {"n_frames": 5, "corridor_frames": 5},
         "fusion": {"repeats": 20},
         "sim": {"n_frames": 2},
         "fuse": {"frames": 50, "repeats": 2},
         "memory": {"short": 60, "long": 600},
         "profile": {"frames": 20},
+        "latency": {"repeats": 2},
+        "jobs": {"frames": 60, "jobs": 2},
+        "scale": {"tasks": 2},
     },
 }
 
@@ -163,7 +173,9 @@ def run_reader(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
 def run_extract(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
     import bench_extract
 
-    return bench_extract.run(**sz)
+    res = bench_extract.run(sz["n_frames"])
+    corridor = bench_extract.run_corridor(sz["corridor_frames"])
+    return {**res, "corridor_ms": corridor["ms"], "corridor_frames": corridor["frames"]}
 
 
 def run_fusion(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
@@ -193,9 +205,68 @@ def run_memory(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
     return bench_fuse.run_memory(cpu=cpu, **sz)
 
 
+def run_latency(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    """Wall time of ``scanfusion fuse`` (the console script, a new process each time) of a
+    one-frame bag, after one untimed run (warm page cache and .pyc files); best of N."""
+    import subprocess
+    import tempfile
+
+    from scanfusion_cli.sim.simulate import simulate
+
+    exe = Path(sys.executable).with_name("scanfusion")
+    times = []
+    with tempfile.TemporaryDirectory(prefix="bench_latency_") as tmp:
+        bag = Path(tmp) / "one.mcap"
+        simulate("corridor", bag, frames=1, seed=0, start_s=10.0, force=True)
+        cmd = [str(exe), "fuse", str(bag), "-o", str(Path(tmp) / "out.mcap"), "--force"]
+        subprocess.run(cmd, check=True, capture_output=True)
+        for _ in range(sz["repeats"]):
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True)
+            times.append(time.perf_counter() - t0)
+    return {"best_s": min(times), "times_s": times, "target_s": LATENCY_TARGET_S}
+
+
+def _all_cpus() -> Any:
+    """Widen this process's affinity to every CPU for a parallel section (returns the old)."""
+    had = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    if had is not None:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    return had
+
+
+def run_jobs(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_jobs
+
+    had = _all_cpus()
+    try:
+        out = {"frames": sz["frames"], "jobs": sz["jobs"], "formats": {}}
+        for fmt, suffix in (("mcap", ".mcap"), ("bag", ".bag")):
+            import tempfile
+
+            from scanfusion_cli.sim.simulate import simulate
+
+            with tempfile.TemporaryDirectory(prefix="bench_jobs_") as tmp:
+                bag = Path(tmp) / f"corridor{suffix}"
+                simulate("corridor", bag, frames=sz["frames"], seed=1, start_s=10.0,
+                         force=True)
+                out["formats"][fmt] = bench_jobs.bench_jobs(bag, jobs=sz["jobs"], workdir=tmp)
+    finally:
+        if had is not None:
+            os.sched_setaffinity(0, had)
+    return out
+
+
+def run_scale(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_scale
+
+    return bench_scale.run(**sz)
+
+
 RUNNERS: dict[str, Callable[[dict[str, Any], int | None], dict[str, Any]]] = {
     "reader": run_reader, "extract": run_extract, "fusion": run_fusion, "sim": run_sim,
-    "fuse": run_fuse, "memory": run_memory,
+    "fuse": run_fuse, "latency": run_latency, "jobs": run_jobs, "scale": run_scale,
+    "memory": run_memory,
 }
 
 
@@ -239,10 +310,35 @@ def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
                              + (f"; above target: {', '.join(missed)}" if missed else "")
                              + f"; in CPU time the worst is {worst_cpu:.2f}x"}]
     if name == "extract":
-        return [{"target": f"<= {EXTRACT_TARGET_MS:g} ms/frame on one core",
+        return [{"target": f"benchmark frame: <= {EXTRACT_TARGET_MS:g} ms/frame on one core",
                  "ok": res["total_ms"] <= EXTRACT_TARGET_MS,
                  "measured": f"{res['total_ms']:.2f} ms/frame (CPU time "
-                             f"{res.get('total_cpu_ms', float('nan')):.2f} ms)"}]
+                             f"{res.get('total_cpu_ms', float('nan')):.2f} ms)"},
+                {"target": f"simulated corridor frames: <= {EXTRACT_CORRIDOR_TARGET_MS:g} "
+                           f"ms/frame on one core",
+                 "ok": res["corridor_ms"] <= EXTRACT_CORRIDOR_TARGET_MS,
+                 "measured": f"{res['corridor_ms']:.2f} ms/frame "
+                             f"({res['corridor_frames']:.0f} frames)"}]
+    if name == "latency":
+        return [{"target": f"`scanfusion fuse` of a one-frame bag, warm cache: <= "
+                           f"{res['target_s']:g} s wall",
+                 "ok": res["best_s"] <= res["target_s"],
+                 "measured": f"{res['best_s']:.2f} s (best of {len(res['times_s'])})"}]
+    if name == "jobs":
+        n = res["jobs"]
+        return [{"target": f"{fmt}: --jobs {n} >= {JOBS_TARGET:g}x --jobs 1 (output identical)",
+                 "ok": r["speedup"] >= JOBS_TARGET,
+                 "measured": f"{r['speedup']:.2f}x ({r['jobs_1']['frames_per_s']:.0f} -> "
+                             f"{r['jobs_' + str(n)]['frames_per_s']:.0f} frames/s)"}
+                for fmt, r in res["formats"].items()]
+    if name == "scale":
+        if res["ratio"] is None:
+            return [{"target": f"2 dask workers >= {res['target_ratio']:g}x 1", "ok": None,
+                     "measured": f"n/a: {res['cpus']} CPU"}]
+        return [{"target": f"2 dask workers >= {res['target_ratio']:g}x 1 worker (sweep tasks)",
+                 "ok": res["ratio"] >= res["target_ratio"],
+                 "measured": f"{res['ratio']:.2f}x ({res['w1_tasks_per_s']:.2f} -> "
+                             f"{res['w2_tasks_per_s']:.2f} tasks/s)"}]
     if name == "fusion":
         out = []
         for scene, r in res["scenes"].items():
@@ -265,9 +361,10 @@ def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
                         "ok": r["fps_ok"],
                         "measured": f"{r['fuse_fps']:.0f} frames/s (in CPU time "
                                     f"{r['fuse_cpu_fps']:.0f})"})
+            judged = r["label"].startswith("MCAP")  # the ratio target is the zstd MCAP's
             out.append({"target": f"{r['label']}: <= {res['target_read_ratio']:g}x a bare "
-                                  f"AnyReader read",
-                        "ok": r["ratio_ok"],
+                                  f"AnyReader read" + ("" if judged else " (reported only)"),
+                        "ok": r["ratio_ok"] if judged else None,
                         "measured": f"{r['ratio']:.1f}x (in CPU time {r['ratio_cpu']:.1f}x)"})
         return out
     if name == "memory":
@@ -349,16 +446,10 @@ def md_extract(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
             ms = 1e3 * b["stage_seconds"]["extract"] / b["frames"]
             lines.append(f"| for comparison: `extract` stage inside fuse, simulated corridor "
                          f"frames, {r['label']} | {ms:.2f} |")
+    lines.append(f"| `extract_scans` on {res.get('corridor_frames', 0):.0f} simulated corridor "
+                 f"frames (mean, best of 3) | {res.get('corridor_ms', float('nan')):.2f} |")
     lines += ["", f"Frames/s: {res['fps']:.0f}; lines found: {res['cut_lines']:.0f} (cut), "
               f"{res['slam_lines']:.0f} (SLAM)."]
-    if fz and "formats" in fz:
-        worst = max(1e3 * r["best"]["stage_seconds"]["extract"] / r["best"]["frames"]
-                    for r in fz["formats"].values())
-        if worst > EXTRACT_TARGET_MS:
-            lines += ["", f"Note: the target is judged on the benchmark frame above, but on the "
-                      f"simulated corridor frames of the whole-fuse run the extract stage takes "
-                      f"{worst:.2f} ms/frame: above {EXTRACT_TARGET_MS:g} ms (realistic geometry "
-                      f"makes RANSAC work harder)."]
     return lines
 
 
@@ -452,6 +543,36 @@ def md_fuse(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
     return lines
 
 
+def md_latency(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    return [f"`scanfusion fuse one.mcap -o out.mcap --force` (the console script, a new process "
+            f"each time: interpreter start, imports, open, one 28,800-point corridor frame, "
+            f"all three strategies, write, fsync) after one untimed run; wall times "
+            f"{', '.join(f'{t:.2f}' for t in res['times_s'])} s."]
+
+
+def md_jobs(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    n = res["jobs"]
+    lines = [f"`fuse` of {res['frames']} simulated corridor frames with `--jobs 1` and "
+             f"`--jobs {n}` in one run (bench/bench_jobs.py; all CPUs; the outputs are "
+             f"compared byte for byte), after a warm-up:", "",
+             "| input | jobs | frames/s | wall (s) | main CPU ms/frame | workers CPU ms/frame |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for fmt, r in res["formats"].items():
+        for key in ("jobs_1", f"jobs_{n}"):
+            x = r[key]
+            lines.append(f"| {fmt} | {x['jobs']} | {x['frames_per_s']:.0f} | {x['wall_s']:.2f} "
+                         f"| {x['main_cpu_ms_per_frame']:.2f} | "
+                         f"{x['worker_cpu_ms_per_frame']:.2f} |")
+    return lines
+
+
+def md_scale(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    return [f"A sweep of {res['tasks']} planar_points values over data_samples/fog_room.mcap "
+            f"(all three strategies, fuse + metrics per task) on a dask LocalCluster of 1, then "
+            f"2 worker processes (bench/bench_scale.py, the executor `--scheduler` uses): "
+            f"{res['w1_tasks_per_s']:.2f} and {res['w2_tasks_per_s']:.2f} tasks/s."]
+
+
 def _first(run: dict[str, Any], key: str) -> str:
     samples = run.get(key) or []
     return _mib(samples[0][1]) if samples else "n/a"
@@ -495,7 +616,8 @@ def md_memory(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
 
 MD: dict[str, Callable[[dict[str, Any], dict[str, Any]], list[str]]] = {
     "reader": md_reader, "extract": md_extract, "fusion": md_fusion, "sim": md_sim,
-    "fuse": md_fuse, "memory": md_memory,
+    "fuse": md_fuse, "latency": md_latency, "jobs": md_jobs, "scale": md_scale,
+    "memory": md_memory,
 }
 
 
