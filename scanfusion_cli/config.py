@@ -1,4 +1,4 @@
-"""Parameters: one table of every parameter, frozen dataclasses per stage, YAML load and validation.
+"""Parameters: frozen dataclasses per stage, each parameter declared once, YAML load and validation.
 
 The ROS names of the original toolkit are kept (``planar_points``, ``maxIterations``,
 ``Rotation_calibration``, ...) so that a ``rosparam dump`` file, or a ROS 2 parameter file
@@ -7,6 +7,11 @@ valid range and a reason for its default (``scanfusion params`` prints them).
 
 Stages never see the whole configuration: :class:`Config` splits into :class:`ExtractParams`,
 :class:`FusionParams` and :class:`SyncParams`, and each stage takes only its own.
+
+Each parameter is declared once, as a field of its stage's dataclass made by ``_param``: the
+field gives the name, type and default; its metadata the unit, valid range and meaning.
+:data:`PARAMS` (the :class:`ParamSpec` of every parameter, which validation, ``scanfusion
+params`` and ``sweep`` read) is derived from those fields. A new parameter is one new field.
 """
 
 from __future__ import annotations
@@ -14,9 +19,9 @@ from __future__ import annotations
 import difflib
 import math
 from collections.abc import Iterable, Mapping
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from scanfusion_cli.errors import ScanfusionError
 
@@ -27,7 +32,10 @@ class ConfigError(ScanfusionError):
 
 @dataclass(frozen=True, slots=True)
 class ParamSpec:
-    """What one parameter is: its type, default, unit, valid range and meaning."""
+    """What one parameter is: its type, default, unit, valid range and meaning.
+
+    Built from the stage dataclasses' fields (:data:`PARAMS`), never written by hand.
+    """
 
     name: str
     group: str  # "extract", "fusion" or "sync"
@@ -52,181 +60,122 @@ def _fmt(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
+_T = TypeVar("_T", int, float, str)
+_SPEC_KEY = "scanfusion.param"
+
+
+def _param(default: _T, unit: str, *, help: str, lo: float | None = None,
+           hi: float | None = None, lo_open: bool = False, choices: tuple[str, ...] = ()
+           ) -> _T:
+    """The one declaration of a parameter: a dataclass field whose default is ``default`` and
+    whose metadata carries the rest of its :class:`ParamSpec` (unit, range, meaning)."""
+    spec = {"unit": unit, "help": help, "lo": lo, "hi": hi, "lo_open": lo_open,
+            "choices": choices}
+    return field(default=default, metadata={_SPEC_KEY: spec})
+
+
 ALGORITHMS = ("heuristic", "model", "gridbased")
-
-# fmt: off
-PARAMS: tuple[ParamSpec, ...] = (
-    # --- velodyne_to_laserscan -------------------------------------------------------------
-    ParamSpec("scan_size_param", "extract", int, 720, "beams",
-              "Beams per virtual 2D scan over [-pi, pi). 720 = 0.5 deg bins: coarser than the "
-              "VLP-16's azimuth step at every rate it turns (0.1 deg at 5 Hz ... 0.4 deg at "
-              "20 Hz), "
-              "so no bin of a ring is empty for lack of firings (an empty bin would be filled with "
-              "radar by the fusion). Finer scans suit only slower LiDARs.", 16, 100_000),
-    ParamSpec("cut_ring", "extract", int, -1, "ring",
-              "Ring of the 2D cut scan. -1 picks the ring whose points lie nearest the horizontal "
-              "plane (ring 7 or 8 of a VLP-16, elevation -1 or +1 deg).", -1, 1023),
-    ParamSpec("room_height_min", "extract", float, -0.2, "m",
-              "Lowest z (LiDAR frame) of points of the SLAM scan. -0.2 m keeps the floor out for a "
-              "VLP-16 mounted 0.3 m or more above it, as on every ground robot of the document.",
-              -10.0, 10.0),
-    ParamSpec("room_height_max", "extract", float, 1.8, "m",
-              "Highest z (LiDAR frame) of points of the SLAM scan: below the ceiling of ordinary "
-              "rooms (2.5 m, i.e. z = 2.0 for a sensor 0.5 m above the floor).", -10.0, 20.0),
-    ParamSpec("object_height_min", "extract", float, -0.2, "m",
-              "Lowest z (LiDAR frame) of points of the obstacle scan (floor excluded, as above).",
-              -10.0, 10.0),
-    ParamSpec("object_height_max", "extract", float, 1.0, "m",
-              "Highest z (LiDAR frame) of points of the obstacle scan: the height a ground robot "
-              "with its sensors can collide with.", -10.0, 20.0),
-    ParamSpec("max_point_range", "extract", float, 15.0, "m",
-              "Points further than this are left out of the obstacle scans (the radar's reach: "
-              "beyond it nothing can be cross-checked).", 0.0, 1000.0, lo_open=True),
-    ParamSpec("min_point_range", "extract", float, 0.4, "m",
-              "Points nearer than this are dropped from every scan (the VLP-16's minimum range; "
-              "closer returns are the robot itself). Must be > 0: a range of 0 reads as no "
-              "return.", 0.0, 100.0, lo_open=True),
-    ParamSpec("planar_points", "extract", int, 10, "points",
-              "RANSAC: minimum inliers of a line. Counts scan beams (one point per beam), so it "
-              "scales with scan_size_param: 10 of 720 beams is a 5 deg arc, a 2 m wall seen "
-              "square-on from 24 m or a far corridor wall at grazing incidence; nearer than "
-              "2.6 m a line must also span 4 x distanceThreshold across the line of sight (more "
-              "beams: smoke near the sensor makes no lines). The document recommends 300 and 100 "
-              "for its own (finer) scans.", 2, 100_000),
-    ParamSpec("maxIterations", "extract", int, 200, "hypotheses",
-              "RANSAC: hypotheses drawn per line. 200 finds a line holding 10 % of the points with "
-              "probability 1-(1-0.01)^200 = 87 %, 20 % of them with 99.99 %.", 1, 1_000_000),
-    ParamSpec("distanceThreshold", "extract", float, 0.05, "m",
-              "RANSAC: greatest distance of an inlier from its line; about 1.5x the VLP-16's "
-              "3 cm range noise. Measured on simulated 3 cm noise: 5 cm keeps 94 % of wall "
-              "beams and 0 % of smoke 1-1.5 m away; 7.5 cm keeps 99 % but 12 % of the smoke.",
-              0.0, 10.0, lo_open=True),
-    ParamSpec("nr_points_factor", "extract", float, 0.0, "fraction",
-              "RANSAC: stop looking for lines once fewer than this fraction of the scan's points "
-              "is left. 0: until no line of planar_points is left (a corridor's scan is all "
-              "walls: 0.1 leaves up to 10 % of its wall beams off lines).", 0.0, 1.0),
-    ParamSpec("ransac_seed", "extract", int, 0, "",
-              "Seed of the RANSAC sampler: the same input gives the same lines.", 0, 2**32 - 1),
-    # --- scan_fusion -----------------------------------------------------------------------
-    ParamSpec("Rotation_calibration", "fusion", float, 0.0, "deg",
-              "Yaw of the radar relative to the LiDAR frame; the radar scan is rotated by it "
-              "(positive = counter-clockwise).", -360.0, 360.0),
-    ParamSpec("MPR_Version", "fusion", str, "LUH", "",
-              "Bearing convention of the MPR unit. LUH: bearing 0 along the LiDAR's x axis "
-              "(offset 0 deg). ORU: bearing 0 points backwards (offset 180 deg). Other units: "
-              "use Rotation_calibration.", choices=("LUH", "ORU")),
-    ParamSpec("radar_beams", "fusion", int, 200, "beams",
-              "Beams of /mpr_scan_fixed over [-pi, pi): the MPR measures 200 bearings a turn.",
-              8, 100_000),
-    ParamSpec("alpha", "fusion", float, 0.5, "",
-              "Fusion range R_F = mean + alpha (max - mean) of the radar's finite ranges (the "
-              "document's beta). 0.5: halfway between the radar's mean and its farthest return.",
-              0.0, 1.0),
-    ParamSpec("dF", "fusion", float, 0.3, "m",
-              "Heuristic fusion band: LiDAR and radar closer than dF are combined. 0.3 m covers "
-              "the MPR's range error and the spread of its wide beam on walls seen obliquely.",
-              0.0, 100.0, lo_open=True),
-    ParamSpec("sigma_lidar", "fusion", float, 0.03, "m",
-              "Range standard deviation of the LiDAR (VLP-16: 3 cm); weights the fused range.",
-              0.0, 10.0, lo_open=True),
-    ParamSpec("sigma_radar", "fusion", float, 0.05, "m",
-              "Range standard deviation of the radar (MPR: about 5 cm); weights the fused range.",
-              0.0, 10.0, lo_open=True),
-    ParamSpec("p", "fusion", float, 0.0, "1/m",
-              "Model: gain of sig_TypeI; it defines the fusion band like dF (sig_TypeI crosses "
-              "0.9 at dS = ln(9)/p). 0 means p = ln(9)/dF, the heuristic's band (7.3 at "
-              "dF = 0.3 m), so the model follows dF.", 0.0, 1e6),
-    ParamSpec("b", "fusion", float, 200.0, "1/m",
-              "Model: gain of sig_TypeII (> 100: nearly a step, as the document asks).",
-              0.0, 1e6, lo_open=True),
-    ParamSpec("c", "fusion", float, 50.0, "m",
-              "Model: offset of sig_TypeII. A LiDAR range more than c beyond the radar is taken "
-              "as absorbed (Type II); no-returns enter dS as +inf and always are.", 0.0, 1e6),
-    ParamSpec("d", "fusion", float, 20.0, "1/m",
-              "Model: gain of sig_RF, rising to 1 where the LiDAR range exceeds R_F.",
-              0.0, 1e6, lo_open=True),
-    ParamSpec("a", "fusion", float, 20.0, "1/m",
-              "Model: gain of sig_FS (free sight: the LiDAR point lies on a RANSAC line).",
-              0.0, 1e6, lo_open=True),
-    ParamSpec("gridbasedFusion_weight", "fusion", float, 70.0, "%",
-              "Grid-based: weight a of the radar grid, (100 - a) of the LiDAR grid. > 50 lets the "
-              "radar outweigh smoke (Type I).", 0.0, 100.0),
-    ParamSpec("res", "fusion", float, 0.1, "m",
-              "Grid-based: cell size of the grids; near the radar's range resolution.",
-              0.005, 10.0),
-    ParamSpec("grid_radius", "fusion", float, 30.0, "m",
-              "Grid-based: half the side of the square grids, centred on the sensor. Virtual beams "
-              "that meet no occupied cell inside it have no return.", 0.5, 500.0),
-    # --- pipeline --------------------------------------------------------------------------
-    ParamSpec("Fusion_Algorithm", "sync", str, "all", "",
-              "Strategies to run: all, heuristic, model or gridbased (the ROS names Heuristic, "
-              "Model and GridBased are accepted).", choices=("all", *ALGORITHMS)),
-    ParamSpec("sync_tolerance", "sync", float, 0.6, "s",
-              "Greatest time between a LiDAR frame and the radar scan it is fused with. 0.6 s "
-              "pairs every frame with a radar turning at 1 Hz or faster (nearest scan at most "
-              "0.5 s away); frames with no scan that close are counted as unpaired.",
-              0.0, 3600.0, lo_open=True),
-    ParamSpec("sync_clock", "sync", str, "header", "",
-              "The times frames are paired by: header (the messages' header stamps, the "
-              "sensors' own times) or log (the times the bag logged them). log is for sensors "
-              "that stamp with different clocks (a radar stamping with its own uptime, two "
-              "unsynchronised computers): `fuse` says when the header stamps disagree that way. "
-              "The output keeps the header stamps either way.", choices=("header", "log")),
-)
-# fmt: on
-
-SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAMS}
-_ALGO_ALIASES = {"heuristic": "heuristic", "model": "model", "gridbased": "gridbased",
-                 "grid_based": "gridbased", "grid": "gridbased", "all": "all"}
-_MPR_ALIASES = {"luh": "LUH", "oru": "ORU"}
-_CLOCK_ALIASES = {"header": "header", "stamp": "header", "log": "log"}
-_ALIASES = {"Fusion_Algorithm": _ALGO_ALIASES, "MPR_Version": _MPR_ALIASES,
-            "sync_clock": _CLOCK_ALIASES}
 MPR_OFFSET_DEG = {"LUH": 0.0, "ORU": 180.0}
 
 
-def _defaults(group: str) -> dict[str, Any]:
-    return {s.name: s.default for s in PARAMS if s.group == group}
-
-
+# Each parameter is declared once, here: its name, type and default are the field's, its unit,
+# range and meaning ride in the field's metadata (see `_param`); PARAMS is derived from them.
+# fmt: off
 @dataclass(frozen=True, slots=True)
 class ExtractParams:
     """Parameters of velodyne_to_laserscan (see ``scanfusion params`` for units and ranges)."""
 
-    scan_size_param: int = SPECS["scan_size_param"].default
-    cut_ring: int = SPECS["cut_ring"].default
-    room_height_min: float = SPECS["room_height_min"].default
-    room_height_max: float = SPECS["room_height_max"].default
-    object_height_min: float = SPECS["object_height_min"].default
-    object_height_max: float = SPECS["object_height_max"].default
-    max_point_range: float = SPECS["max_point_range"].default
-    min_point_range: float = SPECS["min_point_range"].default
-    planar_points: int = SPECS["planar_points"].default
-    maxIterations: int = SPECS["maxIterations"].default
-    distanceThreshold: float = SPECS["distanceThreshold"].default
-    nr_points_factor: float = SPECS["nr_points_factor"].default
-    ransac_seed: int = SPECS["ransac_seed"].default
+    scan_size_param: int = _param(720, "beams", lo=16, hi=100_000, help=(
+        "Beams per virtual 2D scan over [-pi, pi). 720 = 0.5 deg bins: coarser than the "
+        "VLP-16's azimuth step at every rate it turns (0.1 deg at 5 Hz ... 0.4 deg at 20 Hz), "
+        "so no bin of a ring is empty for lack of firings (an empty bin would be filled with "
+        "radar by the fusion). Finer scans suit only slower LiDARs."))
+    cut_ring: int = _param(-1, "ring", lo=-1, hi=1023, help=(
+        "Ring of the 2D cut scan. -1 picks the ring whose points lie nearest the horizontal "
+        "plane (ring 7 or 8 of a VLP-16, elevation -1 or +1 deg)."))
+    room_height_min: float = _param(-0.2, "m", lo=-10.0, hi=10.0, help=(
+        "Lowest z (LiDAR frame) of points of the SLAM scan. -0.2 m keeps the floor out for a "
+        "VLP-16 mounted 0.3 m or more above it, as on every ground robot of the document."))
+    room_height_max: float = _param(1.8, "m", lo=-10.0, hi=20.0, help=(
+        "Highest z (LiDAR frame) of points of the SLAM scan: below the ceiling of ordinary "
+        "rooms (2.5 m, i.e. z = 2.0 for a sensor 0.5 m above the floor)."))
+    object_height_min: float = _param(-0.2, "m", lo=-10.0, hi=10.0, help=(
+        "Lowest z (LiDAR frame) of points of the obstacle scan (floor excluded, as above)."))
+    object_height_max: float = _param(1.0, "m", lo=-10.0, hi=20.0, help=(
+        "Highest z (LiDAR frame) of points of the obstacle scan: the height a ground robot "
+        "with its sensors can collide with."))
+    max_point_range: float = _param(15.0, "m", lo=0.0, hi=1000.0, lo_open=True, help=(
+        "Points further than this are left out of the obstacle scans (the radar's reach: "
+        "beyond it nothing can be cross-checked)."))
+    min_point_range: float = _param(0.4, "m", lo=0.0, hi=100.0, lo_open=True, help=(
+        "Points nearer than this are dropped from every scan (the VLP-16's minimum range; "
+        "closer returns are the robot itself). Must be > 0: a range of 0 reads as no return."))
+    planar_points: int = _param(10, "points", lo=2, hi=100_000, help=(
+        "RANSAC: minimum inliers of a line. Counts scan beams (one point per beam), so it "
+        "scales with scan_size_param: 10 of 720 beams is a 5 deg arc, a 2 m wall seen "
+        "square-on from 24 m or a far corridor wall at grazing incidence; nearer than 2.6 m a "
+        "line must also span 4 x distanceThreshold across the line of sight (more beams: smoke "
+        "near the sensor makes no lines). The document recommends 300 and 100 for its own "
+        "(finer) scans."))
+    maxIterations: int = _param(200, "hypotheses", lo=1, hi=1_000_000, help=(
+        "RANSAC: hypotheses drawn per line. 200 finds a line holding 10 % of the points with "
+        "probability 1-(1-0.01)^200 = 87 %, 20 % of them with 99.99 %."))
+    distanceThreshold: float = _param(0.05, "m", lo=0.0, hi=10.0, lo_open=True, help=(
+        "RANSAC: greatest distance of an inlier from its line; about 1.5x the VLP-16's 3 cm "
+        "range noise. Measured on simulated 3 cm noise: 5 cm keeps 94 % of wall beams and 0 % "
+        "of smoke 1-1.5 m away; 7.5 cm keeps 99 % but 12 % of the smoke."))
+    nr_points_factor: float = _param(0.0, "fraction", lo=0.0, hi=1.0, help=(
+        "RANSAC: stop looking for lines once fewer than this fraction of the scan's points is "
+        "left. 0: until no line of planar_points is left (a corridor's scan is all walls: 0.1 "
+        "leaves up to 10 % of its wall beams off lines)."))
+    ransac_seed: int = _param(0, "", lo=0, hi=2**32 - 1, help=(
+        "Seed of the RANSAC sampler: the same input gives the same lines."))
 
 
 @dataclass(frozen=True, slots=True)
 class FusionParams:
     """Parameters of scan_fusion (see ``scanfusion params`` for units and ranges)."""
 
-    Rotation_calibration: float = SPECS["Rotation_calibration"].default
-    MPR_Version: str = SPECS["MPR_Version"].default
-    radar_beams: int = SPECS["radar_beams"].default
-    alpha: float = SPECS["alpha"].default
-    dF: float = SPECS["dF"].default
-    sigma_lidar: float = SPECS["sigma_lidar"].default
-    sigma_radar: float = SPECS["sigma_radar"].default
-    p: float = SPECS["p"].default
-    b: float = SPECS["b"].default
-    c: float = SPECS["c"].default
-    d: float = SPECS["d"].default
-    a: float = SPECS["a"].default
-    gridbasedFusion_weight: float = SPECS["gridbasedFusion_weight"].default
-    res: float = SPECS["res"].default
-    grid_radius: float = SPECS["grid_radius"].default
+    Rotation_calibration: float = _param(0.0, "deg", lo=-360.0, hi=360.0, help=(
+        "Yaw of the radar relative to the LiDAR frame; the radar scan is rotated by it "
+        "(positive = counter-clockwise)."))
+    MPR_Version: str = _param("LUH", "", choices=("LUH", "ORU"), help=(
+        "Bearing convention of the MPR unit. LUH: bearing 0 along the LiDAR's x axis (offset 0 "
+        "deg). ORU: bearing 0 points backwards (offset 180 deg). Other units: use "
+        "Rotation_calibration."))
+    radar_beams: int = _param(200, "beams", lo=8, hi=100_000, help=(
+        "Beams of /mpr_scan_fixed over [-pi, pi): the MPR measures 200 bearings a turn."))
+    alpha: float = _param(0.5, "", lo=0.0, hi=1.0, help=(
+        "Fusion range R_F = mean + alpha (max - mean) of the radar's finite ranges (the "
+        "document's beta). 0.5: halfway between the radar's mean and its farthest return."))
+    dF: float = _param(0.3, "m", lo=0.0, hi=100.0, lo_open=True, help=(
+        "Heuristic fusion band: LiDAR and radar closer than dF are combined. 0.3 m covers the "
+        "MPR's range error and the spread of its wide beam on walls seen obliquely."))
+    sigma_lidar: float = _param(0.03, "m", lo=0.0, hi=10.0, lo_open=True, help=(
+        "Range standard deviation of the LiDAR (VLP-16: 3 cm); weights the fused range."))
+    sigma_radar: float = _param(0.05, "m", lo=0.0, hi=10.0, lo_open=True, help=(
+        "Range standard deviation of the radar (MPR: about 5 cm); weights the fused range."))
+    p: float = _param(0.0, "1/m", lo=0.0, hi=1e6, help=(
+        "Model: gain of sig_TypeI; it defines the fusion band like dF (sig_TypeI crosses 0.9 "
+        "at dS = ln(9)/p). 0 means p = ln(9)/dF, the heuristic's band (7.3 at dF = 0.3 m), so "
+        "the model follows dF."))
+    b: float = _param(200.0, "1/m", lo=0.0, hi=1e6, lo_open=True, help=(
+        "Model: gain of sig_TypeII (> 100: nearly a step, as the document asks)."))
+    c: float = _param(50.0, "m", lo=0.0, hi=1e6, help=(
+        "Model: offset of sig_TypeII. A LiDAR range more than c beyond the radar is taken as "
+        "absorbed (Type II); no-returns enter dS as +inf and always are."))
+    d: float = _param(20.0, "1/m", lo=0.0, hi=1e6, lo_open=True, help=(
+        "Model: gain of sig_RF, rising to 1 where the LiDAR range exceeds R_F."))
+    a: float = _param(20.0, "1/m", lo=0.0, hi=1e6, lo_open=True, help=(
+        "Model: gain of sig_FS (free sight: the LiDAR point lies on a RANSAC line)."))
+    gridbasedFusion_weight: float = _param(70.0, "%", lo=0.0, hi=100.0, help=(
+        "Grid-based: weight a of the radar grid, (100 - a) of the LiDAR grid. > 50 lets the "
+        "radar outweigh smoke (Type I)."))
+    res: float = _param(0.1, "m", lo=0.005, hi=10.0, help=(
+        "Grid-based: cell size of the grids; near the radar's range resolution."))
+    grid_radius: float = _param(30.0, "m", lo=0.5, hi=500.0, help=(
+        "Grid-based: half the side of the square grids, centred on the sensor. Virtual beams "
+        "that meet no occupied cell inside it have no return."))
 
     @property
     def p_effective(self) -> float:
@@ -243,13 +192,53 @@ class FusionParams:
 class SyncParams:
     """Parameters of the pipeline: which strategies run, and how frames are paired."""
 
-    Fusion_Algorithm: str = SPECS["Fusion_Algorithm"].default
-    sync_tolerance: float = SPECS["sync_tolerance"].default
-    sync_clock: str = SPECS["sync_clock"].default
+    Fusion_Algorithm: str = _param("all", "", choices=("all", *ALGORITHMS), help=(
+        "Strategies to run: all, heuristic, model or gridbased (the ROS names Heuristic, Model "
+        "and GridBased are accepted)."))
+    sync_tolerance: float = _param(0.6, "s", lo=0.0, hi=3600.0, lo_open=True, help=(
+        "Greatest time between a LiDAR frame and the radar scan it is fused with. 0.6 s pairs "
+        "every frame with a radar turning at 1 Hz or faster (nearest scan at most 0.5 s away); "
+        "frames with no scan that close are counted as unpaired."))
+    sync_clock: str = _param("header", "", choices=("header", "log"), help=(
+        "The times frames are paired by: header (the messages' header stamps, the sensors' own "
+        "times) or log (the times the bag logged them). log is for sensors that stamp with "
+        "different clocks (a radar stamping with its own uptime, two unsynchronised "
+        "computers): `fuse` says when the header stamps disagree that way. The output keeps "
+        "the header stamps either way."))
 
     @property
     def algorithms(self) -> tuple[str, ...]:
         return ALGORITHMS if self.Fusion_Algorithm == "all" else (self.Fusion_Algorithm,)
+# fmt: on
+
+#: The stage dataclasses and the group name `scanfusion params` files their parameters under.
+STAGES: tuple[tuple[str, type[Any]], ...] = (
+    ("extract", ExtractParams), ("fusion", FusionParams), ("sync", SyncParams))
+_KINDS: dict[str, type] = {"int": int, "float": float, "str": str}
+
+
+def _specs() -> tuple[ParamSpec, ...]:
+    out = []
+    for group, cls in STAGES:
+        for f in fields(cls):
+            decl = f.metadata[_SPEC_KEY]
+            kind = _KINDS[f.type] if isinstance(f.type, str) else f.type
+            if type(f.default) is not kind:  # a float parameter declared with an int default
+                raise TypeError(f"{cls.__name__}.{f.name}: default {f.default!r} is not {kind}")
+            out.append(ParamSpec(name=f.name, group=group, kind=kind, default=f.default,
+                                 **decl))
+    return tuple(out)
+
+
+#: Every parameter, in the order `scanfusion params` lists them (derived from the fields).
+PARAMS: tuple[ParamSpec, ...] = _specs()
+SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAMS}
+_ALGO_ALIASES = {"heuristic": "heuristic", "model": "model", "gridbased": "gridbased",
+                 "grid_based": "gridbased", "grid": "gridbased", "all": "all"}
+_MPR_ALIASES = {"luh": "LUH", "oru": "ORU"}
+_CLOCK_ALIASES = {"header": "header", "stamp": "header", "log": "log"}
+_ALIASES = {"Fusion_Algorithm": _ALGO_ALIASES, "MPR_Version": _MPR_ALIASES,
+            "sync_clock": _CLOCK_ALIASES}
 
 
 @dataclass(frozen=True, slots=True)
