@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import click
 
-from scanfusion_cli import __version__
+from scanfusion_cli import __version__, strategies
 from scanfusion_cli.errors import (
     EXIT_HANGUP,
     EXIT_INTERRUPTED,
@@ -583,8 +583,7 @@ def _report(res: RunResult) -> None:
 @main.command(epilog=RUN_HELP)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
 @click.option("--algorithm", "algorithm",
-              type=click.Choice(["all", "heuristic", "model", "gridbased"],
-                                case_sensitive=False),
+              type=click.Choice(strategies.CHOICES, case_sensitive=False),
               default=None, help="Strategies to run [default: all, or Fusion_Algorithm].")
 @click.option("--namespace", default=None,
               help="Prefix of the fused topics (default /<strategy>/; with a single "
@@ -596,10 +595,7 @@ def fuse(input_path: Path, algorithm: str | None, **kw: Any) -> None:
     per strategy, /<strategy>/fused_scan_2D, _obstacles and _slam (intensities = source of
     each beam: 0 none, 1 LiDAR, 2 radar, 3 fused). The effective parameters are stored in the
     output's metadata record `scanfusion`."""
-    algs = None
-    if algorithm is not None:
-        algorithm = algorithm.lower()
-        algs = ("heuristic", "model", "gridbased") if algorithm == "all" else (algorithm,)
+    algs = None if algorithm is None else strategies.expand(algorithm)
     _run("fuse", input_path, algorithms=algs, **kw)
 
 
@@ -716,18 +712,14 @@ scheduler_option = click.option(
     "--scheduler", default=None, metavar="ADDRESS",
     help="Run the tasks on a dask.distributed cluster, e.g. tcp://host:8786.")
 task_algorithm_option = click.option(
-    "--algorithm", type=click.Choice(["all", "heuristic", "model", "gridbased"],
-                                     case_sensitive=False), default=None,
+    "--algorithm", type=click.Choice(strategies.CHOICES, case_sensitive=False), default=None,
     help="Strategies to run [default: all, or Fusion_Algorithm].")
 bags_argument = click.argument("inputs", metavar="IN...", nargs=-1, required=True,
                                  type=click.Path(path_type=Path, readable=False))
 
 
 def _algorithms(algorithm: str | None) -> tuple[str, ...] | None:
-    if algorithm is None:
-        return None
-    a = algorithm.lower()
-    return ("heuristic", "model", "gridbased") if a == "all" else (a,)
+    return None if algorithm is None else strategies.expand(algorithm)
 
 
 def _executor(jobs: int | None, scheduler: str | None) -> Any:

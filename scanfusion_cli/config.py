@@ -23,6 +23,7 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
+from scanfusion_cli import strategies
 from scanfusion_cli.errors import ScanfusionError
 
 
@@ -74,7 +75,8 @@ def _param(default: _T, unit: str, *, help: str, lo: float | None = None,
     return field(default=default, metadata={_SPEC_KEY: spec})
 
 
-ALGORITHMS = ("heuristic", "model", "gridbased")
+#: The fusion strategies (from the one registry, :mod:`scanfusion_cli.strategies`).
+ALGORITHMS = strategies.NAMES
 MPR_OFFSET_DEG = {"LUH": 0.0, "ORU": 180.0}
 
 
@@ -192,9 +194,10 @@ class FusionParams:
 class SyncParams:
     """Parameters of the pipeline: which strategies run, and how frames are paired."""
 
-    Fusion_Algorithm: str = _param("all", "", choices=("all", *ALGORITHMS), help=(
-        "Strategies to run: all, heuristic, model or gridbased (the ROS names Heuristic, Model "
-        "and GridBased are accepted)."))
+    Fusion_Algorithm: str = _param("all", "", choices=strategies.CHOICES, help=(
+        f"Strategies to run: {', '.join(strategies.CHOICES[:-1])} or {strategies.CHOICES[-1]} "
+        f"(the ROS names {', '.join(e.ros_name for e in strategies.REGISTRY[:-1])} and "
+        f"{strategies.REGISTRY[-1].ros_name} are accepted)."))
     sync_tolerance: float = _param(0.6, "s", lo=0.0, hi=3600.0, lo_open=True, help=(
         "Greatest time between a LiDAR frame and the radar scan it is fused with. 0.6 s pairs "
         "every frame with a radar turning at 1 Hz or faster (nearest scan at most 0.5 s away); "
@@ -208,7 +211,7 @@ class SyncParams:
 
     @property
     def algorithms(self) -> tuple[str, ...]:
-        return ALGORITHMS if self.Fusion_Algorithm == "all" else (self.Fusion_Algorithm,)
+        return strategies.expand(self.Fusion_Algorithm)
 # fmt: on
 
 #: The stage dataclasses and the group name `scanfusion params` files their parameters under.
@@ -233,11 +236,9 @@ def _specs() -> tuple[ParamSpec, ...]:
 #: Every parameter, in the order `scanfusion params` lists them (derived from the fields).
 PARAMS: tuple[ParamSpec, ...] = _specs()
 SPECS: dict[str, ParamSpec] = {s.name: s for s in PARAMS}
-_ALGO_ALIASES = {"heuristic": "heuristic", "model": "model", "gridbased": "gridbased",
-                 "grid_based": "gridbased", "grid": "gridbased", "all": "all"}
 _MPR_ALIASES = {"luh": "LUH", "oru": "ORU"}
 _CLOCK_ALIASES = {"header": "header", "stamp": "header", "log": "log"}
-_ALIASES = {"Fusion_Algorithm": _ALGO_ALIASES, "MPR_Version": _MPR_ALIASES,
+_ALIASES = {"Fusion_Algorithm": strategies.ALIASES, "MPR_Version": _MPR_ALIASES,
             "sync_clock": _CLOCK_ALIASES}
 
 
