@@ -247,7 +247,11 @@ def _load_config(params: str | None, sets: tuple[str, ...], base: Any = None) ->
         made = _result_config(Path(params))
         if made is not None:
             return load_config(None, sets, base=made)
-    return load_config(params, sets, base=base)
+    notes: list[str] = []
+    cfg = load_config(params, sets, base=base, notes=notes)
+    for note in notes:  # what the parameter file held that is not ours (ROS system keys ...)
+        click.echo(f"scanfusion: note: {_one_line(note)}", err=True)
+    return cfg
 
 
 def _result_config(path: Path) -> Any:
@@ -626,6 +630,11 @@ def _truth(area_c: str | None, scenario: str | None
     if area_c and scenario:
         raise click.UsageError("give --area-c or --scenario, not both")
     if scenario:
+        from scanfusion_cli.sim.scenario import locate_scenario
+
+        note = locate_scenario(scenario).note
+        if note:
+            click.echo(f"scanfusion: note: {note}", err=True)
         t = scenario_truth(scenario)
         return t.area, t.windows, t.segments, t.t0_ns
     return (parse_area(area_c) if area_c else None), (), None, None

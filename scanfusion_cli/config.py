@@ -21,10 +21,11 @@ import math
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 from scanfusion_cli import strategies
 from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.safeyaml import Limits, load_yaml, short
 
 
 class ConfigError(ScanfusionError):
@@ -281,7 +282,8 @@ def closest_name(name: str) -> str | None:
 def _unknown(name: str, where: str) -> ConfigError:
     guess = closest_name(name)
     hint = f"; did you mean '{guess}'?" if guess else "; `scanfusion params` lists them"
-    return ConfigError(f"{where}unknown parameter '{name}'{hint}")
+    shown = name if len(name) <= 60 else name[:57] + "..."
+    return ConfigError(f"{where}unknown parameter '{shown}'{hint}")
 
 
 def coerce(name: str, value: Any, where: str = "") -> Any:
@@ -291,36 +293,38 @@ def coerce(name: str, value: Any, where: str = "") -> Any:
     spec = SPECS[name]
     if spec.kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}{name} must be {spec.describe_range()}, got {value!r}")
+            raise ConfigError(
+                f"{where}{name} must be {spec.describe_range()}, got {short(value)}")
         aliases = _ALIASES[name]
         norm = aliases.get(value.strip().lower())
         if norm is None or norm not in spec.choices:
-            raise ConfigError(f"{where}{name} must be {spec.describe_range()}, got {value!r}")
+            raise ConfigError(
+                f"{where}{name} must be {spec.describe_range()}, got {short(value)}")
         return norm
     if isinstance(value, bool):
         raise ConfigError(
-            f"{where}{name} must be a number in {spec.describe_range()}, got {value!r}")
+            f"{where}{name} must be a number in {spec.describe_range()}, got {short(value)}")
     if isinstance(value, str):
         try:
             value = float(value) if spec.kind is float else _parse_int(value)
         except ValueError:
             raise ConfigError(
                 f"{where}{name} must be {'an integer' if spec.kind is int else 'a number'} in "
-                f"{spec.describe_range()} {spec.unit}".rstrip() + f", got {value!r}"
+                f"{spec.describe_range()} {spec.unit}".rstrip() + f", got {short(value)}"
             ) from None
     if spec.kind is int:
         if isinstance(value, float):
             if not value.is_integer():
-                raise ConfigError(f"{where}{name} must be an integer, got {value!r}")
+                raise ConfigError(f"{where}{name} must be an integer, got {short(value)}")
             value = int(value)
         if not isinstance(value, int):
-            raise ConfigError(f"{where}{name} must be an integer, got {value!r}")
+            raise ConfigError(f"{where}{name} must be an integer, got {short(value)}")
     else:
         if not isinstance(value, int | float):
-            raise ConfigError(f"{where}{name} must be a number, got {value!r}")
+            raise ConfigError(f"{where}{name} must be a number, got {short(value)}")
         value = float(value)
         if not math.isfinite(value):
-            raise ConfigError(f"{where}{name} must be finite, got {value!r}")
+            raise ConfigError(f"{where}{name} must be finite, got {short(value)}")
     lo_bad = spec.lo is not None and (value <= spec.lo if spec.lo_open else value < spec.lo)
     hi_bad = spec.hi is not None and value > spec.hi
     if lo_bad or hi_bad:
@@ -338,72 +342,163 @@ def _parse_int(text: str) -> int:
     return int(f)
 
 
-def _flatten_ros(data: Mapping[str, Any]) -> dict[str, Any]:
-    """Accept a plain {name: value} file, or a ROS 2 file ``node: {ros__parameters: {...}}``
-    (the parameters of every node are merged), or a ``rosparam dump`` with namespaces."""
-    flat: dict[str, Any] = {}
+#: Keys that ROS itself puts into parameter files: a full ``rosparam dump`` (ROS 1) holds
+#: rosdistro, rosversion, run_id and roslaunch; ROS 2 files hold use_sim_time (and, from Jazzy,
+#: start_type_description_service) and qos_overrides. They are no parameters of scanfusion:
+#: ignored, with one note.
+ROS_SYSTEM_KEYS = frozenset({"rosdistro", "rosversion", "run_id", "roslaunch", "use_sim_time",
+                             "qos_overrides", "start_type_description_service"})
+#: The nodes of the original toolkit, and ROS 2's wildcards: sections of these names are ours.
+OUR_NODES = frozenset({"velodyne_to_laserscan", "scan_fusion", "**", "*"})
+#: A parameter file larger or deeper than this is refused (see :mod:`scanfusion_cli.safeyaml`):
+#: 4 MiB holds a full `rosparam dump` of a robot with its URDF; 100,000 values once aliases are
+#: expanded hold any real dump, a few hundred bytes of nested aliases (an alias bomb) do not.
+PARAMS_FILE_LIMITS = Limits(max_bytes=4 << 20, max_depth=32, max_nodes=100_000)
+
+
+@dataclass(frozen=True, slots=True)
+class ParamsFile:
+    """The parameters of one file, validated: {name: value}, and what was ignored in it."""
+
+    path: Path
+    values: dict[str, Any]
+    notes: tuple[str, ...] = ()
+
+
+class _Section(NamedTuple):
+    path: str  # "" for the top level, else "/ns/node"
+    entries: dict[str, Any]  # its non-mapping values
+
+
+def _sections(data: Mapping[Any, Any], path: str, system: list[str], where: str
+              ) -> list[_Section]:
+    """Every mapping of a parameter file as a section of its plain values (ROS 2's
+    ``ros__parameters`` level is transparent); ROS system keys are collected, not kept."""
+    own: dict[str, Any] = {}
+    out: list[_Section] = []
     for key, value in data.items():
-        if isinstance(value, Mapping):
-            inner = value.get("ros__parameters", value)
-            if not isinstance(inner, Mapping):
-                raise ConfigError(f"'{key}': expected a mapping of parameters")
-            flat.update(_flatten_ros(inner))
+        name = str(key)
+        bare = name.strip("/")
+        if bare in ROS_SYSTEM_KEYS:
+            system.append(bare)
+        elif name == "ros__parameters":
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{where}{path or '(top level)'}: ros__parameters must be a "
+                                  f"mapping of parameters, got {short(value)}")
+            out += _sections(value, path, system, where)
+        elif isinstance(value, Mapping):
+            out += _sections(value, f"{path}/{bare}", system, where)
         else:
-            flat[str(key)] = value
-    return flat
+            own[name] = value
+    return [_Section(path, own), *out] if own else out
+
+
+def _is_ours(section: _Section) -> bool:
+    """Whether a section holds scanfusion's parameters: the top level, a section named like a
+    node of the toolkit, or one whose every name is a parameter's (or a near miss of one, so a
+    typo is reported, not ignored). Other sections are other nodes' (a full dump holds all)."""
+    if not section.path or section.path.rsplit("/", 1)[-1] in OUR_NODES:
+        return True
+    names = list(section.entries)
+    if not any(n in SPECS for n in names):
+        lower = [s.lower() for s in SPECS]
+        return all(difflib.get_close_matches(n.lower(), lower, n=1, cutoff=0.8) for n in names)
+    return all(n in SPECS or closest_name(n) is not None for n in names)
+
+
+def _listing(items: list[str], most: int = 5) -> str:
+    shown = ", ".join(items[:most])
+    return shown + (f" and {len(items) - most} more" if len(items) > most else "")
+
+
+def read_params_file(params_file: str | Path) -> ParamsFile:
+    """Read and validate a parameter file: plain ``name: value``, a ``rosparam dump`` (with
+    namespaces, and the system keys of a full dump), or a ROS 2 file
+    (``node: {ros__parameters: {...}}``, ``/**:`` wildcards).
+
+    Sections of other nodes (none of whose names is a parameter of scanfusion) and the ROS
+    system keys are ignored, which :attr:`ParamsFile.notes` says. A parameter given two
+    different values in two sections is refused. Raises ConfigError starting with the file's
+    name for everything else: unreadable, too large, not UTF-8 YAML, an alias bomb, nesting too
+    deep, a key twice in one mapping, an unknown name, a bad value.
+    """
+    path = Path(params_file)
+    where = f"{path}: "
+    try:
+        data, _ = load_yaml(path, str(path), PARAMS_FILE_LIMITS, ConfigError)
+    except OSError as err:
+        raise ConfigError(f"cannot read parameter file {path}: {err.strerror}") from err
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{where}expected a mapping of parameter names to values")
+    system: list[str] = []
+    sections = _sections(data, "", system, where)
+    values: dict[str, Any] = {}
+    given_in: dict[str, str] = {}
+    others: list[str] = []
+    for sec in sections:
+        if not _is_ours(sec):
+            others.append(sec.path)
+            continue
+        at = f"{where}{sec.path}: " if sec.path else where
+        for k, v in sec.entries.items():
+            value = coerce(k, v, at)
+            if k in values and values[k] != value:
+                raise ConfigError(
+                    f"{where}{k} is {values[k]!r} in {given_in[k] or 'the top level'} but "
+                    f"{value!r} in {sec.path or 'the top level'}: give it one value")
+            values[k] = value
+            given_in.setdefault(k, sec.path)
+    ignored = []
+    if system:
+        ignored.append(f"the ROS system keys {_listing(sorted(set(system)))}")
+    if others:
+        ignored.append(f"{len(others)} sections of other nodes ({_listing(others)}: no "
+                       f"scanfusion parameter in them)")
+    notes = (f"{path}: ignored {' and '.join(ignored)}",) if ignored else ()
+    return ParamsFile(path, values, notes)
+
+
+#: Pairs (lower, upper) of parameters where lower must stay below upper.
+_ORDERED = (("room_height_min", "room_height_max"), ("object_height_min", "object_height_max"),
+            ("min_point_range", "max_point_range"))
+
+
+def _inconsistency(cfg: Config) -> tuple[str, str, str] | None:
+    values = cfg.as_dict()
+    for lo, hi in _ORDERED:
+        if values[lo] >= values[hi]:
+            return lo, hi, f"{lo} ({values[lo]}) must be below {hi} ({values[hi]})"
+    return None
 
 
 def check_consistency(cfg: Config) -> None:
     """Relations between parameters that no single range can express."""
-    e = cfg.extract
-    if e.room_height_min >= e.room_height_max:
-        raise ConfigError(
-            f"room_height_min ({e.room_height_min}) must be below room_height_max "
-            f"({e.room_height_max})"
-        )
-    if e.object_height_min >= e.object_height_max:
-        raise ConfigError(
-            f"object_height_min ({e.object_height_min}) must be below object_height_max "
-            f"({e.object_height_max})"
-        )
-    if e.min_point_range >= e.max_point_range:
-        raise ConfigError(
-            f"min_point_range ({e.min_point_range}) must be below max_point_range "
-            f"({e.max_point_range})"
-        )
+    bad = _inconsistency(cfg)
+    if bad is not None:
+        raise ConfigError(bad[2])
 
 
 def load_config(
     params_file: str | Path | None = None,
     overrides: Iterable[str] | Mapping[str, Any] = (),
     base: Config | None = None,
+    notes: list[str] | None = None,
 ) -> Config:
-    """Defaults, then the YAML file, then ``name=value`` overrides; validated.
+    """Defaults, then the YAML file (:func:`read_params_file`), then ``name=value`` overrides;
+    validated. What the file's reading ignored is appended to ``notes`` (when given).
 
-    Raises ConfigError naming the file, the parameter and the valid range.
+    Raises ConfigError naming the file (or ``--set``), the parameter and the valid range.
     """
-    import yaml
-
     values: dict[str, Any] = {}
+    origin: dict[str, str] = {}
     if params_file is not None:
-        path = Path(params_file)
-        where = f"{path}: "
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as err:
-            raise ConfigError(f"cannot read parameter file {path}: {err.strerror}") from err
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as err:
-            mark = getattr(err, "problem_mark", None)
-            line = f" at line {mark.line + 1}" if mark is not None else ""
-            raise ConfigError(f"{where}not valid YAML{line}") from err
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            raise ConfigError(f"{where}expected a mapping of parameter names to values")
-        for k, v in _flatten_ros(data).items():
-            values[k] = coerce(k, v, where)
+        pf = read_params_file(params_file)
+        values.update(pf.values)
+        origin.update(dict.fromkeys(pf.values, f"{pf.path}: "))
+        if notes is not None:
+            notes.extend(pf.notes)
     items: Iterable[tuple[str, Any]]
     if isinstance(overrides, Mapping):
         items = overrides.items()
@@ -417,8 +512,14 @@ def load_config(
         items = pairs
     for k, v in items:
         values[k] = coerce(k, v, "--set ")
+        origin[k] = "--set "
     cfg = (base or Config()).updated(values)
-    check_consistency(cfg)
+    bad = _inconsistency(cfg)
+    if bad is not None:
+        lo, hi, msg = bad
+        sources = [origin[n] for n in (lo, hi) if n in origin]
+        prefix = next((s for s in sources if s != "--set "), "") if sources else ""
+        raise ConfigError(f"{prefix}{msg}")
     return cfg
 
 

@@ -12,11 +12,11 @@ import yaml
 
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.sim.scenario import (
-    SCENARIO_DIR,
     ScenarioError,
     find_scenario,
     load_scenario,
     scenario_from_dict,
+    shipped_dir,
     shipped_scenarios,
 )
 
@@ -115,7 +115,7 @@ def test_fog_room_windows_and_density() -> None:
 
 # ------------------------------------------------------------------------------ locating
 def test_find_scenario_by_name_and_path(tmp_path: Path) -> None:
-    assert find_scenario("fog_static") == SCENARIO_DIR / "fog_static.yaml"
+    assert find_scenario("fog_static") == shipped_dir() / "fog_static.yaml"
     p = write(tmp_path, minimal(), "mine.yaml")
     assert find_scenario(str(p)) == p
     assert load_scenario(find_scenario(p)).name == "mini"

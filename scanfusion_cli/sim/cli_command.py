@@ -36,7 +36,10 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
                  start_s: float, force: bool) -> None:
     """Simulate a smoke scenario into a bag (LiDAR, radar, /tf, /odom, ground truth).
 
-    SCENARIO is a shipped scenario's name (corridor, fog_static, fog_room) or a YAML file.
+    SCENARIO is a shipped scenario's name (corridor, fog_static, fog_room) or a YAML file: a
+    path with a slash or a .yaml suffix (./corridor, my_scene.yaml) is always a file; a bare
+    name is the shipped scenario of that name first (a note says when a file of that name
+    here was passed over).
     The LiDAR cloud carries a `label` field per point: 0 structure, 1 aerosol.
     """
     from scanfusion_cli.sim.simulate import simulate
@@ -54,4 +57,6 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
 
         res = simulate(scenario, output, fmt=fmt, seed=seed, frames=frames, force=force,
                        progress=progress if sys.stderr.isatty() else None, start_s=start_s)
+    for note in res.notes:
+        click.echo(f"scanfusion: note: {note}", err=True)
     click.echo(res.summary())

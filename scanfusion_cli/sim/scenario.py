@@ -44,29 +44,37 @@ File layout (every key is checked: unknown keys, missing fields and bad values r
     area_c: {disc: [3, 0, 1.2]}        # or {polygon: [[x, y], ...]}, odom frame
     windows: {clear_room: [0, 16], fog_room: [22.5, 30]}   # s from the start
 
-The shipped scenarios live in ``<repo>/experiments/scenarios``; :func:`find_scenario` resolves
-a name or a path, :func:`load_scenario` reads and validates one.
+The shipped scenarios are package data, ``scanfusion_cli/sim/scenarios/`` (read with
+importlib.resources, so they are there in any install). :func:`locate_scenario` resolves
+SCENARIO: a path with a slash or a .yaml/.yml suffix is that file; a bare name is a shipped
+scenario first (a note says when a file of that name in the working directory was passed over).
+:func:`load_scenario` reads one within :data:`SCENARIO_LIMITS` and validates it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import hashlib
+import importlib.resources
 import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
-import scanfusion_cli
 from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.safeyaml import Limits, load_yaml, short
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
 
 F64 = npt.NDArray[np.float64]
 
-SCENARIO_DIR = Path(scanfusion_cli.__file__).resolve().parent.parent / "experiments" / "scenarios"
 DEFAULT_START_TIME_S = 1_700_000_000
 RETURN_MODES = ("strongest", "first", "last")
 NO_RETURN_CONVENTIONS = ("inf", "range_max_plus_1", "zero")
@@ -330,6 +338,7 @@ class Scenario:
     odom_frame: str = "odom"
     area_c: AreaC | None = None
     windows: tuple[Window, ...] = ()
+    sha256: str = ""  # of the file's bytes ("" for a scenario made from a dict)
 
     @property
     def lidar_frames(self) -> int:
@@ -360,57 +369,101 @@ class Scenario:
 
 
 # ------------------------------------------------------------------------------ locating
-def find_scenario(name_or_path: str | Path) -> Path:
-    """The YAML file of a shipped scenario's name (``fog_static``) or of a path.
+#: A scenario file larger or deeper than this is refused (see :mod:`scanfusion_cli.safeyaml`):
+#: the shipped ones are 2-3 KiB and hold about 400 values.
+SCENARIO_LIMITS = Limits(max_bytes=1 << 20, max_depth=16, max_nodes=100_000)
 
-    Raises ScenarioError naming the shipped scenarios when neither exists.
-    """
-    text = str(name_or_path)
-    p = Path(text).expanduser()
-    if p.is_file():
-        return p
-    if p.suffix.lower() in (".yaml", ".yml") or "/" in text or p.exists():
-        if p.is_dir():
-            raise ScenarioError(f"{p}: is a directory, not a scenario file")
-        raise ScenarioError(f"{p}: no such scenario file")
-    for suffix in (".yaml", ".yml"):
-        cand = SCENARIO_DIR / f"{text}{suffix}"
-        if cand.is_file():
-            return cand
-    names = shipped_scenarios()
-    close = difflib.get_close_matches(text, names, n=1)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
-    raise ScenarioError(
-        f"no scenario '{text}' (shipped: {', '.join(names) or 'none'}; or give a YAML path){hint}"
-    )
+
+def shipped_dir() -> Traversable:
+    """The folder of the shipped scenarios: package data, ``scanfusion_cli/sim/scenarios``."""
+    return importlib.resources.files("scanfusion_cli.sim").joinpath("scenarios")
 
 
 def shipped_scenarios() -> list[str]:
-    """Names of the scenarios in ``experiments/scenarios``."""
-    if not SCENARIO_DIR.is_dir():
+    """Names of the shipped scenarios (package data, ``scanfusion_cli/sim/scenarios``)."""
+    folder = shipped_dir()
+    if not folder.is_dir():
         return []
-    return sorted(p.stem for p in SCENARIO_DIR.iterdir() if p.suffix in (".yaml", ".yml"))
+    return sorted(p.name.rsplit(".", 1)[0] for p in folder.iterdir()
+                  if p.name.endswith((".yaml", ".yml")))
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file (a path; use :func:`find_scenario` for names)."""
-    import yaml
+def _shipped(name: str) -> Traversable | None:
+    for suffix in (".yaml", ".yml"):
+        cand = shipped_dir().joinpath(f"{name}{suffix}")
+        if cand.is_file():
+            return cand
+    return None
 
-    p = Path(path)
+
+def is_explicit_path(text: str) -> bool:
+    """Whether SCENARIO names a file: it holds a slash, or ends in .yaml / .yml (``./corridor``,
+    ``runs/x.yaml``, ``corridor.yaml``); else it is a name, of a shipped scenario first."""
+    return ("/" in text or "\\" in text or text.startswith("~")
+            or text.lower().endswith((".yaml", ".yml")))
+
+
+class Located(NamedTuple):
+    """Where a scenario was found: the file, and a note when a bare name had two meanings."""
+
+    file: Path | Traversable
+    shipped: bool
+    note: str | None = None
+
+
+def locate_scenario(name_or_path: str | Path) -> Located:
+    """Resolve SCENARIO (see :func:`is_explicit_path`): an explicit path is that file; a bare
+    name is the shipped scenario of that name if there is one (the note then says when a file of
+    that name in the working directory was passed over, and how to take it), else a file of that
+    name. Raises ScenarioError naming the shipped scenarios when neither exists."""
+    text = str(name_or_path)
+    p = Path(text).expanduser()
+    if isinstance(name_or_path, Path) or is_explicit_path(text):
+        if p.is_file():
+            return Located(p, shipped=False)
+        if p.is_dir():
+            raise ScenarioError(f"{p}: is a directory, not a scenario file")
+        raise ScenarioError(f"{p}: no such scenario file")
+    ship = _shipped(text)
+    if ship is not None:
+        local = [c for c in (p, Path(f"{text}.yaml"), Path(f"{text}.yml")) if c.exists()]
+        note = None
+        if local:
+            note = (f"took the shipped scenario '{text}', not ./{local[0]}: give ./{local[0]} "
+                    f"for the file")
+        return Located(ship, shipped=True, note=note)
+    if p.is_file():
+        return Located(p, shipped=False)
+    names = shipped_scenarios()
+    close = difflib.get_close_matches(text, names, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    shown = text if len(text) <= 60 else text[:57] + "..."
+    raise ScenarioError(
+        f"no scenario '{shown}' (shipped: {', '.join(names) or 'none'}; or give a YAML path)"
+        f"{hint}")
+
+
+def find_scenario(name_or_path: str | Path) -> Path | Traversable:
+    """The YAML file of SCENARIO (see :func:`locate_scenario`)."""
+    return locate_scenario(name_or_path).file
+
+
+def load_scenario(path: str | Path | Traversable) -> Scenario:
+    """Read and validate a scenario file (a path, or a shipped one from :func:`find_scenario`).
+
+    The file is read within :data:`SCENARIO_LIMITS` (size, nesting, aliases expanded, unique
+    keys); every error is one ScenarioError naming the file.
+    """
+    p = Path(path) if isinstance(path, str) else path
+    source = str(p)
     try:
-        text = p.read_text(encoding="utf-8")
+        data, raw = load_yaml(p, source, SCENARIO_LIMITS, ScenarioError)
     except FileNotFoundError:
-        raise ScenarioError(f"{p}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"{p}: cannot read ({err})") from err
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise ScenarioError(f"{p}: not valid YAML{where}: {problem}") from err
-    return scenario_from_dict(data, source=str(p))
+        raise ScenarioError(f"{source}: no such scenario file") from None
+    except OSError as err:
+        raise ScenarioError(f"{source}: cannot read ({err.strerror or err})") from err
+    sc = scenario_from_dict(data, source=source)
+    return dataclasses.replace(sc, sha256=hashlib.sha256(raw).hexdigest())
 
 
 def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
@@ -460,7 +513,7 @@ class _Node:
                 ) -> int:
         v = self.raw(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
-            self.p.fail(self.sub(key), f"must be an integer, got {_kind(v)} {v!r}")
+            self.p.fail(self.sub(key), f"must be an integer, got {_kind(v)} {short(v)}")
         if lo is not None and v < lo:
             self.p.fail(self.sub(key), f"must be >= {lo}, got {v}")
         if hi is not None and v > hi:
@@ -471,7 +524,7 @@ class _Node:
              ) -> str:
         v = self.raw(key, default, required=default is None)
         if not isinstance(v, str) or not v:
-            self.p.fail(self.sub(key), f"must be a non-empty string, got {_kind(v)} {v!r}")
+            self.p.fail(self.sub(key), f"must be a non-empty string, got {_kind(v)} {short(v)}")
         if choices and v not in choices:
             self.p.fail(self.sub(key), f"must be one of {', '.join(choices)}, got '{v}'")
         return str(v)
@@ -479,7 +532,7 @@ class _Node:
     def flag(self, key: str, default: bool) -> bool:
         v = self.raw(key, default)
         if not isinstance(v, bool):
-            self.p.fail(self.sub(key), f"must be true or false, got {_kind(v)} {v!r}")
+            self.p.fail(self.sub(key), f"must be true or false, got {_kind(v)} {short(v)}")
         return bool(v)
 
     def vec(self, key: str, n: int, default: tuple[float, ...] | None = None, *,
@@ -523,15 +576,18 @@ class _Parser:
         self.source = source
 
     def fail(self, where: str, msg: str) -> Any:
-        raise ScenarioError(f"{self.source}: {where}: {msg}")
+        text = f"{where}: {msg}"
+        if len(text) > 300:  # a huge key or value quoted: the line stays readable
+            text = text[:297] + "..."
+        raise ScenarioError(f"{self.source}: {text}")
 
     def number(self, v: Any, where: str, *, lo: float | None = None, hi: float | None = None,
                lo_open: bool = False) -> float:
         if isinstance(v, bool) or not isinstance(v, _NUM):
-            self.fail(where, f"must be a number, got {_kind(v)} {v!r}")
+            self.fail(where, f"must be a number, got {_kind(v)} {short(v)}")
         x = float(v)
         if not math.isfinite(x):
-            self.fail(where, f"must be finite, got {v!r}")
+            self.fail(where, f"must be finite, got {short(v)}")
         if lo is not None and (x < lo or (lo_open and x == lo)):
             self.fail(where, f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
         if hi is not None and x > hi:
@@ -541,7 +597,7 @@ class _Parser:
     def vector(self, v: Any, n: int, where: str, *, lo: float | None = None
                ) -> tuple[float, ...]:
         if not isinstance(v, list | tuple) or len(v) != n:
-            self.fail(where, f"must be a list of {n} numbers, got {_kind(v)} {v!r}")
+            self.fail(where, f"must be a list of {n} numbers, got {_kind(v)} {short(v)}")
         return tuple(self.number(x, f"{where}[{i}]", lo=lo) for i, x in enumerate(v))
 
     def schedule(self, v: Any, where: str) -> Schedule:

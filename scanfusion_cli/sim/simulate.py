@@ -28,7 +28,6 @@ seed gives the same bytes.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections.abc import Callable
@@ -45,7 +44,12 @@ from scanfusion_cli.io.writer import format_for, open_writer
 from scanfusion_cli.sim.geometry import Scene
 from scanfusion_cli.sim.lidar import VLP16
 from scanfusion_cli.sim.radar import MPR
-from scanfusion_cli.sim.scenario import Scenario, ScenarioError, find_scenario, load_scenario
+from scanfusion_cli.sim.scenario import (
+    Scenario,
+    ScenarioError,
+    load_scenario,
+    locate_scenario,
+)
 from scanfusion_cli.sim.smoke import SmokeField
 
 LIDAR_TOPIC = "/velodyne_points"
@@ -83,6 +87,7 @@ class SimResult:
     size_bytes: int
     start_s: float
     end_s: float
+    notes: tuple[str, ...] = ()  # e.g. which of two scenarios of one name was taken
 
     @property
     def aerosol_percent(self) -> float:
@@ -108,13 +113,6 @@ def _size(n: int) -> str:
     if n >= 1 << 10:
         return f"{n / (1 << 10):.1f} KiB"
     return f"{n} B"
-
-
-def resolve(scenario: Scenario | str | Path) -> Scenario:
-    """A Scenario from itself, a shipped scenario's name or a YAML path."""
-    if isinstance(scenario, Scenario):
-        return scenario
-    return load_scenario(find_scenario(scenario))
 
 
 def frame_rng(seed: int, stream: int, index: int) -> np.random.Generator:
@@ -166,7 +164,13 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
     progress(done, total) is called after every revolution. Raises ScenarioError,
     SimulationError or the writer's WriterError; a failed run leaves no output file.
     """
-    sc = resolve(scenario)
+    notes: tuple[str, ...] = ()
+    if isinstance(scenario, Scenario):
+        sc = scenario
+    else:
+        where = locate_scenario(scenario)
+        sc = load_scenario(where.file)
+        notes = (where.note,) if where.note else ()
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
         raise SimulationError(f"seed must be an integer >= 0, got {seed!r}")
     if frames is not None and frames < 1:
@@ -230,7 +234,7 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
         path=out, format=kind, scenario=sc.name, seed=seed, frames=n,
         radar_scans=counts["radar"], messages=messages, rays=counts["rays"],
         points=counts["points"], aerosol_points=counts["aerosol"], lost_returns=counts["lost"],
-        size_bytes=_disk_size(out), start_s=t_begin, end_s=t_end,
+        size_bytes=_disk_size(out), start_s=t_begin, end_s=t_end, notes=notes,
     )
 
 
@@ -256,17 +260,13 @@ def _timeline(sc: Scenario, k0: int, n: int, t_begin: float, t_end: float
 
 
 def _metadata(sc: Scenario, seed: int, k0: int, n: int) -> dict[str, str]:
-    try:
-        digest = hashlib.sha256(Path(sc.source).read_bytes()).hexdigest()
-    except OSError:
-        digest = ""
     area: dict[str, Any] | None = None
     if sc.area_c is not None:
         area = ({"disc": list(sc.area_c.disc)} if sc.area_c.disc is not None
                 else {"polygon": [list(p) for p in sc.area_c.polygon or ()]})
         area["frame"] = sc.odom_frame
     return {
-        "scenario": sc.name, "scenario_sha256": digest, "seed": str(seed),
+        "scenario": sc.name, "scenario_sha256": sc.sha256, "seed": str(seed),
         "first_frame": str(k0), "frames": str(n), "sim_version": SIM_VERSION,
         "area_c": json.dumps(area), "windows": json.dumps([list(w) for w in sc.windows]),
     }

@@ -1,0 +1,99 @@
+"""The package as a user installs it (issue 15 item 1): the wheel the project builds holds its
+data (the shipped scenarios), and `simulate`, `fuse` and `metrics` run from that install alone,
+outside the checkout, with the same results as the checkout.
+
+The wheel is built from a copy of the source tree (so no stale ``build/`` of the checkout can
+leak into it) with ``pip wheel --no-deps`` (whatever the build section compiles), installed with
+``pip install --no-deps --target SITE``, and run by SITE's own console script with
+``PYTHONPATH=SITE`` from a folder outside the checkout; the dependencies come from the test's
+interpreter. The test first proves that ``scanfusion_cli`` is imported from SITE.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from scanfusion_cli.cli import main
+from scanfusion_cli.pipeline import fuse
+from scanfusion_cli.sim.scenario import shipped_dir, shipped_scenarios
+from scanfusion_cli.sim.simulate import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+_SKIP = {".git", ".venv", "build", "dist", "__pycache__", ".pytest_cache", ".mypy_cache",
+         ".ruff_cache", ".hypothesis", "data_samples", "figures"}
+
+
+def _copy_tree(dst: Path) -> None:
+    def ignore(folder: str, names: list[str]) -> set[str]:
+        return {n for n in names if n in _SKIP or n.endswith((".egg-info", ".so", ".pyc"))
+                or ".tmp-" in n}
+
+    shutil.copytree(ROOT, dst, ignore=ignore)
+
+
+@pytest.mark.slow
+def test_wheel_installs_and_runs_outside_the_checkout(tmp_path: Path) -> None:
+    src, wheels, site, run = (tmp_path / d for d in ("src", "wheels", "site", "run"))
+    _copy_tree(src)
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run([*pip, "wheel", str(src), "--no-deps", "-w", str(wheels)], check=True,
+                   cwd=src, timeout=900)
+    (wheel,) = wheels.glob("scanfusion-*.whl")
+    shipped = sorted(shipped_scenarios())
+    assert shipped == ["corridor", "fog_room", "fog_static"]
+    with zipfile.ZipFile(wheel) as z:
+        for name in shipped:
+            data = z.read(f"scanfusion_cli/sim/scenarios/{name}.yaml")
+            assert data == shipped_dir().joinpath(f"{name}.yaml").read_bytes()
+        assert not [n for n in z.namelist() if n.startswith(("experiments/", "tests/"))]
+    subprocess.run([*pip, "install", "--no-deps", "--target", str(site), str(wheel)],
+                   check=True, timeout=300)
+    run.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    env["PYTHONPATH"] = str(site)
+    env["PYTHONNOUSERSITE"] = "1"
+    where = subprocess.run([sys.executable, "-c", "import scanfusion_cli; "
+                            "print(scanfusion_cli.__file__)"], cwd=run, env=env,
+                           capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(where).resolve().is_relative_to(site.resolve()), where
+    exe = site / "bin" / "scanfusion"
+
+    def cli(*args: str) -> subprocess.CompletedProcess[str]:
+        res = subprocess.run([str(exe), *args], cwd=run, env=env, capture_output=True,
+                             text=True, timeout=300)
+        assert res.returncode == 0, res.stderr
+        assert "Traceback" not in res.stderr
+        return res
+
+    cli("simulate", "fog_static", "-o", "sim.mcap", "--seed", "2", "--start", "30",
+        "--frames", "2")
+    cli("fuse", "sim.mcap", "-o", "fused.mcap")
+    installed = cli("metrics", "fused.mcap", "--scenario", "fog_static").stdout
+
+    # the checkout gives the same bytes and the same table
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    simulate("fog_static", ref / "sim.mcap", seed=2, frames=2, start_s=30.0)
+    assert (run / "sim.mcap").read_bytes() == (ref / "sim.mcap").read_bytes()
+    fuse(ref / "sim.mcap", ref / "fused.mcap", handle_signals=False)
+    digest = hashlib.sha256((ref / "fused.mcap").read_bytes()).hexdigest()
+    assert hashlib.sha256((run / "fused.mcap").read_bytes()).hexdigest() == digest
+    here = os.getcwd()
+    try:
+        os.chdir(ref)
+        checkout = CliRunner().invoke(main, ["metrics", "fused.mcap", "--scenario",
+                                             "fog_static"])
+    finally:
+        os.chdir(here)
+    assert checkout.exit_code == 0, checkout.output
+    assert installed == checkout.stdout
+    assert "in A_C" in installed and "A_C = disc (3, 0) r=1.2 m in odom" in installed
