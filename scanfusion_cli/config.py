@@ -25,7 +25,7 @@ from typing import Any, NamedTuple, TypeVar
 
 from scanfusion_cli import strategies
 from scanfusion_cli.errors import ScanfusionError
-from scanfusion_cli.safeyaml import Limits, load_yaml, short
+from scanfusion_cli.safeyaml import Limits, load_yaml, printable, short
 
 
 class ConfigError(ScanfusionError):
@@ -282,8 +282,7 @@ def closest_name(name: str) -> str | None:
 def _unknown(name: str, where: str) -> ConfigError:
     guess = closest_name(name)
     hint = f"; did you mean '{guess}'?" if guess else "; `scanfusion params` lists them"
-    shown = name if len(name) <= 60 else name[:57] + "..."
-    return ConfigError(f"{where}unknown parameter '{shown}'{hint}")
+    return ConfigError(f"{where}unknown parameter '{printable(name)}'{hint}")
 
 
 def coerce(name: str, value: Any, where: str = "") -> Any:
@@ -387,7 +386,7 @@ def _sections(data: Mapping[Any, Any], path: str, system: list[str], where: str
                                   f"mapping of parameters, got {short(value)}")
             out += _sections(value, path, system, where)
         elif isinstance(value, Mapping):
-            out += _sections(value, f"{path}/{bare}", system, where)
+            out += _sections(value, f"{path}/{printable(bare, 40)}", system, where)
         else:
             own[name] = value
     return [_Section(path, own), *out] if own else out

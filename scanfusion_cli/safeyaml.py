@@ -66,6 +66,13 @@ def short(value: Any) -> str:
     return _short.repr(value)
 
 
+def printable(text: str, limit: int = 60) -> str:
+    """``text`` on one line (control characters escaped) and at most ``limit`` characters."""
+    if not text.isprintable():
+        text = text.encode("unicode_escape").decode("ascii")
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
 class _Refused(Exception):
     """Internal: the loader refuses the document (message without the file name)."""
 
@@ -74,57 +81,57 @@ def _line(mark: Any) -> str:
     return f"line {mark.line + 1}" if mark is not None else "somewhere"
 
 
-def _make_loader() -> type:
+def _check_events(text: str, limits: Limits, base: type) -> None:
+    """The limits, checked on the event stream before anything is composed (so nothing deep
+    recurses and no alias is expanded): depth, expanded size, recursive aliases."""
     import yaml
-    from yaml.events import AliasEvent, MappingStartEvent, ScalarEvent, SequenceStartEvent
+    from yaml.events import (
+        AliasEvent,
+        CollectionEndEvent,
+        CollectionStartEvent,
+        NodeEvent,
+    )
+
+    depth = total = 0
+    starts: list[tuple[str | None, int]] = []  # open collections: (anchor, total before)
+    open_anchors: set[str] = set()
+    sizes: dict[str, int] = {}  # anchor -> its node's size with aliases expanded
+    for event in yaml.parse(text, Loader=base):
+        if isinstance(event, AliasEvent):
+            anchor = event.anchor
+            if anchor in open_anchors:
+                raise _Refused(f"{_line(event.start_mark)}: the alias *{anchor} lies inside "
+                               f"the node it names (a recursive alias)")
+            total += sizes.get(anchor or "", 1)  # (undefined: the composer says so)
+        elif isinstance(event, CollectionStartEvent):
+            depth += 1
+            if depth > limits.max_depth:
+                raise _Refused(f"{_line(event.start_mark)}: nested deeper than "
+                               f"{limits.max_depth} levels")
+            starts.append((event.anchor, total))
+            if event.anchor is not None:
+                open_anchors.add(event.anchor)
+            total += 1
+        elif isinstance(event, CollectionEndEvent):
+            depth -= 1
+            anchor, before = starts.pop()
+            if anchor is not None:
+                open_anchors.discard(anchor)
+                sizes[anchor] = total - before
+        elif isinstance(event, NodeEvent):  # a scalar
+            if event.anchor is not None:
+                sizes[event.anchor] = 1
+            total += 1
+        if total > limits.max_nodes:
+            raise _Refused(f"{_line(event.start_mark)}: more than {limits.max_nodes:,} values "
+                           f"once its aliases are expanded (an alias bomb?)")
+
+
+def _make_loader(base: type) -> type:
     from yaml.nodes import MappingNode
 
-    class Loader(yaml.SafeLoader):
-        limits = Limits(max_bytes=0)
-
-        def __init__(self, stream: str) -> None:
-            super().__init__(stream)
-            self._depth = 0
-            self._total = 0  # nodes composed so far, aliases counted expanded
-            self._open: set[str] = set()  # anchors whose node is being composed
-            self._sizes: dict[str, int] = {}  # anchor -> expanded size of its node
-
-        def _count(self, n: int, mark: Any) -> None:
-            self._total += n
-            if self._total > self.limits.max_nodes:
-                raise _Refused(f"{_line(mark)}: more than {self.limits.max_nodes:,} values "
-                               f"once its aliases are expanded (an alias bomb?)")
-
-        def compose_node(self, parent: Any, index: Any) -> Any:
-            event = self.peek_event()
-            if self.check_event(AliasEvent):
-                anchor = event.anchor
-                if anchor in self._open:
-                    raise _Refused(f"{_line(event.start_mark)}: the alias *{anchor} lies inside "
-                                   f"the node it names (a recursive alias)")
-                self._count(self._sizes.get(anchor, 1), event.start_mark)
-                return super().compose_node(parent, index)
-            if self.check_event(ScalarEvent):
-                self._count(1, event.start_mark)
-                node = super().compose_node(parent, index)
-                if event.anchor is not None:
-                    self._sizes[event.anchor] = 1
-                return node
-            assert isinstance(event, SequenceStartEvent | MappingStartEvent)
-            self._depth += 1
-            if self._depth > self.limits.max_depth:
-                raise _Refused(f"{_line(event.start_mark)}: nested deeper than "
-                               f"{self.limits.max_depth} levels")
-            before = self._total
-            self._count(1, event.start_mark)
-            if event.anchor is not None:
-                self._open.add(event.anchor)
-            node = super().compose_node(parent, index)
-            if event.anchor is not None:
-                self._open.discard(event.anchor)
-                self._sizes[event.anchor] = self._total - before
-            self._depth -= 1
-            return node
+    class Loader(base):
+        """The safe loader, refusing a key given twice in one mapping."""
 
         def construct_mapping(self, node: Any, deep: bool = False) -> Any:
             if isinstance(node, MappingNode):
@@ -184,25 +191,29 @@ def parse_yaml(data: bytes, source: str, limits: Limits, error: type[ScanfusionE
     except UnicodeDecodeError as err:
         raise error(f"{source}: not UTF-8 text (byte {err.start} is "
                     f"{data[err.start:err.start + 1]!r}); save it as UTF-8") from None
+    base = yaml.CSafeLoader if yaml.__with_libyaml__ else yaml.SafeLoader  # C: 20x faster
     if _LOADER is None:
-        _LOADER = _make_loader()
-    loader = _LOADER(text)
-    loader.limits = limits
+        _LOADER = _make_loader(base)
     try:
-        return loader.get_single_data()
+        _check_events(text, limits, base)
+        return yaml.load(text, Loader=_LOADER)  # a SafeLoader subclass
     except _Refused as err:
         raise error(f"{source}: {err}") from None
+    except yaml.reader.ReaderError as err:  # a control character (pure-Python reader)
+        raise error(f"{source}: not valid YAML: character #x{err.character:x} at character "
+                    f"{err.position} is not allowed in YAML text") from None
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         problem = " ".join(str(err.problem or err.context or "").split())
+        if "maximum nesting depth" in problem:  # libyaml's own limit (1000), met first
+            raise error(f"{source}: {_line(mark)}: nested deeper than {limits.max_depth} "
+                        f"levels") from None
         raise error(f"{source}: not valid YAML{where}: {problem[:120]}") from None
     except yaml.YAMLError as err:
         raise error(f"{source}: not valid YAML: {' '.join(str(err).split())[:120]}") from None
     except RecursionError:  # cannot happen within max_depth; a last guard
         raise error(f"{source}: nested too deeply") from None
-    finally:
-        loader.dispose()
 
 
 def load_yaml(path: Path | Traversable, source: str, limits: Limits,

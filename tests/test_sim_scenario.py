@@ -229,3 +229,106 @@ def test_schedule_interpolates_and_holds() -> None:
     v = scenario_from_dict(d).smoke[0]
     assert [v.sigma.at(t) for t in (0, 3, 4, 10)] == pytest.approx([0, 0.5, 1, 1])
     assert v.offset_at(1.0) == pytest.approx([0.1, 0.2, 0.0])
+
+
+# ------------------------------------------------------------------ names and files (issue 17.9)
+def test_explicit_paths_are_files_bare_names_shipped_first(tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch
+                                                           ) -> None:
+    from scanfusion_cli.sim.scenario import locate_scenario
+
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path, minimal(), "corridor")  # a file named like a shipped scenario
+    write(tmp_path, minimal(), "fog_room.yaml")
+    here = locate_scenario("corridor")
+    assert here.shipped and here.file == shipped_dir() / "corridor.yaml"
+    assert here.note == ("took the shipped scenario 'corridor', not ./corridor: give ./corridor "
+                         "for the file")
+    assert locate_scenario("fog_room").note == (
+        "took the shipped scenario 'fog_room', not ./fog_room.yaml: give ./fog_room.yaml for "
+        "the file")
+    assert locate_scenario("fog_static").note is None  # nothing of that name here
+    for explicit in ("./corridor", "fog_room.yaml", str(tmp_path / "corridor")):
+        loc = locate_scenario(explicit)
+        assert not loc.shipped and loc.note is None
+        assert load_scenario(loc.file).name == "mini"
+    with pytest.raises(ScenarioError, match=r"^corridor.yaml: no such scenario file$"):
+        locate_scenario("corridor.yaml")  # a suffix makes it a path, even of a shipped name
+    (tmp_path / "adir").mkdir()
+    with pytest.raises(ScenarioError, match="adir: is a directory"):
+        locate_scenario("./adir")
+    write(tmp_path, minimal(), "myscene")  # a bare name that is no shipped one: the file
+    assert locate_scenario("myscene").file == Path("myscene")
+
+
+def test_simulate_says_which_scenario_it_took(tmp_path: Path,
+                                              monkeypatch: pytest.MonkeyPatch) -> None:
+    from click.testing import CliRunner
+
+    from scanfusion_cli.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    write(tmp_path, minimal(), "fog_static")
+    res = CliRunner().invoke(main, ["simulate", "fog_static", "-o", "s.mcap", "--frames", "1"])
+    assert res.exit_code == 0, res.output
+    assert res.stderr.splitlines()[0] == (
+        "scanfusion: note: took the shipped scenario 'fog_static', not ./fog_static: give "
+        "./fog_static for the file")
+    assert res.stdout.startswith("fog_static: 1 frames")
+    res = CliRunner().invoke(main, ["simulate", "./fog_static", "-o", "m.mcap"])
+    assert res.exit_code == 0, res.output
+    assert res.stdout.startswith("mini: 10 frames") and res.stderr == ""
+
+
+def _bomb(levels: int, width: int) -> str:
+    text = "name: &a0 [" + ",".join(["x"] * width) + "]\n"
+    for i in range(1, levels):
+        text += f"k{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * width) + "]\n"
+    return text
+
+
+@pytest.mark.parametrize(("content", "expect"), [
+    (_bomb(9, 6), "once its aliases are expanded (an alias bomb?)"),
+    ("name: &x [1, *x]\n", "lies inside the node it names (a recursive alias)"),
+    ("name: x\nwalls: " + "[" * 2000 + "\n", "nested deeper than 16 levels"),
+    ("name: a\nname: b\n", "line 2: the key 'name' is given a second time (first at line 1)"),
+    (b"\x89MCAP0\r\n\x00\x00", "is an MCAP file, not a YAML text file"),
+    ("name: caf\xe9\n".encode("latin-1"), "not UTF-8 text (byte 9 is b'\\xe9')"),
+    ("# " + "x" * (1 << 20) + "\n", "larger than 1,048,576 bytes"),
+])
+def test_hostile_scenario_files(tmp_path: Path, content: str | bytes, expect: str) -> None:
+    p = tmp_path / "bad.yaml"
+    if isinstance(content, bytes):
+        p.write_bytes(content)
+    else:
+        p.write_text(content, encoding="utf-8")
+    if isinstance(content, str) and content.startswith("name: &a0"):
+        assert len(content) <= 312  # the size of the issue's file: 6^9 = 10 million values
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(p)
+    msg = str(info.value)
+    assert msg.startswith(f"{p}: ") and "\n" not in msg and len(msg) < 400, msg[:500]
+    assert expect in msg
+
+
+def test_long_values_in_scenario_errors_are_cut(tmp_path: Path) -> None:
+    d = minimal()
+    d["duration_s"] = "x" * 100_000
+    msg = error_of(tmp_path, d)
+    assert "duration_s: must be a number, got a string 'xxx" in msg and len(msg) < 400
+    d = minimal()
+    d["walls"][0]["polyline"][0] = list(range(50_000))
+    msg = error_of(tmp_path, d)
+    assert "must be a list of 2 numbers, got a list [0, 1, 2, 3, ...]" in msg
+    d = minimal()
+    d["z" * 5000] = 1
+    assert len(error_of(tmp_path, d)) < 400
+
+
+def test_a_shipped_scenario_carries_its_digest() -> None:
+    import hashlib
+
+    sc = load_scenario(find_scenario("corridor"))
+    assert sc.sha256 == hashlib.sha256(
+        shipped_dir().joinpath("corridor.yaml").read_bytes()).hexdigest()
+    assert scenario_from_dict(minimal()).sha256 == ""

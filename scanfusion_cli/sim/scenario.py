@@ -68,7 +68,7 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.errors import ScanfusionError
-from scanfusion_cli.safeyaml import Limits, load_yaml, short
+from scanfusion_cli.safeyaml import Limits, load_yaml, printable, short
 
 if TYPE_CHECKING:
     from importlib.resources.abc import Traversable
@@ -437,7 +437,7 @@ def locate_scenario(name_or_path: str | Path) -> Located:
     names = shipped_scenarios()
     close = difflib.get_close_matches(text, names, n=1)
     hint = f"; did you mean '{close[0]}'?" if close else ""
-    shown = text if len(text) <= 60 else text[:57] + "..."
+    shown = printable(text)
     raise ScenarioError(
         f"no scenario '{shown}' (shipped: {', '.join(names) or 'none'}; or give a YAML path)"
         f"{hint}")
@@ -576,10 +576,8 @@ class _Parser:
         self.source = source
 
     def fail(self, where: str, msg: str) -> Any:
-        text = f"{where}: {msg}"
-        if len(text) > 300:  # a huge key or value quoted: the line stays readable
-            text = text[:297] + "..."
-        raise ScenarioError(f"{self.source}: {text}")
+        # a huge or odd key or value quoted: the line stays one readable line
+        raise ScenarioError(f"{self.source}: {printable(f'{where}: {msg}', 300)}")
 
     def number(self, v: Any, where: str, *, lo: float | None = None, hi: float | None = None,
                lo_open: bool = False) -> float:
