@@ -139,9 +139,9 @@ def test_negative_sigma(tmp_path: Path) -> None:
     d = minimal()
     d["smoke"] = [{"sphere": {"center": [1, 0, 1], "radius": 0.5}, "sigma": -0.5}]
     msg = error_of(tmp_path, d)
-    assert "smoke[0].sigma: must be >= 0, got -0.5" in msg
+    assert "smoke[0].sigma: must be in [0, 1000], got -0.5" in msg
     d["smoke"] = [{"sphere": {"center": [1, 0, 1], "radius": 0.5}, "sigma": [[0, 1], [5, -2]]}]
-    assert "smoke[0].sigma[1]: sigma must be >= 0" in error_of(tmp_path, d)
+    assert "smoke[0].sigma[1]: sigma must be in [0, 1000] 1/m, got -2" in error_of(tmp_path, d)
 
 
 def test_unknown_key_suggests_the_closest(tmp_path: Path) -> None:
@@ -159,7 +159,7 @@ def test_unknown_key_suggests_the_closest(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("edit", "expect"), [
     (lambda d: d.update(duration_s="long"), "duration_s: must be a number, got a string 'long'"),
-    (lambda d: d.update(duration_s=0), "duration_s: must be > 0"),
+    (lambda d: d.update(duration_s=0), "duration_s: must be in (0, 86400], got 0"),
     (lambda d: d["sensors"]["lidar"].update(azimuth_step_deg=0.7),
      "sensors.lidar.azimuth_step_deg: must divide 360 deg"),
     (lambda d: d["sensors"]["radar"].update(rate_hz=1, phase_s=1.5),
@@ -332,3 +332,44 @@ def test_a_shipped_scenario_carries_its_digest() -> None:
     assert sc.sha256 == hashlib.sha256(
         shipped_dir().joinpath("corridor.yaml").read_bytes()).hexdigest()
     assert scenario_from_dict(minimal()).sha256 == ""
+
+
+# ------------------------------------------------------------------ bounds (issue 17 item 7)
+@pytest.mark.parametrize(("edit", "expect"), [
+    # ROS stamps are int32 seconds: the run must end by 2^31 - 1 s (before: struct.error)
+    (lambda d: d.update(start_time_s=2**31), "start_time_s: must be in [0, 2147483646], got "
+                                             "2147483648"),
+    (lambda d: d.update(start_time_s=2**31 - 1), "start_time_s: must be in [0, 2147483646]"),
+    (lambda d: d.update(duration_s=1e12), "duration_s: must be in (0, 86400], got 1000000000000"),
+    (lambda d: d.update(duration_s=86400.001), "duration_s: must be in (0, 86400]"),
+    (lambda d: d["robot"]["static"].update(x=1e300), "robot.static.x: must be in [-10000, "
+                                                     "10000], got 1e+300"),
+    (lambda d: d["robot"]["static"].update(x=10**400), "robot.static.x: must be in [-10000, "
+                                                       "10000], got 1000000"),
+    (lambda d: d["robot"]["static"].update(yaw_deg=float("nan")), "must be a finite number"),
+    (lambda d: d.update(walls=[{"from": [0, 0], "to": [1e5, 0]}]), "walls[0].to[0]: must be in "
+                                                                   "[-10000, 10000]"),
+    (lambda d: d["sensors"]["lidar"].update(range_max=1e9), "sensors.lidar.range_max: must be "
+                                                            "in (0, 1000], got 1000000000"),
+    (lambda d: d["sensors"]["radar"].update(beams=10**9), "sensors.radar.beams: must be an "
+                                                          "integer in [8, 100000], got "),
+    (lambda d: d.update(smoke=[{"sigma": 1e4, "sphere": {"center": [1, 0, 1], "radius": 1}}]),
+     "smoke[0].sigma: must be in [0, 1000], got 10000"),
+    (lambda d: d.update(windows={"w": [0, 1e6]}), "windows.w[1]: must be in [0, 86400]"),
+])
+def test_every_scenario_number_is_bounded(tmp_path: Path, edit: Any, expect: str) -> None:
+    d = minimal()
+    edit(d)
+    assert expect in error_of(tmp_path, d)
+
+
+def test_bounds_are_inclusive(tmp_path: Path) -> None:
+    d = minimal()
+    d["start_time_s"] = 2**31 - 2  # + 1 s of run = 2^31 - 1, the last second ROS can stamp
+    d["robot"]["static"]["x"] = 10_000
+    sc = load_scenario(write(tmp_path, d, "edge.yaml"))
+    assert sc.start_time_ns == (2**31 - 2) * 10**9
+    assert (sc.start_time_ns + round(sc.duration_s * 1e9)) // 10**9 == 2**31 - 1
+    d["duration_s"] = 86_400
+    d["start_time_s"] = 0
+    assert load_scenario(write(tmp_path, d, "day.yaml")).lidar_frames == 864_000

@@ -24,13 +24,14 @@ from scanfusion_cli.io.writer import FORMATS
               help="Output bag: .mcap, .bag (ROS 1) or a rosbag2 folder.")
 @click.option("--format", "fmt", type=click.Choice(FORMATS), default=None,
               help="Output format (default: from OUT's suffix).")
-@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Seed of all randomness: the same seed gives the same bytes.")
-@click.option("--frames", type=click.IntRange(min=1), default=None,
-              help="Simulate only this many LiDAR frames (a prefix of the full run).")
-@click.option("--start", "start_s", type=click.FloatRange(min=0.0), default=0.0,
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of all randomness (0 ... 2^64-1): the same seed gives the same bytes.")
+@click.option("--frames", type=int, default=None,
+              help="Simulate only this many LiDAR frames (>= 1; a prefix of the full run).")
+@click.option("--start", "start_s", type=float, default=0.0,
               show_default=True, metavar="SECONDS",
-              help="Begin at this scenario time (a window of the full run).")
+              help="Begin with the first LiDAR revolution at or after this scenario time "
+                   "(a window of the full run).")
 @click.option("--force", is_flag=True, help="Replace an existing output.")
 def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames: int | None,
                  start_s: float, force: bool) -> None:
@@ -41,8 +42,17 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
     name is the shipped scenario of that name first (a note says when a file of that name
     here was passed over).
     The LiDAR cloud carries a `label` field per point: 0 structure, 1 aerosol.
+
+    \b
+    Ctrl-C / SIGTERM: the run stops before the next LiDAR revolution; OUT is completed with
+    every revolution simulated so far (the same messages as a run with --frames of that many),
+    exit code 130. A second signal abandons the output. No temporary is left either way.
     """
+    from scanfusion_cli.cli import ABANDONED, INTERRUPT_NOTE
+    from scanfusion_cli.errors import EXIT_INTERRUPTED
     from scanfusion_cli.sim.simulate import simulate
+
+    click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
 
     with ExitStack() as stack:
         bar: dict[str, Any] = {}
@@ -60,3 +70,7 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
     for note in res.notes:
         click.echo(f"scanfusion: note: {note}", err=True)
     click.echo(res.summary())
+    if res.interrupted:
+        click.echo(f"scanfusion: interrupted: {res.path} is a valid file holding the "
+                   f"{res.frames} frames simulated so far", err=True)
+        sys.exit(EXIT_INTERRUPTED)

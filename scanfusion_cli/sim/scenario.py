@@ -76,6 +76,18 @@ if TYPE_CHECKING:
 F64 = npt.NDArray[np.float64]
 
 DEFAULT_START_TIME_S = 1_700_000_000
+#: Bounds of every number of a scenario (each out-of-range value is one error with its range):
+#: |coordinates|, lengths, angles in degrees, times, unless a field says otherwise. 10 km holds
+#: any indoor or site scene; float32 clouds still resolve a millimetre there.
+SCENE_LIMIT = 10_000.0
+#: The longest run: a day (864,000 LiDAR revolutions at 10 Hz, far more than a disk holds).
+MAX_DURATION_S = 86_400.0
+#: The latest stamp ROS can hold (int32 seconds): 2038-01-19 03:14:07 UTC.
+MAX_STAMP_S = 2**31 - 1
+#: Densest smoke: 1000 1/m is a visibility of 3 mm.
+MAX_SIGMA = 1000.0
+#: Longest sensor range modelled (the VLP-16's is 100 m).
+MAX_RANGE_M = 1000.0
 RETURN_MODES = ("strongest", "first", "last")
 NO_RETURN_CONVENTIONS = ("inf", "range_max_plus_1", "zero")
 
@@ -514,10 +526,8 @@ class _Node:
         v = self.raw(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
             self.p.fail(self.sub(key), f"must be an integer, got {_kind(v)} {short(v)}")
-        if lo is not None and v < lo:
-            self.p.fail(self.sub(key), f"must be >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            self.p.fail(self.sub(key), f"must be <= {hi}, got {v}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            self.p.fail(self.sub(key), f"must be an integer in [{lo}, {hi}], got {short(v)}")
         return int(v)
 
     def text(self, key: str, default: str | None = None, *, choices: tuple[str, ...] = ()
@@ -564,6 +574,12 @@ class _Node:
                 self.p.fail(self.sub(str(key)), f"unknown key{hint}")
 
 
+def _num(x: float) -> str:
+    """A bound or value for a message: whole numbers in full (2147483646), others :g."""
+    x = float(x)
+    return str(int(x)) if x.is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
 def _kind(v: Any) -> str:
     if v is None:
         return "nothing"
@@ -581,34 +597,40 @@ class _Parser:
 
     def number(self, v: Any, where: str, *, lo: float | None = None, hi: float | None = None,
                lo_open: bool = False) -> float:
+        """A finite number in [lo, hi] ((lo, hi] with lo_open); an unset bound is the scene's
+        (+-SCENE_LIMIT)."""
         if isinstance(v, bool) or not isinstance(v, _NUM):
             self.fail(where, f"must be a number, got {_kind(v)} {short(v)}")
-        x = float(v)
+        lo = -SCENE_LIMIT if lo is None else lo
+        hi = SCENE_LIMIT if hi is None else hi
+        rng = f"{'(' if lo_open else '['}{_num(lo)}, {_num(hi)}]"
+        try:
+            x = float(v)
+        except OverflowError:  # an integer beyond float
+            self.fail(where, f"must be in {rng}, got {short(v)}")
         if not math.isfinite(x):
-            self.fail(where, f"must be finite, got {short(v)}")
-        if lo is not None and (x < lo or (lo_open and x == lo)):
-            self.fail(where, f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
-        if hi is not None and x > hi:
-            self.fail(where, f"must be <= {hi:g}, got {x:g}")
+            self.fail(where, f"must be a finite number in {rng}, got {short(v)}")
+        if x < lo or (lo_open and x == lo) or x > hi:
+            self.fail(where, f"must be in {rng}, got {_num(x)}")
         return x
 
-    def vector(self, v: Any, n: int, where: str, *, lo: float | None = None
-               ) -> tuple[float, ...]:
+    def vector(self, v: Any, n: int, where: str, *, lo: float | None = None,
+               hi: float | None = None) -> tuple[float, ...]:
         if not isinstance(v, list | tuple) or len(v) != n:
             self.fail(where, f"must be a list of {n} numbers, got {_kind(v)} {short(v)}")
-        return tuple(self.number(x, f"{where}[{i}]", lo=lo) for i, x in enumerate(v))
+        return tuple(self.number(x, f"{where}[{i}]", lo=lo, hi=hi) for i, x in enumerate(v))
 
     def schedule(self, v: Any, where: str) -> Schedule:
         if isinstance(v, _NUM) and not isinstance(v, bool):
-            return Schedule((0.0,), (self.number(v, where, lo=0.0),))
+            return Schedule((0.0,), (self.number(v, where, lo=0.0, hi=MAX_SIGMA),))
         if not isinstance(v, list) or not v:
             self.fail(where, "must be a number (1/m) or a list of [t_s, sigma] keyframes")
         times: list[float] = []
         values: list[float] = []
         for i, kf in enumerate(v):
-            t, s = self.vector(kf, 2, f"{where}[{i}]")
-            if s < 0:
-                self.fail(f"{where}[{i}]", f"sigma must be >= 0, got {s:g}")
+            t, s = self.vector(kf, 2, f"{where}[{i}]", hi=MAX_DURATION_S)
+            if not 0 <= s <= MAX_SIGMA:
+                self.fail(f"{where}[{i}]", f"sigma must be in [0, {MAX_SIGMA:g}] 1/m, got {s:g}")
             if times and t <= times[-1]:
                 self.fail(f"{where}[{i}]", f"keyframe times must increase, {t:g} after "
                                            f"{times[-1]:g}")
@@ -625,8 +647,12 @@ class _Parser:
         description = root.raw("description", "")
         if not isinstance(description, str):
             self.fail("description", f"must be a string, got {_kind(description)}")
-        start = root.num("start_time_s", DEFAULT_START_TIME_S, lo=0.0)
-        duration = root.num("duration_s", required=True, lo=0.0, lo_open=True)
+        duration = root.num("duration_s", required=True, lo=0.0, lo_open=True,
+                            hi=MAX_DURATION_S)
+        # ROS stamps hold whole seconds as int32 (builtin_interfaces/Time): the run must end
+        # by 2^31 - 1 s, 2038-01-19 03:14:07 UTC
+        start = root.num("start_time_s", DEFAULT_START_TIME_S, lo=0.0,
+                         hi=math.floor(MAX_STAMP_S - duration))
 
         floor_z, floor_refl = 0.0, 0.25
         fl = root.node("floor")
@@ -786,7 +812,7 @@ class _Parser:
         wps = [self.vector(w, 2, f"{n.sub('waypoints')}[{i}]") for i, w in enumerate(wps_raw)]
         speed = n.num("speed_mps", required=True, lo=0.0, lo_open=True, hi=10.0)
         turn = math.radians(n.num("turn_rate_deg_s", 45.0, lo=0.0, lo_open=True))
-        delay = n.num("start_delay_s", 0.0, lo=0.0)
+        delay = n.num("start_delay_s", 0.0, lo=0.0, hi=MAX_DURATION_S)
         start_yaw_deg = n.raw("start_yaw_deg")
         n.done()
         for i in range(1, len(wps)):
@@ -805,8 +831,8 @@ class _Parser:
             frame_id=n.text("frame_id", d.frame_id), mount=mount,
             rate_hz=n.num("rate_hz", d.rate_hz, lo=1.0, hi=50.0),
             azimuth_step_deg=n.num("azimuth_step_deg", d.azimuth_step_deg, lo=0.01, hi=10.0),
-            range_min=n.num("range_min", d.range_min, lo=0.0),
-            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True),
+            range_min=n.num("range_min", d.range_min, lo=0.0, hi=MAX_RANGE_M),
+            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True, hi=MAX_RANGE_M),
             range_noise_m=n.num("range_noise_m", d.range_noise_m, lo=0.0, hi=10.0),
             return_mode=n.text("return_mode", d.return_mode, choices=RETURN_MODES),
             organised=n.flag("organised", d.organised),
@@ -836,8 +862,8 @@ class _Parser:
             beams=n.integer("beams", d.beams, lo=8, hi=100_000),
             beam_width_deg=n.num("beam_width_deg", d.beam_width_deg, lo=0.0, hi=90.0),
             sub_rays=n.integer("sub_rays", d.sub_rays, lo=1, hi=101),
-            range_min=n.num("range_min", d.range_min, lo=0.0),
-            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True),
+            range_min=n.num("range_min", d.range_min, lo=0.0, hi=MAX_RANGE_M),
+            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True, hi=MAX_RANGE_M),
             range_noise_m=n.num("range_noise_m", d.range_noise_m, lo=0.0, hi=10.0),
             clutter_prob=n.num("clutter_prob", d.clutter_prob, lo=0.0, hi=1.0),
             multipath_prob=n.num("multipath_prob", d.multipath_prob, lo=0.0, hi=1.0),
@@ -883,7 +909,7 @@ class _Parser:
         out: list[Window] = []
         for key in list(n.data):
             where = n.sub(str(key))
-            t0, t1 = self.vector(n.raw(str(key)), 2, where, lo=0.0)
+            t0, t1 = self.vector(n.raw(str(key)), 2, where, lo=0.0, hi=MAX_DURATION_S)
             if t1 <= t0:
                 self.fail(where, f"must be [t0, t1] with t1 > t0, got [{t0:g}, {t1:g}]")
             if t0 >= duration:

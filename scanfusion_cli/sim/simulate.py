@@ -28,16 +28,19 @@ seed gives the same bytes.
 
 from __future__ import annotations
 
+import heapq
 import json
 import math
-from collections.abc import Callable
+import signal
+import threading
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.errors import Interrupted, ScanfusionError
 from scanfusion_cli.io.messages import cloud_to_msg, header, scan_to_msg
 from scanfusion_cli.io.typestore import ros2_store
 from scanfusion_cli.io.writer import format_for, open_writer
@@ -60,6 +63,9 @@ ODOM_TOPIC = "/odom"
 METADATA_NAME = "scanfusion_sim"
 SIM_VERSION = "1"
 
+#: Seeds are kept to 64 bits: numpy's SeedSequence takes any integer, a bag's metadata too,
+#: but no use needs more, and a bound catches a seed pasted by mistake.
+MAX_SEED = 2**64 - 1
 _LIDAR_STREAM = 1
 _RADAR_STREAM = 2
 _PRIO = {"tf_static": 0, "tf": 1, "odom": 2, "lidar": 3, "radar": 4}
@@ -88,6 +94,7 @@ class SimResult:
     start_s: float
     end_s: float
     notes: tuple[str, ...] = ()  # e.g. which of two scenarios of one name was taken
+    interrupted: bool = False  # SIGINT/SIGTERM: the file holds the first `frames` revolutions
 
     @property
     def aerosol_percent(self) -> float:
@@ -122,15 +129,61 @@ def frame_rng(seed: int, stream: int, index: int) -> np.random.Generator:
 
 def lidar_frame_times(sc: Scenario, start_s: float = 0.0, frames: int | None = None
                       ) -> tuple[int, int]:
-    """(k0, n): the first revolution index at or after start_s and how many to simulate."""
+    """(k0, n): the first revolution index at or after start_s and how many to simulate.
+
+    A window of the full run begins with the first revolution that starts at or after
+    ``start_s``; a start after the last revolution's (inside its period, or at or after the
+    run's end) has none, and is refused saying where the last one starts.
+    """
     rate = sc.lidar.rate_hz
-    k0 = math.ceil(start_s * rate - 1e-9)
     total = sc.lidar_frames
+    if not (math.isfinite(start_s) and start_s >= 0.0):
+        raise SimulationError(f"--start must be a time in [0, {sc.duration_s:g}) s, got "
+                              f"{start_s!r}")
+    k0 = math.ceil(start_s * rate - 1e-9)
     if k0 >= total:
+        last = (total - 1) / rate
+        if start_s < sc.duration_s:
+            raise SimulationError(
+                f"{sc.source}: start {start_s:g} s is after the last LiDAR revolution of the "
+                f"run, which starts at {last:g} s (the run ends at {sc.duration_s:g} s, "
+                f"{total} revolutions at {rate:g} Hz): give --start {last:g} or less")
         raise SimulationError(
-            f"{sc.source}: start {start_s:g} s is at or after the run's end ({sc.duration_s:g} s)")
+            f"{sc.source}: start {start_s:g} s is at or after the run's end "
+            f"({sc.duration_s:g} s): give --start {last:g} or less")
     n = total - k0 if frames is None else min(frames, total - k0)
     return k0, n
+
+
+class _StopRequest:
+    """SIGINT / SIGTERM during a run: the first sets :attr:`signum` (the run stops at the next
+    revolution and completes its output), a second raises KeyboardInterrupt (the output is
+    abandoned). Installed in the main thread only, and never over a signal that is ignored.
+    (The same rule as :mod:`scanfusion_cli.pipeline`'s for `fuse`.)"""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: object) -> None:
+        if self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                old = signal.getsignal(sig)
+                if old is signal.SIG_IGN or old is None:
+                    continue
+                signal.signal(sig, self._handler)
+                self._old[sig] = old
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
 
 
 #: ROS 1 definitions the Noetic typestore of rosbags lacks (same md5 as ROS: 94810edd...).
@@ -171,12 +224,11 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
         where = locate_scenario(scenario)
         sc = load_scenario(where.file)
         notes = (where.note,) if where.note else ()
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise SimulationError(f"seed must be an integer >= 0, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not (
+            0 <= seed <= MAX_SEED):
+        raise SimulationError(f"--seed must be an integer in [0, {MAX_SEED}], got {seed!r}")
     if frames is not None and frames < 1:
-        raise SimulationError(f"frames must be >= 1, got {frames}")
-    if not (start_s >= 0.0 and math.isfinite(start_s)):
-        raise SimulationError(f"start must be >= 0 s, got {start_s}")
+        raise SimulationError(f"--frames must be >= 1, got {frames}")
     out = Path(out_path)
     kind = format_for(out, fmt)
     seed = int(seed)
@@ -187,7 +239,6 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
     rate = sc.lidar.rate_hz
     t_begin = k0 / rate
     t_end = (k0 + n) / rate  # exclusive
-    events = _timeline(sc, k0, n, t_begin, t_end)
 
     scene = Scene.from_scenario(sc)
     lidar = VLP16(sc.lidar, scene)
@@ -195,8 +246,10 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
     store = ros2_store()
     counts = {"points": 0, "aerosol": 0, "lost": 0, "rays": 0, "radar": 0}
     done = 0
+    stop_t: float | None = None  # after a stop request: the end of the last revolution written
 
-    with open_writer(out, kind, force=force, inputs=(sc.source,)) as w:
+    with open_writer(out, kind, force=force, inputs=(sc.source,)) as w, \
+            _StopRequest() as stop:
         for topic, msgtype in ((TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage"),
                                (TF_TOPIC, "tf2_msgs/msg/TFMessage"),
                                (ODOM_TOPIC, "nav_msgs/msg/Odometry"),
@@ -204,7 +257,12 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
                                (RADAR_TOPIC, "sensor_msgs/msg/LaserScan")):
             w.add_topic(topic, msgtype)
         w.metadata(METADATA_NAME, _metadata(sc, seed, k0, n))
-        for t, _prio, what, idx in events:
+        for t, _prio, what, idx in _timeline(sc, k0, n, t_begin, t_end):
+            if stop.signum is not None and stop_t is None:
+                # stop as a run of `done` frames would end: before the next revolution
+                stop_t = (k0 + done) / rate
+            if stop_t is not None and t >= stop_t - 1e-12:
+                break
             stamp = _stamp(sc, t)
             if what == "tf_static":
                 w.write(TF_STATIC_TOPIC, stamp, _tf_static(sc, store, stamp))
@@ -229,34 +287,49 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
                 scan = radar.scan(sc.robot, t, stamp, frame_rng(seed, _RADAR_STREAM, idx))
                 w.write(RADAR_TOPIC, stamp, scan_to_msg(scan, store))
                 counts["radar"] += 1
+        interrupted = stop.signum is not None
+        if interrupted:
+            if done == 0:
+                w.abort()
+                raise Interrupted("nothing was simulated yet: no output was written")
+            w.metadata(f"{METADATA_NAME}_interrupted", {"frames_written": str(done)})
         messages = w.count
     return SimResult(
-        path=out, format=kind, scenario=sc.name, seed=seed, frames=n,
+        path=out, format=kind, scenario=sc.name, seed=seed, frames=done,
         radar_scans=counts["radar"], messages=messages, rays=counts["rays"],
         points=counts["points"], aerosol_points=counts["aerosol"], lost_returns=counts["lost"],
-        size_bytes=_disk_size(out), start_s=t_begin, end_s=t_end, notes=notes,
+        size_bytes=_disk_size(out), start_s=t_begin, end_s=(k0 + done) / rate, notes=notes,
+        interrupted=interrupted,
     )
 
 
 def _timeline(sc: Scenario, k0: int, n: int, t_begin: float, t_end: float
-              ) -> list[tuple[float, int, str, int]]:
-    """(t, priority, kind, index) of every message, sorted by stamp then priority."""
-    ev: list[tuple[float, int, str, int]] = [(t_begin, _PRIO["tf_static"], "tf_static", 0)]
+              ) -> Iterator[tuple[float, int, str, int]]:
+    """(t, priority, kind, index) of every message, in stamp then priority order, made as they
+    are needed (a day-long run is millions of messages: never a list)."""
     rate = sc.lidar.rate_hz
-    ev += [(k / rate, _PRIO["lidar"], "lidar", k) for k in range(k0, k0 + n)]
     rr, ph = sc.radar.rate_hz, sc.radar.phase_s
-    j = max(math.ceil((t_begin - ph) * rr - 1e-9), 0)
-    while ph + j / rr < t_end - 1e-12:
-        ev.append((ph + j / rr, _PRIO["radar"], "radar", j))
-        j += 1
     orate = sc.robot.odom_rate_hz
-    m = math.ceil(t_begin * orate - 1e-9)
-    while m / orate < t_end - 1e-12:
-        ev.append((m / orate, _PRIO["tf"], "tf", m))
-        ev.append((m / orate, _PRIO["odom"], "odom", m))
-        m += 1
-    ev.sort(key=lambda e: (_stamp(sc, e[0]), e[1], e[3]))
-    return ev
+
+    def lidar() -> Iterator[tuple[float, int, str, int]]:
+        for k in range(k0, k0 + n):
+            yield k / rate, _PRIO["lidar"], "lidar", k
+
+    def radar() -> Iterator[tuple[float, int, str, int]]:
+        j = max(math.ceil((t_begin - ph) * rr - 1e-9), 0)
+        while ph + j / rr < t_end - 1e-12:
+            yield ph + j / rr, _PRIO["radar"], "radar", j
+            j += 1
+
+    def odom(kind: str) -> Iterator[tuple[float, int, str, int]]:
+        m = math.ceil(t_begin * orate - 1e-9)
+        while m / orate < t_end - 1e-12:
+            yield m / orate, _PRIO[kind], kind, m
+            m += 1
+
+    first = [(t_begin, _PRIO["tf_static"], "tf_static", 0)]
+    yield from heapq.merge(first, lidar(), radar(), odom("tf"), odom("odom"),
+                           key=lambda e: (_stamp(sc, e[0]), e[1], e[3]))
 
 
 def _metadata(sc: Scenario, seed: int, k0: int, n: int) -> dict[str, str]:

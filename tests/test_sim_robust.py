@@ -1,0 +1,179 @@
+"""`simulate` as careful as `fuse` (issue 17 items 5, 7, 11): signals, bounds, the start."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from click.testing import CliRunner
+
+from scanfusion_cli.cli import main
+from scanfusion_cli.errors import EXIT_INTERRUPTED
+from scanfusion_cli.sim.scenario import find_scenario, load_scenario, scenario_from_dict
+from scanfusion_cli.sim.simulate import SimulationError, _timeline, lidar_frame_times, simulate
+
+
+def _messages(path: Path) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+
+
+def _static(duration: float = 2.0) -> dict[str, Any]:
+    return {
+        "name": "box", "duration_s": duration, "ceiling": {"z": 2.5},
+        "walls": [{"polyline": [[-2, -3], [6, -3], [6, 3], [-2, 3]], "closed": True}],
+        "robot": {"static": {"x": 0, "y": 0, "yaw_deg": 0}},
+        "sensors": {"lidar": {"xyz": [0, 0, 0.5], "azimuth_step_deg": 2.0},
+                    "radar": {"xyz": [0, 0, 0.3]}},
+    }
+
+
+# ------------------------------------------------------------------------------ signals
+def test_sigterm_leaves_a_valid_file_of_the_frames_so_far(tmp_path: Path, check_mcap: Any
+                                                           ) -> None:
+    """A real process, signalled once its temporary holds a few frames: exit 130, one line,
+    a valid MCAP whose messages are exactly those of a run with --frames k, no temporary."""
+    out = tmp_path / "run.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "scanfusion_cli", "simulate", "fog_static",
+                             "-o", str(out), "--start", "20"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    tmp = tmp_path / f".run.mcap.tmp-{proc.pid}"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (tmp.exists() and tmp.stat().st_size > 2 << 20):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == EXIT_INTERRUPTED, stderr
+    lines = stderr.splitlines()
+    assert "Traceback" not in stderr and len(lines) == 1, stderr
+    k = int(lines[0].split(" the ")[1].split()[0])
+    assert lines[0] == (f"scanfusion: interrupted: {out} is a valid file holding the {k} "
+                        f"frames simulated so far")
+    assert stdout.startswith(f"fog_static: {k} frames (20-")
+    counts = check_mcap(out)  # (also: no temporary left)
+    assert k >= 1 and counts["/velodyne_points"] == k
+    ref = tmp_path / "ref.mcap"
+    simulate("fog_static", ref, start_s=20.0, frames=k)
+    assert _messages(out) == _messages(ref)
+
+
+def test_first_signal_in_process_stops_at_a_frame(tmp_path: Path, check_mcap: Any) -> None:
+    sc = scenario_from_dict(_static(3.0))
+
+    def progress(done: int, total: int) -> None:
+        if done == 3:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+
+    before = signal.getsignal(signal.SIGTERM)
+    res = simulate(sc, tmp_path / "s.mcap", progress=progress)
+    assert res.interrupted and res.frames == 3 and res.end_s == pytest.approx(0.3)
+    assert check_mcap(tmp_path / "s.mcap")["/velodyne_points"] == 3
+    simulate(sc, tmp_path / "ref.mcap", frames=3)
+    assert _messages(tmp_path / "s.mcap") == _messages(tmp_path / "ref.mcap")
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_second_signal_abandons_the_output(tmp_path: Path) -> None:
+    sc = scenario_from_dict(_static(3.0))
+
+    def progress(done: int, total: int) -> None:
+        if done == 2:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+
+    with pytest.raises(KeyboardInterrupt):
+        simulate(sc, tmp_path / "s.mcap", progress=progress)
+    assert os.listdir(tmp_path) == []
+
+
+def test_a_signal_before_the_first_frame_leaves_nothing(tmp_path: Path,
+                                                        monkeypatch: pytest.MonkeyPatch
+                                                        ) -> None:
+    """The signal comes while /tf_static (the first message) is written: no revolution was
+    simulated, so there is no output at all, and the error says so."""
+    from scanfusion_cli.errors import Interrupted
+
+    sim_mod = sys.modules["scanfusion_cli.sim.simulate"]
+    real = sim_mod._tf_static
+
+    def tf_static(*args: Any) -> Any:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.05)
+        return real(*args)
+
+    monkeypatch.setattr(sim_mod, "_tf_static", tf_static)
+    with pytest.raises(Interrupted, match="nothing was simulated yet: no output was written"):
+        simulate(scenario_from_dict(_static()), tmp_path / "s.mcap")
+    assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------------------------ the start
+def test_start_inside_the_last_frame_period(tmp_path: Path) -> None:
+    """fog_static: 60 s at 10 Hz, revolutions at 0.0, 0.1, ..., 59.9 s. A window begins with
+    the first revolution at or after --start: 59.9 gives the last one; 59.95 (inside its
+    period) has none, and says so; 60 is the run's end."""
+    sc = load_scenario(find_scenario("fog_static"))
+    assert lidar_frame_times(sc, 59.9) == (599, 1)
+    assert lidar_frame_times(sc, 59.85) == (599, 1)
+    with pytest.raises(SimulationError) as info:
+        lidar_frame_times(sc, 59.95)
+    assert str(info.value).endswith(
+        "start 59.95 s is after the last LiDAR revolution of the run, which starts at 59.9 s "
+        "(the run ends at 60 s, 600 revolutions at 10 Hz): give --start 59.9 or less")
+    with pytest.raises(SimulationError, match=r"start 60 s is at or after the run's end \(60 "
+                                              r"s\): give --start 59.9 or less"):
+        lidar_frame_times(sc, 60.0)
+    res = CliRunner().invoke(main, ["simulate", "fog_static", "-o", str(tmp_path / "e.mcap"),
+                                    "--start", "59.9"])
+    assert res.exit_code == 0 and res.stdout.startswith("fog_static: 1 frames (59.9-60 s)")
+
+
+@pytest.mark.parametrize(("args", "expect"), [
+    (["--start", "nan"], "--start must be a time in [0, 60) s, got nan"),
+    (["--start", "inf"], "--start must be a time in [0, 60) s, got inf"),
+    (["--start", "-1"], "--start must be a time in [0, 60) s, got -1.0"),
+    (["--frames", "0"], "--frames must be >= 1, got 0"),
+    (["--seed", "-1"], "--seed must be an integer in [0, 18446744073709551615], got -1"),
+    (["--seed", str(2**64)], "--seed must be an integer in [0, 18446744073709551615]"),
+])
+def test_option_bounds_are_one_line(tmp_path: Path, args: list[str], expect: str) -> None:
+    res = CliRunner().invoke(main, ["simulate", "fog_static", "-o", str(tmp_path / "o.mcap"),
+                                    *args])
+    assert res.exit_code == 1, res.output
+    (line,) = res.stderr.splitlines()
+    assert line.startswith(f"scanfusion: error: {expect}")
+    assert os.listdir(tmp_path) == []
+
+
+# ------------------------------------------------------------------------------ streaming
+def test_the_timeline_is_streamed_in_the_order_of_a_sorted_list() -> None:
+    sc = load_scenario(find_scenario("fog_room"))
+    k0, n = lidar_frame_times(sc, 20.0, 15)
+    t0, t1 = k0 / sc.lidar.rate_hz, (k0 + n) / sc.lidar.rate_hz
+    events = list(_timeline(sc, k0, n, t0, t1))
+    key = [(sc.start_time_ns + round(t * 1e9), p, i) for t, p, _, i in events]
+    assert key == sorted(key)
+    kinds = [e[2] for e in events]
+    assert kinds[0] == "tf_static" and kinds.count("lidar") == 15
+    assert kinds.count("radar") == 8  # 5 Hz from phase 0.05 s over [20.0, 21.5)
+    assert kinds.count("tf") == kinds.count("odom") == 75  # 50 Hz over 1.5 s
+    # a day-long run: the timeline starts at once, holding nothing up front (was a list:
+    # duration_s 1e12 made a MemoryError before the first message)
+    day = scenario_from_dict({**_static(86_400.0)})
+    it = _timeline(day, 0, day.lidar_frames, 0.0, 86_400.0)
+    assert not isinstance(it, list)
+    first = list(itertools.islice(it, 6))
+    assert [(e[0], e[2]) for e in first] == [(0.0, "tf_static"), (0.0, "tf"), (0.0, "odom"),
+                                             (0.0, "lidar"), (0.02, "tf"), (0.02, "odom")]
