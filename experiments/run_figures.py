@@ -397,11 +397,14 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--work", type=Path, default=None,
                     help="where bags and runs go (default build/experiments/)")
     ap.add_argument("--reduced", action="store_true", help="short runs (what CI checks)")
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes, 1 ... 1024")
     ap.add_argument("--plots-only", action="store_true",
                     help="redraw the figures from the saved tables")
     ap.add_argument("--clean", action="store_true", help="recompute everything")
     args = ap.parse_args(argv)
+    if not 1 <= args.jobs <= 1024:  # one line, as the command line says it
+        sys.exit(f"run_figures.py: error: --jobs must be an integer in [1, 1024], got "
+                 f"{args.jobs}")
     if args.clean and args.work and args.work.exists():
         shutil.rmtree(args.work)
     t0 = time.perf_counter()

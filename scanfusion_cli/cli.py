@@ -12,7 +12,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
@@ -92,6 +92,11 @@ class Group(click.Group):
             click.echo(f"scanfusion: error: {where}{err.strerror or err}", err=True)
             ctx.exit(1)
 
+
+#: Most worker processes `-j` may ask for (a machine with more cores still runs, capped).
+MAX_JOBS = 1024
+#: Map cells from 1 cm (finer is below the sensors' 3 cm noise) to 10 m.
+MAP_RES_RANGE = (0.01, 10.0)
 
 #: ctx.meta key: what a KeyboardInterrupt leaves behind, for the one line that reports it.
 INTERRUPT_NOTE = "scanfusion.interrupt_note"
@@ -296,9 +301,20 @@ keep_going_option = click.option(
     "--keep-going", is_flag=True,
     help="Skip undecodable messages and damaged chunks (counted in the summary; exit code 3) "
          "instead of stopping at the first.")
+def _check_lidar_model(ctx: click.Context, param: click.Parameter, value: str | None
+                       ) -> str | None:
+    """--lidar-model is checked at once, also for inputs without packets (one line)."""
+    if value is not None:
+        from scanfusion_cli.io.velodyne import model_byte
+
+        model_byte(value)  # PacketError naming the models it decodes
+    return value
+
+
 lidar_model_option = click.option(
-    "--lidar-model", default=None, metavar="MODEL",
-    help="Decode raw packets as this model (VLP-16) even if their model byte says otherwise.")
+    "--lidar-model", default=None, metavar="MODEL", callback=_check_lidar_model,
+    help="Decode raw packets as this model (VLP-16 or VLP-16-HiRes) even if their model byte "
+         "says otherwise.")
 
 
 # ---------------------------------------------------------------------------------- info
@@ -599,6 +615,10 @@ def fuse(input_path: Path, algorithm: str | None, **kw: Any) -> None:
     per strategy, /<strategy>/fused_scan_2D, _obstacles and _slam (intensities = source of
     each beam: 0 none, 1 LiDAR, 2 radar, 3 fused). The effective parameters are stored in the
     output's metadata record `scanfusion`."""
+    if kw.get("namespace") is not None:  # a ROS name, checked before anything is read
+        from scanfusion_cli.config import check_namespace
+
+        check_namespace(kw["namespace"])
     algs = None if algorithm is None else strategies.expand(algorithm)
     _run("fuse", input_path, algorithms=algs, **kw)
 
@@ -622,19 +642,28 @@ scenario_option = click.option(
          "(A_C in the odometry frame: the bag's poses place the scans).")
 
 
-def _truth(area_c: str | None, scenario: str | None
+def _truth(area_c: str | None, scenario: str | None,
+           data: Path | Sequence[Path] | None = None
            ) -> tuple[Any, tuple[Any, ...], Any, int | None]:
-    """(area, windows, wall segments, t0_ns) from --area-c / --scenario."""
+    """(area, windows, wall segments, t0_ns) from --area-c / --scenario; a scenario other than
+    the one ``data`` (a bag, or each of several) was simulated from (its ``scanfusion_sim``
+    record) is refused."""
     from scanfusion_cli.metrics import parse_area, scenario_truth
 
     if area_c and scenario:
         raise click.UsageError("give --area-c or --scenario, not both")
     if scenario:
-        from scanfusion_cli.sim.scenario import locate_scenario
+        from scanfusion_cli.sim.metadata import check_scenario
+        from scanfusion_cli.sim.scenario import load_scenario, locate_scenario
 
-        note = locate_scenario(scenario).note
-        if note:
-            click.echo(f"scanfusion: note: {note}", err=True)
+        where = locate_scenario(scenario)
+        notes = [where.note]
+        if data is not None:
+            sc = load_scenario(where.file)
+            notes += [check_scenario(d, sc) for d in ([data] if isinstance(data, Path)
+                                                      else data)]
+        for note in filter(None, notes):
+            click.echo(f"scanfusion: note: {_one_line(note)}", err=True)
         t = scenario_truth(scenario)
         return t.area, t.windows, t.segments, t.t0_ns
     return (parse_area(area_c) if area_c else None), (), None, None
@@ -658,7 +687,7 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         from scanfusion_cli.io.outputs import check_output
 
         check_output(output, force, inputs=[path])
-    area, windows, _, t0 = _truth(area_c, scenario)
+    area, windows, _, t0 = _truth(area_c, scenario, path)
     ev = evaluate(path, area=area, windows=windows, t0_ns=t0)
     if output is not None:
         write_table(ev.to_frame(), output, force=force, inputs=[path])
@@ -714,9 +743,18 @@ others are complete; a rerun retries only those); 1 nothing was run (bad option,
 output; one line says what).
 """
 
+def _check_jobs(ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
+    """-j is checked at once: one line with the allowed range."""
+    if value is not None:
+        from scanfusion_cli.config import check_option
+
+        check_option("--jobs", value, 1, MAX_JOBS, integer=True)
+    return value
+
+
 task_jobs_option = click.option(
-    "--jobs", "-j", type=click.IntRange(min=1), default=None,
-    help="Local worker processes [default: the cores this process may use].")
+    "--jobs", "-j", type=int, default=None, callback=_check_jobs,
+    help=f"Local worker processes, 1 ... {MAX_JOBS} [default: the cores this process may use].")
 scheduler_option = click.option(
     "--scheduler", default=None, metavar="ADDRESS",
     help="Run the tasks on a dask.distributed cluster, e.g. tcp://host:8786.")
@@ -821,9 +859,9 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
     grid = [(p, sweep_mod.parse_values(p, v)) for p, v in zip(params_swept, values_texts,
                                                                strict=True)]
     combos = sweep_mod.combinations(grid)
-    area, windows, _, t0 = _truth(area_c, scenario)
-    executor = _executor(jobs, scheduler)  # an unreachable scheduler: one line at once
     bags = sweep_mod.find_bags(inputs, exclude=out_dir)
+    area, windows, _, t0 = _truth(area_c, scenario, bags)
+    executor = _executor(jobs, scheduler)  # an unreachable scheduler: one line at once
     for b in bags:  # fail fast on a bad input, before the workers start
         with open_bag(b) as bag:
             bag.find_topic("lidar", lidar_topic)
@@ -915,9 +953,9 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
         f"kept in {out_dir} (their records in {out_dir / 'runs'}, no temporaries); run the "
         f"same command again to do only the others")
     cfg = _load_config(params_file, sets)
-    area, windows, _, t0 = _truth(area_c, scenario)
-    executor = _executor(jobs, scheduler)
     bags = find_bags(inputs, exclude=out_dir)
+    area, windows, _, t0 = _truth(area_c, scenario, bags)
+    executor = _executor(jobs, scheduler)
     with task_progress(len(bags), "batch") as prog, sigterm_as_interrupt():
         res = run_batch(bags, out_dir, config=cfg, algorithms=_algorithms(algorithm),
                         lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
@@ -950,7 +988,8 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="The map image, in the format its suffix names (.png, .svg, .pdf, .jpg, "
                    "... any matplotlib writes).")
-@click.option("--res", type=float, default=0.05, show_default=True, help="Cell size (m).")
+@click.option("--res", type=float, default=0.05, show_default=True,
+              help=f"Cell size (m), {MAP_RES_RANGE[0]:g} ... {MAP_RES_RANGE[1]:g}.")
 @scenario_option
 @force_option
 def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | None,
@@ -958,13 +997,15 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     """An occupancy map of one scan topic with the bag's poses (document Fig. 14). With
     --scenario, also the figure of merit: the share of occupied cells farther than 10 cm from
     any true wall (lower is better: fewer spikes)."""
+    from scanfusion_cli.config import check_option
     from scanfusion_cli.io.outputs import check_output
     from scanfusion_cli.maps import build_map, plot_map, spike_share
     from scanfusion_cli.plots import figure_format
 
+    check_option("--res", res, *MAP_RES_RANGE, unit="m")
     check_output(output, force, inputs=[path])
     figure_format(output)
-    segments = _truth(None, scenario)[2] if scenario else None
+    segments = _truth(None, scenario, path)[2] if scenario else None
     m = build_map(path, topic, res=res)
     occ = int(m.occupied.sum())
     title = f"{topic} ({m.frames} scans)"

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -148,6 +149,10 @@ class FusionParams:
         "Rotation_calibration."))
     radar_beams: int = _param(200, "beams", lo=8, hi=100_000, help=(
         "Beams of /mpr_scan_fixed over [-pi, pi): the MPR measures 200 bearings a turn."))
+    radar_range_max: float = _param(30.0, "m", lo=0.0, hi=1000.0, lo_open=True, help=(
+        "Radar ranges beyond this are no return on /mpr_scan_fixed (and so in the fusion): the "
+        "physical reach of the radar, whatever range_max its scans claim (a driver publishing "
+        "range_max = inf lets junk like 1e30 m through). 30 m: twice the MPR's 10-15 m."))
     alpha: float = _param(0.5, "", lo=0.0, hi=1.0, help=(
         "Fusion range R_F = mean + alpha (max - mean) of the radar's finite ranges (the "
         "document's beta). 0.5: halfway between the radar's mean and its farthest return."))
@@ -568,6 +573,52 @@ RADAR_FIXED_TOPIC = "/mpr_scan_fixed"
 #: Fused scan kind -> the LiDAR scan it fuses with the radar.
 FUSED_KINDS: dict[str, str] = {"2D": "cut", "obstacles": "obstacles", "slam": "slam"}
 METADATA_NAME = "scanfusion"
+
+
+class OptionError(ConfigError):
+    """A command-line option's value is outside what it may be."""
+
+
+def check_option(option: str, value: float, lo: float, hi: float, *, unit: str = "",
+                 integer: bool = False) -> float:
+    """``value`` if it lies in [lo, hi] (an integer there, with ``integer``); else OptionError
+    saying the allowed range. NaN and infinities are never in range."""
+    kind = "an integer" if integer else "a number"
+    u = f" {unit}" if unit else ""
+    ok = isinstance(value, int | float) and not isinstance(value, bool) and \
+        math.isfinite(value) and lo <= value <= hi and (not integer or float(value).is_integer())
+    if not ok:
+        raise OptionError(f"{option} must be {kind} in [{_fmt(lo)}, {_fmt(hi)}]{u}, got "
+                          f"{short(value)}")
+    return value
+
+
+#: One token of a ROS graph resource name, as ROS 1 (wiki.ros.org/Names) and ROS 2 both allow
+#: it: a letter, then letters, digits and underscores, never two underscores in a row (ROS 2).
+_ROS_TOKEN = re.compile(r"[A-Za-z][A-Za-z0-9_]*")
+
+
+def check_namespace(namespace: str) -> str:
+    """``namespace`` if it is a valid ROS namespace for topics: tokens as above joined by
+    single slashes, optionally with a leading and a trailing slash ("" and "/" stand for no
+    namespace); else OptionError saying the rule."""
+    inner = namespace.strip()
+    inner = inner[1:] if inner.startswith("/") else inner
+    inner = inner[:-1] if inner.endswith("/") else inner
+    tokens = inner.split("/") if inner else []
+    bad = [t for t in tokens if not _ROS_TOKEN.fullmatch(t) or "__" in t]
+    if bad or namespace != namespace.strip():
+        if namespace != namespace.strip():
+            why = "no spaces around it"
+        elif bad[0] == "":
+            why = "no empty token (//)"
+        else:
+            why = f"{printable(bad[0])!r} is no such token"
+        raise OptionError(
+            f"--namespace {printable(namespace)!r} is not a ROS name: tokens that start with a "
+            f"letter, then letters, digits or single underscores, joined by single slashes "
+            f"(e.g. /robot/fused); {why}")
+    return namespace
 
 
 def fused_topic(strategy: str, kind: str, namespace: str | None) -> str:

@@ -12,6 +12,7 @@ wall or box edge. Spikes and outliers (radar multipath, smoke) raise it; a clean
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,10 @@ from scanfusion_cli.io.results import ResultReader
 from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
 
 F64 = npt.NDArray[np.float64]
+
+
+#: Largest map built (4000 x 4000: 200 m square at 5 cm), about 1 GB while it is counted.
+MAX_MAP_CELLS = 16_000_000
 
 
 class MapError(ScanfusionError):
@@ -70,6 +75,10 @@ def _collect(path: Path, topic: str, max_range: float
         if t is None:
             names = ", ".join(x.name for x in bag.info.topics if x.msgtype.endswith("LaserScan"))
             raise MapError(f"{path}: no topic '{topic}'; scan topics: {names or 'none'}")
+        if t.msgtype != "sensor_msgs/msg/LaserScan":
+            names = ", ".join(x.name for x in bag.info.topics if x.msgtype.endswith("LaserScan"))
+            raise MapError(f"{path}: topic '{topic}' is {t.msgtype}, not a LaserScan topic; "
+                           f"scan topics: {names or 'none'}")
         tf_topics = [x.name for x in bag.info.topics
                      if x.msgtype in ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")]
         if not tf_topics:
@@ -101,8 +110,8 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
               min_hits: int = 2) -> OccupancyMap:
     """The occupancy counts of ``topic`` over the whole bag (see the module docstring); of a
     damaged bag (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`)."""
-    if res <= 0:
-        raise MapError("map resolution must be > 0")
+    if not (res > 0 and math.isfinite(res)):
+        raise MapError(f"map resolution must be a finite number > 0 m, got {res}")
     ends, origins, damage = _collect(Path(path), topic, max_range)
     if not ends:
         if damage is not None:
@@ -112,6 +121,11 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
     lo = np.floor(allpts.min(axis=0) / res) * res - 2 * res
     hi = np.ceil(allpts.max(axis=0) / res) * res + 2 * res
     w, h = (int(v) for v in np.round((hi - lo) / res))
+    if w * h > MAX_MAP_CELLS:  # memory: two int64 counts and their per-scan tallies per cell
+        coarser = float(f"{res * math.sqrt(w * h / MAX_MAP_CELLS) * 1.01:.2g}")
+        raise MapError(f"{path}: a map of {w} x {h} cells of {res:g} m ({(hi - lo)[0]:.0f} x "
+                       f"{(hi - lo)[1]:.0f} m) is more than {MAX_MAP_CELLS:,} cells: give --res "
+                       f"{coarser:g} or coarser")
     hits = np.zeros(h * w, dtype=np.int64)
     passes = np.zeros(h * w, dtype=np.int64)
     step = res * 0.5

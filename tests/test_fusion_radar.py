@@ -8,6 +8,8 @@ bearing, so where the post lands on the fixed grid shows where a bearing went.
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -216,3 +218,70 @@ def test_resample_nearest_leaves_uncovered_bearings_inf() -> None:
     lid = np.rint(np.degrees(-math.pi + 2 * math.pi / 360 * np.arange(360)))
     np.testing.assert_array_equal(out[np.abs(lid) <= 90], 4.0)
     assert np.all(np.isinf(out[np.abs(lid) >= 92]))
+
+
+# ------------------------------------------------------- the radar's reach (issue 13 item 13)
+def test_ranges_beyond_the_radar_reach_are_no_return() -> None:
+    """A scan claiming range_max = inf: 1e30 m and 30.001 m become no return, 30 m (the
+    default radar_range_max, inclusive) and 5 m stay; range_max becomes the reach."""
+    n = 200
+    r = np.full(n, 5.0)
+    r[10], r[60], r[110], r[160] = 1e30, 30.001, 30.0, 3.4e38
+    scan = Scan(7, "mpr", -math.pi, FIXED_INC, r.astype(np.float32),
+                np.full(n, 0.5, dtype=np.float32), range_min=0.1, range_max=math.inf)
+    params = FusionParams()
+    assert params.radar_range_max == 30.0
+    fixed = fix_radar(scan, params)
+    assert fixed.range_max == 30.0
+    got = fixed.ranges
+    assert np.isinf(got[[10, 60, 160]]).all()
+    assert got[110] == np.float32(30.0) and got[0] == np.float32(5.0)
+    assert np.all(fixed.intensities[[10, 60, 160]] == 0.0)
+    assert np.nanmax(got[np.isfinite(got)]) == np.float32(30.0)
+    # a nearer reach given: 5 m itself kept, a scan range_max below the reach kept as is
+    near = fix_radar(scan, FusionParams(radar_range_max=5.0))
+    assert near.range_max == 5.0 and np.isfinite(near.ranges[0]) and np.isinf(near.ranges[110])
+    own = fix_radar(Scan(7, "mpr", -math.pi, FIXED_INC, r.astype(np.float32),
+                         np.zeros(n, dtype=np.float32), range_min=0.1, range_max=15.0), params)
+    assert own.range_max == 15.0
+
+
+def test_a_radar_without_range_max_gives_no_huge_ranges_in_the_output(tmp_path: Path,
+                                                                       check_mcap: Any
+                                                                       ) -> None:
+    """Through `fuse`: a radar whose scans say range_max = inf and hold 1e30 m ranges; no
+    range of /mpr_scan_fixed or of a fused scan's radar beams lies beyond 30 m."""
+    from bagfactory import make_cloud, make_scan, write_bag
+
+    from scanfusion_cli.io import open_bag, scan_from_msg
+    from scanfusion_cli.pipeline import fuse
+    from scanfusion_cli.types import Source
+
+    rng = np.random.default_rng(3)
+
+    def run() -> Any:
+        for i in range(4):
+            t = 1_700_000_000_000_000_000 + i * 100_000_000
+            cloud, _ = make_cloud(3000, rng, stamp_ns=t)
+            yield "/velodyne_points", t, cloud
+            scan = make_scan(200, rng, stamp_ns=t + 30_000_000, range_max=math.inf)
+            scan.ranges[::7] = 1e30
+            yield "/mpr_scan", t + 30_000_000, scan
+
+    bag = tmp_path / "inf.mcap"
+    write_bag(bag, "mcap", run())
+    out = tmp_path / "out.mcap"
+    res = fuse(bag, out, handle_signals=False)
+    assert res.paired == 4
+    check_mcap(out)
+    with open_bag(out) as b:
+        for m in b.messages():
+            if m.msgtype != "sensor_msgs/msg/LaserScan":
+                continue
+            s = scan_from_msg(m.msg)
+            finite = s.ranges[np.isfinite(s.ranges)]
+            if m.topic == "/mpr_scan_fixed":
+                assert s.range_max == 30.0 and finite.size and finite.max() <= 30.0
+            elif "fused" in m.topic:
+                radar = (np.rint(s.intensities) == Source.RADAR) & np.isfinite(s.ranges)
+                assert np.all(s.ranges[radar] <= 30.0), m.topic

@@ -329,7 +329,9 @@ def test_jobs_must_be_positive(tmp_path: Path) -> None:
     for j in ("0", "-3"):
         r = run_cli("sweep", str(SAMPLES / "fog_static.mcap"), "--param", "dF", "--values",
                     "0.2", "-o", str(tmp_path / "s"), "--jobs", j)
-        assert r.returncode == 2 and "--jobs" in r.stderr, r.stderr
+        assert r.returncode == 1, r.stderr  # one line with the range (config.check_option)
+        assert r.stderr.splitlines() == [f"scanfusion: error: --jobs must be an integer in "
+                                         f"[1, 1024], got {j}"], r.stderr
     with pytest.raises(SweepError, match="at least 1"):
         LocalExecutor(0)
 

@@ -14,10 +14,12 @@ gmapping and the fusion need a constant grid. :func:`fix_radar`:
    at most (measured increment + fixed increment) / 2 away, exactly one measured increment when
    the two grids have the same spacing (the MPR's 200 beams on the default 200).
 
-Ranges are copied, never interpolated, so an inf never blends into a finite range. The stamp,
-frame_id, range_min/range_max and scan_time of the radar scan are kept; time_increment is 0
-(the resampled beams are no longer in firing order). Intensities follow their ranges (0 where
-the radar has none or the beam is uncovered).
+Ranges are copied, never interpolated, so an inf never blends into a finite range. A range
+beyond ``params.radar_range_max`` (m: the radar's physical reach) is no return (+inf), whatever
+the scan's own range_max says (a driver may publish inf there); the fixed scan's range_max is
+the smaller of the two. The stamp, frame_id, range_min and scan_time of the radar scan are
+kept; time_increment is 0 (the resampled beams are no longer in firing order). Intensities
+follow their ranges (0 where the radar has none or the beam is uncovered).
 """
 
 from __future__ import annotations
@@ -31,6 +33,13 @@ from scanfusion_cli.fusion.common import check_increment, clean_ranges, nearest_
 from scanfusion_cli.types import Scan, full_circle
 
 _ANGLE_EPS = 1e-9
+
+
+def _reach(scan_max: float, reach: float) -> float:
+    """The fixed scan's range_max: the scan's own, or the radar's reach when that is nearer
+    (or the scan's is not a number)."""
+    m = float(scan_max)
+    return m if math.isfinite(m) and m <= reach else float(reach)
 
 
 def fix_radar(radar: Scan, params: FusionParams) -> Scan:
@@ -53,7 +62,9 @@ def fix_radar(radar: Scan, params: FusionParams) -> Scan:
         bearings = radar.angles + math.radians(params.radar_offset_deg)
         idx, dist = nearest_bearing(bearings, fixed)
         covered = dist <= 0.5 * (meas_inc + inc) + _ANGLE_EPS
-        src = clean_ranges(radar.ranges).astype(np.float32)
+        src = clean_ranges(radar.ranges)
+        src[src > params.radar_range_max] = np.inf  # beyond the radar's reach: no return
+        src = src.astype(np.float32)
         ranges = np.where(covered, src[idx], np.float32(np.inf)).astype(np.float32)
         src_i = np.asarray(radar.intensities, dtype=np.float32).ravel()
         if src_i.shape == (m,):
@@ -67,7 +78,7 @@ def fix_radar(radar: Scan, params: FusionParams) -> Scan:
         ranges=ranges,
         intensities=intens,
         range_min=radar.range_min,
-        range_max=radar.range_max,
+        range_max=_reach(radar.range_max, params.radar_range_max),
         scan_time=radar.scan_time,
         time_increment=0.0,
     )

@@ -194,6 +194,11 @@ def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None
         with open_writer(out, opts.fmt, force=opts.force, inputs=(inp,)) as writer, \
                 _StopRequest(handle_signals) as stop:
             writer.metadata(METADATA_NAME, _metadata(plan))
+            from scanfusion_cli.sim.metadata import SIM_METADATA_NAME, read_sim_metadata
+
+            sim = read_sim_metadata(inp)  # carried through: metrics/map check --scenario by it
+            if sim is not None:
+                writer.metadata(SIM_METADATA_NAME, sim)
             for topic in LIDAR_SCAN_TOPICS.values():
                 writer.add_topic(topic, "sensor_msgs/msg/LaserScan")
             if plan.radar:

@@ -46,6 +46,7 @@ from scanfusion_cli.io.typestore import ros2_store
 from scanfusion_cli.io.writer import format_for, open_writer
 from scanfusion_cli.sim.geometry import Scene
 from scanfusion_cli.sim.lidar import VLP16
+from scanfusion_cli.sim.metadata import SIM_METADATA_NAME
 from scanfusion_cli.sim.radar import MPR
 from scanfusion_cli.sim.scenario import (
     Scenario,
@@ -60,7 +61,7 @@ RADAR_TOPIC = "/mpr_scan"
 TF_TOPIC = "/tf"
 TF_STATIC_TOPIC = "/tf_static"
 ODOM_TOPIC = "/odom"
-METADATA_NAME = "scanfusion_sim"
+METADATA_NAME = SIM_METADATA_NAME  # the record that says what was simulated (sim.metadata)
 SIM_VERSION = "1"
 
 #: Seeds are kept to 64 bits: numpy's SeedSequence takes any integer, a bag's metadata too,
