@@ -46,10 +46,16 @@ def test_sigterm_leaves_a_valid_file_of_the_frames_so_far(tmp_path: Path, check_
     proc = subprocess.Popen([sys.executable, "-m", "scanfusion_cli", "simulate", "fog_static",
                              "-o", str(out), "--start", "20"], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    tmp = tmp_path / f".run.mcap.tmp-{proc.pid}"
+    from scanfusion_cli.io.outputs import temporaries
+
+    def grown() -> bool:
+        files = [p for p in temporaries(tmp_path) if p.is_file() and not p.name.endswith("lock")]
+        return any(p.stat().st_size > 2 << 20 for p in files)
+
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and not (tmp.exists() and tmp.stat().st_size > 2 << 20):
+    while time.monotonic() < deadline and not grown():
         time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be signalled"
     proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == EXIT_INTERRUPTED, stderr
@@ -59,7 +65,8 @@ def test_sigterm_leaves_a_valid_file_of_the_frames_so_far(tmp_path: Path, check_
     assert lines[0] == (f"scanfusion: interrupted: {out} is a valid file holding the {k} "
                         f"frames simulated so far")
     assert stdout.startswith(f"fog_static: {k} frames (20-")
-    counts = check_mcap(out)  # (also: no temporary left)
+    counts = check_mcap(out)
+    assert temporaries(tmp_path) == []
     assert k >= 1 and counts["/velodyne_points"] == k
     ref = tmp_path / "ref.mcap"
     simulate("fog_static", ref, start_s=20.0, frames=k)
