@@ -64,10 +64,10 @@ def test_sigterm_leaves_a_valid_file_of_the_frames_so_far(tmp_path: Path, check_
     k = int(lines[0].split(" the ")[1].split()[0])
     assert lines[0] == (f"scanfusion: interrupted: {out} is a valid file holding the {k} "
                         f"frames simulated so far")
-    assert stdout.startswith(f"fog_static: {k} frames (20-")
+    assert stdout.startswith(f"fog_static: {k} frames (20-"), stdout
     counts = check_mcap(out)
-    assert temporaries(tmp_path) == []
-    assert k >= 1 and counts["/velodyne_points"] == k
+    assert temporaries(tmp_path) == [], os.listdir(tmp_path)
+    assert k >= 1 and counts["/velodyne_points"] == k, counts
     ref = tmp_path / "ref.mcap"
     simulate("fog_static", ref, start_s=20.0, frames=k)
     assert _messages(out) == _messages(ref)
