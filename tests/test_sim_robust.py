@@ -90,6 +90,23 @@ def test_first_signal_in_process_stops_at_a_frame(tmp_path: Path, check_mcap: An
     assert signal.getsignal(signal.SIGTERM) is before
 
 
+def test_sighup_is_handled_like_sigterm(tmp_path: Path, check_mcap: Any) -> None:
+    """A real process hung up on (a closed ssh session): a valid file, exit 129."""
+    out = tmp_path / "h.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "scanfusion_cli", "simulate", "fog_static",
+                             "-o", str(out), "--start", "20"], cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not [
+            p for p in tmp_path.iterdir() if p.is_file() and p.stat().st_size > 2 << 20]:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGHUP)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 129, stderr
+    assert stderr.splitlines()[-1].startswith(f"scanfusion: interrupted: {out} is a valid file")
+    assert check_mcap(out)["/velodyne_points"] >= 1
+
+
 def test_second_signal_abandons_the_output(tmp_path: Path) -> None:
     sc = scenario_from_dict(_static(3.0))
 

@@ -7,6 +7,7 @@ main turns into one line and an exit code.
 
 from __future__ import annotations
 
+import signal
 import sys
 from contextlib import ExitStack
 from pathlib import Path
@@ -44,12 +45,13 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
     The LiDAR cloud carries a `label` field per point: 0 structure, 1 aerosol.
 
     \b
-    Ctrl-C / SIGTERM: the run stops before the next LiDAR revolution; OUT is completed with
-    every revolution simulated so far (the same messages as a run with --frames of that many),
-    exit code 130. A second signal abandons the output. No temporary is left either way.
+    Ctrl-C / SIGTERM / SIGHUP: the run stops before the next LiDAR revolution; OUT is
+    completed with every revolution simulated so far (the same messages as a run with --frames
+    of that many), exit code 130 (129 for SIGHUP). A second signal abandons the output. No
+    temporary is left either way.
     """
     from scanfusion_cli.cli import ABANDONED, INTERRUPT_NOTE
-    from scanfusion_cli.errors import EXIT_INTERRUPTED
+    from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED
     from scanfusion_cli.sim.simulate import simulate
 
     click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
@@ -71,6 +73,9 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
         click.echo(f"scanfusion: note: {note}", err=True)
     click.echo(res.summary())
     if res.interrupted:
-        click.echo(f"scanfusion: interrupted: {res.path} is a valid file holding the "
-                   f"{res.frames} frames simulated so far", err=True)
-        sys.exit(EXIT_INTERRUPTED)
+        try:  # (after SIGHUP the terminal may be gone: the line is lost, not the file)
+            click.echo(f"scanfusion: interrupted: {res.path} is a valid file holding the "
+                       f"{res.frames} frames simulated so far", err=True)
+        except OSError:
+            pass
+        sys.exit(EXIT_HANGUP if res.stop_signal == signal.SIGHUP else EXIT_INTERRUPTED)

@@ -95,7 +95,8 @@ class SimResult:
     start_s: float
     end_s: float
     notes: tuple[str, ...] = ()  # e.g. which of two scenarios of one name was taken
-    interrupted: bool = False  # SIGINT/SIGTERM: the file holds the first `frames` revolutions
+    interrupted: bool = False  # SIGINT/SIGTERM/SIGHUP: the file holds the first `frames`
+    stop_signal: int | None = None  # the signal that ended the run early
 
     @property
     def aerosol_percent(self) -> float:
@@ -157,9 +158,10 @@ def lidar_frame_times(sc: Scenario, start_s: float = 0.0, frames: int | None = N
 
 
 class _StopRequest:
-    """SIGINT / SIGTERM during a run: the first sets :attr:`signum` (the run stops at the next
-    revolution and completes its output), a second raises KeyboardInterrupt (the output is
-    abandoned). Installed in the main thread only, and never over a signal that is ignored.
+    """SIGINT / SIGTERM / SIGHUP during a run: the first sets :attr:`signum` (the run stops at
+    the next revolution and completes its output), a second raises KeyboardInterrupt (the
+    output is abandoned). Installed in the main thread only, and never over a signal that is
+    ignored (nohup).
     (The same rule as :mod:`scanfusion_cli.pipeline`'s for `fuse`.)"""
 
     def __init__(self) -> None:
@@ -173,8 +175,8 @@ class _StopRequest:
 
     def __enter__(self) -> _StopRequest:
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                old = signal.getsignal(sig)
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                old = signal.getsignal(sig)  # (nohup: SIGHUP ignored, and left so)
                 if old is signal.SIG_IGN or old is None:
                     continue
                 signal.signal(sig, self._handler)
@@ -300,7 +302,7 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
         radar_scans=counts["radar"], messages=messages, rays=counts["rays"],
         points=counts["points"], aerosol_points=counts["aerosol"], lost_returns=counts["lost"],
         size_bytes=_disk_size(out), start_s=t_begin, end_s=(k0 + done) / rate, notes=notes,
-        interrupted=interrupted,
+        interrupted=interrupted, stop_signal=stop.signum,
     )
 
 
