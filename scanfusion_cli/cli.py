@@ -12,7 +12,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import click
 
-from scanfusion_cli import __version__
+from scanfusion_cli import __version__, strategies
 from scanfusion_cli.errors import (
     EXIT_HANGUP,
     EXIT_INTERRUPTED,
@@ -92,6 +92,11 @@ class Group(click.Group):
             click.echo(f"scanfusion: error: {where}{err.strerror or err}", err=True)
             ctx.exit(1)
 
+
+#: Most worker processes `-j` may ask for (a machine with more cores still runs, capped).
+MAX_JOBS = 1024
+#: Map cells from 1 cm (finer is below the sensors' 3 cm noise) to 10 m.
+MAP_RES_RANGE = (0.01, 10.0)
 
 #: ctx.meta key: what a KeyboardInterrupt leaves behind, for the one line that reports it.
 INTERRUPT_NOTE = "scanfusion.interrupt_note"
@@ -247,7 +252,11 @@ def _load_config(params: str | None, sets: tuple[str, ...], base: Any = None) ->
         made = _result_config(Path(params))
         if made is not None:
             return load_config(None, sets, base=made)
-    return load_config(params, sets, base=base)
+    notes: list[str] = []
+    cfg = load_config(params, sets, base=base, notes=notes)
+    for note in notes:  # what the parameter file held that is not ours (ROS system keys ...)
+        click.echo(f"scanfusion: note: {_one_line(note)}", err=True)
+    return cfg
 
 
 def _result_config(path: Path) -> Any:
@@ -292,9 +301,20 @@ keep_going_option = click.option(
     "--keep-going", is_flag=True,
     help="Skip undecodable messages and damaged chunks (counted in the summary; exit code 3) "
          "instead of stopping at the first.")
+def _check_lidar_model(ctx: click.Context, param: click.Parameter, value: str | None
+                       ) -> str | None:
+    """--lidar-model is checked at once, also for inputs without packets (one line)."""
+    if value is not None:
+        from scanfusion_cli.io.velodyne import model_byte
+
+        model_byte(value)  # PacketError naming the models it decodes
+    return value
+
+
 lidar_model_option = click.option(
-    "--lidar-model", default=None, metavar="MODEL",
-    help="Decode raw packets as this model (VLP-16) even if their model byte says otherwise.")
+    "--lidar-model", default=None, metavar="MODEL", callback=_check_lidar_model,
+    help="Decode raw packets as this model (VLP-16 or VLP-16-HiRes) even if their model byte "
+         "says otherwise.")
 
 
 # ---------------------------------------------------------------------------------- info
@@ -583,8 +603,7 @@ def _report(res: RunResult) -> None:
 @main.command(epilog=RUN_HELP)
 @click.argument("input_path", metavar="IN", type=click.Path(path_type=Path, readable=False))
 @click.option("--algorithm", "algorithm",
-              type=click.Choice(["all", "heuristic", "model", "gridbased"],
-                                case_sensitive=False),
+              type=click.Choice(strategies.CHOICES, case_sensitive=False),
               default=None, help="Strategies to run [default: all, or Fusion_Algorithm].")
 @click.option("--namespace", default=None,
               help="Prefix of the fused topics (default /<strategy>/; with a single "
@@ -596,10 +615,11 @@ def fuse(input_path: Path, algorithm: str | None, **kw: Any) -> None:
     per strategy, /<strategy>/fused_scan_2D, _obstacles and _slam (intensities = source of
     each beam: 0 none, 1 LiDAR, 2 radar, 3 fused). The effective parameters are stored in the
     output's metadata record `scanfusion`."""
-    algs = None
-    if algorithm is not None:
-        algorithm = algorithm.lower()
-        algs = ("heuristic", "model", "gridbased") if algorithm == "all" else (algorithm,)
+    if kw.get("namespace") is not None:  # a ROS name, checked before anything is read
+        from scanfusion_cli.config import check_namespace
+
+        check_namespace(kw["namespace"])
+    algs = None if algorithm is None else strategies.expand(algorithm)
     _run("fuse", input_path, algorithms=algs, **kw)
 
 
@@ -622,14 +642,28 @@ scenario_option = click.option(
          "(A_C in the odometry frame: the bag's poses place the scans).")
 
 
-def _truth(area_c: str | None, scenario: str | None
+def _truth(area_c: str | None, scenario: str | None,
+           data: Path | Sequence[Path] | None = None
            ) -> tuple[Any, tuple[Any, ...], Any, int | None]:
-    """(area, windows, wall segments, t0_ns) from --area-c / --scenario."""
+    """(area, windows, wall segments, t0_ns) from --area-c / --scenario; a scenario other than
+    the one ``data`` (a bag, or each of several) was simulated from (its ``scanfusion_sim``
+    record) is refused."""
     from scanfusion_cli.metrics import parse_area, scenario_truth
 
     if area_c and scenario:
         raise click.UsageError("give --area-c or --scenario, not both")
     if scenario:
+        from scanfusion_cli.sim.metadata import check_scenario
+        from scanfusion_cli.sim.scenario import load_scenario, locate_scenario
+
+        where = locate_scenario(scenario)
+        notes = [where.note]
+        if data is not None:
+            sc = load_scenario(where.file)
+            notes += [check_scenario(d, sc) for d in ([data] if isinstance(data, Path)
+                                                      else data)]
+        for note in filter(None, notes):
+            click.echo(f"scanfusion: note: {_one_line(note)}", err=True)
         t = scenario_truth(scenario)
         return t.area, t.windows, t.segments, t.t0_ns
     return (parse_area(area_c) if area_c else None), (), None, None
@@ -653,7 +687,7 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         from scanfusion_cli.io.outputs import check_output
 
         check_output(output, force, inputs=[path])
-    area, windows, _, t0 = _truth(area_c, scenario)
+    area, windows, _, t0 = _truth(area_c, scenario, path)
     ev = evaluate(path, area=area, windows=windows, t0_ns=t0)
     if output is not None:
         write_table(ev.to_frame(), output, force=force, inputs=[path])
@@ -709,25 +743,30 @@ others are complete; a rerun retries only those); 1 nothing was run (bad option,
 output; one line says what).
 """
 
+def _check_jobs(ctx: click.Context, param: click.Parameter, value: int | None) -> int | None:
+    """-j is checked at once: one line with the allowed range."""
+    if value is not None:
+        from scanfusion_cli.config import check_option
+
+        check_option("--jobs", value, 1, MAX_JOBS, integer=True)
+    return value
+
+
 task_jobs_option = click.option(
-    "--jobs", "-j", type=click.IntRange(min=1), default=None,
-    help="Local worker processes [default: the cores this process may use].")
+    "--jobs", "-j", type=int, default=None, callback=_check_jobs,
+    help=f"Local worker processes, 1 ... {MAX_JOBS} [default: the cores this process may use].")
 scheduler_option = click.option(
     "--scheduler", default=None, metavar="ADDRESS",
     help="Run the tasks on a dask.distributed cluster, e.g. tcp://host:8786.")
 task_algorithm_option = click.option(
-    "--algorithm", type=click.Choice(["all", "heuristic", "model", "gridbased"],
-                                     case_sensitive=False), default=None,
+    "--algorithm", type=click.Choice(strategies.CHOICES, case_sensitive=False), default=None,
     help="Strategies to run [default: all, or Fusion_Algorithm].")
 bags_argument = click.argument("inputs", metavar="IN...", nargs=-1, required=True,
                                  type=click.Path(path_type=Path, readable=False))
 
 
 def _algorithms(algorithm: str | None) -> tuple[str, ...] | None:
-    if algorithm is None:
-        return None
-    a = algorithm.lower()
-    return ("heuristic", "model", "gridbased") if a == "all" else (a,)
+    return None if algorithm is None else strategies.expand(algorithm)
 
 
 def _executor(jobs: int | None, scheduler: str | None) -> Any:
@@ -820,9 +859,9 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
     grid = [(p, sweep_mod.parse_values(p, v)) for p, v in zip(params_swept, values_texts,
                                                                strict=True)]
     combos = sweep_mod.combinations(grid)
-    area, windows, _, t0 = _truth(area_c, scenario)
-    executor = _executor(jobs, scheduler)  # an unreachable scheduler: one line at once
     bags = sweep_mod.find_bags(inputs, exclude=out_dir)
+    area, windows, _, t0 = _truth(area_c, scenario, bags)
+    executor = _executor(jobs, scheduler)  # an unreachable scheduler: one line at once
     for b in bags:  # fail fast on a bad input, before the workers start
         with open_bag(b) as bag:
             bag.find_topic("lidar", lidar_topic)
@@ -914,9 +953,9 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
         f"kept in {out_dir} (their records in {out_dir / 'runs'}, no temporaries); run the "
         f"same command again to do only the others")
     cfg = _load_config(params_file, sets)
-    area, windows, _, t0 = _truth(area_c, scenario)
-    executor = _executor(jobs, scheduler)
     bags = find_bags(inputs, exclude=out_dir)
+    area, windows, _, t0 = _truth(area_c, scenario, bags)
+    executor = _executor(jobs, scheduler)
     with task_progress(len(bags), "batch") as prog, sigterm_as_interrupt():
         res = run_batch(bags, out_dir, config=cfg, algorithms=_algorithms(algorithm),
                         lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
@@ -949,7 +988,8 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
 @click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
               help="The map image, in the format its suffix names (.png, .svg, .pdf, .jpg, "
                    "... any matplotlib writes).")
-@click.option("--res", type=float, default=0.05, show_default=True, help="Cell size (m).")
+@click.option("--res", type=float, default=0.05, show_default=True,
+              help=f"Cell size (m), {MAP_RES_RANGE[0]:g} ... {MAP_RES_RANGE[1]:g}.")
 @scenario_option
 @force_option
 def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | None,
@@ -957,13 +997,15 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     """An occupancy map of one scan topic with the bag's poses (document Fig. 14). With
     --scenario, also the figure of merit: the share of occupied cells farther than 10 cm from
     any true wall (lower is better: fewer spikes)."""
+    from scanfusion_cli.config import check_option
     from scanfusion_cli.io.outputs import check_output
     from scanfusion_cli.maps import build_map, plot_map, spike_share
     from scanfusion_cli.plots import figure_format
 
+    check_option("--res", res, *MAP_RES_RANGE, unit="m")
     check_output(output, force, inputs=[path])
     figure_format(output)
-    segments = _truth(None, scenario)[2] if scenario else None
+    segments = _truth(None, scenario, path)[2] if scenario else None
     m = build_map(path, topic, res=res)
     occ = int(m.occupied.sum())
     title = f"{topic} ({m.frames} scans)"

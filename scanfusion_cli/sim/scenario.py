@@ -44,30 +44,50 @@ File layout (every key is checked: unknown keys, missing fields and bad values r
     area_c: {disc: [3, 0, 1.2]}        # or {polygon: [[x, y], ...]}, odom frame
     windows: {clear_room: [0, 16], fog_room: [22.5, 30]}   # s from the start
 
-The shipped scenarios live in ``<repo>/experiments/scenarios``; :func:`find_scenario` resolves
-a name or a path, :func:`load_scenario` reads and validates one.
+The shipped scenarios are package data, ``scanfusion_cli/sim/scenarios/`` (read with
+importlib.resources, so they are there in any install). :func:`locate_scenario` resolves
+SCENARIO: a path with a slash or a .yaml/.yml suffix is that file; a bare name is a shipped
+scenario first (a note says when a file of that name in the working directory was passed over).
+:func:`load_scenario` reads one within :data:`SCENARIO_LIMITS` and validates it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
+import hashlib
+import importlib.resources
 import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 
-import scanfusion_cli
 from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.safeyaml import Limits, load_yaml, printable, short
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
 
 F64 = npt.NDArray[np.float64]
 
-SCENARIO_DIR = Path(scanfusion_cli.__file__).resolve().parent.parent / "experiments" / "scenarios"
 DEFAULT_START_TIME_S = 1_700_000_000
+#: Bounds of every number of a scenario (each out-of-range value is one error with its range):
+#: |coordinates|, lengths, angles in degrees, times, unless a field says otherwise. 10 km holds
+#: any indoor or site scene; float32 clouds still resolve a millimetre there.
+SCENE_LIMIT = 10_000.0
+#: The longest run: a day (864,000 LiDAR revolutions at 10 Hz, far more than a disk holds).
+MAX_DURATION_S = 86_400.0
+#: The latest stamp ROS can hold (int32 seconds): 2038-01-19 03:14:07 UTC.
+MAX_STAMP_S = 2**31 - 1
+#: Densest smoke: 1000 1/m is a visibility of 3 mm.
+MAX_SIGMA = 1000.0
+#: Longest sensor range modelled (the VLP-16's is 100 m).
+MAX_RANGE_M = 1000.0
 RETURN_MODES = ("strongest", "first", "last")
 NO_RETURN_CONVENTIONS = ("inf", "range_max_plus_1", "zero")
 
@@ -330,6 +350,7 @@ class Scenario:
     odom_frame: str = "odom"
     area_c: AreaC | None = None
     windows: tuple[Window, ...] = ()
+    sha256: str = ""  # of the file's bytes ("" for a scenario made from a dict)
 
     @property
     def lidar_frames(self) -> int:
@@ -360,57 +381,101 @@ class Scenario:
 
 
 # ------------------------------------------------------------------------------ locating
-def find_scenario(name_or_path: str | Path) -> Path:
-    """The YAML file of a shipped scenario's name (``fog_static``) or of a path.
+#: A scenario file larger or deeper than this is refused (see :mod:`scanfusion_cli.safeyaml`):
+#: the shipped ones are 2-3 KiB and hold about 400 values.
+SCENARIO_LIMITS = Limits(max_bytes=1 << 20, max_depth=16, max_nodes=100_000)
 
-    Raises ScenarioError naming the shipped scenarios when neither exists.
-    """
-    text = str(name_or_path)
-    p = Path(text).expanduser()
-    if p.is_file():
-        return p
-    if p.suffix.lower() in (".yaml", ".yml") or "/" in text or p.exists():
-        if p.is_dir():
-            raise ScenarioError(f"{p}: is a directory, not a scenario file")
-        raise ScenarioError(f"{p}: no such scenario file")
-    for suffix in (".yaml", ".yml"):
-        cand = SCENARIO_DIR / f"{text}{suffix}"
-        if cand.is_file():
-            return cand
-    names = shipped_scenarios()
-    close = difflib.get_close_matches(text, names, n=1)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
-    raise ScenarioError(
-        f"no scenario '{text}' (shipped: {', '.join(names) or 'none'}; or give a YAML path){hint}"
-    )
+
+def shipped_dir() -> Traversable:
+    """The folder of the shipped scenarios: package data, ``scanfusion_cli/sim/scenarios``."""
+    return importlib.resources.files("scanfusion_cli.sim").joinpath("scenarios")
 
 
 def shipped_scenarios() -> list[str]:
-    """Names of the scenarios in ``experiments/scenarios``."""
-    if not SCENARIO_DIR.is_dir():
+    """Names of the shipped scenarios (package data, ``scanfusion_cli/sim/scenarios``)."""
+    folder = shipped_dir()
+    if not folder.is_dir():
         return []
-    return sorted(p.stem for p in SCENARIO_DIR.iterdir() if p.suffix in (".yaml", ".yml"))
+    return sorted(p.name.rsplit(".", 1)[0] for p in folder.iterdir()
+                  if p.name.endswith((".yaml", ".yml")))
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file (a path; use :func:`find_scenario` for names)."""
-    import yaml
+def _shipped(name: str) -> Traversable | None:
+    for suffix in (".yaml", ".yml"):
+        cand = shipped_dir().joinpath(f"{name}{suffix}")
+        if cand.is_file():
+            return cand
+    return None
 
-    p = Path(path)
+
+def is_explicit_path(text: str) -> bool:
+    """Whether SCENARIO names a file: it holds a slash, or ends in .yaml / .yml (``./corridor``,
+    ``runs/x.yaml``, ``corridor.yaml``); else it is a name, of a shipped scenario first."""
+    return ("/" in text or "\\" in text or text.startswith("~")
+            or text.lower().endswith((".yaml", ".yml")))
+
+
+class Located(NamedTuple):
+    """Where a scenario was found: the file, and a note when a bare name had two meanings."""
+
+    file: Path | Traversable
+    shipped: bool
+    note: str | None = None
+
+
+def locate_scenario(name_or_path: str | Path) -> Located:
+    """Resolve SCENARIO (see :func:`is_explicit_path`): an explicit path is that file; a bare
+    name is the shipped scenario of that name if there is one (the note then says when a file of
+    that name in the working directory was passed over, and how to take it), else a file of that
+    name. Raises ScenarioError naming the shipped scenarios when neither exists."""
+    text = str(name_or_path)
+    p = Path(text).expanduser()
+    if isinstance(name_or_path, Path) or is_explicit_path(text):
+        if p.is_file():
+            return Located(p, shipped=False)
+        if p.is_dir():
+            raise ScenarioError(f"{p}: is a directory, not a scenario file")
+        raise ScenarioError(f"{p}: no such scenario file")
+    ship = _shipped(text)
+    if ship is not None:
+        local = [c for c in (p, Path(f"{text}.yaml"), Path(f"{text}.yml")) if c.exists()]
+        note = None
+        if local:
+            note = (f"took the shipped scenario '{text}', not ./{local[0]}: give ./{local[0]} "
+                    f"for the file")
+        return Located(ship, shipped=True, note=note)
+    if p.is_file():
+        return Located(p, shipped=False)
+    names = shipped_scenarios()
+    close = difflib.get_close_matches(text, names, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    shown = printable(text)
+    raise ScenarioError(
+        f"no scenario '{shown}' (shipped: {', '.join(names) or 'none'}; or give a YAML path)"
+        f"{hint}")
+
+
+def find_scenario(name_or_path: str | Path) -> Path | Traversable:
+    """The YAML file of SCENARIO (see :func:`locate_scenario`)."""
+    return locate_scenario(name_or_path).file
+
+
+def load_scenario(path: str | Path | Traversable) -> Scenario:
+    """Read and validate a scenario file (a path, or a shipped one from :func:`find_scenario`).
+
+    The file is read within :data:`SCENARIO_LIMITS` (size, nesting, aliases expanded, unique
+    keys); every error is one ScenarioError naming the file.
+    """
+    p = Path(path) if isinstance(path, str) else path
+    source = str(p)
     try:
-        text = p.read_text(encoding="utf-8")
+        data, raw = load_yaml(p, source, SCENARIO_LIMITS, ScenarioError)
     except FileNotFoundError:
-        raise ScenarioError(f"{p}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as err:
-        raise ScenarioError(f"{p}: cannot read ({err})") from err
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(err, "problem", None) or str(err).splitlines()[0]
-        raise ScenarioError(f"{p}: not valid YAML{where}: {problem}") from err
-    return scenario_from_dict(data, source=str(p))
+        raise ScenarioError(f"{source}: no such scenario file") from None
+    except OSError as err:
+        raise ScenarioError(f"{source}: cannot read ({err.strerror or err})") from err
+    sc = scenario_from_dict(data, source=source)
+    return dataclasses.replace(sc, sha256=hashlib.sha256(raw).hexdigest())
 
 
 def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
@@ -460,18 +525,16 @@ class _Node:
                 ) -> int:
         v = self.raw(key, default)
         if isinstance(v, bool) or not isinstance(v, int):
-            self.p.fail(self.sub(key), f"must be an integer, got {_kind(v)} {v!r}")
-        if lo is not None and v < lo:
-            self.p.fail(self.sub(key), f"must be >= {lo}, got {v}")
-        if hi is not None and v > hi:
-            self.p.fail(self.sub(key), f"must be <= {hi}, got {v}")
+            self.p.fail(self.sub(key), f"must be an integer, got {_kind(v)} {short(v)}")
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            self.p.fail(self.sub(key), f"must be an integer in [{lo}, {hi}], got {short(v)}")
         return int(v)
 
     def text(self, key: str, default: str | None = None, *, choices: tuple[str, ...] = ()
              ) -> str:
         v = self.raw(key, default, required=default is None)
         if not isinstance(v, str) or not v:
-            self.p.fail(self.sub(key), f"must be a non-empty string, got {_kind(v)} {v!r}")
+            self.p.fail(self.sub(key), f"must be a non-empty string, got {_kind(v)} {short(v)}")
         if choices and v not in choices:
             self.p.fail(self.sub(key), f"must be one of {', '.join(choices)}, got '{v}'")
         return str(v)
@@ -479,7 +542,7 @@ class _Node:
     def flag(self, key: str, default: bool) -> bool:
         v = self.raw(key, default)
         if not isinstance(v, bool):
-            self.p.fail(self.sub(key), f"must be true or false, got {_kind(v)} {v!r}")
+            self.p.fail(self.sub(key), f"must be true or false, got {_kind(v)} {short(v)}")
         return bool(v)
 
     def vec(self, key: str, n: int, default: tuple[float, ...] | None = None, *,
@@ -511,6 +574,12 @@ class _Node:
                 self.p.fail(self.sub(str(key)), f"unknown key{hint}")
 
 
+def _num(x: float) -> str:
+    """A bound or value for a message: whole numbers in full (2147483646), others :g."""
+    x = float(x)
+    return str(int(x)) if x.is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
 def _kind(v: Any) -> str:
     if v is None:
         return "nothing"
@@ -523,38 +592,45 @@ class _Parser:
         self.source = source
 
     def fail(self, where: str, msg: str) -> Any:
-        raise ScenarioError(f"{self.source}: {where}: {msg}")
+        # a huge or odd key or value quoted: the line stays one readable line
+        raise ScenarioError(f"{self.source}: {printable(f'{where}: {msg}', 300)}")
 
     def number(self, v: Any, where: str, *, lo: float | None = None, hi: float | None = None,
                lo_open: bool = False) -> float:
+        """A finite number in [lo, hi] ((lo, hi] with lo_open); an unset bound is the scene's
+        (+-SCENE_LIMIT)."""
         if isinstance(v, bool) or not isinstance(v, _NUM):
-            self.fail(where, f"must be a number, got {_kind(v)} {v!r}")
-        x = float(v)
+            self.fail(where, f"must be a number, got {_kind(v)} {short(v)}")
+        lo = -SCENE_LIMIT if lo is None else lo
+        hi = SCENE_LIMIT if hi is None else hi
+        rng = f"{'(' if lo_open else '['}{_num(lo)}, {_num(hi)}]"
+        try:
+            x = float(v)
+        except OverflowError:  # an integer beyond float
+            self.fail(where, f"must be in {rng}, got {short(v)}")
         if not math.isfinite(x):
-            self.fail(where, f"must be finite, got {v!r}")
-        if lo is not None and (x < lo or (lo_open and x == lo)):
-            self.fail(where, f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
-        if hi is not None and x > hi:
-            self.fail(where, f"must be <= {hi:g}, got {x:g}")
+            self.fail(where, f"must be a finite number in {rng}, got {short(v)}")
+        if x < lo or (lo_open and x == lo) or x > hi:
+            self.fail(where, f"must be in {rng}, got {_num(x)}")
         return x
 
-    def vector(self, v: Any, n: int, where: str, *, lo: float | None = None
-               ) -> tuple[float, ...]:
+    def vector(self, v: Any, n: int, where: str, *, lo: float | None = None,
+               hi: float | None = None) -> tuple[float, ...]:
         if not isinstance(v, list | tuple) or len(v) != n:
-            self.fail(where, f"must be a list of {n} numbers, got {_kind(v)} {v!r}")
-        return tuple(self.number(x, f"{where}[{i}]", lo=lo) for i, x in enumerate(v))
+            self.fail(where, f"must be a list of {n} numbers, got {_kind(v)} {short(v)}")
+        return tuple(self.number(x, f"{where}[{i}]", lo=lo, hi=hi) for i, x in enumerate(v))
 
     def schedule(self, v: Any, where: str) -> Schedule:
         if isinstance(v, _NUM) and not isinstance(v, bool):
-            return Schedule((0.0,), (self.number(v, where, lo=0.0),))
+            return Schedule((0.0,), (self.number(v, where, lo=0.0, hi=MAX_SIGMA),))
         if not isinstance(v, list) or not v:
             self.fail(where, "must be a number (1/m) or a list of [t_s, sigma] keyframes")
         times: list[float] = []
         values: list[float] = []
         for i, kf in enumerate(v):
-            t, s = self.vector(kf, 2, f"{where}[{i}]")
-            if s < 0:
-                self.fail(f"{where}[{i}]", f"sigma must be >= 0, got {s:g}")
+            t, s = self.vector(kf, 2, f"{where}[{i}]", hi=MAX_DURATION_S)
+            if not 0 <= s <= MAX_SIGMA:
+                self.fail(f"{where}[{i}]", f"sigma must be in [0, {MAX_SIGMA:g}] 1/m, got {s:g}")
             if times and t <= times[-1]:
                 self.fail(f"{where}[{i}]", f"keyframe times must increase, {t:g} after "
                                            f"{times[-1]:g}")
@@ -571,8 +647,12 @@ class _Parser:
         description = root.raw("description", "")
         if not isinstance(description, str):
             self.fail("description", f"must be a string, got {_kind(description)}")
-        start = root.num("start_time_s", DEFAULT_START_TIME_S, lo=0.0)
-        duration = root.num("duration_s", required=True, lo=0.0, lo_open=True)
+        duration = root.num("duration_s", required=True, lo=0.0, lo_open=True,
+                            hi=MAX_DURATION_S)
+        # ROS stamps hold whole seconds as int32 (builtin_interfaces/Time): the run must end
+        # by 2^31 - 1 s, 2038-01-19 03:14:07 UTC
+        start = root.num("start_time_s", DEFAULT_START_TIME_S, lo=0.0,
+                         hi=math.floor(MAX_STAMP_S - duration))
 
         floor_z, floor_refl = 0.0, 0.25
         fl = root.node("floor")
@@ -732,7 +812,7 @@ class _Parser:
         wps = [self.vector(w, 2, f"{n.sub('waypoints')}[{i}]") for i, w in enumerate(wps_raw)]
         speed = n.num("speed_mps", required=True, lo=0.0, lo_open=True, hi=10.0)
         turn = math.radians(n.num("turn_rate_deg_s", 45.0, lo=0.0, lo_open=True))
-        delay = n.num("start_delay_s", 0.0, lo=0.0)
+        delay = n.num("start_delay_s", 0.0, lo=0.0, hi=MAX_DURATION_S)
         start_yaw_deg = n.raw("start_yaw_deg")
         n.done()
         for i in range(1, len(wps)):
@@ -751,8 +831,8 @@ class _Parser:
             frame_id=n.text("frame_id", d.frame_id), mount=mount,
             rate_hz=n.num("rate_hz", d.rate_hz, lo=1.0, hi=50.0),
             azimuth_step_deg=n.num("azimuth_step_deg", d.azimuth_step_deg, lo=0.01, hi=10.0),
-            range_min=n.num("range_min", d.range_min, lo=0.0),
-            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True),
+            range_min=n.num("range_min", d.range_min, lo=0.0, hi=MAX_RANGE_M),
+            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True, hi=MAX_RANGE_M),
             range_noise_m=n.num("range_noise_m", d.range_noise_m, lo=0.0, hi=10.0),
             return_mode=n.text("return_mode", d.return_mode, choices=RETURN_MODES),
             organised=n.flag("organised", d.organised),
@@ -782,8 +862,8 @@ class _Parser:
             beams=n.integer("beams", d.beams, lo=8, hi=100_000),
             beam_width_deg=n.num("beam_width_deg", d.beam_width_deg, lo=0.0, hi=90.0),
             sub_rays=n.integer("sub_rays", d.sub_rays, lo=1, hi=101),
-            range_min=n.num("range_min", d.range_min, lo=0.0),
-            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True),
+            range_min=n.num("range_min", d.range_min, lo=0.0, hi=MAX_RANGE_M),
+            range_max=n.num("range_max", d.range_max, lo=0.0, lo_open=True, hi=MAX_RANGE_M),
             range_noise_m=n.num("range_noise_m", d.range_noise_m, lo=0.0, hi=10.0),
             clutter_prob=n.num("clutter_prob", d.clutter_prob, lo=0.0, hi=1.0),
             multipath_prob=n.num("multipath_prob", d.multipath_prob, lo=0.0, hi=1.0),
@@ -829,7 +909,7 @@ class _Parser:
         out: list[Window] = []
         for key in list(n.data):
             where = n.sub(str(key))
-            t0, t1 = self.vector(n.raw(str(key)), 2, where, lo=0.0)
+            t0, t1 = self.vector(n.raw(str(key)), 2, where, lo=0.0, hi=MAX_DURATION_S)
             if t1 <= t0:
                 self.fail(where, f"must be [t0, t1] with t1 > t0, got [{t0:g}, {t1:g}]")
             if t0 >= duration:
