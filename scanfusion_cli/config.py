@@ -52,6 +52,8 @@ class ParamSpec:
     lo_open: bool = False  # lo itself is not allowed
 
     def describe_range(self) -> str:
+        if self.kind is bool:
+            return "true or false"
         if self.choices:
             return "one of " + ", ".join(self.choices)
         lo = "-inf" if self.lo is None else _fmt(self.lo)
@@ -63,7 +65,7 @@ def _fmt(v: float) -> str:
     return str(int(v)) if float(v).is_integer() else f"{v:g}"
 
 
-_T = TypeVar("_T", int, float, str)
+_T = TypeVar("_T", bool, int, float, str)
 _SPEC_KEY = "scanfusion.param"
 
 
@@ -94,6 +96,33 @@ class ExtractParams:
         "VLP-16's azimuth step at every rate it turns (0.1 deg at 5 Hz ... 0.4 deg at 20 Hz), "
         "so no bin of a ring is empty for lack of firings (an empty bin would be filled with "
         "radar by the fusion). Finer scans suit only slower LiDARs."))
+    angle_min: float = _param(-math.pi, "rad", lo=-math.pi, hi=math.pi, help=(
+        "pointcloud_to_laserscan's: the start of the scans' angular window (used when "
+        "angle_increment > 0)."))
+    angle_max: float = _param(math.pi, "rad", lo=-math.pi, hi=math.pi, help=(
+        "pointcloud_to_laserscan's: the end of the window (used when angle_increment > 0)."))
+    angle_increment: float = _param(0.0, "rad", lo=0.0, hi=math.pi, help=(
+        "0: the full circle of scan_size_param beams, each at the centre of its bin (the "
+        "default). > 0: pointcloud_to_laserscan's window instead of scan_size_param: "
+        "ceil((angle_max - angle_min) / angle_increment) beams, beam i holding the azimuths "
+        "[angle_min + i inc, angle_min + (i + 1) inc) (in float32, as that node's LaserScan "
+        "fields; points outside [angle_min, angle_max] are left out); the scans report each "
+        "beam at its bin's centre (their angle_min is angle_min + inc / 2), so beam i holds "
+        "exactly what pointcloud_to_laserscan's beam i holds."))
+    range_max: float = _param(100.0, "m", lo=0.0, hi=10_000.0, lo_open=True, help=(
+        "Points further than this are left out of the 2D cut and SLAM scans, their "
+        "range_max: the farthest a VLP-16 reports. The obstacle scans stop at "
+        "max_point_range instead (which may be larger)."))
+    use_inf: bool = _param(True, "", help=(
+        "pointcloud_to_laserscan's: a beam with no return is +inf (REP 117). false: "
+        "range_max + inf_epsilon, for consumers that cannot take inf (every scan written; "
+        "scanfusion reads such values back as no return)."))
+    inf_epsilon: float = _param(1.0, "m", lo=0.0, hi=1000.0, help=(
+        "pointcloud_to_laserscan's: with use_inf false, no return is range_max + this."))
+    scan_time: float = _param(0.0, "s", lo=0.0, hi=60.0, help=(
+        "The scans' scan_time (time_increment is scan_time x angle_increment / 2 pi, the "
+        "time between beams of a LiDAR turning once a scan). 0: the LiDAR topic's period "
+        "in the bag (1 / its rate)."))
     cut_ring: int = _param(-1, "ring", lo=-1, hi=1023, help=(
         "Ring of the 2D cut scan. -1 picks the ring whose points lie nearest the horizontal "
         "plane (ring 7 or 8 of a VLP-16, elevation -1 or +1 deg)."))
@@ -223,7 +252,7 @@ class SyncParams:
 #: The stage dataclasses and the group name `scanfusion params` files their parameters under.
 STAGES: tuple[tuple[str, type[Any]], ...] = (
     ("extract", ExtractParams), ("fusion", FusionParams), ("sync", SyncParams))
-_KINDS: dict[str, type] = {"int": int, "float": float, "str": str}
+_KINDS: dict[str, type] = {"bool": bool, "int": int, "float": float, "str": str}
 
 
 def _specs() -> tuple[ParamSpec, ...]:
@@ -277,7 +306,7 @@ class Config:
 
 def closest_name(name: str) -> str | None:
     """The valid parameter name nearest to ``name`` (case-insensitive), or None."""
-    lower = {s.lower(): s for s in SPECS}
+    lower = {s.lower(): s for s in (*SPECS, *P2L_NAMES, *P2L_ONLINE_ONLY)}
     if name.lower() in lower:
         return lower[name.lower()]
     hit = difflib.get_close_matches(name.lower(), list(lower), n=1, cutoff=0.5)
@@ -295,6 +324,15 @@ def coerce(name: str, value: Any, where: str = "") -> Any:
     if name not in SPECS:
         raise _unknown(name, where)
     spec = SPECS[name]
+    if spec.kind is bool:
+        word = str(value).strip().lower() if isinstance(value, str | int) else None
+        if isinstance(value, bool):
+            return value
+        if word in ("true", "yes", "on", "1"):
+            return True
+        if word in ("false", "no", "off", "0"):
+            return False
+        raise ConfigError(f"{where}{name} must be true or false, got {short(value)}")
     if spec.kind is str:
         if not isinstance(value, str):
             raise ConfigError(
@@ -352,8 +390,22 @@ def _parse_int(text: str) -> int:
 #: ignored, with one note.
 ROS_SYSTEM_KEYS = frozenset({"rosdistro", "rosversion", "run_id", "roslaunch", "use_sim_time",
                              "qos_overrides", "start_type_description_service"})
-#: The nodes of the original toolkit, and ROS 2's wildcards: sections of these names are ours.
-OUR_NODES = frozenset({"velodyne_to_laserscan", "scan_fusion", "**", "*"})
+#: The nodes of the original toolkit, pointcloud_to_laserscan's, and ROS 2's wildcards:
+#: sections of these names are ours.
+OUR_NODES = frozenset({"velodyne_to_laserscan", "scan_fusion", "pointcloud_to_laserscan",
+                       "pointcloud_to_laserscan_node", "**", "*"})
+#: pointcloud_to_laserscan's names of scanfusion's parameters (its min_height and max_height
+#: are the obstacle scan's band, its range_min the nearest range of every scan).
+P2L_NAMES = {"min_height": "object_height_min", "max_height": "object_height_max",
+             "range_min": "min_point_range"}
+#: pointcloud_to_laserscan's parameters that mean nothing offline (a bag's messages are all
+#: there, in order): accepted, with one note.
+P2L_ONLINE_ONLY = frozenset({"transform_tolerance", "queue_size", "concurrency_level"})
+
+
+def canonical_name(name: str) -> str:
+    """scanfusion's name of a parameter given by pointcloud_to_laserscan's name (or itself)."""
+    return P2L_NAMES.get(name, name)
 #: A parameter file larger or deeper than this is refused (see :mod:`scanfusion_cli.safeyaml`):
 #: 4 MiB holds a full `rosparam dump` of a robot with its URDF; 100,000 values once aliases are
 #: expanded hold any real dump, a few hundred bytes of nested aliases (an alias bomb) do not.
@@ -403,7 +455,9 @@ def _is_ours(section: _Section) -> bool:
     typo is reported, not ignored). Other sections are other nodes' (a full dump holds all)."""
     if not section.path or section.path.rsplit("/", 1)[-1] in OUR_NODES:
         return True
-    names = list(section.entries)
+    names = [canonical_name(n) for n in section.entries if n not in P2L_ONLINE_ONLY]
+    if not names:
+        return True  # only pointcloud_to_laserscan's online settings
     if not any(n in SPECS for n in names):
         lower = [s.lower() for s in SPECS]
         return all(difflib.get_close_matches(n.lower(), lower, n=1, cutoff=0.8) for n in names)
@@ -438,6 +492,7 @@ def read_params_file(params_file: str | Path) -> ParamsFile:
         raise ConfigError(f"{where}expected a mapping of parameter names to values")
     system: list[str] = []
     sections = _sections(data, "", system, where)
+    online: list[str] = []
     values: dict[str, Any] = {}
     given_in: dict[str, str] = {}
     others: list[str] = []
@@ -446,7 +501,11 @@ def read_params_file(params_file: str | Path) -> ParamsFile:
             others.append(sec.path)
             continue
         at = f"{where}{sec.path}: " if sec.path else where
-        for k, v in sec.entries.items():
+        for key, v in sec.entries.items():
+            if key in P2L_ONLINE_ONLY:
+                online.append(key)
+                continue
+            k = canonical_name(key)
             value = coerce(k, v, at)
             if k in values and values[k] != value:
                 raise ConfigError(
@@ -460,6 +519,9 @@ def read_params_file(params_file: str | Path) -> ParamsFile:
     if others:
         ignored.append(f"{len(others)} sections of other nodes ({_listing(others)}: no "
                        f"scanfusion parameter in them)")
+    if online:
+        ignored.append(f"pointcloud_to_laserscan's {_listing(sorted(set(online)))} (no meaning "
+                       f"offline: every message of the bag is read, in order)")
     notes = (f"{path}: ignored {' and '.join(ignored)}",) if ignored else ()
     return ParamsFile(path, values, notes)
 
@@ -514,7 +576,13 @@ def load_config(
             k, v = text.split("=", 1)
             pairs.append((k.strip(), v.strip()))
         items = pairs
-    for k, v in items:
+    for key, v in items:
+        if key in P2L_ONLINE_ONLY:
+            if notes is not None:
+                notes.append(f"--set {key}: pointcloud_to_laserscan's, no meaning offline; "
+                             f"ignored")
+            continue
+        k = canonical_name(key)
         values[k] = coerce(k, v, "--set ")
         origin[k] = "--set "
     cfg = (base or Config()).updated(values)

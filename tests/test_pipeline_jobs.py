@@ -31,6 +31,7 @@ from scanfusion_cli.cli import main
 from scanfusion_cli.config import load_config
 from scanfusion_cli.io import ros2_store
 from scanfusion_cli.pipeline import extract, fuse, runner, work, workers
+from scanfusion_cli.pipeline.work import OutputStyle
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 MS = 1_000_000
@@ -213,7 +214,7 @@ def test_workers_run_one_thread_each_and_ignore_sigint(small_bags_use_workers: N
     cfg = load_config()
     spec = workers.WorkSpec(topic="/velodyne_points", packets=False, lidar_model=None,
                             extract=cfg.extract, fusion=cfg.fusion, algorithms=("heuristic",),
-                            out_kind="mcap")
+                            out=OutputStyle("mcap"))
     ex = workers.ProcessExecutor(spec, 2)
     try:
         rng = np.random.default_rng(0)

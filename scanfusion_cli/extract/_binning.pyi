@@ -11,7 +11,8 @@ def fast_atan2(y: npt.NDArray[np.float32],
                x: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]: ...
 def scan_pass(xyz: npt.NDArray[np.float32], ring: npt.NDArray[np.uint16] | None, n: int,
               min_range: float, cut_max: float, obst_max: float, room_lo: float,
-              room_hi: float, obj_lo: float, obj_hi: float) -> dict[str, Any]: ...
+              room_hi: float, obj_lo: float, obj_hi: float, a_lo: float = ...,
+              a_hi: float = ..., inc: float = ...) -> dict[str, Any]: ...
 def pick_ring(bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
               index: npt.NDArray[np.int64], ring: npt.NDArray[np.int32],
               cut_ok: npt.NDArray[np.uint8], which: int,

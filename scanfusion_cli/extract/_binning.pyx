@@ -23,7 +23,7 @@ them; this module only computes them):
 Every kernel runs without the GIL.
 """
 
-from libc.math cimport atan2, isfinite, rint, sqrt, fabs, M_PI
+from libc.math cimport atan2, isfinite, rint, sqrt, fabs, INFINITY, M_PI
 from libc.stdint cimport int32_t, int64_t, uint16_t
 
 import numpy as np
@@ -38,6 +38,8 @@ cdef extern from "_scanpass.h":
     ctypedef struct sf_rules:
         int n
         double scale, shift, margin, cut2, obst2, room_lo, room_hi, obj_lo, obj_hi
+        int window
+        double a_lo, a_hi, inc, u_hi
     ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t m, double lo2,
                       double hi2, int64_t *idx, float *x, float *y, float *z) noexcept nogil
     void sf_bins(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *a,
@@ -58,11 +60,21 @@ cdef double _ATAN_ERR = 4e-6
 ATAN_ERR = _ATAN_ERR
 
 
-cdef sf_rules _rules(int32_t n):
+cdef sf_rules _rules(int32_t n, double a_lo=0.0, double a_hi=0.0, double inc=0.0):
+    """The bin rule: the full circle of n bins (inc = 0), or the window [a_lo, a_hi] of n bins
+    of width inc (pointcloud_to_laserscan's; see _scanpass.h)."""
     cdef sf_rules R
     R.n = n
-    R.scale = n / (2.0 * M_PI)
-    R.shift = 0.5 * n + 0.5
+    R.window = inc > 0.0
+    R.a_lo, R.a_hi, R.inc = a_lo, a_hi, inc
+    if R.window:
+        R.scale = 1.0 / inc
+        R.shift = -a_lo / inc
+        R.u_hi = (a_hi - a_lo) / inc
+    else:
+        R.scale = n / (2.0 * M_PI)
+        R.shift = 0.5 * n + 0.5
+        R.u_hi = INFINITY
     R.margin = _ATAN_ERR * R.scale + 1e-9
     return R
 
@@ -97,10 +109,12 @@ def fast_atan2(const float[::1] y, const float[::1] x):
 
 def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double min_range,
               double cut_max, double obst_max, double room_lo, double room_hi,
-              double obj_lo, double obj_hi):
+              double obj_lo, double obj_hi, double a_lo=0.0, double a_hi=0.0, double inc=0.0):
     """One pass over a cloud (module doc): the kept points and the SLAM and obstacle picks.
 
-    xyz: (N, 3) float32 metres (any strides); ring: (N,) uint16 or None.
+    xyz: (N, 3) float32 metres (any strides); ring: (N,) uint16 or None. The bins: the full
+    circle of n (inc = 0), or the window [a_lo, a_hi] of n bins of width inc (points outside
+    it are kept for nothing: their cut_ok is 0).
     Returns a dict: ``index`` (K,) int64 input index of each kept point; ``bin`` (K,) int32;
     ``r`` (K,) float32 m; ``t`` (K,) float64, z / r (the tangent of the elevation); ``ring``
     (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) uint8 1 where r2 <= cut_max^2;
@@ -151,7 +165,7 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     if rmax >= 0:
         p_rc = &rc[0]
         p_rs = &rs[0]
-    cdef sf_rules R = _rules(n)
+    cdef sf_rules R = _rules(n, a_lo, a_hi, inc)
     R.cut2 = cut_max * cut_max
     R.obst2 = obst_max * obst_max
     R.room_lo, R.room_hi, R.obj_lo, R.obj_hi = room_lo, room_hi, obj_lo, obj_hi

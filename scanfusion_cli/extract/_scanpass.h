@@ -57,17 +57,29 @@ static inline int64_t sf_selecti(int c, int64_t a, int64_t b)
 
 typedef struct {
     int n;            /* bins */
-    double scale, shift, margin;  /* bin rule: u = atan2 * scale + shift; margin: the bound */
+    double scale, shift, margin;  /* fast bin rule: u = atan2 * scale + shift; margin: the bound */
     double cut2, obst2;           /* squared ranges of the cut and SLAM, of the obstacles */
     double room_lo, room_hi, obj_lo, obj_hi;
+    int window;       /* 0: the full circle, bins centred on -pi + i 2pi/n, wrapping at +-pi;
+                         1: pointcloud_to_laserscan's window [a_lo, a_hi], bin i holding
+                         [a_lo + i inc, a_lo + (i + 1) inc) */
+    double a_lo, a_hi, inc, u_hi; /* the window (rad), its increment, (a_hi - a_lo) * scale */
 } sf_rules;
 
-/* The azimuth bin of (x, y) by the double-precision rule, given a, its polynomial arctangent:
- * floor(atan2(y, x) * n / 2pi + n / 2 + 1/2), n taken back to 0, with the library's atan2
- * where a lies within the bound (margin) of a bin edge. NaN coordinates and (0, 0) give a bin
- * in [0, n) (any). */
+/* The azimuth bin of (x, y) by the double-precision rule with the library's atan2. Full circle:
+ * floor(atan2(y, x) * n / 2pi + n / 2 + 1/2), n taken back to 0; NaN coordinates and (0, 0)
+ * give a bin in [0, n) (any). Window: -1 outside [a_lo, a_hi] (and for NaN), else
+ * floor((atan2(y, x) - a_lo) / inc), a_hi itself in the last bin (as pointcloud_to_laserscan
+ * computes it, without its index past the end, its issue #14). */
 static inline int sf_bin_exact(const sf_rules *R, float x, float y)
 {
+    if (R->window) {
+        double a = atan2((double)y, (double)x);
+        if (!(a >= R->a_lo && a <= R->a_hi))
+            return -1;
+        int b = (int)((a - R->a_lo) / R->inc);
+        return b >= R->n ? R->n - 1 : b;
+    }
     double u = atan2((double)y, (double)x) * R->scale + R->shift;  /* >= 0.5 */
     if (!(u > 0.0 && u < R->n + 1.0))
         u = 0.0;  /* NaN or infinite coordinates: any bin */
@@ -75,12 +87,15 @@ static inline int sf_bin_exact(const sf_rules *R, float x, float y)
     return b - ((b >= R->n) ? R->n : 0);
 }
 
+/* The bin by a, the polynomial arctangent of (x, y), where a lies farther than the bound
+ * (margin, in bins) from a bin edge and from the window's ends; else by sf_bin_exact. */
 static inline int sf_bin(const sf_rules *R, float a, float x, float y)
 {
-    double u = a * R->scale + R->shift;  /* in [0.5 - 1e-3, n + 0.5 + 1e-3] */
-    int b = (int)u;  /* u > 0: truncation is floor */
+    double u = a * R->scale + R->shift;  /* full circle: in [0.5 - 1e-3, n + 0.5 + 1e-3] */
+    int b = (int)u;  /* u > 0 where it is used: truncation is floor */
     double f = u - (double)b;
-    if (!(f >= R->margin && f <= 1.0 - R->margin))  /* near an edge, or NaN */
+    if (!(f >= R->margin && f <= 1.0 - R->margin && u >= R->margin
+          && u <= R->u_hi - R->margin))  /* near an edge or an end, or NaN */
         return sf_bin_exact(R, x, y);
     return b - ((b >= R->n) ? R->n : 0);
 }
@@ -106,11 +121,12 @@ SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restr
 {
     const int n = R->n;
     const double scale = R->scale, shift = R->shift, lo = R->margin, hi = 1.0 - R->margin;
+    const double u_top = R->u_hi - R->margin;
     for (ptrdiff_t j = 0; j < k; j++) {
         double u = a[j] * scale + shift;
         int b = (int)u;
         double f = u - (double)b;
-        near[j] = !((f >= lo) & (f <= hi));
+        near[j] = !((f >= lo) & (f <= hi) & (u >= lo) & (u <= u_top));
         bins[j] = b - ((b >= n) ? n : 0);
         double r2 = (double)x[j] * x[j] + (double)y[j] * y[j];
         double rd = sqrt(r2);
@@ -140,12 +156,18 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
 {
     for (ptrdiff_t j = 0; j < k; j++) {
         int b = bins[j];
+        unsigned char fl = flags[j];
         if (near[j]) {
             b = sf_bin_exact(R, x[j], y[j]);
             bins[j] = b;
+            if (b < 0) {  /* outside the window: in no scan */
+                flags[j] = 0;
+                ring_out[j] = -1;
+                bins[j] = 0;
+                continue;
+            }
         }
         float r = r_in[j];
-        unsigned char fl = flags[j];
         int64_t i = idx[j];
         int rg = -1;
         if (ring) {

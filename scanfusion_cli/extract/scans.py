@@ -3,7 +3,8 @@
 :func:`extract_scans` returns the cut (one ring), the SLAM scan (per azimuth bin the furthest
 point between the room heights), the obstacle scan (the nearest point between the object heights,
 within ``max_point_range``) and the obstacle scan without the beams on walls. Every scan has
-``scan_size_param`` beams over [-pi, pi) (``full_circle``); ranges are float32 horizontal
+``scan_size_param`` beams over [-pi, pi) (``full_circle``), or pointcloud_to_laserscan's window
+(below); ranges are float32 horizontal
 distances ``sqrt(x^2 + y^2)``, +inf where a bin has no point; intensities are 1.0 on a RANSAC
 line, else 0.0. Choices, and why:
 
@@ -22,6 +23,13 @@ bin 0 holds [-pi, -pi + inc/2) and [pi - inc/2, pi], so both -pi and +pi; no azi
 past the end (pointcloud_to_laserscan issue #14). The rule is evaluated in double precision:
 bin = floor(atan2(y, x) n / (2 pi) + n / 2 + 1/2), n taken back to 0 (a real VLP-16's azimuths
 lie on a 0.01 deg grid, so many points sit a hair from an edge; float32 misplaced them).
+
+pointcloud_to_laserscan's window (``angle_increment > 0``, :func:`scan_grid`): beam i holds
+the azimuths [angle_min + i inc, angle_min + (i + 1) inc), in float32 as that node's LaserScan
+fields are, ceil((angle_max - angle_min) / inc) beams, points outside [angle_min, angle_max]
+left out of every scan and an azimuth of exactly angle_max in the last beam. The scans report
+each beam at its bin's centre (angle_min + inc / 2 for beam 0), pointcloud_to_laserscan at its
+bin's start: the same points go into beam i of both, reported half a bin apart.
 
 Per-bin selection: the SLAM scan keeps the furthest point of a bin, the obstacle scan and the
 cut the nearest; of equal ranges the later point of the cloud.
@@ -146,6 +154,44 @@ class EmptyScanWarning(ScanWarning):
 
 class CutBandWarning(ScanWarning):
     """The cloud has no laser ring near horizontal: the 2D cut is a band of elevations."""
+
+
+class Grid(NamedTuple):
+    """The beams of the virtual scans: ``n`` beams, beam i at ``angle_min + i * increment``
+    (its bin's centre, radians). ``window`` is pointcloud_to_laserscan's (lo, hi) when its
+    parameters are given (beam i then holds the azimuths [lo + i inc, lo + (i + 1) inc), as
+    float32 values like that node's LaserScan fields), else None: the full circle, bins centred
+    on the beams, wrapping at +-pi."""
+
+    n: int
+    angle_min: float
+    increment: float
+    window: tuple[float, float] | None
+
+
+def scan_grid(params: ExtractParams) -> Grid:
+    """The virtual scans' beams for ``params`` (see :class:`Grid` and the module doc, "Bins")."""
+    inc_p = float(params.angle_increment)
+    if inc_p <= 0.0:
+        n = int(params.scan_size_param)
+        if n < 1:
+            raise ConfigError(f"scan_size_param must be at least 1, got {n}")
+        return Grid(n, *full_circle(n), None)
+    lo, hi, inc = (np.float32(params.angle_min), np.float32(params.angle_max),
+                   np.float32(inc_p))
+    if not hi > lo:
+        raise ConfigError(f"angle_max ({params.angle_max:g}) must be above angle_min "
+                          f"({params.angle_min:g})")
+    n = int(np.ceil(np.float32(hi - lo) / inc))  # as pointcloud_to_laserscan, in float32
+    if not 1 <= n <= MAX_BEAMS:
+        raise ConfigError(f"(angle_max - angle_min) / angle_increment gives {n} beams; "
+                          f"at most {MAX_BEAMS} (a coarser angle_increment)")
+    lo64, hi64, inc64 = float(lo), float(hi), float(inc)
+    return Grid(n, lo64 + 0.5 * inc64, inc64, (lo64, hi64))
+
+
+MAX_BEAMS = 100_000
+"""The most beams a virtual scan may have (as scan_size_param's range)."""
 
 
 class VirtualScans(NamedTuple):
@@ -333,34 +379,37 @@ def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
 
 def _scan(
     cloud: Cloud,
-    n: int,
+    grid: Grid,
     ranges: F32,
     intensities: F32,
     range_min: float,
     range_max: float,
     extra: dict[str, object],
+    scan_time: float,
 ) -> Scan:
-    angle_min, inc = full_circle(n)
     return Scan(
         stamp_ns=cloud.stamp_ns,
         frame_id=cloud.frame_id,
-        angle_min=angle_min,
-        angle_increment=inc,
+        angle_min=grid.angle_min,
+        angle_increment=grid.increment,
         ranges=ranges,
         intensities=intensities,
         range_min=range_min,
         range_max=range_max,
+        scan_time=scan_time,
+        # the time between beams of a LiDAR turning once a scan_time
+        time_increment=scan_time * grid.increment / (2.0 * math.pi),
         extra=extra,
     )
 
 
-def _fit(b: _Beams, params: ExtractParams, n: int) -> LineSet:
+def _fit(b: _Beams, params: ExtractParams, grid: Grid) -> LineSet:
     """RANSAC lines of one scan's points (module doc, "Lines"): runs with gaps of at most
     RUN_GAP_BEAMS bins, or longer where occluded (the empty beams are open rays), spanning
     MIN_CHORD_FACTOR band thicknesses. Two points k bins apart are (k - 1) to (k + 1) increments
     apart in bearing, hence the + 1."""
-    inc = 2.0 * math.pi / n
-    empty = np.ones(n, dtype=bool)
+    inc = grid.increment
+    empty = np.ones(grid.n, dtype=bool)
     empty[b.beams] = False
     return fit_lines(
         b.xy,
@@ -372,7 +421,7 @@ def _fit(b: _Beams, params: ExtractParams, n: int) -> LineSet:
         max_gap_angle=(RUN_GAP_BEAMS + 1) * inc,
         occlusion=True,
         min_chord=MIN_CHORD_FACTOR * 2.0 * params.distanceThreshold,
-        open_bearings=-math.pi + inc * np.flatnonzero(empty),
+        open_bearings=grid.angle_min + inc * np.flatnonzero(empty),
     )
 
 
@@ -389,18 +438,18 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
     Warns with :class:`EmptyScanWarning` when the SLAM scan is empty although the cloud has valid
     points (height limits that miss the cloud), and when ``cut_ring`` is not in the cloud.
     """
-    n = int(params.scan_size_param)
-    if n < 1:
-        raise ConfigError(f"scan_size_param must be at least 1, got {n}")
+    grid = scan_grid(params)
+    n = grid.n
     xyz = np.asarray(cloud.xyz, dtype=np.float32).reshape(-1, 3)
     ring = None if cloud.ring is None else np.asarray(cloud.ring, dtype=np.uint16).reshape(-1)
     if ring is not None and ring.shape[0] != xyz.shape[0]:
         raise ConfigError(f"the cloud has {xyz.shape[0]} points but {ring.shape[0]} rings")
+    lo, hi = grid.window or (0.0, 0.0)
     k = _binning.scan_pass(
-        xyz, ring, n, float(params.min_point_range), LIDAR_RANGE_MAX,
+        xyz, ring, n, float(params.min_point_range), float(params.range_max),
         float(params.max_point_range), float(params.room_height_min),
         float(params.room_height_max), float(params.object_height_min),
-        float(params.object_height_max))
+        float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0)
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
                  k["ring_count"], k["ring_tsum"])
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
@@ -422,8 +471,8 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
             stacklevel=2,
         )
 
-    cut_lines = _fit(cut, params, n)
-    slam_lines = _fit(slam, params, n)
+    cut_lines = _fit(cut, params, grid)
+    slam_lines = _fit(slam, params, grid)
     wall_at = slam_lines.near(
         obst.xy, params.distanceThreshold, WALL_MARGIN_FACTOR * params.distanceThreshold
     )
@@ -439,23 +488,25 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
         "points": slam.xy,
         "wall_beams": wall_beams,
     }
+    rmax = float(params.range_max)
+    st = float(params.scan_time)
     return VirtualScans(
         cut=_scan(
-            cloud, n, cut.ranges, _line_intensities(cut, cut_lines),
-            params.min_point_range, LIDAR_RANGE_MAX,
-            {"lines": cut_lines, "beams": cut.beams, "points": cut.xy},
+            cloud, grid, cut.ranges, _line_intensities(cut, cut_lines),
+            params.min_point_range, rmax,
+            {"lines": cut_lines, "beams": cut.beams, "points": cut.xy}, st,
         ),
         slam=_scan(
-            cloud, n, slam.ranges, _line_intensities(slam, slam_lines),
-            params.min_point_range, LIDAR_RANGE_MAX,
-            {"lines": slam_lines, "beams": slam.beams, "points": slam.xy},
+            cloud, grid, slam.ranges, _line_intensities(slam, slam_lines),
+            params.min_point_range, rmax,
+            {"lines": slam_lines, "beams": slam.beams, "points": slam.xy}, st,
         ),
         obstacles=_scan(
-            cloud, n, obst.ranges, obst_int,
-            params.min_point_range, params.max_point_range, obst_extra,
+            cloud, grid, obst.ranges, obst_int,
+            params.min_point_range, params.max_point_range, obst_extra, st,
         ),
         obstacles_without_walls=_scan(
-            cloud, n, free_ranges, np.zeros(n, dtype=np.float32),
-            params.min_point_range, params.max_point_range, dict(obst_extra),
+            cloud, grid, free_ranges, np.zeros(n, dtype=np.float32),
+            params.min_point_range, params.max_point_range, dict(obst_extra), st,
         ),
     )

@@ -53,6 +53,7 @@ from scanfusion_cli.pipeline.work import (
     Encoded,
     FrameOut,
     FusedOut,
+    OutputStyle,
     encode_scan,
     frame_stamp,
     passthrough,
@@ -82,6 +83,7 @@ class RunPlan:
     namespace: str | None
     window_ns: tuple[int | None, int | None]
     total: int  # LiDAR frames expected (for progress; an estimate with a window)
+    scan_time: float = 0.0  # s: the scans' scan_time (the parameter, or the LiDAR's period)
 
     @property
     def config(self) -> Config:
@@ -250,6 +252,8 @@ class FrameLoop:
         self.keep_going = plan.options.keep_going
         self.by_log = cfg.sync.sync_clock == "log"
         self.encode = encoder_for(writer.kind)
+        self.out = OutputStyle(writer.kind, bool(cfg.extract.use_inf),
+                               float(cfg.extract.inf_epsilon))
         self.store = ros2_store()
         self.pairer = Pairer(int(cfg.sync.sync_tolerance * 1e9), int(DECIDE_LAG_S * 1e9))
         self.clocks = ClockCheck()
@@ -287,7 +291,7 @@ class FrameLoop:
             except Bad as err:
                 return RadarEvent(seq, m.log_time_ns, None, b"", err)
             t1 = time.perf_counter()
-            data = encode_scan(fixed, self.writer.kind)
+            data = encode_scan(fixed, self.out)
             self.tally.add_time("radar", t1 - t0)
             self.tally.add_time("write", time.perf_counter() - t1)
             return RadarEvent(seq, m.log_time_ns, fixed, data, None)

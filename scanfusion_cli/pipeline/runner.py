@@ -20,6 +20,7 @@ from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, METADATA_NAME,
 from scanfusion_cli.pipeline.loop import EndEvent, FinalEvent, FrameLoop, RunPlan
 from scanfusion_cli.pipeline.options import PASSTHROUGH_TYPES, PipelineError, RunOptions
 from scanfusion_cli.pipeline.result import RunResult
+from scanfusion_cli.pipeline.work import OutputStyle
 from scanfusion_cli.pipeline.workers import (
     Executor,
     InlineExecutor,
@@ -108,7 +109,23 @@ def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
                                 f"is {dur * 1e-9:.3f} s long (from its first message)")
         end = dur + 1 if window[1] is None else min(window[1] - info.start_ns, dur + 1)
         total = round(lidar.count * (end - start) / (dur + 1))
-    return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total)
+    scan_time = opts.config.extract.scan_time or lidar_period(bag, lidar.name, lidar.count)
+    return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total,
+                   scan_time)
+
+
+def lidar_period(bag: Any, topic: str, count: int) -> float:
+    """s: the period of ``topic`` in the bag, its messages' span over their count - 1 (from
+    the bag's index; 0 when it has fewer than 2 messages or no span can be read)."""
+    from scanfusion_cli.errors import ScanfusionError
+
+    if count < 2:
+        return 0.0
+    try:
+        first, last = bag.topic_spans()[topic]
+    except (ScanfusionError, OSError, KeyError):
+        return 0.0
+    return max(0.0, (last - first) * 1e-9 / (count - 1))
 
 
 def _fused(strategy: str, namespace: str | None) -> list[str]:
@@ -160,14 +177,23 @@ def _metadata(plan: RunPlan) -> dict[str, str]:
     }
 
 
+def output_style(plan: RunPlan, kind: str) -> OutputStyle:
+    """How the run writes its scans (format ``kind``)."""
+    e = plan.config.extract
+    return OutputStyle(kind, bool(e.use_inf), float(e.inf_epsilon))
+
+
 def _executor(plan: RunPlan, kind: str) -> Executor:
     import multiprocessing
 
     opts = plan.options
     spec = WorkSpec(topic=plan.lidar.name,
                     packets=plan.lidar.msgtype == "velodyne_msgs/msg/VelodyneScan",
-                    lidar_model=opts.lidar_model, extract=plan.config.extract,
-                    fusion=plan.config.fusion, algorithms=opts.algorithms, out_kind=kind)
+                    lidar_model=opts.lidar_model,
+                    # scan_time 0 is the LiDAR's period (the stored config keeps the 0)
+                    extract=replace(plan.config.extract, scan_time=plan.scan_time),
+                    fusion=plan.config.fusion, algorithms=opts.algorithms,
+                    out=output_style(plan, kind))
     workers = min(opts.jobs, plan.total // MIN_FRAMES_PER_WORKER)
     if workers < 2 or multiprocessing.current_process().daemon:
         return InlineExecutor(spec)  # (a daemon process may not start workers)

@@ -19,7 +19,7 @@ import time
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -38,14 +38,34 @@ LASERSCAN = "sensor_msgs/msg/LaserScan"
 Encoded = bytes | Scan | Any
 
 
-def encode_scan(scan: Scan, kind: str) -> bytes | Scan:
-    """A scan as the output of format ``kind`` stores it, the LaserScan's bytes written
-    directly (io.messages.scan_cdr / scan_ros1: what the writer's serialiser gives for
-    scan_to_msg); the scan itself when a stamp does not fit the format."""
+class OutputStyle(NamedTuple):
+    """How the scans are written: the output format (io.writer.FORMATS) and
+    pointcloud_to_laserscan's use_inf / inf_epsilon (a beam with no return is +inf, or the
+    scan's range_max + inf_epsilon)."""
+
+    kind: str
+    use_inf: bool = True
+    inf_epsilon: float = 1.0
+
+
+def styled(scan: Scan, out: OutputStyle) -> Scan:
+    """The scan as written: with use_inf false, no return is range_max + inf_epsilon."""
+    if out.use_inf:
+        return scan
+    r = np.array(scan.ranges, dtype=np.float32)
+    r[~np.isfinite(r)] = np.float32(float(scan.range_max) + out.inf_epsilon)
+    return replace(scan, ranges=r)
+
+
+def encode_scan(scan: Scan, out: OutputStyle) -> bytes | Scan:
+    """A scan as the output stores it (styled), the LaserScan's bytes written directly
+    (io.messages.scan_cdr / scan_ros1: what the writer's serialiser gives for scan_to_msg);
+    the styled scan itself when a stamp does not fit the format."""
     from scanfusion_cli.io.messages import scan_cdr, scan_ros1
 
+    scan = styled(scan, out)
     try:
-        if kind != "bag":
+        if out.kind != "bag":
             return scan_cdr(scan)
         if not -(2**31) <= scan.stamp_ns // 1_000_000_000 < 2**31:
             return scan  # scan_ros1 would take a uint32 second, the store's serialiser not
@@ -113,9 +133,9 @@ def frame_stamp(msg: Any, log_ns: int) -> int | None:
 
 
 def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model: str | None,
-                params: ExtractParams, out_kind: str) -> FrameOut:
+                params: ExtractParams, out: OutputStyle) -> FrameOut:
     """Decode one LiDAR message and make its four virtual scans (see :class:`FrameOut`);
-    out_kind: the output format the scans are serialised for (io.writer.FORMATS)."""
+    out: how the scans are serialised."""
     from scanfusion_cli.extract import extract_scans
     from scanfusion_cli.extract.scans import ScanWarning
     from scanfusion_cli.io import cloud_from_msg, decode_scan_msg
@@ -146,7 +166,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
         beams.append(int(np.isfinite(sc.ranges).sum()))
         ls = sc.extra.get("lines")
         lines.append(len(ls.lines) if ls is not None else 0)
-        encoded.append(encode_scan(sc, out_kind))
+        encoded.append(encode_scan(sc, out))
     t3 = time.perf_counter()
     return FrameOut(
         None, frame_id=cloud.frame_id, stamp_ns=stamp,
@@ -157,7 +177,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
 
 
 def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
-               algorithms: tuple[str, ...], params: FusionParams, out_kind: str) -> FusedOut:
+               algorithms: tuple[str, ...], params: FusionParams, out: OutputStyle) -> FusedOut:
     """Every strategy's three fused scans of one frame (all or none: a strategy that fails
     leaves the frame without fused scans)."""
     from scanfusion_cli.fusion import STRATEGIES
@@ -177,7 +197,7 @@ def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
         seconds.append((f"fuse:{a}", t1 - t0))
         t0 = t1
     counts = tuple(source_counts(fs.intensities) for fs in fused)
-    encoded = tuple(encode_scan(fs, out_kind) for fs in fused)
+    encoded = tuple(encode_scan(fs, out) for fs in fused)
     seconds.append(("write", time.perf_counter() - t0))
     return FusedOut(None, encoded, counts, tuple(seconds))
 

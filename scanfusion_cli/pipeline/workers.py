@@ -31,7 +31,13 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from scanfusion_cli.config import ExtractParams, FusionParams
-from scanfusion_cli.pipeline.work import FrameOut, FusedOut, fuse_frame, lidar_frame
+from scanfusion_cli.pipeline.work import (
+    FrameOut,
+    FusedOut,
+    OutputStyle,
+    fuse_frame,
+    lidar_frame,
+)
 from scanfusion_cli.types import Scan
 
 #: Environment variables that cap the thread pools numpy's BLAS and OpenMP start.
@@ -53,7 +59,7 @@ class WorkSpec:
     extract: ExtractParams
     fusion: FusionParams
     algorithms: tuple[str, ...]
-    out_kind: str  # the output format, for io.writer.encoder_for
+    out: OutputStyle  # how the scans are written
     #: the main process's warnings.filters, pickled (so warnings count alike); b"": none
     warning_filters: bytes = b""
 
@@ -61,13 +67,13 @@ class WorkSpec:
 def compute_frame(spec: WorkSpec, msg: Any, log_ns: int) -> FrameOut:
     return lidar_frame(msg, log_ns=log_ns, topic=spec.topic, packets=spec.packets,
                        lidar_model=spec.lidar_model, params=spec.extract,
-                       out_kind=spec.out_kind)
+                       out=spec.out)
 
 
 def compute_fusion(spec: WorkSpec, frame: FrameOut, radar: Scan) -> FusedOut:
     assert frame.scans is not None
     return fuse_frame(frame.scans, frame.stamp_ns, radar, algorithms=spec.algorithms,
-                      params=spec.fusion, out_kind=spec.out_kind)
+                      params=spec.fusion, out=spec.out)
 
 
 class Job:
