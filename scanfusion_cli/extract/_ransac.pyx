@@ -457,18 +457,9 @@ def max_draws(Py_ssize_t n_points, Py_ssize_t need, Py_ssize_t h):
     return 2 * h * (n_points // max(need, 1) + 2)
 
 
-def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
-        double nr_points_factor, const double[::1] draws, double max_gap, bint occlusion,
-        double chord, double clear_factor, const double[::1] open_bearings):
-    """Sequential RANSAC over (N, 2) float64 points (see the ransac module); max_gap < 0: no
-    runs (infinite lines). ``draws``: the uniform draws of the seed's generator, at least
-    :func:`max_draws` of them. Stops when fewer than max(nr_points_factor * finite points,
-    need) points are left. Returns (labels (N,) int32, lines (K, 3) float64 (nx, ny, c) with
-    c >= 0, segments (K, 2, 2) float64, inlier counts (K,) int64)."""
-    cdef Py_ssize_t n_in = pts.shape[0], i, j, n0 = 0, n_open = open_bearings.shape[0]
-    labels = np.full(n_in, -1, dtype=np.int32)
-    cdef int32_t[::1] lab = labels
-    # 1. the finite points, their bearings; the open rays' bearings in [-pi, pi)
+cdef tuple _finite(const double[:, ::1] pts):
+    """(input indices of the finite points (n0,) int64, n0)."""
+    cdef Py_ssize_t n_in = pts.shape[0], i, n0 = 0
     fin_np = np.empty(n_in, dtype=np.int64)
     cdef int64_t[::1] fin = fin_np
     for i in range(n_in):
@@ -476,11 +467,17 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
                 and fabs(pts[i, 1]) != INFINITY:
             fin[n0] = i
             n0 += 1
-    if n0 < 2:
-        return labels, np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
-    if draws.shape[0] < max_draws(n0, need, h):
-        raise ValueError("fewer uniform draws than a fit can consume")
-    cdef double min_left = max(nr_points_factor * n0, <double>need)
+    return fin_np, n0
+
+
+cdef _Fit _scan(const double[:, ::1] pts, const int64_t[::1] fin, Py_ssize_t n0,
+                const double[::1] open_bearings, bint with_rays, double max_gap,
+                int64_t[::1] idx):
+    """Step 0, the scan: the n0 finite points and (with_rays) the open rays (bearings taken to
+    [-pi, pi)) in bearing order; the working points centred on their median (robust to absurd
+    points); the holes (a bearing gap of more than max_gap before an entry, the first's across
+    the seam). idx: (n0,) receives the input index of each working point."""
+    cdef Py_ssize_t n_open = open_bearings.shape[0] if with_rays else 0, i, j, p = 0
     bearing_np = np.empty(n0 + n_open, dtype=np.float64)
     cdef double[::1] bearing = bearing_np
     cdef double b
@@ -493,28 +490,16 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
         while b < -M_PI:
             b += TWO_PI
         bearing[n0 + i] = b
-    if not (occlusion and max_gap >= 0.0):
-        n_open = 0
-        bearing_np = bearing_np[:n0]
-        bearing = bearing_np
-    seq = np.argsort(bearing_np, kind="stable")  # the scan: points and open rays by bearing
+    seq = np.argsort(bearing_np, kind="stable")
     cdef int64_t[::1] sq = seq
     cdef Py_ssize_t S = n0 + n_open
-    # 2. the working points in bearing order, centred on their median
     F = _Fit()
-    F.qx = np.empty(n0)
-    F.qy = np.empty(n0)
-    F.th = np.empty(n0)
-    F.rg = np.empty(n0)
+    F.qx, F.qy, F.th, F.rg = np.empty(n0), np.empty(n0), np.empty(n0), np.empty(n0)
     F.key = np.empty(n0, dtype=np.int64)
-    idx_np = np.empty(n0, dtype=np.int64)
-    cdef int64_t[::1] idx = idx_np  # input index of each working point
-    F.ex = np.zeros(S)
-    F.ey = np.zeros(S)
+    F.ex, F.ey = np.zeros(S), np.zeros(S)
     F.is_open = np.zeros(S, dtype=np.uint8)
     F.hole = np.zeros(S, dtype=np.uint8)
     F.S = S
-    cdef Py_ssize_t p = 0
     for j in range(S):
         i = sq[j]
         if i < n0:
@@ -524,22 +509,26 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
             p += 1
         else:
             F.is_open[j] = 1
-    cdef double cx = _median(pts, idx, n0, 0), cy = _median(pts, idx, n0, 1)  # robust
+    cdef double cx = _median(pts, idx, n0, 0), cy = _median(pts, idx, n0, 1)
     for p in range(n0):
         F.rg[p] = hypot(pts[idx[p], 0], pts[idx[p], 1])
         F.qx[p] = pts[idx[p], 0] - cx
         F.qy[p] = pts[idx[p], 1] - cy
         F.ex[F.key[p]] = F.qx[p]
         F.ey[F.key[p]] = F.qy[p]
-    F.sx = -cx
-    F.sy = -cy
-    # holes: the bearing gap before each entry (the first's across the seam) exceeds max_gap
+    F.sx, F.sy = -cx, -cy
     cdef double prev
-    if max_gap >= 0.0 and occlusion:
+    if with_rays:
         for j in range(S):
             prev = bearing[sq[j - 1]] if j else bearing[sq[S - 1]] - TWO_PI
             F.hole[j] = (bearing[sq[j]] - prev) > max_gap
-    # 3. the rules
+    return F
+
+
+cdef void _rules(_Fit F, Py_ssize_t need, Py_ssize_t h, double thr, double max_gap,
+                 bint occlusion, double chord, double clear_factor):
+    """The rules of the search, and its scratch for n0 working points and h hypotheses."""
+    cdef Py_ssize_t n0 = F.qx.shape[0]
     F.R.runs = max_gap >= 0.0
     F.R.occlusion = occlusion and max_gap >= 0.0
     F.R.max_gap = max_gap
@@ -558,44 +547,68 @@ def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
     F.counts = np.empty(h, dtype=np.int64)
     F.hyp = np.empty((h, 3), dtype=np.float64)
     F.by_count = np.empty(n0 + 2, dtype=np.int64)
-    F.ax = np.empty(n0)
-    F.ay = np.empty(n0)
-    F.fx = np.empty(n0, dtype=np.float32)
-    F.fy = np.empty(n0, dtype=np.float32)
+    F.ax, F.ay = np.empty(n0), np.empty(n0)
+    F.fx, F.fy = np.empty(n0, dtype=np.float32), np.empty(n0, dtype=np.float32)
     F.mask = np.empty(n0, dtype=np.uint8)
+
+
+cdef tuple _accept(_Fit F, const double[:, ::1] pts, const int64_t[::1] idx, Py_ssize_t k,
+                   Line L, int32_t line_no, int32_t[::1] labels, unsigned char[::1] free_):
+    """Step 5, accept: the line of the k members uncentred (c >= 0), its segment (the
+    projections of its extreme members), the members' labels; the members leave the working
+    set. Returns ((nx, ny, c), (x0, y0, x1, y1))."""
+    cdef double c = -L.e + L.nx * (-F.sx) + L.ny * (-F.sy), nx = L.nx, ny = L.ny, t
+    cdef double t0 = INFINITY, t1 = -INFINITY
+    cdef Py_ssize_t j, p
+    if c < 0.0:
+        nx, ny, c = -nx, -ny, -c
+    for j in range(k):
+        p = F.best_members[j]
+        t = -ny * pts[idx[p], 0] + nx * pts[idx[p], 1]
+        t0 = min(t0, t)
+        t1 = max(t1, t)
+        labels[idx[p]] = line_no
+        free_[p] = 0
+    cdef double fx = c * nx, fy = c * ny
+    return (nx, ny, c), (fx + t0 * -ny, fy + t0 * nx, fx + t1 * -ny, fy + t1 * nx)
+
+
+def fit(const double[:, ::1] pts, Py_ssize_t need, Py_ssize_t h, double thr,
+        double nr_points_factor, const double[::1] draws, double max_gap, bint occlusion,
+        double chord, double clear_factor, const double[::1] open_bearings):
+    """Sequential RANSAC over (N, 2) float64 points (see the ransac module); max_gap < 0: no
+    runs (infinite lines). ``draws``: the uniform draws of the seed's generator, at least
+    :func:`max_draws` of them. Stops when fewer than max(nr_points_factor * finite points,
+    need) points are left. Returns (labels (N,) int32, lines (K, 3) float64 (nx, ny, c) with
+    c >= 0, segments (K, 2, 2) float64, inlier counts (K,) int64)."""
+    labels = np.full(pts.shape[0], -1, dtype=np.int32)
+    fin, n0 = _finite(pts)
+    if n0 < 2:
+        return labels, np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
+    if draws.shape[0] < max_draws(n0, need, h):
+        raise ValueError("fewer uniform draws than a fit can consume")
+    idx = np.empty(n0, dtype=np.int64)
+    F = _scan(pts, fin, n0, open_bearings, occlusion and max_gap >= 0.0, max_gap, idx)
+    _rules(F, need, h, thr, max_gap, occlusion, chord, clear_factor)
     free_np = np.ones(n0, dtype=np.uint8)
-    cdef unsigned char[::1] free_ = free_np
-    _set_alive(F, free_, n0)
+    _set_alive(F, free_np, n0)
+    cdef double min_left = max(nr_points_factor * n0, <double>need)
     lines, segments, counts = [], [], []
     cdef Py_ssize_t winner = 0, score, k, step = 0
     cdef Line L
-    cdef double c, t, t0, t1, fx, fy, nx, ny
     while F.m >= min_left and F.m >= 2:
         with nogil:
-            _draw(F, &draws[2 * h * step], h)
+            _draw(F, &draws[2 * h * step], h)  # 1. draw
             step += 1
-            score = _score(F, h, &winner)
-            k = _refit(F, score, &L) if score >= need else 0
+            score = _score(F, h, &winner)  # 2. score
+            k = _refit(F, score, &L) if score >= need else 0  # 3. refit, 4. recheck
         if k == 0:
             break
-        # 5. accept: the line uncentred, its segment, the labels; the points leave
-        c = -L.e + L.nx * cx + L.ny * cy
-        nx, ny = L.nx, L.ny
-        if c < 0.0:
-            nx, ny, c = -nx, -ny, -c
-        t0, t1 = INFINITY, -INFINITY
-        for j in range(k):
-            p = F.best_members[j]
-            t = -ny * pts[idx[p], 0] + nx * pts[idx[p], 1]
-            t0 = min(t0, t)
-            t1 = max(t1, t)
-            lab[idx[p]] = len(lines)
-            free_[p] = 0
-        fx, fy = c * nx, c * ny
-        segments.append((fx + t0 * -ny, fy + t0 * nx, fx + t1 * -ny, fy + t1 * nx))
-        lines.append((nx, ny, c))
+        line, seg = _accept(F, pts, idx, k, L, len(lines), labels, free_np)  # 5. accept
+        lines.append(line)
+        segments.append(seg)
         counts.append(k)
-        _set_alive(F, free_, n0)
+        _set_alive(F, free_np, n0)
     if not lines:
         return labels, np.zeros((0, 3)), np.zeros((0, 2, 2)), np.zeros(0, dtype=np.int64)
     return (labels, np.array(lines, dtype=np.float64).reshape(-1, 3),
