@@ -57,7 +57,8 @@ class Area:
         """(m,) bool: which of the (m, 2) points lie inside."""
         if self.disc is not None:
             cx, cy, r = self.disc
-            return np.asarray((pts[:, 0] - cx) ** 2 + (pts[:, 1] - cy) ** 2 <= r * r)
+            with np.errstate(over="ignore", invalid="ignore"):  # absurd ranges: outside
+                return np.asarray((pts[:, 0] - cx) ** 2 + (pts[:, 1] - cy) ** 2 <= r * r)
         assert self.polygon is not None
         poly = np.asarray(self.polygon, dtype=np.float64)
         x, y = pts[:, 0][:, None], pts[:, 1][:, None]

@@ -41,7 +41,8 @@ cdef extern from "_scanpass.h":
         int window
         double a_lo, a_hi, inc, u_hi
     ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t m, double lo2,
-                      double hi2, int64_t *idx, float *x, float *y, float *z) noexcept nogil
+                      double hi2, int64_t *idx, float *x, float *y, float *z,
+                      ptrdiff_t *n_inf) noexcept nogil
     void sf_bins(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *a,
                  int32_t *bins) noexcept nogil
     void sf_prep(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *z,
@@ -120,7 +121,7 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) uint8 1 where r2 <= cut_max^2;
     ``slam`` / ``obst``: ((n,) int64 input index per bin, -1 for none; (n,) float32 range,
     +inf for none); ``ring_count`` / ``ring_tsum``: (R,) per ring value, over the cut_ok
-    points (R = 0 without a ring field).
+    points (R = 0 without a ring field); ``infinite``: points with an infinite coordinate.
     """
     cdef Py_ssize_t i, k = 0, m = xyz.shape[0]
     cdef bint has_ring = ring is not None
@@ -171,19 +172,22 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     R.room_lo, R.room_hi, R.obj_lo, R.obj_hi = room_lo, room_hi, obj_lo, obj_hi
     cdef double lo2 = min_range * min_range
     cdef double hi2 = R.cut2 if R.cut2 > R.obst2 else R.obst2
+    cdef ptrdiff_t n_inf = 0
     cdef const char *ring_p = <const char *>&ring[0] if has_ring else NULL
     cdef Py_ssize_t ring_stride = ring.strides[0] if has_ring else 0
     with nogil:
         k = sf_keep(<const char *>&xyz[0, 0], xyz.strides[0], xyz.strides[1], m, lo2, hi2,
-                    &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0])
+                    &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0], &n_inf)
         sf_atan2f_approx(&o_xyz[1, 0], &o_xyz[0, 0], &o_xyz[3, 0], k)
         sf_prep(&R, k, &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0], &o_xyz[3, 0], &o_bin[0],
                 &o_near[0], &o_r[0], &o_t[0], &o_fl[0])
         sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_near[0], ring_p,
                       ring_stride, &o_bin[0], &o_r[0], &o_t[0], &o_fl[0], &o_ring[0], &s_i[0],
                       &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs)
-    return _pass_result(index, bins, rng, tan, rings, flags, k, slam_i, slam_r, obst_i,
-                        obst_r, r_cnt, r_sum)
+    res = _pass_result(index, bins, rng, tan, rings, flags, k, slam_i, slam_r, obst_i,
+                       obst_r, r_cnt, r_sum)
+    res["infinite"] = n_inf
+    return res
 
 
 cdef dict _pass_result(index, bins, rng, tan, rings, flags, Py_ssize_t k, slam_i, slam_r,
@@ -193,7 +197,7 @@ cdef dict _pass_result(index, bins, rng, tan, rings, flags, Py_ssize_t k, slam_i
         "index": index[:k], "bin": bins[:k], "r": rng[:k], "t": tan[:k],
         "ring": rings[:k], "cut_ok": flags[:k] & 1,
         "slam": (slam_i, slam_r), "obst": (obst_i, obst_r),
-        "ring_count": r_cnt, "ring_tsum": r_sum,
+        "ring_count": r_cnt, "ring_tsum": r_sum, "infinite": 0,
     }
 
 

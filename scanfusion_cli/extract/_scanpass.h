@@ -13,13 +13,14 @@
 
 /* Keep the points whose float64 r2 = x^2 + y^2 satisfies r2 > 0, r2 >= lo2 and r2 <= hi2 and
  * whose z is finite (NaN fails every test). xyz rows are s0 bytes apart, coordinates s1 bytes
- * apart (any alignment). Writes the kept points' input index and x, y, z; returns their count.
+ * apart (any alignment). Writes the kept points' input index and x, y, z; returns their count;
+ * n_inf: the points with an infinite coordinate (NaN is a cloud's no-return, not counted).
  */
 static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t m,
                          double lo2, double hi2, int64_t *restrict idx, float *restrict x,
-                         float *restrict y, float *restrict z)
+                         float *restrict y, float *restrict z, ptrdiff_t *restrict n_inf)
 {
-    ptrdiff_t k = 0;
+    ptrdiff_t k = 0, inf = 0;
     for (ptrdiff_t i = 0; i < m; i++) {
         const char *row = base + i * s0;
         float fx, fy, fz;
@@ -28,12 +29,16 @@ static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t
         __builtin_memcpy(&fz, row + 2 * s1, sizeof fz);
         double r2 = (double)fx * fx + (double)fy * fy;
         int ok = (r2 > 0.0) & (r2 >= lo2) & (r2 <= hi2) & (fabsf(fz) <= 3.4028235e38f);
+        /* an infinite coordinate (beyond float32 in the message): invalid, counted */
+        inf += (fabsf(fx) > 3.4028235e38f) | (fabsf(fy) > 3.4028235e38f)
+               | (fabsf(fz) > 3.4028235e38f);
         idx[k] = i;  /* written always, kept only when ok (branch-free compaction) */
         x[k] = fx;
         y[k] = fy;
         z[k] = fz;
         k += ok;
     }
+    *n_inf = inf;
     return k;
 }
 

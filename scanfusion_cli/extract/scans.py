@@ -152,6 +152,10 @@ class EmptyScanWarning(ScanWarning):
     """A virtual scan came out without a single return from a cloud that has points."""
 
 
+class InvalidPointsWarning(ScanWarning):
+    """Points with an infinite coordinate (beyond float32 in the message) were left out."""
+
+
 class CutBandWarning(ScanWarning):
     """The cloud has no laser ring near horizontal: the 2D cut is a band of elevations."""
 
@@ -452,6 +456,10 @@ def extract_scans(cloud: Cloud, params: ExtractParams) -> VirtualScans:
         float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0)
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
                  k["ring_count"], k["ring_tsum"])
+    if k["infinite"]:
+        warnings.warn(InvalidPointsWarning(
+            f"{k['infinite']} of the cloud's {xyz.shape[0]} points have an infinite coordinate "
+            f"(beyond float32 in the message): left out of every scan"), stacklevel=2)
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
         warnings.warn(cut_problem, stacklevel=2)

@@ -253,8 +253,9 @@ def _cloud_from_msg(msg: Any) -> Cloud:
             xyz.flags.writeable = False
     else:
         xyz = np.empty((n, 3), dtype=np.float32)
-        for i, a in enumerate("xyz"):
-            xyz[:, i] = pts[a]
+        with np.errstate(over="ignore", invalid="ignore"):  # beyond float32: +-inf, invalid
+            for i, a in enumerate("xyz"):
+                xyz[:, i] = pts[a]
     c_int, c_ring, c_time, c_label = lay.cols
     if lay.time_ns:
         time = (pts[lay.time].astype(np.float64) * 1e-9).astype(np.float32)
@@ -276,7 +277,16 @@ def _col(pts: npt.NDArray[Any], col: tuple[str, bool, np.dtype[Any] | None] | No
     arr = pts[name]
     if sub:
         arr = arr[:, 0]
-    return arr if cast is None else arr.astype(cast)
+    if cast is None:
+        return arr
+    if cast.kind in "iu" and arr.dtype.kind == "f":  # a float ring or label: NaN, out of range
+        info = np.iinfo(cast)
+        with np.errstate(invalid="ignore"):
+            bad = ~((arr >= info.min) & (arr <= info.max))
+        if bad.any():  # such points get the type's largest value: no real ring, no label
+            arr = np.where(bad, info.max, arr)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return arr.astype(cast)
 
 
 # --------------------------------------------------------------------------------------- scans
