@@ -348,7 +348,6 @@ def test_empty_and_all_nan_clouds(n: int) -> None:
         Cloud(0, "lidar", np.full((16 * 50, 3), np.nan, dtype=np.float32), width=50, height=16,
               ring=np.zeros(800, dtype=np.uint16)),
         Cloud(0, "lidar", np.array([[0.1, 0.1, 0.0]], dtype=np.float32)),  # too near
-        Cloud(0, "lidar", np.array([[np.inf, 1.0, 0.0]], dtype=np.float32)),
     ]
     for cloud in clouds:
         scans = _no_warnings(cloud, params)
@@ -356,6 +355,13 @@ def test_empty_and_all_nan_clouds(n: int) -> None:
             assert len(scan) == n
             assert np.all(np.isposinf(scan.ranges)) and np.all(scan.intensities == 0.0)
             assert len(scan.extra["lines"]) == 0
+    # an infinite coordinate is an invalid point: left out, and said (NaN is a no-return)
+    from scanfusion_cli.extract.scans import InvalidPointsWarning
+
+    inf = Cloud(0, "lidar", np.array([[np.inf, 1.0, 0.0], [3.0, 4.0, 0.0]], dtype=np.float32))
+    with pytest.warns(InvalidPointsWarning, match="1 of the cloud's 2 points"):
+        scans = extract_scans(inf, params)
+    assert all(np.isfinite(sc.ranges).sum() == 1 for sc in scans[:3])
 
 
 def test_a_single_point() -> None:

@@ -58,7 +58,7 @@ def test_a_ring_field_of_floats_with_nan_is_no_warning(tmp_path: Path) -> None:
     field = store.types["sensor_msgs/msg/PointField"]
 
     def float_ring(c):
-        step, fields = LAYOUTS["xyz"]
+        _, fields = LAYOUTS["xyz"]
         n = c.width * c.height
         raw = np.frombuffer(bytes(c.data), dtype=np.uint8).reshape(n, c.point_step)
         out = np.zeros((n, 16), dtype=np.uint8)
