@@ -156,13 +156,15 @@ def _fmt_duration(ns: int) -> str:
 
 
 @contextmanager
-def progress_bar(total: int, label: str, *, lines: bool = False
+def progress_bar(total: int, label: str, *, lines: bool = False, unit: str = "frames"
                  ) -> Iterator[Callable[[int, int], None] | None]:
-    """A progress callback(done, total) drawing a bar on a terminal. Elsewhere (a log, CI,
-    `tee`, nohup) None, or with ``lines`` a plain line every PROGRESS_EVERY_S seconds: done,
-    rate, ETA. ``total`` 0: the callback's own total."""
+    """A progress callback(done, total) drawing a bar on stderr when it is a terminal.
+    Elsewhere (a log, CI, `tee`, nohup) None, or with ``lines`` a plain line every
+    PROGRESS_EVERY_S seconds: "LABEL: DONE UNIT of ~TOTAL (P%), R UNIT/s, ETA M:SS".
+    ``total`` 0: the callback's own total. The one progress display of every long command
+    (fuse, extract, simulate, metrics, map, compare)."""
     if not sys.stderr.isatty():
-        yield _progress_lines(label) if lines else None
+        yield _progress_lines(label, unit) if lines else None
         return
     state: dict[str, Any] = {"done": 0, "bar": None}
 
@@ -188,7 +190,7 @@ def progress_bar(total: int, label: str, *, lines: bool = False
 PROGRESS_EVERY_S = 5.0
 
 
-def _progress_lines(label: str) -> Callable[[int, int], None]:
+def _progress_lines(label: str, unit: str = "frames") -> Callable[[int, int], None]:
     t0 = time.monotonic()
     state = {"next": t0 + PROGRESS_EVERY_S}
 
@@ -198,10 +200,10 @@ def _progress_lines(label: str) -> Callable[[int, int], None]:
             return
         state["next"] = now + PROGRESS_EVERY_S
         rate = done / (now - t0) if now > t0 else 0.0
-        line = f"{label}: {done} frames"
+        line = f"{label}: {done} {unit}"
         if total > 0:
             line += f" of ~{total} ({min(done / total, 1.0):.0%})"
-        line += f", {rate:.1f} frames/s"
+        line += f", {rate:.1f} {unit}/s"
         if total > done and rate > 0:
             line += f", ETA {_fmt_eta((total - done) / rate)}"
         _echo_err(line)
@@ -642,6 +644,25 @@ scenario_option = click.option(
          "(A_C in the odometry frame: the bag's poses place the scans).")
 
 
+def _check_outputs(outputs: Sequence[Path | None], force: bool, inputs: Sequence[Path], *,
+                   figure: Path | None = None) -> None:
+    """Before any work: each output can be written (not an input, not existing without
+    --force, ...), no two are the same file, and a figure's suffix is a format matplotlib
+    writes (one line each)."""
+    from scanfusion_cli.io.outputs import WriterError, check_output
+
+    given = [o for o in outputs if o is not None]
+    for o in given:
+        check_output(o, force, inputs=inputs)
+    names = [os.path.abspath(o) for o in given]
+    if len(set(names)) < len(names):
+        raise WriterError(f"{given[0]}: the table and the figure cannot be the same file")
+    if figure is not None:
+        from scanfusion_cli.plots import figure_format
+
+        figure_format(figure)
+
+
 def _truth(area_c: str | None, scenario: str | None,
            data: Path | Sequence[Path] | None = None
            ) -> tuple[Any, tuple[Any, ...], Any, int | None]:
@@ -675,22 +696,40 @@ def _truth(area_c: str | None, scenario: str | None,
 @scenario_option
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
               help="Write the per-frame table (.csv or .parquet).")
+@click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=None,
+              metavar="FILE",
+              help="Draw A_Radar and the LiDAR and fused shares over time, per strategy and "
+                   "scan, into FILE (.png, .svg, .pdf ... any format matplotlib writes).")
 @force_option
 def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path | None,
-            force: bool) -> None:
+            plot_path: Path | None, force: bool) -> None:
     """The document's metrics from a fused bag alone: per frame and topic the LiDAR, radar and
     fused beam counts, A_Radar, RANSAC line beams, and the points inside A_C (the aerosol
-    count); totals per topic at the end."""
-    from scanfusion_cli.metrics import evaluate, write_table
+    count); totals per topic at the end (stdout).
 
-    if output is not None:  # before the work: refuse an output that cannot be written
-        from scanfusion_cli.io.outputs import check_output
+    \b
+    --plot FILE: the figure is drawn from the per-frame table as it is saved (with -o read
+    back from that file), as evo plots saved results: `pd.read_csv(TABLE)` and
+    `scanfusion_cli.plots.metrics_figure` redraw it later."""
+    from scanfusion_cli.metrics import as_saved, evaluate, write_table
 
-        check_output(output, force, inputs=[path])
+    _check_outputs([output, plot_path], force, [path], figure=plot_path)
     area, windows, _, t0 = _truth(area_c, scenario, path)
-    ev = evaluate(path, area=area, windows=windows, t0_ns=t0)
+    with progress_bar(0, "evaluating", lines=True, unit="scans") as prog:
+        ev = evaluate(path, area=area, windows=windows, t0_ns=t0, progress=prog)
+    if plot_path is not None and not any(r["source"] == "fused" for r in ev.rows):
+        from scanfusion_cli.plots import PlotError
+
+        raise PlotError(f"{path}: no fused scan, nothing to plot (an `extract` output has no "
+                        f"fusion; `scanfusion fuse` makes one)")
     if output is not None:
         write_table(ev.to_frame(), output, force=force, inputs=[path])
+    if plot_path is not None:
+        from scanfusion_cli.plots import metrics_figure, save_figure
+
+        fig = metrics_figure(as_saved(ev.to_frame(), output),
+                             title=f"{path.name}: sources of the fused scans per frame")
+        save_figure(fig, plot_path, force=force, inputs=[path])
     tot = ev.totals()
     click.echo(f"{path}: {len(ev.rows)} scans" + (f"; A_C = {area.describe()}" if area else
                                                    "; no A_C (aerosol count not computed)"))
@@ -707,11 +746,80 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         if area:
             line += f" {r['aerosol_count']:>8d}"
         click.echo(line)
-    if output is not None:
-        click.echo(f"wrote {output}", err=True)
+    for written in (output, plot_path):
+        if written is not None:
+            click.echo(f"wrote {written}", err=True)
     if ev.damage is not None:
         click.echo(f"scanfusion: partial result: {_one_line(ev.damage)}; the table covers "
                    f"the {len(ev.rows)} scans before it", err=True)
+        sys.exit(EXIT_PARTIAL)
+
+
+# ------------------------------------------------------------------------------- compare
+COMPARE_HELP = f"""
+\b
+Runs are labelled by their file name (with parent folders where names clash). The table has
+one row per run and scan topic: run, path, input, status (ok; partial: a damaged file, its
+rows cover what could be read; failed: not a scanfusion result or unreadable, one row, the
+reason), one column per parameter whose value differs between the runs (from each file's
+`scanfusion` metadata; `scanfusion info` shows it), then topic, source, strategy, kind and
+frames, mean/median/std/min/max A_Radar over the frames, the LiDAR, radar and fused shares,
+mean returns, share on RANSAC lines and (with --area-c or --scenario) the aerosol count.
+\b
+Each file that is damaged or not a result gets one line on stderr; the others are compared.
+Exit codes: 0 all ok; {EXIT_PARTIAL} some files are damaged; {EXIT_SOME_FAILED} some could not be
+read; 1 none could (or a bad option).
+"""
+
+
+@main.command(epilog=COMPARE_HELP)
+@click.argument("paths", metavar="RESULT...", nargs=-1, required=True,
+                type=click.Path(path_type=Path, readable=False))
+@area_option
+@scenario_option
+@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+              help="Write the table (.csv or .parquet).")
+@click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=None,
+              metavar="FILE",
+              help="Draw the runs side by side into FILE (.png, .svg, .pdf ... any format "
+                   "matplotlib writes).")
+@force_option
+def compare(paths: tuple[Path, ...], area_c: str | None, scenario: str | None,
+            output: Path | None, plot_path: Path | None, force: bool) -> None:
+    """The metrics of several runs side by side, as evo_res does: per run and strategy/scan
+    the mean A_Radar (and its spread over the frames), the LiDAR, radar and fused shares and
+    with an area the aerosol count, as a table on stdout (-o: CSV or Parquet) and a figure
+    (--plot), drawn from the table as saved. The runs may be of different bags or
+    parameters: the table says which parameters differ."""
+    from scanfusion_cli import compare as compare_mod
+    from scanfusion_cli.metrics import as_saved, write_table
+
+    _check_outputs([output, plot_path], force, list(paths), figure=plot_path)
+    area, windows, _, t0 = _truth(area_c, scenario, list(paths))
+    with progress_bar(0, "comparing", lines=True, unit="scans") as prog:
+        res = compare_mod.compare(paths, area=area, windows=windows, t0_ns=t0, progress=prog)
+    for run in res.failed:
+        _echo_err(f"scanfusion: {run.path}: not compared: {_one_line(run.reason)}")
+    for run in res.partial:
+        _echo_err(f"scanfusion: partial result: {_one_line(run.reason)}; its rows cover "
+                  f"what could be read")
+    table = res.to_frame()
+    if output is not None:
+        write_table(table, output, force=force, inputs=paths)
+    saved = as_saved(table, output)
+    if plot_path is not None:
+        from scanfusion_cli.plots import compare_figure, save_figure
+
+        fig = compare_figure(saved, title=f"{len(res.runs)} runs compared")
+        save_figure(fig, plot_path, force=force, inputs=paths)
+    for line in compare_mod.summary_lines(saved):
+        click.echo(line)
+    for written in (output, plot_path):
+        if written is not None:
+            click.echo(f"wrote {written}", err=True)
+    if res.failed:
+        sys.exit(EXIT_SOME_FAILED)
+    if res.partial:
         sys.exit(EXIT_PARTIAL)
 
 
@@ -1006,7 +1114,9 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
     check_output(output, force, inputs=[path])
     figure_format(output)
     segments = _truth(None, scenario, path)[2] if scenario else None
-    m = build_map(path, topic, res=res)
+    with progress_bar(0, "mapping (each scan read, then drawn)", lines=True,
+                      unit="steps") as prog:
+        m = build_map(path, topic, res=res, progress=prog)
     occ = int(m.occupied.sum())
     title = f"{topic} ({m.frames} scans)"
     fom = None

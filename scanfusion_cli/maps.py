@@ -13,7 +13,7 @@ wall or box edge. Spikes and outliers (radar multipath, smoke) raise it; a clean
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -67,7 +67,8 @@ class OccupancyMap:
                                 self.origin[1] + (i + 0.5) * self.res))
 
 
-def _collect(path: Path, topic: str, max_range: float
+def _collect(path: Path, topic: str, max_range: float,
+             progress: Callable[[int, int], None] | None = None
              ) -> tuple[list[F64], list[tuple[float, float]], str | None]:
     with open_bag(path) as bag:
         reader = ResultReader(bag)
@@ -102,17 +103,21 @@ def _collect(path: Path, topic: str, max_range: float
             x, y, _ = track.at(scan.stamp_ns)
             ends.append(to_frame(track, scan.stamp_ns, pts))
             origins.append((float(x), float(y)))
+            if progress is not None:
+                progress(len(ends), 2 * t.count)
         damage = reader.damage
     return ends, origins, damage
 
 
 def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: float = 30.0,
-              min_hits: int = 2) -> OccupancyMap:
+              min_hits: int = 2, progress: Callable[[int, int], None] | None = None
+              ) -> OccupancyMap:
     """The occupancy counts of ``topic`` over the whole bag (see the module docstring); of a
-    damaged bag (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`)."""
+    damaged bag (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`).
+    ``progress(done, total)`` counts steps, two per scan (read, then drawn into the map)."""
     if not (res > 0 and math.isfinite(res)):
         raise MapError(f"map resolution must be a finite number > 0 m, got {res}")
-    ends, origins, damage = _collect(Path(path), topic, max_range)
+    ends, origins, damage = _collect(Path(path), topic, max_range, progress)
     if not ends:
         if damage is not None:
             raise MapError(f"{path}: no scan of '{topic}' could be read: {damage}")
@@ -129,7 +134,9 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
     hits = np.zeros(h * w, dtype=np.int64)
     passes = np.zeros(h * w, dtype=np.int64)
     step = res * 0.5
-    for pts, (ox, oy) in zip(ends, origins, strict=True):
+    for drawn, (pts, (ox, oy)) in enumerate(zip(ends, origins, strict=True)):
+        if progress is not None and drawn:
+            progress(len(ends) + drawn, 2 * len(ends))
         if not len(pts):
             continue
         d = np.hypot(pts[:, 0] - ox, pts[:, 1] - oy)
@@ -149,6 +156,8 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
         eb = np.unique(np.arange(len(pts)) * (h * w) + end_cells) % (h * w)
         hits += np.bincount(eb, minlength=h * w)
         passes += np.bincount(eb, minlength=h * w)
+    if progress is not None:
+        progress(2 * len(ends), 2 * len(ends))
     return OccupancyMap(topic, res, (float(lo[0]), float(lo[1])),
                         hits.reshape(h, w).astype(np.int32), passes.reshape(h, w).astype(np.int32),
                         len(ends), min_hits, damage)

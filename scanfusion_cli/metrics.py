@@ -18,7 +18,7 @@ endpoints are first moved there with the bag's poses (/tf and /tf_static, or /od
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -191,7 +191,8 @@ def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
 def evaluate(path: str | Path, *, area: Area | None = None,
              windows: Sequence[tuple[str, float, float]] = (),
              topics: Sequence[str] | None = None, t0_ns: int | None = None,
-             complete: bool = False) -> Evaluation:
+             complete: bool = False,
+             progress: Callable[[int, int], None] | None = None) -> Evaluation:
     """Metric rows for every scan of a written bag (see the module docstring).
 
     windows: named time windows (name, t0 s, t1 s): each row gets a ``window`` column naming
@@ -200,6 +201,8 @@ def evaluate(path: str | Path, *, area: Area | None = None,
     rows of what it holds and :attr:`Evaluation.damage`; with ``complete`` it raises
     :class:`~scanfusion_cli.io.results.DamagedResult` instead (for sweep and batch tasks).
     Raises MetadataError when its ``scanfusion`` metadata record is malformed.
+    ``progress(done, total)`` is called after every scan (total: the scans the file's index
+    counts, 0 when it has none).
     """
     path = Path(path)
     meta = run_metadata(path)
@@ -232,6 +235,7 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                 tf.add(m.msgtype, m.topic, m.msg)
         rows: list[dict[str, Any]] = []
         t0 = bag.info.start_ns if t0_ns is None else int(t0_ns)
+        n_scans = sum(t.count for t in bag.info.topics if t.name in roles)
         for m in reader.messages(list(roles)):
             scan = scan_from_msg(m.msg)
             role = roles[m.topic]
@@ -250,6 +254,8 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                     pts = to_frame(track, scan.stamp_ns, pts)
                 inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
             rows.append(frame_row(scan, role, m.topic, t0, inside))
+            if progress is not None:
+                progress(len(rows), n_scans)
         have = {r["topic"] for r in rows}
         missing = [] if meta is None or reader.damage is None else [
             t for t in expected_topics(meta) if t not in have and (topics is None or t in topics)]
@@ -316,6 +322,20 @@ def read_table(path: str | Path, columns: Sequence[str] = ()) -> Any:
     if frame.empty:
         raise MetricsError(f"{path}: the table has no rows")
     return frame
+
+
+def as_saved(frame: Any, path: str | Path | None = None) -> Any:
+    """The table as it reads back from its file: read from ``path`` (written by
+    :func:`write_table`) or, without one, through the same CSV text in memory. Figures are
+    drawn from this, never from the frame in hand, so a figure drawn later from the saved
+    file (``pd.read_csv``) is the same figure."""
+    if path is not None:
+        return read_table(path)
+    import io
+
+    import pandas as pd
+
+    return pd.read_csv(io.StringIO(frame.to_csv(index=False)))
 
 
 @dataclass(frozen=True, slots=True)

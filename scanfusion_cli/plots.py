@@ -12,6 +12,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io.outputs import PathLike, WriterError, open_output
 
 
@@ -168,4 +169,210 @@ def sweep_figure(table: Any) -> Any:
     fig.tight_layout()
     fig.legend(handles, names, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8,
                frameon=False)
+    return fig
+
+
+# ------------------------------------------------------------------ one's own runs
+class PlotError(ScanfusionError):
+    """A table holds nothing the figure could show (no fused scan: an `extract` output)."""
+
+
+def _strategy_order(names: Iterable[Any]) -> list[str]:
+    """Strategies in registry order, then any other name (a --namespace) alphabetically."""
+    from scanfusion_cli.strategies import NAMES
+
+    present = {str(n) for n in names if isinstance(n, str) and n}
+    return [n for n in NAMES if n in present] + sorted(present - set(NAMES))
+
+
+def _fused_kinds(kinds: Iterable[Any]) -> list[str]:
+    from scanfusion_cli.config import FUSED_KINDS
+
+    present = set(kinds)
+    return [k for k in FUSED_KINDS if k in present]
+
+
+def legend_outside(fig: Any, handles: list[Any], labels: list[str], *,
+                   where: str = "right") -> Any:
+    """The figure's one legend, in its own space outside every panel (``right`` of them or
+    ``below`` them) of a figure made with ``layout="constrained"``: it never covers data."""
+    if where == "below":
+        return fig.legend(handles, labels, loc="outside lower center", fontsize=8,
+                          frameon=False, ncols=min(len(labels), 3))
+    return fig.legend(handles, labels, loc="outside right upper", fontsize=8, frameon=False)
+
+
+#: The rows of :func:`metrics_figure`: column of the per-frame table (after :func:`_shares`)
+#: and its axis label.
+METRIC_ROWS = (("a_radar", "A_Radar\n(radar share)"), ("share_lidar", "LiDAR share"),
+               ("share_fused", "fused share"))
+#: Shades of the named time windows (a scenario's), in the order they appear.
+WINDOW_SHADES = ("0.90", "0.78", "0.66", "0.84", "0.72")
+
+
+def _shares(frames: Any) -> Any:
+    """Per-frame shares of the beams with a return: n_x / (n_lidar + n_radar + n_fused); NaN
+    for a frame without any (a gap in the line, not a fake 0)."""
+    out = frames.copy()
+    valid = out["n_lidar"] + out["n_radar"] + out["n_fused"]
+    for k in ("lidar", "radar", "fused"):
+        out[f"share_{k}"] = (out[f"n_{k}"] / valid).where(valid > 0)
+    out["a_radar"] = out["share_radar"]
+    return out
+
+
+def _markevery(n: int, i: int, k: int) -> tuple[int, int]:
+    """Markers on every ``step``-th point, strategy ``i`` of ``k`` shifted by a fraction of a
+    step: lines that coincide still show each one's markers side by side."""
+    step = max(1, n // 12)
+    return ((i * step) // max(k, 1), step)
+
+
+def _from_zero(axes: Any) -> None:
+    """Every panel's y axis from 0 to its (row's) data, once all the data are drawn."""
+    for ax in axes.flat:
+        ax.relim()
+        ax.autoscale_view()
+    for ax in axes.flat:
+        ax.set_ylim(bottom=0.0)
+
+
+def metrics_figure(frames: Any, *, title: str = "") -> Any:
+    """The per-frame table of ``scanfusion metrics`` (as saved with ``-o``: columns t_s,
+    source, strategy, kind, n_lidar, n_radar, n_fused, optionally window) as a grid of panels:
+    one column per fused scan kind (2D, obstacles, slam), one row each for A_Radar (the radar
+    share, document Fig. 15), the LiDAR share and the fused share (Fig. 22), against time
+    (s). One line per strategy, each with its own colour, marker and dash pattern
+    (:data:`STRATEGY_STYLE`); a scenario's time windows are shaded. The legend lies outside
+    the panels. Raises PlotError for a table without fused scans."""
+    plt = _plt()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    fused = frames[frames["source"] == "fused"]
+    if not len(fused):
+        raise PlotError("no fused scan in the table: nothing to plot (the output of "
+                        "`scanfusion extract` has no fusion; `fuse` makes one)")
+    fused = _shares(fused)
+    kinds = _fused_kinds(fused["kind"])
+    strats = _strategy_order(fused["strategy"])
+    windows = []
+    if "window" in fused.columns:
+        names = fused["window"].fillna("").astype(str)
+        windows = [w for w in dict.fromkeys(names) if w]
+    fig, axes = plt.subplots(len(METRIC_ROWS), len(kinds), squeeze=False, sharex=True,
+                             sharey="row", figsize=(4.2 * len(kinds) + 1.6, 6.6),
+                             layout="constrained")
+    for c, kind in enumerate(kinds):
+        sub = fused[fused["kind"] == kind]
+        for r, (col, label) in enumerate(METRIC_ROWS):
+            ax = axes[r][c]
+            for wi, w in enumerate(windows):
+                t = sub[sub["window"].fillna("").astype(str) == w]["t_s"]
+                if len(t):
+                    ax.axvspan(t.min(), t.max(), color=WINDOW_SHADES[wi % len(WINDOW_SHADES)],
+                               zorder=0, lw=0)
+            for si, strat in enumerate(strats):
+                g = sub[sub["strategy"] == strat].sort_values("t_s")
+                if len(g):
+                    ax.plot(g["t_s"], g[col], markevery=_markevery(len(g), si, len(strats)),
+                            **strategy_style(strat, si))
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(f"fused_scan_{kind}", fontsize=9)
+            if c == 0:
+                ax.set_ylabel(label, fontsize=9)
+            if r == len(METRIC_ROWS) - 1:
+                ax.set_xlabel("time [s]")
+    _from_zero(axes)
+    handles: list[Any] = [Line2D([], [], **strategy_style(s, i)) for i, s in enumerate(strats)]
+    labels = list(strats)
+    for wi, w in enumerate(windows):
+        handles.append(Patch(color=WINDOW_SHADES[wi % len(WINDOW_SHADES)]))
+        labels.append(f"window {w}")
+    legend_outside(fig, handles, labels)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+#: The rows of :func:`compare_figure`: the compare table's column and its axis label.
+COMPARE_ROWS = (("mean_a_radar", "mean A_Radar\n(bars: std over frames)"),
+                ("share_lidar", "LiDAR share"), ("share_fused", "fused share"))
+
+
+def compare_figure(table: Any, *, title: str = "") -> Any:
+    """The table of ``scanfusion compare`` (as saved with ``-o``: one row per run and topic)
+    as a grid of panels, as evo_res shows its runs side by side: one column per fused scan
+    kind, one row each for the mean A_Radar (with its standard deviation over the frames),
+    the LiDAR share and the fused share, and with an area A_C the aerosol count (the LiDAR
+    scan each kind fuses as a black dash-dot baseline). x: the runs, in the table's order
+    (labelled by the table's ``run``); one line per strategy in its own style, the
+    strategies shifted apart a little so that equal values stay visible. Runs that failed
+    keep their place on the axis, marked "(failed)". The legend lies outside the panels."""
+    plt = _plt()
+    import numpy as np
+    from matplotlib.lines import Line2D
+
+    from scanfusion_cli.config import FUSED_KINDS
+
+    runs = list(dict.fromkeys(table["run"].astype(str)))
+    ok = table[table["status"] != "failed"]
+    fused = ok[ok["source"] == "fused"]
+    if not len(fused):
+        raise PlotError("no run in the table has a fused scan: nothing to plot")
+    failed = set(table[table["status"] == "failed"]["run"].astype(str))
+    has_area = bool(table["has_area"].astype(bool).any()) if "has_area" in table else False
+    rows = list(COMPARE_ROWS)
+    if has_area:
+        rows.append(("aerosol_count", "aerosol points in A_C\n(sum over the run)"))
+    kinds = _fused_kinds(fused["kind"])
+    strats = _strategy_order(fused["strategy"])
+    width = 0.36
+    fig, axes = plt.subplots(len(rows), len(kinds), squeeze=False, sharex=True, sharey="row",
+                             figsize=(max(3.2, 0.55 * len(runs) + 1.8) * len(kinds) + 1.8,
+                                      2.0 * len(rows) + 1.2), layout="constrained")
+    for c, kind in enumerate(kinds):
+        sub = fused[fused["kind"] == kind]
+        for r, (col, label) in enumerate(rows):
+            ax = axes[r][c]
+            for si, strat in enumerate(strats):
+                g = sub[sub["strategy"] == strat]
+                if not len(g):
+                    continue
+                # every run has its place: a run without this line leaves a gap in it
+                g = g.set_index(g["run"].astype(str)).reindex(runs)
+                dx = (si - (len(strats) - 1) / 2) * width / max(len(strats) - 1, 1)
+                x = np.arange(len(runs), dtype=float) + dx
+                style = strategy_style(strat, si)
+                ax.plot(x, g[col], **style)
+                if col == "mean_a_radar":
+                    ax.errorbar(x, g[col], yerr=g["std_a_radar"], fmt="none",
+                                ecolor=style.get("color", "black"), elinewidth=1, capsize=2)
+            if col == "aerosol_count":
+                base = ok[(ok["source"] == "lidar") & (ok["kind"] == FUSED_KINDS[kind])]
+                if len(base):
+                    base = base.set_index(base["run"].astype(str)).reindex(runs)
+                    ax.plot(np.arange(len(runs)), base[col], color="black", linestyle="-.",
+                            marker="x", markersize=5, linewidth=1)
+            ax.grid(alpha=0.3)
+            if r == 0:
+                ax.set_title(f"fused_scan_{kind}", fontsize=9)
+            if c == 0:
+                ax.set_ylabel(label, fontsize=8)
+            if r == len(rows) - 1:
+                ax.set_xticks(range(len(runs)))
+                ax.set_xticklabels([f"{n} (failed)" if n in failed else n for n in runs],
+                                   rotation=30 if len(runs) > 2 else 0, ha="right"
+                                   if len(runs) > 2 else "center", fontsize=8)
+        axes[0][c].set_xlim(-0.5, len(runs) - 0.5)
+    _from_zero(axes)
+    handles: list[Any] = [Line2D([], [], **strategy_style(s, i)) for i, s in enumerate(strats)]
+    labels = list(strats)
+    if has_area:
+        handles.append(Line2D([], [], color="black", linestyle="-.", marker="x"))
+        labels.append("LiDAR scan (no fusion)")
+    legend_outside(fig, handles, labels)
+    if title:
+        fig.suptitle(title, fontsize=10)
     return fig

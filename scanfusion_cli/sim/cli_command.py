@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import signal
 import sys
-from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
 
 import click
 
@@ -50,25 +48,15 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
     of that many), exit code 130 (129 for SIGHUP). A second signal abandons the output. No
     temporary is left either way.
     """
-    from scanfusion_cli.cli import ABANDONED, INTERRUPT_NOTE
+    from scanfusion_cli.cli import ABANDONED, INTERRUPT_NOTE, progress_bar
     from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED
     from scanfusion_cli.sim.simulate import simulate
 
     click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
 
-    with ExitStack() as stack:
-        bar: dict[str, Any] = {}
-
-        def progress(done: int, total: int) -> None:
-            if "bar" not in bar:
-                bar["bar"] = stack.enter_context(click.progressbar(
-                    length=total, label="simulating", file=sys.stderr, show_pos=True))
-                bar["done"] = 0
-            bar["bar"].update(done - bar["done"])
-            bar["done"] = done
-
+    with progress_bar(0, "simulating", lines=True) as progress:  # a bar, or lines in a log
         res = simulate(scenario, output, fmt=fmt, seed=seed, frames=frames, force=force,
-                       progress=progress if sys.stderr.isatty() else None, start_s=start_s)
+                       progress=progress, start_s=start_s)
     for note in res.notes:
         click.echo(f"scanfusion: note: {note}", err=True)
     click.echo(res.summary())
