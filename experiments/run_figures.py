@@ -208,21 +208,19 @@ def findings(tables: Path) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------ figures
-STRATEGY_STYLE = {"heuristic": ("tab:blue", "o"), "model": ("tab:orange", "s"),
-                  "gridbased": ("tab:green", "^")}
-
-
 def _aerosol_figure(sw: Any, kind: str, base: str, base_label: str, title: str,
                     path: Path) -> None:
-    from scanfusion_cli.plots import _plt, save
+    """Fig. 19 / 20: one line per strategy in the package's style (own colour, marker, dash
+    pattern: heuristic and model often coincide and both stay visible), the LiDAR baseline
+    dashed black, the legend below the axes (never over the data)."""
+    from scanfusion_cli.plots import _plt, _strategy_order, legend_outside, save, strategy_style
 
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    fig, ax = plt.subplots(figsize=(6.4, 4.8), layout="constrained")
     fused = sw[(sw["source"] == "fused") & (sw["kind"] == kind)]
-    for strat, g in fused.groupby("strategy"):
-        color, marker = STRATEGY_STYLE.get(str(strat), ("k", "x"))
-        g = g.sort_values("value")
-        ax.plot(g["value"], g["aerosol_count"], marker=marker, color=color, label=str(strat))
+    for i, strat in enumerate(_strategy_order(fused["strategy"])):
+        g = fused[fused["strategy"] == strat].sort_values("value")
+        ax.plot(g["value"], g["aerosol_count"], label=strat, **strategy_style(strat, i))
     b = sw[(sw["source"] == "lidar") & (sw["kind"] == base)].sort_values("value")
     ax.plot(b["value"], b["aerosol_count"], "k--", label=base_label)
     ax.set_xlabel("planar_points")
@@ -230,7 +228,7 @@ def _aerosol_figure(sw: Any, kind: str, base: str, base_label: str, title: str,
     ax.set_yscale("symlog", linthresh=10)
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    legend_outside(fig, *ax.get_legend_handles_labels(), where="below")
     save(fig, path)
 
 
@@ -239,7 +237,7 @@ def make_plots(out: Path) -> list[Path]:
     import pandas as pd
 
     from scanfusion_cli.maps import OccupancyMap, plot_map
-    from scanfusion_cli.plots import _plt, save
+    from scanfusion_cli.plots import _plt, legend_outside, save
 
     tables = out / "tables"
     plt = _plt()
@@ -254,7 +252,7 @@ def make_plots(out: Path) -> list[Path]:
     written += [out / "fig19_aerosol_fused_scan_2D.png", out / "fig20_aerosol_fused_scan_slam.png"]
 
     a15 = pd.read_csv(tables / "fig15_a_radar.csv")
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.4), sharey=True, layout="constrained")
     for ax, kind in zip(axes, ("2D", "obstacles", "slam"), strict=True):
         for variant, style in (("without RANSAC", "--"), ("with RANSAC", "-")):
             g = a15[(a15["variant"] == variant) & (a15["kind"] == kind)
@@ -264,7 +262,9 @@ def make_plots(out: Path) -> list[Path]:
         ax.set_title(f"/heuristic/fused_scan_{kind}", fontsize=9)
         ax.set_xlabel("time [s]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        # below the panel: the legend never covers the data
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncols=2,
+                  frameon=False)
     axes[0].set_ylabel("A_Radar")
     fig.suptitle("Fig. 15: amount of radar in the fused scan, corridor without smoke", fontsize=10)
     written.append(save(fig, out / "fig15_a_radar_corridor"))
@@ -283,7 +283,7 @@ def make_plots(out: Path) -> list[Path]:
     written.append(save(fig, out / "fig14_maps_corridor"))
 
     s22 = pd.read_csv(tables / "fig22_shares.csv").fillna({"window": ""})
-    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8), sharey=True, layout="constrained")
     for ax, strat in zip(axes, ("heuristic", "model", "gridbased"), strict=True):
         g = s22[(s22["strategy"] == strat) & (s22["kind"] == "2D")].sort_values("t_s")
         for k, color in (("lidar", "tab:blue"), ("radar", "tab:red"), ("fused", "tab:green")):
@@ -296,7 +296,7 @@ def make_plots(out: Path) -> list[Path]:
         ax.set_xlabel("time [s] (shaded: clear room, fog room)")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("share of beams [%]")
-    axes[0].legend(fontsize=8)
+    legend_outside(fig, *axes[0].get_legend_handles_labels())
     fig.suptitle("Fig. 22: sources of the fused scan as the robot enters the fog room", fontsize=10)
     written.append(save(fig, out / "fig22_sources_fog_room"))
     for p in out.glob("unused.*"):
