@@ -11,10 +11,10 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
+from figcheck import legend_overlaps
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from figcheck import legend_overlaps
 from scanfusion_cli import plots
 from scanfusion_cli.cli import main
 from scanfusion_cli.compare import compare, differing_params, run_labels
@@ -46,8 +46,8 @@ def _a_radar_per_frame(path: Path, topic: str) -> np.ndarray:
     """A_Radar of every message of a fused topic, decoded independently (mcap_ros2)."""
     out = []
     with path.open("rb") as f:
-        for _, ch, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]
-                                         ).iter_decoded_messages(topics=[topic]):
+        for _, _ch, _, msg in make_reader(f, decoder_factories=[DecoderFactory()]
+                                          ).iter_decoded_messages(topics=[topic]):
             code = np.rint(np.asarray(msg.intensities)).astype(int)
             valid = int(np.isin(code, (1, 2, 3)).sum())
             out.append((code == 2).sum() / valid if valid else 0.0)

@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 from click.testing import CliRunner
-
 from figcheck import colour_pixels, legend_overlaps, legends, rgba
+
 from scanfusion_cli import plots
 from scanfusion_cli.cli import main
 from scanfusion_cli.pipeline import extract, fuse
