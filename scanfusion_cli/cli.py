@@ -44,13 +44,15 @@ Exit codes:
        everything before the damage (with --keep-going: everything but the skipped
        messages); the last stderr line, "scanfusion: partial result: ...", says where
   {EXIT_SOME_FAILED}    `sweep`, `batch`: some tasks failed (their rows in the table say why); the
-       others' results are complete
+       others' results are complete; `compare`: some files could not be read
   {EXIT_HANGUP}  `fuse`/`extract` ended by SIGHUP (a closed terminal or ssh session): as 130
   {EXIT_INTERRUPTED}  interrupted (Ctrl-C, SIGTERM): "scanfusion: interrupted: ..." says what is
        left; see `scanfusion fuse --help`
 \b
-Output streams: results (info, the summary of fuse/extract, metrics tables) go to stdout;
-progress, warnings, notes, "wrote ..." and errors go to stderr.
+Output streams: results (info, params, the summaries of fuse, extract, simulate and map, the
+tables of metrics, compare, sweep and batch) go to stdout; progress, warnings, notes,
+"wrote ..." and errors go to stderr. Progress is a bar on a terminal; in a log (CI, tee,
+nohup) a plain line every 5 s: "LABEL: DONE UNIT of ~TOTAL (P%), RATE UNIT/s, ETA M:SS".
 """
 
 
@@ -124,6 +126,7 @@ def main() -> None:
       scanfusion info run.bag                      what is in a bag
       scanfusion fuse run.bag -o run_fused.mcap    virtual scans + three fusions
       scanfusion metrics run_fused.mcap            A_Radar and source shares per frame
+      scanfusion compare a.mcap b.mcap             several runs side by side
       scanfusion sweep run.bag --param planar_points --values 50:400:50 -o sweep/
       scanfusion batch bags/ -o fused/              fuse every bag of a folder
       scanfusion params                            every parameter, default, unit, range
