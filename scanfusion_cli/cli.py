@@ -14,7 +14,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from datetime import UTC, datetime
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -143,7 +143,7 @@ def _human_size(n: float) -> str:
 
 
 def _fmt_time(ns: int) -> str:
-    dt = datetime.fromtimestamp(ns / 1e9, tz=UTC)
+    dt = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc)
     return f"{dt:%b %d %Y %H:%M:%S}.{dt.microsecond // 10000:02d} ({ns / 1e9:.6f})"
 
 

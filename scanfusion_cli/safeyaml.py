@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any
 from scanfusion_cli.errors import ScanfusionError
 
 if TYPE_CHECKING:
-    from importlib.resources.abc import Traversable
+    from importlib.abc import Traversable  # 3.10 has it here only (3.11: importlib.resources.abc)
 
 
 @dataclass(frozen=True, slots=True)

@@ -254,7 +254,7 @@ class RecoveredRos1Bag(Bag):
             (cid,) = struct.unpack("<I", hdr["conn"])
             f = header_fields(data)
             topic = hdr.get("topic", f.get("topic", b"")).decode()
-            msgtype = normalize_typename(f["type"].decode())
+            msgtype = normalize_typename(bytes(f["type"]).decode())
             msgdef = f.get("message_definition", b"").decode()
         except (KeyError, struct.error, RecordError, UnicodeDecodeError):
             return

@@ -81,7 +81,7 @@ def describe_time(t_ns: int, prefix: str = "t = ") -> str:
 
     text = f"{prefix}{t_ns * 1e-9:.3f} s" if t_ns >= 0 else f"{prefix}{t_ns} ns"
     try:
-        when = datetime.fromtimestamp(t_ns // 1_000_000_000, tz=timezone.utc)  # noqa: UP017
+        when = datetime.fromtimestamp(t_ns // 1_000_000_000, tz=timezone.utc)
     except (OverflowError, ValueError, OSError):
         return text
     return f"{text} ({when:%Y-%m-%d %H:%M:%S} UTC)"

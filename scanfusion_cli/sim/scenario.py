@@ -71,7 +71,7 @@ from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.safeyaml import Limits, load_yaml, printable, short
 
 if TYPE_CHECKING:
-    from importlib.resources.abc import Traversable
+    from importlib.abc import Traversable  # 3.10 has it here only (3.11: importlib.resources.abc)
 
 F64 = npt.NDArray[np.float64]
 
