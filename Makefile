@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 JOBS   ?= 2
 
-.PHONY: install build-deps demo test lint figures figures-ci bench fuzz samples clean
+.PHONY: install build-deps python-check demo test lint figures figures-ci bench fuzz samples clean
 
 KERNELS := $(wildcard scanfusion_cli/*/*.pyx scanfusion_cli/*/*.h)
 
@@ -18,6 +18,25 @@ $(STAMP): pyproject.toml $(KERNELS)
 	touch $(STAMP)
 
 install: $(STAMP)
+
+## python-check: before .venv is made, PYTHON must be the Python that pyproject.toml's
+## requires-python allows (3.10 or newer); a .venv whose interpreter is gone or too old (left by
+## an earlier run) is removed, so that none is left half made
+PY_MIN := 3.10
+PY_OK  := import sys; sys.exit(sys.version_info[:2] < tuple(map(int, "$(PY_MIN)".split("."))))
+$(STAMP): | python-check
+python-check:
+	@if $(BIN)/python -c '$(PY_OK)' 2>/dev/null; then exit 0; fi; \
+	if [ -e $(VENV) ] || [ -L $(VENV) ]; then \
+	  echo "removing $(VENV): its Python is missing or older than $(PY_MIN)" >&2; rm -rf $(VENV); \
+	fi; \
+	if ! $(PYTHON) -c '$(PY_OK)' 2>/dev/null; then \
+	  if command -v $(PYTHON) >/dev/null; then found="$$($(PYTHON) -V 2>&1 | head -n 1)"; \
+	  else found="not found"; fi; \
+	  echo "scanfusion needs Python $(PY_MIN) or newer; PYTHON=$(PYTHON) is $$found: give a" \
+	       "newer one, e.g. make $(or $(MAKECMDGOALS),install) PYTHON=python3.11" >&2; \
+	  exit 1; \
+	fi
 
 ## build-deps: the compiled kernels need a C compiler and the Python headers; on Debian they are
 ## installed when missing (build-essential, python3-dev), elsewhere the message says what to get
@@ -65,5 +84,8 @@ fuzz: $(STAMP)
 samples: $(STAMP)
 	$(BIN)/python data_samples/make_samples.py
 
+## clean: everything made here, .venv and the compiled kernels included (make install remakes them)
 clean:
-	rm -rf build .pytest_cache .mypy_cache .ruff_cache
+	rm -rf build .pytest_cache .mypy_cache .ruff_cache .hypothesis $(VENV) *.egg-info
+	find scanfusion_cli -name '*.so' -delete
+	rm -f $(patsubst %.pyx,%.c,$(wildcard scanfusion_cli/*/*.pyx))
