@@ -1,10 +1,12 @@
 """Occupancy maps from a scan topic and the bag's poses (document Fig. 14), and a figure of
 merit against the true walls of a simulated scene.
 
-The map is built with known poses (the bag's /tf or /odom), not by SLAM: it shows what a scan
-topic would put into a map, free of any SLAM front end's own errors. Each beam marks the cells
-it passes as free and its end cell as hit; a cell is occupied when it was hit at least
-``min_hits`` times and hit in at least half of the passes that reached it.
+The map is built with known poses, not by SLAM: it shows what a scan topic would put into a
+map, free of any SLAM front end's own errors. Each scan is placed at its stamp by the bag's
+transforms (/tf, /tf_static and /odom, any chain, composed by :class:`poses.TfBuffer`) in the
+root frame of its tf tree (odom, or map when the bag has map -> odom), or a frame given. Each
+beam marks the cells it passes as free and its end cell as hit; a cell is occupied when it was
+hit at least ``min_hits`` times and hit in at least half of the passes that reached it.
 
 Figure of merit (``spike_share``): the share of occupied cells farther than ``tol`` from any true
 wall or box edge. Spikes and outliers (radar multipath, smoke) raise it; a clean map is near 0.
@@ -22,7 +24,7 @@ import numpy.typing as npt
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import open_bag, scan_from_msg
 from scanfusion_cli.io.results import ResultReader
-from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
+from scanfusion_cli.poses import ODOM_TYPE, TF_TYPE, PoseError, collect
 
 F64 = npt.NDArray[np.float64]
 
@@ -45,6 +47,8 @@ class OccupancyMap:
     #: None for a whole file; else where it is damaged and what was read (see
     #: :class:`scanfusion_cli.io.results.ResultReader`): the map holds the scans before it
     damage: str | None = None
+    frame: str = ""  # the tf frame the map is in
+    unposed: int = 0  # scans left out: no transform at their stamp
 
     @property
     def occupied(self) -> npt.NDArray[np.bool_]:
@@ -62,51 +66,69 @@ class OccupancyMap:
                                 self.origin[1] + (i + 0.5) * self.res))
 
 
-def _collect(path: Path, topic: str, max_range: float
-             ) -> tuple[list[F64], list[tuple[float, float]], str | None]:
+def _collect(path: Path, topic: str, max_range: float, frame: str | None
+             ) -> tuple[list[F64], list[tuple[float, float]], str, int, str | None]:
+    """(endpoints per scan, sensor origin per scan, the map's frame, scans without a pose, the
+    damage met), all in the map's frame: ``frame``, or the root of the scan frame's tf tree."""
     with open_bag(path) as bag:
         reader = ResultReader(bag)
         t = bag.info.topic(topic)
         if t is None:
             names = ", ".join(x.name for x in bag.info.topics if x.msgtype.endswith("LaserScan"))
             raise MapError(f"{path}: no topic '{topic}'; scan topics: {names or 'none'}")
-        tf_topics = [x.name for x in bag.info.topics
-                     if x.msgtype in ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")]
+        tf_topics = [x.name for x in bag.info.topics if x.msgtype in (TF_TYPE, ODOM_TYPE)]
         if not tf_topics:
             raise MapError(f"{path}: no /tf or /odom: a map needs the poses of the scans")
-        tf = TfCollector()
-        for m in reader.messages(tf_topics):
-            tf.add(m.msgtype, m.topic, m.msg)
+        try:
+            tf = collect(reader.messages(tf_topics))
+        except PoseError as err:
+            raise MapError(f"{path}: {err}") from err
         ends: list[F64] = []
         origins: list[tuple[float, float]] = []
-        track: PoseTrack | None = None
+        world = frame
+        unposed = 0
         for m in reader.messages([topic]):
             scan = scan_from_msg(m.msg)
-            if track is None:
-                track = tf.sensor_track(scan.frame_id)
-                if track is None:
-                    raise MapError(f"{path}: no pose links frame '{scan.frame_id}' to odometry")
+            try:
+                if world is None:
+                    world = tf.root_of(scan.frame_id)
+                if not tf.has_dynamic(world, scan.frame_id):
+                    raise MapError(
+                        f"{path}: no /tf or /odom pose moves frame '{scan.frame_id}' in "
+                        f"'{world}' (only /tf_static links them): a map needs the robot's "
+                        f"poses")
+                placed = tf.lookup_many(world, scan.frame_id, [scan.stamp_ns])
+            except PoseError as err:
+                raise MapError(f"{path}: {err}") from err
+            if not placed.ok[0]:
+                unposed += 1
+                continue
+            pose = placed.transform.take(0)
             r = scan.ranges
             ok = np.isfinite(r) & (r <= max_range)
             a = scan.angles[ok]
-            pts = np.column_stack((r[ok] * np.cos(a), r[ok] * np.sin(a))).astype(np.float64)
-            x, y, _ = track.at(scan.stamp_ns)
-            ends.append(to_frame(track, scan.stamp_ns, pts))
-            origins.append((float(x), float(y)))
+            pts = np.column_stack((r[ok] * np.cos(a), r[ok] * np.sin(a), np.zeros(len(a))))
+            ends.append(pose.apply(pts)[:, :2])
+            origins.append((float(pose.translation[0]), float(pose.translation[1])))
         damage = reader.damage
-    return ends, origins, damage
+    return ends, origins, world or "", unposed, damage
 
 
 def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: float = 30.0,
-              min_hits: int = 2) -> OccupancyMap:
-    """The occupancy counts of ``topic`` over the whole bag (see the module docstring); of a
-    damaged bag (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`)."""
+              min_hits: int = 2, frame: str | None = None) -> OccupancyMap:
+    """The occupancy counts of ``topic`` over the whole bag (see the module docstring), in
+    ``frame`` (default: the root of the scans' tf tree, e.g. odom or map). Scans at stamps the
+    bag's transforms do not cover are left out and counted (``unposed``); of a damaged bag
+    (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`)."""
     if res <= 0:
         raise MapError("map resolution must be > 0")
-    ends, origins, damage = _collect(Path(path), topic, max_range)
+    ends, origins, world, unposed, damage = _collect(Path(path), topic, max_range, frame)
     if not ends:
         if damage is not None:
             raise MapError(f"{path}: no scan of '{topic}' could be read: {damage}")
+        if unposed:
+            raise MapError(f"{path}: none of the {unposed} scans of '{topic}' lies within the "
+                           f"time span of the transforms placing it in '{world}'")
         raise MapError(f"{path}: topic '{topic}' has no messages")
     allpts = np.concatenate([*ends, np.asarray(origins, dtype=np.float64)])
     lo = np.floor(allpts.min(axis=0) / res) * res - 2 * res
@@ -137,7 +159,7 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
         passes += np.bincount(eb, minlength=h * w)
     return OccupancyMap(topic, res, (float(lo[0]), float(lo[1])),
                         hits.reshape(h, w).astype(np.int32), passes.reshape(h, w).astype(np.int32),
-                        len(ends), min_hits, damage)
+                        len(ends), min_hits, damage, world, unposed)
 
 
 def _cells(x: F64, y: F64, lo: F64, res: float, w: int, h: int) -> npt.NDArray[np.int64]:

@@ -8,8 +8,11 @@ Per frame and scan topic:
 - the scan points inside the area A_C (Fig. 19, 20: the aerosol count is their sum over the run).
 
 A_C is a disc or polygon. Given in the sensor frame (``--area-c`` for a static robot) it is
-tested on the scan endpoints directly; given in the odometry frame (a scenario's A_C) the
-endpoints are first moved there with the bag's poses (/tf and /tf_static, or /odom).
+tested on the scan endpoints directly; given in a tf frame (a scenario's A_C is in its odometry
+frame, ``odom``) the endpoints are first moved there at each scan's stamp by the bag's
+transforms (/tf, /tf_static and /odom, any chain: :class:`poses.TfBuffer`). A scan the
+transforms do not cover at its stamp counts no point in A_C; the evaluation's
+``meta["unposed"]`` says how many there were.
 
 :func:`evaluate` returns an :class:`Evaluation` (rows, one per message); pandas only appears in
 :meth:`Evaluation.to_frame`, so the library stays light.
@@ -30,7 +33,7 @@ from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, RADAR_FIXED_TO
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import open_bag, scan_from_msg
 from scanfusion_cli.io.results import ResultReader, RunMetadata, run_metadata
-from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
+from scanfusion_cli.poses import ODOM_TYPE, TF_TYPE, PoseError, TfBuffer, collect
 from scanfusion_cli.types import Scan, Source
 
 F64 = npt.NDArray[np.float64]
@@ -46,7 +49,8 @@ class MetricsError(ScanfusionError):
 class Area:
     """The area A_C: a disc (cx, cy, r) or a polygon ((x, y), ...), in ``frame``.
 
-    frame is "sensor" (the scan's own frame) or "odom" (the odometry frame of the bag's poses).
+    frame is "sensor" (the scan's own frame) or the name of a tf frame of the bag (a scenario's
+    odometry frame, "odom"), where the bag's poses place the scans.
     """
 
     frame: str = "sensor"
@@ -220,17 +224,20 @@ def evaluate(path: str | Path, *, area: Area | None = None,
             raise MetricsError(f"{path}: no scanfusion scan topics (is it the output of "
                                f"`scanfusion fuse` or `extract`?)")
         roles = dict(scan_topics)
-        tf_topics = [t.name for t in bag.info.topics
-                     if t.msgtype in ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")]
-        tracks: dict[str, PoseTrack | None] = {}
-        tf = TfCollector()
-        if area is not None and area.frame == "odom":
+        tf_topics = [t.name for t in bag.info.topics if t.msgtype in (TF_TYPE, ODOM_TYPE)]
+        tf = TfBuffer()
+        posed = area is not None and area.frame != "sensor"
+        if posed:
+            assert area is not None
             if not tf_topics:
-                raise MetricsError(f"{path}: A_C is given in the odometry frame but the bag has "
-                                   f"no /tf or /odom; give --area-c in the sensor frame")
-            for m in reader.messages(tf_topics):
-                tf.add(m.msgtype, m.topic, m.msg)
+                raise MetricsError(f"{path}: A_C is given in frame '{area.frame}' but the bag "
+                                   f"has no /tf or /odom; give --area-c in the sensor frame")
+            try:
+                tf = collect(reader.messages(tf_topics))
+            except PoseError as err:
+                raise MetricsError(f"{path}: {err}") from err
         rows: list[dict[str, Any]] = []
+        unposed = 0
         t0 = bag.info.start_ns if t0_ns is None else int(t0_ns)
         for m in reader.messages(list(roles)):
             scan = scan_from_msg(m.msg)
@@ -238,16 +245,13 @@ def evaluate(path: str | Path, *, area: Area | None = None,
             inside = None
             if area is not None:
                 pts = scan.points()
-                if area.frame == "odom":
-                    if scan.frame_id not in tracks:
-                        tracks[scan.frame_id] = tf.sensor_track(scan.frame_id)
-                        if tracks[scan.frame_id] is None:
-                            raise MetricsError(
-                                f"{path}: no pose links frame '{scan.frame_id}' to the "
-                                f"odometry frame (/tf_static lacks its mount)")
-                    track = tracks[scan.frame_id]
-                    assert track is not None
-                    pts = to_frame(track, scan.stamp_ns, pts)
+                if posed:
+                    placed = _place(tf, area.frame, scan, path)
+                    if placed is None:
+                        unposed += 1
+                        pts = pts[:0]
+                    else:
+                        pts = placed.apply(np.column_stack((pts, np.zeros(len(pts)))))[:, :2]
                 inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
             rows.append(frame_row(scan, role, m.topic, t0, inside))
         have = {r["topic"] for r in rows}
@@ -260,8 +264,25 @@ def evaluate(path: str | Path, *, area: Area | None = None,
         for r in rows:
             r["window"] = next((name for name, a, b in windows if a <= r["t_s"] <= b), "")
     return Evaluation(rows, {"input": str(path), "area": area.describe() if area else "",
+                             "unposed": unposed,
                              "config": meta.config if meta is not None else {},
                              "algorithms": algs}, damage=damage)
+
+
+def _place(tf: TfBuffer, frame: str, scan: Scan, path: Path) -> Any:
+    """The Transform of the scan's frame into ``frame`` at its stamp; None when the transforms
+    do not cover the stamp. MetricsError when the frames are not linked or the tree is broken,
+    or when only /tf_static links them (no robot motion: a moving robot's A_C would be
+    counted in the wrong place)."""
+    try:
+        if not tf.has_dynamic(frame, scan.frame_id):
+            raise MetricsError(f"{path}: no /tf or /odom pose moves frame '{scan.frame_id}' "
+                               f"in '{frame}' (only /tf_static links them); give --area-c in "
+                               f"the sensor frame for a static robot")
+        placed = tf.lookup_many(frame, scan.frame_id, [scan.stamp_ns])
+    except PoseError as err:
+        raise MetricsError(f"{path}: {err}") from err
+    return placed.transform.take(0) if placed.ok[0] else None
 
 
 TABLE_FORMATS = (".csv", ".parquet")
@@ -327,6 +348,7 @@ class ScenarioTruth:
     windows: tuple[tuple[str, float, float], ...]
     segments: F64
     t0_ns: int
+    frame: str = "odom"  # the world frame of the scenario (its odometry frame)
 
 
 def scenario_truth(name_or_path: str | Path) -> ScenarioTruth:
@@ -336,7 +358,7 @@ def scenario_truth(name_or_path: str | Path) -> ScenarioTruth:
     sc = load_scenario(find_scenario(name_or_path))
     area = None
     if sc.area_c is not None:
-        area = Area(frame="odom", disc=sc.area_c.disc, polygon=sc.area_c.polygon)
+        area = Area(frame=sc.odom_frame, disc=sc.area_c.disc, polygon=sc.area_c.polygon)
     z = float(sc.lidar.mount.xyz[2])
     return ScenarioTruth(sc.name, area, tuple((w.name, w.t0, w.t1) for w in sc.windows),
-                         sc.segments_2d(z), sc.start_time_ns)
+                         sc.segments_2d(z), sc.start_time_ns, sc.odom_frame)

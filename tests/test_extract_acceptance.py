@@ -19,16 +19,16 @@ from scanfusion_cli.io import cloud_from_msg, open_bag
 from scanfusion_cli.maps import distance_to_segments
 from scanfusion_cli.metrics import evaluate, scenario_truth
 from scanfusion_cli.pipeline import extract
-from scanfusion_cli.poses import TfCollector, to_frame
+from scanfusion_cli.poses import TfBuffer
 from scanfusion_cli.types import Cloud
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 P = ExtractParams()
 
 
-def _frames(path: Path) -> tuple[list[Cloud], TfCollector]:
+def _frames(path: Path) -> tuple[list[Cloud], TfBuffer]:
     clouds: list[Cloud] = []
-    tf = TfCollector()
+    tf = TfBuffer()
     with open_bag(path) as bag:
         for m in bag.messages():
             if m.msgtype == "sensor_msgs/msg/PointCloud2":
@@ -57,14 +57,14 @@ def test_corridor_wall_beams_of_the_slam_scan_are_on_lines() -> None:
     3 cm noise, plus up to 5 cm of motion over the 0.1 s sweep at 0.5 m/s."""
     truth = scenario_truth("corridor")
     clouds, tf = _frames(SAMPLES / "corridor.bag")
-    track = tf.sensor_track("velodyne")
-    assert track is not None and len(clouds) >= 5
+    assert len(clouds) >= 5
     on = total = 0
     for c in clouds:
         slam = extract_scans(c, P).slam
         pts = slam.extra["points"]
         beams = slam.extra["beams"]
-        world = to_frame(track, c.stamp_ns, pts)
+        pose = tf.lookup("odom", "velodyne", c.stamp_ns)
+        world = pose.apply(np.column_stack((pts, np.zeros(len(pts)))))[:, :2]
         wall = distance_to_segments(world, truth.segments) < 0.15
         on += int((slam.intensities[beams][wall] > 0.5).sum())
         total += int(wall.sum())

@@ -37,6 +37,7 @@ from scanfusion_cli.config import (
     Config,
     fused_topic,
 )
+from scanfusion_cli.pipeline.options import PASSTHROUGH_TYPES
 from scanfusion_cli.pipeline.pairing import DECIDE_LAG_S, ClockCheck, Frame, Pairer
 from scanfusion_cli.pipeline.result import (
     Damage,
@@ -59,6 +60,7 @@ from scanfusion_cli.pipeline.work import (
     radar_scan,
 )
 from scanfusion_cli.pipeline.workers import Executor, Job
+from scanfusion_cli.poses import PoseError
 from scanfusion_cli.types import Scan
 
 if TYPE_CHECKING:
@@ -119,7 +121,7 @@ class OtherEvent(NamedTuple):
     seq: int
     log_ns: int
     topic: str
-    tf_static: Any  # the message, when it is a /tf_static one (for the mount check)
+    tf: tuple[str, Any] | None  # (type, message) of a /tf, /tf_static or /odom message
     stamp_ns: int
     msgtype: str
     data: Encoded
@@ -242,7 +244,7 @@ class FrameLoop:
                  progress: Any = None) -> None:
         from scanfusion_cli.io import ros2_store
         from scanfusion_cli.io.writer import encoder_for
-        from scanfusion_cli.poses import TfCollector
+        from scanfusion_cli.poses import TfBuffer
 
         self.plan, self.bag, self.writer, self.ex = plan, bag, writer, executor
         self.progress = progress
@@ -253,7 +255,7 @@ class FrameLoop:
         self.store = ros2_store()
         self.pairer = Pairer(int(cfg.sync.sync_tolerance * 1e9), int(DECIDE_LAG_S * 1e9))
         self.clocks = ClockCheck()
-        self.mounts = TfCollector()  # /tf_static only: where the radar sits on the LiDAR
+        self.mounts = TfBuffer(max_age_ns=10**10)  # where the radar sits (the last 10 s)
         self.tally = _Tally(shares={a: {k: ShareStats() for k in FUSED_KINDS}
                                     for a in plan.options.algorithms})
         self.fused_topics = plan.fused_topics
@@ -292,7 +294,7 @@ class FrameLoop:
             self.tally.add_time("write", time.perf_counter() - t1)
             return RadarEvent(seq, m.log_time_ns, fixed, data, None)
         t0 = time.perf_counter()
-        static = m.msg if m.topic.endswith("tf_static") and m.msgtype == TF_TYPE else None
+        static = (m.msgtype, m.msg) if m.msgtype in PASSTHROUGH_TYPES else None
         try:
             stamp, msgtype, data = passthrough(m.topic, m.msgtype, m.msg, m.log_time_ns,
                                                self.encode)
@@ -499,10 +501,10 @@ class FrameLoop:
             self.progress(t.frames, self.plan.total)
 
     def _write_other(self, ev: OtherEvent) -> None:
-        if ev.tf_static is not None:
+        if ev.tf is not None:
             try:
-                self.mounts.add(TF_TYPE, ev.topic, ev.tf_static)
-            except (AttributeError, TypeError, ValueError):  # not ours to judge
+                self.mounts.add(ev.tf[0], ev.topic, ev.tf[1])
+            except PoseError:  # not ours to judge
                 pass
         if ev.bad is not None:
             if self.keep_going:
@@ -606,7 +608,10 @@ class FrameLoop:
         tf = None
         if t.lidar_frame and t.radar_frame and \
                 t.lidar_frame.lstrip("/") != t.radar_frame.lstrip("/"):
-            mount = self.mounts.relative(t.radar_frame, t.lidar_frame)
+            try:
+                mount = self.mounts.relative(t.radar_frame, t.lidar_frame)
+            except PoseError:  # a broken tree: the check is a hint, the run is fine
+                mount = None
             if mount is not None:
                 tf = (float(mount.x), float(mount.y), float(mount.yaw))
         return RadarMount(lidar_frame=t.lidar_frame, radar_frame=t.radar_frame,
