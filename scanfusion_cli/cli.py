@@ -673,6 +673,9 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         if area:
             line += f" {r['aerosol_count']:>8d}"
         click.echo(line)
+    if ev.meta.get("unposed"):
+        click.echo(f"note: {ev.meta['unposed']} scans counted no point in A_C: no pose at their "
+                   f"stamp (outside the time span of the bag's transforms)", err=True)
     if output is not None:
         click.echo(f"wrote {output}", err=True)
     if ev.damage is not None:
@@ -972,8 +975,12 @@ def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | No
         fom = spike_share(m, segments)
         title += f"  spikes {fom:.1%}"
     plot_map(m, output, title=title, segments=segments, force=force, inputs=[path])
-    click.echo(f"{topic}: {m.frames} scans, {occ} occupied cells of {m.res:g} m"
+    click.echo(f"{topic}: {m.frames} scans, {occ} occupied cells of {m.res:g} m in "
+               f"'{m.frame}'"
                + (f"; {fom:.1%} farther than 10 cm from the true walls" if fom is not None else ""))
+    if m.unposed:
+        click.echo(f"note: {m.unposed} scans left out: no pose at their stamp (outside the "
+                   f"time span of the bag's transforms)", err=True)
     click.echo(f"wrote {output}", err=True)
     if m.damage is not None:
         click.echo(f"scanfusion: partial result: {_one_line(m.damage)}; the map holds the "

@@ -452,8 +452,8 @@ class TfBuffer:
         if edge.bad is not None:
             cnt, first, what = edge.bad
             raise TfTreeError(f"transform {edge.describe()} at {_secs(first)} holds {what} "
-                              f"({cnt} such message{'s' if cnt > 1 else ''}); a bag with "
-                              f"valid transforms is needed")
+                              f"({cnt} such message{'s' if cnt > 1 else ''}): poses through "
+                              f"it cannot be trusted; filter such messages out of the bag")
         if edge.n == 0:
             return None
         return edge

@@ -54,9 +54,14 @@ def _tr(ts: Any) -> Transform:
     return Transform(quat_to_matrix([r.x, r.y, r.z, r.w]), np.array([t.x, t.y, t.z]))
 
 
-def rewrite_tf(src: Path, dst: Path, variant: str, *, keep_odom: bool = False) -> Path:
-    """``src`` with its transforms in the shape ``variant`` (``tf`` or ``chain``) -> ``dst``."""
-    assert variant in ("tf", "chain")
+def rewrite_tf(src: Path, dst: Path, variant: str, *, keep_odom: bool = False,
+               extra_static: tuple[tuple[str, str], ...] = (),
+               nan_tf_index: int | None = None) -> Path:
+    """``src`` with its transforms in the shape ``variant`` (``tf``, ``chain``, or ``same``:
+    as they were) -> ``dst``. ``extra_static``: (parent, child) pairs added to /tf_static with
+    an identity transform (a second parent, a loop); ``nan_tf_index``: the /tf message of that
+    index gets a NaN x."""
+    assert variant in ("tf", "chain", "same")
     store = ros2_store()
     tfmsg = store.types["tf2_msgs/msg/TFMessage"]
     (off_xyz, off_yaw) = FOOTPRINT
@@ -66,6 +71,7 @@ def rewrite_tf(src: Path, dst: Path, variant: str, *, keep_odom: bool = False) -
         msgs = list(bag.messages())
         metas = getattr(bag, "metadata", None)
     mounts = [tr for m in msgs if m.topic == "/tf_static" for tr in m.msg.transforms]
+    n_tf = 0
     with open_writer(dst, force=True) as w:
         if metas:
             for name, data in metas.items():
@@ -74,15 +80,24 @@ def rewrite_tf(src: Path, dst: Path, variant: str, *, keep_odom: bool = False) -
             if m.topic == "/odom" and not keep_odom:
                 continue
             if m.topic == "/tf_static":
-                if variant == "chain":
-                    w.write(m.topic, m.log_time_ns, m.msg)
+                if variant != "tf":
+                    extra = [_ts(store, m.msg.transforms[0], p, c, Transform.identity())
+                             for p, c in extra_static]
+                    w.write(m.topic, m.log_time_ns, tfmsg(transforms=[*m.msg.transforms,
+                                                                      *extra]))
                 continue
             if m.topic != "/tf":
                 w.write(m.topic, m.log_time_ns, m.msg)
                 continue
             out = []
+            nan = nan_tf_index is not None and nan_tf_index == n_tf
+            n_tf += 1
             for ts in m.msg.transforms:
-                if variant == "chain":
+                if nan:
+                    bad = _tr(ts)
+                    out.append(_ts(store, ts, ts.header.frame_id, ts.child_frame_id,
+                                   Transform(bad.rotation, np.array([np.nan, 0.0, 0.0]))))
+                elif variant == "chain":
                     body = _tr(ts) @ foot.inverse()  # odom -> base_footprint
                     out += [_ts(store, ts, ts.header.frame_id, "base_footprint", body),
                             _ts(store, ts, "base_footprint", ts.child_frame_id, foot)]
