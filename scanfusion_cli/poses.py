@@ -22,19 +22,21 @@ The rules (tf2's unless said otherwise):
 - nav_msgs/Odometry (``header.frame_id -> child_frame_id``) is a fallback edge: used only for a
   child no /tf or /tf_static message has a parent for (a bag with /odom and no /tf).
 - The same edge on /tf and on /tf_static is dynamic (the /tf samples are used).
-- Problems of the tree are :class:`TfTreeError`, raised by the lookups that walk through them
-  (a bad transform elsewhere in the bag does not stop a lookup that does not need it), naming the
-  frames: a frame with two parents (two transforms with different ``header.frame_id`` for one
+- Problems of the tree are :class:`TfTreeError`, raised by the lookups that need them (a bad
+  transform elsewhere in the bag, or above the two frames' common ancestor, does not stop a
+  lookup; a loop does whenever either frame's way up runs into it), naming the frames: a frame
+  with two parents (two transforms with different ``header.frame_id`` for one
   ``child_frame_id``), a loop, a transform holding NaN or infinity, a quaternion whose squared
   norm is more than 0.01 from 1 (tf2's TF_DENORMALIZED_QUATERNION bound; tf2 drops such samples
   with a log line, we refuse the edge: a map built around a dropped pose is not to be trusted).
   Frames that are not linked at all are :class:`TfLookupError`.
 
-Memory: each dynamic sample costs 64 bytes (int64 stamp, 3 + 4 float64) in growable numpy
-arrays: an edge at 100 Hz for 3 hours is 69 MB, so offline ``map`` and ``metrics`` read a whole
-bag's /tf. A streaming user (``fuse``) passes ``max_age_ns``: samples older than that behind the
-edge's newest are dropped (amortised), so memory stays bounded by max_age x rate x edges
-(tf2's buffer keeps 10 s).
+Memory: each dynamic sample costs 64 bytes (int64 stamp, 3 + 4 float64) in numpy arrays that
+grow by doubling (so up to twice that): an edge at 100 Hz for 3 hours is 69-138 MB, and adding
+a sample takes about 6-10 us, so offline ``map`` and ``metrics`` read a whole bag's /tf. A
+streaming user (``fuse``) passes ``max_age_ns``: samples older than that behind the edge's
+newest are dropped (amortised), so memory stays bounded by 2 x max_age x rate x edges (tf2's
+buffer keeps 10 s).
 
 Besides the buffer: :func:`transform_points` (pure: (N, 3) float32 points by a 4x4 matrix or a
 quaternion + translation), :func:`transform_cloud` and :func:`reexpress_scan` (a 2D scan seen
@@ -44,6 +46,7 @@ buffer can place them at their stamps (bounded).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
@@ -74,6 +77,10 @@ class TfTreeError(PoseError):
     """The tf tree is broken where a lookup needs it (two parents, a loop, a NaN transform)."""
 
 
+class _LoopError(TfTreeError):
+    """A loop: no lookup through any frame of it has a meaning."""
+
+
 class TfLookupError(PoseError):
     """Two frames are not linked by the bag's transforms."""
 
@@ -97,10 +104,10 @@ def _secs(t_ns: int) -> str:
 # ------------------------------------------------------------------------------ rotations
 def quat_to_matrix(q: npt.ArrayLike) -> F64:
     """(..., 3, 3) rotation matrices of (..., 4) quaternions (x, y, z, w), normalised first."""
-    q = np.asarray(q, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    out = np.empty((*q.shape[:-1], 3, 3))
+    a = np.asarray(q, dtype=np.float64)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    x, y, z, w = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    out = np.empty((*a.shape[:-1], 3, 3))
     out[..., 0, 0] = 1 - 2 * (y * y + z * z)
     out[..., 0, 1] = 2 * (x * y - z * w)
     out[..., 0, 2] = 2 * (x * z + y * w)
@@ -211,7 +218,7 @@ def transform_points(points: npt.ArrayLike, transform: Transform | npt.ArrayLike
     elif isinstance(transform, tuple) and len(transform) == 2:
         tr = Transform.from_quaternion(transform[0], transform[1])
     else:
-        tr = Transform.from_matrix(transform)  # type: ignore[arg-type]
+        tr = Transform.from_matrix(transform)
     p = np.asarray(points).reshape(-1, 3).astype(np.float64)
     return np.asarray(p @ tr.rotation.T + tr.translation, dtype=np.float32)
 
@@ -265,7 +272,8 @@ def reexpress_scan(scan: Scan, pose: Pose2D, frame_id: str) -> Scan:
 class _Edge:
     """One parent -> child transform: timeless, or samples in growable arrays."""
 
-    __slots__ = ("bad", "child", "dirty", "n", "parent", "q", "source", "static", "t", "xyz")
+    __slots__ = ("_last", "bad", "child", "dirty", "n", "parent", "q", "source", "static", "t",
+                 "xyz")
 
     def __init__(self, parent: str, child: str, static: bool, source: str) -> None:
         self.parent, self.child, self.static, self.source = parent, child, static, source
@@ -273,25 +281,30 @@ class _Edge:
         self.xyz = np.empty((0, 3))
         self.q = np.empty((0, 4))
         self.n = 0
+        self._last = -(2**63)  # the newest stamp so far (for the sortedness flag)
         self.dirty = False
         self.bad: tuple[int, int, str] | None = None  # (count, first stamp, what)
 
-    def add(self, stamp: int, xyz: Sequence[float], q: F64) -> None:
+    def add(self, stamp: int, xyz: Sequence[float], q: Sequence[float]) -> None:
         if self.static:  # timeless: the last message wins
             self.t, self.xyz, self.q, self.n = (np.array([stamp], dtype=np.int64),
-                                                np.array([xyz], dtype=np.float64), q[None], 1)
+                                                np.array([xyz], dtype=np.float64),
+                                                np.array([q], dtype=np.float64), 1)
             return
-        if self.n == len(self.t):
-            cap = max(16, 2 * self.n)
-            self.t = np.resize(self.t, cap)
-            self.xyz = np.resize(self.xyz, (cap, 3))
-            self.q = np.resize(self.q, (cap, 4))
-        if self.n and stamp <= self.t[self.n - 1]:
+        n = self.n
+        if n == len(self.t):
+            cap = max(16, 2 * n)
+            self.t = np.concatenate((self.t[:n], np.empty(cap - n, dtype=np.int64)))
+            self.xyz = np.concatenate((self.xyz[:n], np.empty((cap - n, 3))))
+            self.q = np.concatenate((self.q[:n], np.empty((cap - n, 4))))
+        if stamp <= self._last:
             self.dirty = True
-        self.t[self.n] = stamp
-        self.xyz[self.n] = xyz
-        self.q[self.n] = q
-        self.n += 1
+        else:
+            self._last = stamp
+        self.t[n] = stamp
+        self.xyz[n] = xyz
+        self.q[n] = q
+        self.n = n + 1
 
     def settle(self) -> None:
         """Sort by stamp; a later sample at an equal stamp replaces the earlier one."""
@@ -306,7 +319,7 @@ class _Edge:
         self.dirty = False
 
     def prune(self, max_age_ns: int) -> None:
-        if self.static or self.n < 64 or self.t[self.n - 1] - self.t[0] < 2 * max_age_ns:
+        if self.static or self.n < 64 or self._last - self.t[0] < 2 * max_age_ns:
             return
         self.settle()
         keep = int(np.searchsorted(self.t[:self.n], self.t[self.n - 1] - max_age_ns))
@@ -365,7 +378,6 @@ class TfBuffer:
         self._edges: dict[tuple[str, str], _Edge] = {}  # (parent, child) of /tf and /tf_static
         self._parents: dict[str, list[str]] = {}  # child -> parents (order of first message)
         self._odom: dict[str, _Edge] = {}  # child -> the /odom edge (fallback)
-        self._bad_any = 0
 
     # ------------------------------------------------------------------ filling
     def add(self, msgtype: str, topic: str, msg: Any) -> None:
@@ -397,7 +409,7 @@ class TfBuffer:
         """One parent -> child transform (translation m, quaternion x y z w) at ``stamp_ns``."""
         parent, child = _strip(parent), _strip(child)
         xyz = [float(v) for v in translation]
-        q = np.array([float(v) for v in quaternion], dtype=np.float64)
+        q = [float(v) for v in quaternion]
         if odom:
             edge = self._odom.get(child)
             if edge is None or edge.parent != parent:
@@ -413,23 +425,24 @@ class TfBuffer:
             elif static and not edge.static:
                 return  # the /tf samples rule
         problem = None
-        if not (all(np.isfinite(xyz)) and np.all(np.isfinite(q))):
+        norm2 = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+        if not all(map(math.isfinite, (*xyz, norm2))):
             problem = "a NaN or infinite value"
-        elif abs(float(q @ q) - 1.0) > QUATERNION_NORM_TOL:
-            problem = f"a quaternion of norm {float(np.sqrt(q @ q)):.3g}"
+        elif abs(norm2 - 1.0) > QUATERNION_NORM_TOL:
+            problem = f"a quaternion of norm {math.sqrt(norm2):.3g}"
         if problem is not None:
             cnt, first, what = edge.bad or (0, stamp_ns, problem)
             edge.bad = (cnt + 1, first, what)
-            self._bad_any += 1
             return
-        edge.add(int(stamp_ns), xyz, q / np.linalg.norm(q))
+        inv = 1.0 / math.sqrt(norm2)
+        edge.add(int(stamp_ns), xyz, [v * inv for v in q])
         if self.max_age_ns is not None:
             edge.prune(self.max_age_ns)
 
     # ------------------------------------------------------------------ the tree
     def frames(self) -> list[str]:
         """Every frame named by a transform, sorted."""
-        out = set()
+        out: set[str] = set()
         for p, c in self._edges:
             out.update((p, c))
         for c, e in self._odom.items():
@@ -444,11 +457,11 @@ class TfBuffer:
                 srcs = ", ".join(f"'{p}' ({self._edges[(p, child)].source})" for p in parents)
                 raise TfTreeError(f"frame '{child}' has {len(parents)} parents: {srcs}; a tf "
                                   f"tree allows one (fix the publishers of the bag)")
-            edge = self._edges[(parents[0], child)]
+            edge: _Edge | None = self._edges[(parents[0], child)]
         else:
             edge = self._odom.get(child)
-            if edge is None:
-                return None
+        if edge is None:
+            return None
         if edge.bad is not None:
             cnt, first, what = edge.bad
             raise TfTreeError(f"transform {edge.describe()} at {_secs(first)} holds {what} "
@@ -459,20 +472,32 @@ class TfBuffer:
         return edge
 
     def chain(self, frame: str) -> list[_Edge]:
-        """The edges from ``frame`` up to its root (empty for a root or an unknown frame)."""
+        """The edges from ``frame`` up to its root (empty for a root or an unknown frame).
+        Raises TfTreeError for a broken tree on the way."""
+        out, err = self._walk(frame)
+        if err is not None:
+            raise err
+        return out
+
+    def _walk(self, frame: str) -> tuple[list[_Edge], TfTreeError | None]:
+        """The edges from ``frame`` upwards, as far as the tree is sound, and what stopped the
+        walk below the root (None: it reached the root)."""
         out: list[_Edge] = []
         cur = _strip(frame)
         seen = [cur]
         while True:
-            edge = self._edge_of(cur)
+            try:
+                edge = self._edge_of(cur)
+            except TfTreeError as err:
+                return out, err
             if edge is None:
-                return out
+                return out, None
+            if edge.parent in seen:
+                loop = " -> ".join(reversed([*seen[seen.index(edge.parent):], edge.parent]))
+                return out, _LoopError(f"the tf tree has a loop: {loop} (parent -> child; "
+                                        f"each frame's parents should lead to one root)")
             out.append(edge)
             cur = edge.parent
-            if cur in seen:
-                loop = " -> ".join([*seen[seen.index(cur):], cur])
-                raise TfTreeError(f"the tf tree has a loop: {loop} (each frame's parent "
-                                  f"should lead to one root)")
             seen.append(cur)
 
     def root_of(self, frame: str) -> str:
@@ -487,13 +512,18 @@ class TfBuffer:
 
     def _path(self, target: str, source: str) -> tuple[list[_Edge], list[_Edge]]:
         """(edges from source up to the common ancestor, edges from target up to it)."""
-        s_chain, t_chain = self.chain(source), self.chain(target)
+        (s_chain, s_err), (t_chain, t_err) = self._walk(source), self._walk(target)
+        for err in (s_err, t_err):
+            if isinstance(err, _LoopError):
+                raise err
         s_frames = [_strip(source)] + [e.parent for e in s_chain]
         t_frames = [_strip(target)] + [e.parent for e in t_chain]
         t_index = {f: i for i, f in enumerate(t_frames)}
         for i, f in enumerate(s_frames):
-            if f in t_index:
+            if f in t_index:  # the common ancestor: what lies above it does not matter
                 return s_chain[:i], t_chain[:t_index[f]]
+        if s_err is not None or t_err is not None:
+            raise s_err or t_err  # type: ignore[misc]
         known = set(self.frames())
         what = [f"'{f}'" + ("" if f in known else " (in no transform)")
                 for f in (_strip(source), _strip(target))]

@@ -28,14 +28,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from tfvariants import rewrite_tf
 
 from scanfusion_cli.maps import build_map, spike_share
 from scanfusion_cli.metrics import evaluate, scenario_truth
 from scanfusion_cli.pipeline import extract
 from scanfusion_cli.sim import simulate
 from scanfusion_cli.sim.scenario import SCENARIO_DIR
-
-from tfvariants import rewrite_tf
 
 SCANFUSION = [sys.executable, "-m", "scanfusion_cli"]
 SLAM = "/laser_scan_with_ransac"
@@ -129,7 +128,7 @@ def broken(fog: tuple[Path, dict[str, Path]], tmp_path_factory: pytest.TempPathF
 
 @pytest.mark.parametrize("case, words", [
     ("two_parents", ("'velodyne' has 2 parents", "'base_link'", "'map'")),
-    ("loop", ("loop", "velodyne -> base_link -> odom -> velodyne")),
+    ("loop", ("loop", "velodyne -> odom -> base_link -> velodyne")),
     ("nan", ("odom -> base_link (/tf)", "NaN", "1 such message")),
 ])
 @pytest.mark.parametrize("command", ["map", "metrics"])
