@@ -62,6 +62,7 @@ def _variants(tmp: Path, name: str, start: float, frames: int) -> tuple[Path, di
     for v in ("static", "tf", "chain"):
         src = raw if v == "static" else rewrite_tf(raw, tmp / f"{name}_{v}.mcap", v)
         out[v] = tmp / f"{name}_{v}_scans.mcap"
+        out[f"{v}_raw"] = src
         extract(src, out[v])
     return sc, out
 
@@ -81,7 +82,7 @@ def test_map_is_the_same_from_mounts_on_tf_and_from_a_chained_base_footprint(
         corridor: tuple[Path, dict[str, Path]]) -> None:
     sc, runs = corridor
     truth = scenario_truth(sc)
-    maps = {v: build_map(p, SLAM, res=0.05) for v, p in runs.items()}
+    maps = {v: build_map(runs[v], SLAM, res=0.05) for v in ("static", "tf", "chain")}
     ref = maps["static"]
     ref_share = spike_share(ref, truth.segments)
     assert ref.frames == 30 and ref.unposed == 0 and ref.frame == "odom"
@@ -102,13 +103,26 @@ def test_a_c_counts_are_the_same_from_mounts_on_tf_and_from_a_chain(
     truth = scenario_truth(sc)
     assert truth.area is not None and truth.area.frame == "odom"
     counts = {}
-    for v, p in runs.items():
-        ev = evaluate(p, area=truth.area, windows=truth.windows, t0_ns=truth.t0_ns)
+    for v in ("static", "tf", "chain"):
+        ev = evaluate(runs[v], area=truth.area, windows=truth.windows, t0_ns=truth.t0_ns)
         assert ev.meta["unposed"] == 0
         counts[v] = {t["topic"]: t["aerosol_count"] for t in ev.totals()}
     assert counts["static"][CUT] > 300  # the fog fills A_C
     assert counts["tf"] == counts["static"]
     assert counts["chain"] == counts["static"]
+
+
+def test_the_radar_mount_check_of_fuse_reads_the_mounts_on_tf(
+        fog: tuple[Path, dict[str, Path]], tmp_path: Path) -> None:
+    """Both sensors sit at x 0.25, y -0.1, turned 15 deg: the radar lies 0.2 m right under the
+    LiDAR, not turned in its frame, whether the mounts come from /tf_static or /tf."""
+    from scanfusion_cli.pipeline import fuse
+
+    for v in ("static_raw", "tf_raw", "chain_raw"):
+        res = fuse(fog[1][v], tmp_path / f"{v}.mcap", algorithms=("heuristic",))
+        assert res.radar_mount is not None, v
+        assert res.radar_mount == pytest.approx((0.0, 0.0, 0.0), abs=1e-9), v
+        assert not res.mount_disagrees
 
 
 @pytest.fixture(scope="module")
