@@ -71,6 +71,14 @@ def test_constant_grid_and_metadata_kept() -> None:
     np.testing.assert_array_equal(fixed.intensities, 0.5)  # they follow their ranges
 
 
+def test_fixed_scan_is_in_the_frame_its_bearings_were_turned_into() -> None:
+    scan = post_scan(-math.pi + 0.3 * DEG, MPR_INC, 200, 0.0)
+    fixed = fix_radar(scan, FusionParams(Rotation_calibration=90.0), frame_id="velodyne")
+    assert fixed.frame_id == "velodyne"
+    np.testing.assert_array_equal(
+        fixed.ranges, fix_radar(scan, FusionParams(Rotation_calibration=90.0)).ranges)
+
+
 @pytest.mark.parametrize("delta_deg", [0.0, 0.37, 0.9, 1.31, -0.62, -1.79])
 def test_changing_angle_min_lands_on_the_same_grid(delta_deg: float) -> None:
     # The same box room measured with angle_min varying from scan to scan. The fixed beam j

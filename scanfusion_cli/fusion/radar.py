@@ -15,9 +15,11 @@ gmapping and the fusion need a constant grid. :func:`fix_radar`:
    the two grids have the same spacing (the MPR's 200 beams on the default 200).
 
 Ranges are copied, never interpolated, so an inf never blends into a finite range. The stamp,
-frame_id, range_min/range_max and scan_time of the radar scan are kept; time_increment is 0
-(the resampled beams are no longer in firing order). Intensities follow their ranges (0 where
-the radar has none or the beam is uncovered).
+range_min/range_max and scan_time of the radar scan are kept; time_increment is 0 (the
+resampled beams are no longer in firing order). frame_id is ``frame_id``: the frame the rotated
+bearings are in, the LiDAR's (the pipeline passes it), so that a viewer that knows /tf_static
+does not turn the scan a second time; without it, the radar's own. Intensities follow their
+ranges (0 where the radar has none or the beam is uncovered).
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from scanfusion_cli.types import Scan, full_circle
 _ANGLE_EPS = 1e-9
 
 
-def fix_radar(radar: Scan, params: FusionParams) -> Scan:
+def fix_radar(radar: Scan, params: FusionParams, frame_id: str | None = None) -> Scan:
     """The radar scan as /mpr_scan_fixed (see the module docstring).
 
     radar: any number of beams (0 allowed: the result is all +inf), angle_increment > 0
@@ -61,7 +63,7 @@ def fix_radar(radar: Scan, params: FusionParams) -> Scan:
             intens = np.where(ok, src_i[idx], np.float32(0.0)).astype(np.float32)
     return Scan(
         stamp_ns=radar.stamp_ns,
-        frame_id=radar.frame_id,
+        frame_id=radar.frame_id if frame_id is None else frame_id,
         angle_min=amin,
         angle_increment=inc,
         ranges=ranges,

@@ -84,6 +84,7 @@ class RunPlan:
     namespace: str | None
     window_ns: tuple[int | None, int | None]
     total: int  # LiDAR frames expected (for progress; an estimate with a window)
+    fixed_frame: str | None = None  # /mpr_scan_fixed's frame: the LiDAR's (its first cloud's)
 
     @property
     def config(self) -> Config:
@@ -285,7 +286,7 @@ class FrameLoop:
         if plan.radar is not None and m.topic == plan.radar.name:
             t0 = time.perf_counter()
             try:
-                fixed = radar_scan(m.msg, m.log_time_ns, plan.config.fusion)
+                fixed = radar_scan(m.msg, m.log_time_ns, plan.config.fusion, plan.fixed_frame)
             except Bad as err:
                 return RadarEvent(seq, m.log_time_ns, None, b"", err)
             t1 = time.perf_counter()

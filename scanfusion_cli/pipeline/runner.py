@@ -108,7 +108,28 @@ def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
                                 f"is {dur * 1e-9:.3f} s long (from its first message)")
         end = dur + 1 if window[1] is None else min(window[1] - info.start_ns, dur + 1)
         total = round(lidar.count * (end - start) / (dur + 1))
-    return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total)
+    fixed_frame = _first_frame_id(bag, lidar.name) if radar is not None else None
+    return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total,
+                   fixed_frame)
+
+
+def _first_frame_id(bag: Any, topic: str) -> str | None:
+    """frame_id of the first message of ``topic`` (None when it cannot be read: the run itself
+    then says why)."""
+    from scanfusion_cli.errors import ScanfusionError
+
+    gen = bag.messages([topic])
+    try:
+        m = next(iter(gen), None)
+        if m is None:
+            return None
+        return str(m.msg.header.frame_id) or None
+    except (ScanfusionError, AttributeError):
+        return None
+    finally:
+        close = getattr(gen, "close", None)
+        if close is not None:
+            close()
 
 
 def _fused(strategy: str, namespace: str | None) -> list[str]:

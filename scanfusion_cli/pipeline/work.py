@@ -182,8 +182,10 @@ def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
     return FusedOut(None, encoded, counts, tuple(seconds))
 
 
-def radar_scan(msg: Any, log_ns: int, params: FusionParams) -> Scan:
-    """A radar LaserScan as /mpr_scan_fixed (stamped with the log time when stamped 0)."""
+def radar_scan(msg: Any, log_ns: int, params: FusionParams, frame_id: str | None = None
+               ) -> Scan:
+    """A radar LaserScan as /mpr_scan_fixed (stamped with the log time when stamped 0), in
+    ``frame_id`` (the LiDAR's: fix_radar turns its bearings into that frame)."""
     from scanfusion_cli.fusion import fix_radar
     from scanfusion_cli.io import scan_from_msg
 
@@ -191,7 +193,7 @@ def radar_scan(msg: Any, log_ns: int, params: FusionParams) -> Scan:
         scan = scan_from_msg(msg)
         if scan.stamp_ns <= 0:
             scan = replace(scan, stamp_ns=log_ns)
-        return fix_radar(scan, params)
+        return fix_radar(scan, params, frame_id=frame_id)
     except ScanfusionError as err:
         raise _bad(f"radar message at t = {log_ns * 1e-9:.3f} s: {err}", err) from err
 
