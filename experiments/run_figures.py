@@ -238,8 +238,8 @@ def make_plots(out: Path) -> list[Path]:
     """Draw fig14 ... fig22 (PNG + SVG) into ``out`` from ``out/tables``."""
     import pandas as pd
 
-    from scanfusion_cli.maps import OccupancyMap, plot_map
-    from scanfusion_cli.plots import _plt, save
+    from scanfusion_cli.maps import OccupancyMap
+    from scanfusion_cli.plots import _plt, draw_map, map_legend_handles, map_view, save
 
     tables = out / "tables"
     plt = _plt()
@@ -272,14 +272,19 @@ def make_plots(out: Path) -> list[Path]:
     z = np.load(tables / "fig14_maps.npz")
     names = [str(n) for n in z["names"]]
     m14 = pd.read_csv(tables / "fig14_maps.csv")
-    fig, axes = plt.subplots(2, 2, figsize=(14, 5.5))
+    # one scale for all four: the same view (the corridor's walls + 1 m) on equal axes
+    fig, axes = plt.subplots(2, 2, figsize=(14, 7.6), sharex=True, sharey=True,
+                             layout="constrained")
     for k, (ax, name) in enumerate(zip(axes.ravel(), names, strict=True)):
         m = OccupancyMap(name, float(z["res"]), tuple(z[f"origin_{k}"]), z[f"hits_{k}"],
-                         z[f"passes_{k}"], 0)
+                         z[f"passes_{k}"], 0, frame="odom")
         share = float(m14[m14["map"] == name]["spike_share"].iloc[0])
-        plot_map(m, out / "unused", title=f"{name}: {share:.1%} of occupied cells off the walls",
-                 segments=z["segments"], ax=ax)
-    fig.suptitle("Fig. 14: maps of the corridor with known poses (red: true walls)", fontsize=10)
+        draw_map(ax, m, title=f"{name}: {share:.1%} of occupied cells off the walls",
+                 segments=z["segments"], view=map_view(m, z["segments"]))
+        ax.tick_params(labelbottom=True, labelleft=True)  # every panel keeps its scale
+    fig.suptitle("Fig. 14: maps of the corridor with known poses", fontsize=10)
+    fig.legend(handles=map_legend_handles(True), loc="outside lower center", ncol=4,
+               fontsize=9, frameon=False)
     written.append(save(fig, out / "fig14_maps_corridor"))
 
     s22 = pd.read_csv(tables / "fig22_shares.csv").fillna({"window": ""})
@@ -299,8 +304,6 @@ def make_plots(out: Path) -> list[Path]:
     axes[0].legend(fontsize=8)
     fig.suptitle("Fig. 22: sources of the fused scan as the robot enters the fog room", fontsize=10)
     written.append(save(fig, out / "fig22_sources_fog_room"))
-    for p in out.glob("unused.*"):
-        p.unlink()
     return written
 
 

@@ -949,39 +949,59 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
 @click.argument("path", metavar="IN", type=click.Path(path_type=Path, readable=False))
 @click.option("--topic", required=True,
               help="The scan topic to map, e.g. /heuristic/fused_scan_slam.")
-@click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-              help="The map image, in the format its suffix names (.png, .svg, .pdf, .jpg, "
-                   "... any matplotlib writes).")
+@click.option("-o", "--output", "outputs", required=True, multiple=True,
+              type=click.Path(path_type=Path),
+              help="A figure, in the format its suffix names (.png, .svg, .pdf, ... any "
+                   "matplotlib writes), or a map_server map (.yaml, with its .pgm image beside "
+                   "it, as map_saver writes it); give -o more than once for several.")
 @click.option("--res", type=float, default=0.05, show_default=True, help="Cell size (m).")
 @scenario_option
 @force_option
-def map_cmd(path: Path, topic: str, output: Path, res: float, scenario: str | None,
-            force: bool) -> None:
-    """An occupancy map of one scan topic with the bag's poses (document Fig. 14). With
-    --scenario, also the figure of merit: the share of occupied cells farther than 10 cm from
-    any true wall (lower is better: fewer spikes)."""
+def map_cmd(path: Path, topic: str, outputs: tuple[Path, ...], res: float,
+            scenario: str | None, force: bool) -> None:
+    """An occupancy map of one scan topic with the bag's poses (document Fig. 14), in the
+    root frame of the scans' tf tree (odom, or map). With --scenario, the figure shows the
+    scene with its true walls, and the figure of merit is printed: the share of occupied cells
+    farther than 10 cm from any true wall (lower is better: fewer spikes). A map_server map
+    (-o map.yaml) loads in ROS navigation (map_server, nav2) with its frame_id set to the
+    map's frame."""
     from scanfusion_cli.io.outputs import check_output
-    from scanfusion_cli.maps import build_map, plot_map, spike_share
-    from scanfusion_cli.plots import figure_format
+    from scanfusion_cli.maps import build_map, spike_share, write_map_server
+    from scanfusion_cli.plots import figure_format, plot_map
 
-    check_output(output, force, inputs=[path])
-    figure_format(output)
-    segments = _truth(None, scenario)[2] if scenario else None
-    m = build_map(path, topic, res=res)
+    for out in outputs:
+        if out.suffix.lower() in (".yaml", ".yml"):
+            check_output(out.with_suffix(".pgm"), force, inputs=[path])
+        else:
+            figure_format(out)
+        check_output(out, force, inputs=[path])
+    truth = None
+    if scenario:
+        from scanfusion_cli.metrics import scenario_truth
+
+        truth = scenario_truth(scenario)
+    segments = truth.segments if truth is not None else None
+    m = build_map(path, topic, res=res, frame=truth.frame if truth is not None else None)
     occ = int(m.occupied.sum())
     title = f"{topic} ({m.frames} scans)"
     fom = None
     if segments is not None:
         fom = spike_share(m, segments)
-        title += f"  spikes {fom:.1%}"
-    plot_map(m, output, title=title, segments=segments, force=force, inputs=[path])
+        title += f", {fom:.1%} of occupied cells off the true walls"
+    written = []
+    for out in outputs:
+        if out.suffix.lower() in (".yaml", ".yml"):
+            written += [str(p) for p in write_map_server(m, out, force=force, inputs=[path])]
+        else:
+            written.append(str(plot_map(m, out, title=title, segments=segments, force=force,
+                                        inputs=[path])))
     click.echo(f"{topic}: {m.frames} scans, {occ} occupied cells of {m.res:g} m in "
                f"'{m.frame}'"
                + (f"; {fom:.1%} farther than 10 cm from the true walls" if fom is not None else ""))
     if m.unposed:
         click.echo(f"note: {m.unposed} scans left out: no pose at their stamp (outside the "
                    f"time span of the bag's transforms)", err=True)
-    click.echo(f"wrote {output}", err=True)
+    click.echo(f"wrote {', '.join(written)}", err=True)
     if m.damage is not None:
         click.echo(f"scanfusion: partial result: {_one_line(m.damage)}; the map holds the "
                    f"{m.frames} scans before it", err=True)

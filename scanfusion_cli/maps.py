@@ -195,33 +195,51 @@ def spike_share(m: OccupancyMap, segments: Sequence[Sequence[float]] | F64,
     return float(np.mean(d > tol + 0.5 * m.res))
 
 
-def plot_map(m: OccupancyMap, path: str | Path, *, title: str | None = None,
-             segments: F64 | None = None, ax: object = None, force: bool = False,
-             inputs: Iterable[str | Path] = ()) -> Path | None:
-    """Draw the map (occupied black, free light grey, unknown mid grey) into ``ax``, or into
-    the image file ``path`` in the format its suffix names (written by
-    :func:`scanfusion_cli.plots.save_figure`: an existing file only with ``force``, never one
-    of ``inputs``)."""
-    from scanfusion_cli.plots import pyplot, save_figure
+#: map_server's reading of a pixel x: p = (255 - x) / 255 (negate 0), occupied above
+#: occupied_thresh, free below free_thresh, else unknown. The pixel values are map_saver's:
+#: occupied 0 (p = 1), free 254 (p = 0.004), unknown 205 (p = 0.196, between the two).
+MAP_SERVER = {"occupied": 0, "free": 254, "unknown": 205, "occupied_thresh": 0.65,
+              "free_thresh": 0.196}
 
-    plt = pyplot()
-    rows, cols = (int(v) for v in m.hits.shape[:2])
-    img = np.full((rows, cols), 0.6)
-    img[m.free] = 0.95
-    img[m.occupied] = 0.0
-    own = ax is None
-    if own:
-        fig, ax = plt.subplots(figsize=(7, 7 * rows / max(cols, 1) + 0.5))
-    extent = (m.origin[0], m.origin[0] + cols * m.res, m.origin[1], m.origin[1] + rows * m.res)
-    ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=extent,  # type: ignore[attr-defined]
-              interpolation="nearest")
-    if segments is not None:
-        for x0, y0, x1, y1 in np.asarray(segments).reshape(-1, 4):
-            ax.plot([x0, x1], [y0, y1], color="tab:red", lw=0.6, alpha=0.6)  # type: ignore[attr-defined]
-    ax.set_title(title or m.topic, fontsize=9)  # type: ignore[attr-defined]
-    ax.set_xlabel("x [m]")  # type: ignore[attr-defined]
-    ax.set_ylabel("y [m]")  # type: ignore[attr-defined]
-    ax.set_aspect("equal")  # type: ignore[attr-defined]
-    if own:
-        return save_figure(fig, path, force=force, inputs=inputs)
-    return None
+
+def map_server_image(m: OccupancyMap) -> npt.NDArray[np.uint8]:
+    """(H, W) uint8 pixels of a map_server image: row 0 is the map's top (largest y), as
+    map_server reads an image; values per :data:`MAP_SERVER`."""
+    img = np.full(m.hits.shape, MAP_SERVER["unknown"], dtype=np.uint8)
+    img[m.free] = MAP_SERVER["free"]
+    img[m.occupied] = MAP_SERVER["occupied"]
+    return np.ascontiguousarray(img[::-1])
+
+
+def write_map_server(m: OccupancyMap, yaml_path: str | Path, *, force: bool = False,
+                     inputs: Iterable[str | Path] = ()) -> tuple[Path, Path]:
+    """Write the map as map_server loads it: ``NAME.yaml`` and the image ``NAME.pgm`` beside it
+    (binary PGM, P5). The YAML holds image (relative to the YAML), resolution (m/pixel),
+    origin (x, y, yaw of the lower-left pixel's corner, m and rad, in the map's tf frame),
+    negate 0, occupied_thresh, free_thresh and mode trinary. Both files are written by
+    :mod:`scanfusion_cli.io.outputs` (atomic; an existing file only with ``force``, never one
+    of ``inputs``), both checked before either is written. Raises WriterError."""
+    from scanfusion_cli.io.outputs import check_output, open_output
+
+    yaml_path = Path(yaml_path)
+    pgm = yaml_path.with_suffix(".pgm")
+    for p in (yaml_path, pgm):
+        check_output(p, force, inputs=inputs)
+    img = map_server_image(m)
+    h, w = img.shape
+    header = f"P5\n# scanfusion map of {m.topic} in frame {m.frame or '?'}\n{w} {h}\n255\n"
+    meta = (f"# map_server map written by scanfusion: {m.topic}, {m.frames} scans, "
+            f"frame {m.frame or '?'}\n"
+            f"image: {pgm.name}\n"
+            f"resolution: {m.res!r}\n"
+            f"origin: [{float(m.origin[0])!r}, {float(m.origin[1])!r}, 0.0]\n"
+            f"negate: 0\n"
+            f"occupied_thresh: {MAP_SERVER['occupied_thresh']}\n"
+            f"free_thresh: {MAP_SERVER['free_thresh']}\n"
+            f"mode: trinary\n")
+    # the image first: a YAML never names a missing image
+    with open_output(pgm, force=force, inputs=inputs) as out:
+        out.open("wb").write(header.encode("ascii") + img.tobytes())
+    with open_output(yaml_path, force=force, inputs=inputs) as out:
+        out.open("wb").write(meta.encode("utf-8"))
+    return yaml_path, pgm

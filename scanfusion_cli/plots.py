@@ -169,3 +169,84 @@ def sweep_figure(table: Any) -> Any:
     fig.legend(handles, names, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8,
                frameon=False)
     return fig
+
+
+# ----------------------------------------------------------------------------------- maps
+#: grey levels of the map figures (0 black, 1 white) and the colour of the true walls
+MAP_GREY = {"occupied": 0.0, "free": 0.95, "unknown": 0.6}
+WALL_COLOUR = "tab:red"
+#: figure width per metre of the view drawn (in), and its bounds: a 26 m corridor is 10.4 in
+_IN_PER_M = 0.4
+_WIDTH_IN = (6.0, 14.0)
+
+
+def map_view(m: Any, segments: Any = None, margin: float = 1.0
+             ) -> tuple[float, float, float, float]:
+    """(x0, x1, y0, y1) m to draw: the true walls' extent plus ``margin`` when they are given
+    (spikes far outside the scene are cut off; they still count in the figure of merit), else
+    the map's own extent."""
+    import numpy as np
+
+    if segments is not None and len(np.asarray(segments).reshape(-1, 4)):
+        s = np.asarray(segments, dtype=np.float64).reshape(-1, 4)
+        xs, ys = np.r_[s[:, 0], s[:, 2]], np.r_[s[:, 1], s[:, 3]]
+        return (float(xs.min() - margin), float(xs.max() + margin),
+                float(ys.min() - margin), float(ys.max() + margin))
+    rows, cols = m.hits.shape[:2]
+    return (m.origin[0], m.origin[0] + cols * m.res, m.origin[1], m.origin[1] + rows * m.res)
+
+
+def map_legend_handles(walls: bool) -> list[Any]:
+    """Legend entries of a map: occupied, free, unknown (and the true walls)."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    handles: list[Any] = [
+        Patch(facecolor=str(MAP_GREY[k]), edgecolor="0.3", linewidth=0.5, label=k)
+        for k in ("occupied", "free", "unknown")]
+    if walls:
+        handles.append(Line2D([], [], color=WALL_COLOUR, lw=1.2, label="true walls"))
+    return handles
+
+
+def draw_map(ax: Any, m: Any, *, title: str | None = None, segments: Any = None,
+             view: tuple[float, float, float, float] | None = None) -> None:
+    """Draw an OccupancyMap on ``ax``: occupied black, free light grey, unknown mid grey, true
+    walls red; equal scale on both axes, limited to ``view`` (default :func:`map_view`)."""
+    import numpy as np
+
+    rows, cols = (int(v) for v in m.hits.shape[:2])
+    img = np.full((rows, cols), MAP_GREY["unknown"])
+    img[m.free] = MAP_GREY["free"]
+    img[m.occupied] = MAP_GREY["occupied"]
+    extent = (m.origin[0], m.origin[0] + cols * m.res, m.origin[1], m.origin[1] + rows * m.res)
+    ax.set_facecolor(str(MAP_GREY["unknown"]))  # the view beyond the map is unknown too
+    ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=extent,
+              interpolation="nearest")
+    if segments is not None:
+        for x0, y0, x1, y1 in np.asarray(segments).reshape(-1, 4):
+            ax.plot([x0, x1], [y0, y1], color=WALL_COLOUR, lw=0.6, alpha=0.7)
+    x0, x1, y0, y1 = view or map_view(m, segments)
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_title(title or m.topic, fontsize=9)
+    frame = f" ({m.frame})" if getattr(m, "frame", "") else ""
+    ax.set_xlabel(f"x [m]{frame}")
+    ax.set_ylabel("y [m]")
+
+
+def plot_map(m: Any, path: PathLike, *, title: str | None = None, segments: Any = None,
+             force: bool = False, inputs: Iterable[PathLike] = ()) -> Path:
+    """One map into the image file ``path`` in the format its suffix names (written by
+    :func:`save_figure`: an existing file only with ``force``, never one of ``inputs``),
+    sized by the extent drawn (:data:`_IN_PER_M`), its legend below."""
+    plt = pyplot()
+    x0, x1, y0, y1 = view = map_view(m, segments)
+    w = min(max((x1 - x0) * _IN_PER_M, _WIDTH_IN[0]), _WIDTH_IN[1])
+    h = w * (y1 - y0) / max(x1 - x0, 1e-9)
+    fig, ax = plt.subplots(figsize=(w, min(h, 2 * _WIDTH_IN[1]) + 1.4), layout="constrained")
+    draw_map(ax, m, title=title, segments=segments, view=view)
+    fig.legend(handles=map_legend_handles(segments is not None), loc="outside lower center",
+               ncol=4, fontsize=8, frameon=False)
+    return save_figure(fig, path, force=force, inputs=inputs)
