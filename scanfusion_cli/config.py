@@ -43,6 +43,8 @@ class ParamSpec:
     def describe_range(self) -> str:
         if self.choices:
             return "one of " + ", ".join(self.choices)
+        if self.kind is str:
+            return "a frame name"
         lo = "-inf" if self.lo is None else _fmt(self.lo)
         hi = "inf" if self.hi is None else _fmt(self.hi)
         return f"{'(' if self.lo_open else '['}{lo}, {hi}]"
@@ -172,6 +174,12 @@ PARAMS: tuple[ParamSpec, ...] = (
               "that stamp with different clocks (a radar stamping with its own uptime, two "
               "unsynchronised computers): `fuse` says when the header stamps disagree that way. "
               "The output keeps the header stamps either way.", choices=("header", "log")),
+    ParamSpec("target_frame", "sync", str, "", "tf frame",
+              "pointcloud_to_laserscan's target_frame: the cloud is moved into this frame at its "
+              "stamp (by /tf_static and /tf) before the scans are made, so a tilted or offset "
+              "LiDAR gives level scans in the robot's frame; the heights (room_height_*, "
+              "object_height_*) are then z in this frame and the ranges are from its origin. "
+              "'' (default): the cloud's own frame."),
 )
 # fmt: on
 
@@ -246,6 +254,7 @@ class SyncParams:
     Fusion_Algorithm: str = SPECS["Fusion_Algorithm"].default
     sync_tolerance: float = SPECS["sync_tolerance"].default
     sync_clock: str = SPECS["sync_clock"].default
+    target_frame: str = SPECS["target_frame"].default
 
     @property
     def algorithms(self) -> tuple[str, ...]:
@@ -299,6 +308,14 @@ def coerce(name: str, value: Any, where: str = "") -> Any:
     if name not in SPECS:
         raise _unknown(name, where)
     spec = SPECS[name]
+    if spec.kind is str and not spec.choices:  # a tf frame name ('' = none)
+        if value is None:  # `target_frame:` left empty in a YAML file
+            return ""
+        if not isinstance(value, str) or any(c.isspace() or not c.isprintable()
+                                             for c in value.strip()):
+            raise ConfigError(f"{where}{name} must be a tf frame name (no spaces), got "
+                              f"{value!r}")
+        return value.strip().lstrip("/")
     if spec.kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where}{name} must be {spec.describe_range()}, got {value!r}")

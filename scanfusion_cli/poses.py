@@ -240,8 +240,8 @@ def reexpress_scan(scan: Scan, pose: Pose2D, frame_id: str) -> Scan:
     identity, every beam keeps its range exactly.
     """
     n = len(scan)
-    if n == 0:
-        return replace(scan, frame_id=frame_id)
+    if n == 0 or (abs(pose.x) < 1e-9 and abs(pose.y) < 1e-9 and abs(pose.yaw) < 1e-12):
+        return replace(scan, frame_id=frame_id)  # the same plane, origin and heading
     ok = np.isfinite(scan.ranges)
     a = scan.angles[ok]
     r = scan.ranges[ok].astype(np.float64)
