@@ -198,3 +198,27 @@ def test_scans_outside_the_poses_are_left_out_and_counted(
                           str(tmp_path / "m.png")], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
     assert f"{expect_out} scans" in res.stderr and "no pose" in res.stderr
+
+
+@pytest.mark.parametrize("command", ["map", "metrics"])
+def test_only_tf_static_is_no_pose(fog: tuple[Path, dict[str, Path]], tmp_path: Path,
+                                   command: str) -> None:
+    """Without /tf and /odom the scans hang off base_link by /tf_static alone: the robot's
+    motion is unknown, so a map (or A_C in odom) would be silently wrong: one line."""
+    from scanfusion_cli.io import open_bag, open_writer
+
+    src, dst = fog[1]["static"], tmp_path / "static_only.mcap"
+    with open_bag(src) as bag, open_writer(dst) as w:
+        for m in bag.messages():
+            if m.topic not in ("/tf", "/odom"):
+                w.write(m.topic, m.log_time_ns, m.msg)
+    sc = str(fog[0])
+    args = (["map", str(dst), "--topic", SLAM, "-o", str(tmp_path / "m.png")]
+            if command == "map" else ["metrics", str(dst), "--scenario", sc])
+    res = subprocess.run([*SCANFUSION, *args], capture_output=True, text=True)
+    assert res.returncode == 1
+    lines = res.stderr.strip().splitlines()
+    # map: in the root of the scans' tree, base_link; metrics: A_C is in odom, in no transform
+    want = ("no /tf or /odom pose moves frame 'velodyne'" if command == "map" else
+            "'odom' (in no transform): the tree of 'base_link' and that of 'odom' are not joined")
+    assert len(lines) == 1 and want in lines[0], lines
