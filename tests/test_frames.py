@@ -106,9 +106,10 @@ def test_target_frame_levels_a_pitched_lidar(rooms: dict[str, tuple[Path, Path]]
     """VLP-16 pitched 10 deg, target_frame=base_link (heights 0.6-2.0 m above the floor): the
     SLAM scan's walls are straight lines at the true distances, as those of a level VLP-16.
 
-    Bounds: the 3 cm range noise leaves 1.4-1.5 cm RMS about each fitted line (the SLAM scan
-    keeps one point per bin); its furthest-point rule puts the lines 3.6-5.5 cm beyond the
-    walls for the level LiDAR too (the furthest of a column's noisy points): so RMS < 2.5 cm,
+    Bounds: the 3 cm range noise leaves 1.4-1.8 cm RMS about each fitted line (the SLAM scan
+    keeps one point per bin); its furthest-point rule puts the lines 5.1-5.6 cm beyond the
+    walls for the level LiDAR too (the furthest of a column's noisy points; 3.9-5.3 cm for the
+    pitched one, docs/poses.md): so RMS < 2.5 cm,
     the offset within -7.5..+1 cm (2.5 sigma beyond, never inside), the angle < 0.5 deg, and
     each wall within 2 cm of where the level LiDAR puts it. Without target_frame the tilted
     frame's x = x cos 10 - (z - 0.5) sin 10 moves the back wall's high points (z 1.3-1.9 m)
