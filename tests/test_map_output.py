@@ -121,10 +121,10 @@ def test_map_figure_is_readable_with_a_legend(scans: Path, tmp_path: Path) -> No
 
     png = tmp_path / "m.png"
     res = subprocess.run([*SCANFUSION, "map", str(scans), "--topic", CUT, "-o", str(png),
-                          "-o", str(tmp_path / "m.yaml"), "--scenario", "corridor"],
-                         capture_output=True, text=True)
+                          "-o", str(png.with_suffix(".svg")), "-o", str(tmp_path / "m.yaml"),
+                          "--scenario", "corridor"], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
-    assert png.with_suffix(".svg").exists() and (tmp_path / "m.pgm").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pgm", "m.png", "m.svg", "m.yaml"]
     rows, cols = mpimg.imread(png).shape[:2]
     assert cols > 1000 and 0.3 < rows / cols < 0.8, (rows, cols)
     svg = png.with_suffix(".svg").read_text()
