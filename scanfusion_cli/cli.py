@@ -970,11 +970,11 @@ def map_cmd(path: Path, topic: str, outputs: tuple[Path, ...], res: float,
     from scanfusion_cli.plots import figure_format, plot_map
 
     for out in outputs:
+        check_output(out, force, inputs=[path])
         if out.suffix.lower() in (".yaml", ".yml"):
             check_output(out.with_suffix(".pgm"), force, inputs=[path])
         else:
             figure_format(out)
-        check_output(out, force, inputs=[path])
     truth = None
     if scenario:
         from scanfusion_cli.metrics import scenario_truth
