@@ -34,7 +34,7 @@ def test_mpr_scan_fixed_is_in_the_lidar_frame(tmp_path: Path, fmt_in: str,
     src = write_bag(tmp_path / f"in.{fmt_in}", fmt_in, _radar_first())
     out = tmp_path / out_name
     res = fuse(src, out, algorithms=("heuristic",))
-    assert res.radar_frame == "mpr" and res.lidar_frame == "velodyne"
+    assert res.mount.radar_frame == "mpr" and res.mount.lidar_frame == "velodyne"
     with open_bag(out) as bag:
         frames = {m.msg.header.frame_id for m in bag.messages([RADAR_FIXED_TOPIC])}
         n = sum(1 for _ in bag.messages([RADAR_FIXED_TOPIC]))
@@ -217,3 +217,65 @@ def test_target_frame_on_tf_waits_for_the_transform_at_the_clouds_stamp(tmp_path
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "target_frame 'odom'" in lines[0], r.stderr
     assert "not joined" in lines[0]  # no /tf at all had come within the second
+
+
+def _offset_room(tmp: Path, frames: int, azimuth_step: float = 0.2) -> Path:
+    """The pitched room with both sensors 0.6 m ahead, 0.3 m left, turned 30 deg on the robot
+    (the radar under the LiDAR: fix_radar's bearings are then the LiDAR frame's)."""
+    from scanfusion_cli.sim import simulate
+
+    sc = room_scenario(tmp / "offset_room.yaml", 10.0)
+    d = yaml.safe_load(sc.read_text())
+    d["duration_s"] = frames / 10 + 0.5
+    d["sensors"]["lidar"].update(xyz=[0.6, 0.3, 0.5], rpy_deg=[0, 10, 30],
+                                 azimuth_step_deg=azimuth_step)
+    d["sensors"]["radar"].update(xyz=[0.6, 0.3, 0.3], rpy_deg=[0, 0, 30],
+                                 yaw_misalignment_deg=0.0)
+    sc.write_text(yaml.safe_dump(d))
+    bag = tmp / "offset_room.mcap"
+    simulate(sc, bag, seed=3, frames=frames)
+    return bag
+
+
+TARGET = ["target_frame=base_link", "room_height_min=0.6", "room_height_max=2.0"]
+
+
+def test_target_frame_re_expresses_the_radar_for_the_fusion(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """LiDAR and radar 0.67 m off base_link, turned 30 deg: the LiDAR scans are in base_link,
+    so the radar (in the LiDAR frame) must be moved there too before the two are compared.
+    Re-expressed, 66 % of the SLAM scan's beams agree within dF and are fused; left in the
+    LiDAR frame (re-expression switched off) the walls lie up to 0.67 m + 30 deg apart and only
+    23 % do (measured, 3 frames)."""
+    from dataclasses import replace
+
+    import scanfusion_cli.poses as poses
+    from scanfusion_cli.config import load_config
+    from scanfusion_cli.io import scan_from_msg
+
+    bag = _offset_room(tmp_path, 3)
+    cfg = load_config(overrides=TARGET)
+
+    def fused_share(out: Path) -> float:
+        fuse(bag, out, algorithms=("heuristic",), config=cfg)
+        with open_bag(out) as b:
+            codes = np.concatenate([scan_from_msg(m.msg).intensities
+                                    for m in b.messages(["/fused_scan_slam"])])
+        return float(np.mean(codes == 3))
+
+    assert fused_share(tmp_path / "re.mcap") > 0.55
+    monkeypatch.setattr(poses, "reexpress_scan", lambda s, p, f: replace(s, frame_id=f))
+    assert fused_share(tmp_path / "not.mcap") < 0.35
+
+
+def test_target_frame_with_jobs_is_byte_identical(tmp_path: Path) -> None:
+    """With workers the clouds' transforms and the radar's pose travel with the tasks: 220
+    frames (workers start from 100 frames each) fused with --jobs 2 give the bytes of --jobs 1."""
+    from scanfusion_cli.config import load_config
+
+    bag = _offset_room(tmp_path, 220, azimuth_step=0.8)
+    cfg = load_config(overrides=TARGET)
+    one = fuse(bag, tmp_path / "j1.mcap", algorithms=("heuristic",), config=cfg, jobs=1)
+    two = fuse(bag, tmp_path / "j2.mcap", algorithms=("heuristic",), config=cfg, jobs=2)
+    assert one.frames == two.frames == 220 and two.timing.jobs == 2
+    assert (tmp_path / "j1.mcap").read_bytes() == (tmp_path / "j2.mcap").read_bytes()

@@ -120,9 +120,9 @@ def test_the_radar_mount_check_of_fuse_reads_the_mounts_on_tf(
 
     for v in ("static_raw", "tf_raw", "chain_raw"):
         res = fuse(fog[1][v], tmp_path / f"{v}.mcap", algorithms=("heuristic",))
-        assert res.radar_mount is not None, v
-        assert res.radar_mount == pytest.approx((0.0, 0.0, 0.0), abs=1e-9), v
-        assert not res.mount_disagrees
+        assert res.mount.tf_static is not None, v  # (the pose from the tf tree)
+        assert res.mount.tf_static == pytest.approx((0.0, 0.0, 0.0), abs=1e-9), v
+        assert not res.mount.disagrees
 
 
 @pytest.fixture(scope="module")

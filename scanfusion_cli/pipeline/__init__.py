@@ -17,7 +17,18 @@ Per message, in log-time order (:mod:`.loop` has the steps):
    ``pairing.clock_skew_s`` shows when that is so); each strategy then fuses its three LiDAR
    scans with it; frames with no partner are counted, their LiDAR scans written, no fused scan;
 4. the other topics pass through (by default /tf, /tf_static and /odom, so the output alone can
-   be mapped and evaluated; ``passthrough`` names others, () none).
+   be mapped and evaluated; ``passthrough`` names others, () none). /tf, /tf_static and /odom
+   also fill a tf buffer (:class:`scanfusion_cli.poses.TfBuffer`, the last 10 s, those before
+   the time window too) for the radar-mount check and ``target_frame``.
+
+``target_frame`` (pointcloud_to_laserscan's): a cloud is moved into that frame at its stamp
+before step 1, its scans carry that frame, and the radar (turned into the cloud's frame by
+MPR_Version and Rotation_calibration) is re-expressed in it for the fusion; /mpr_scan_fixed
+stays in the cloud's frame. In a bag the /tf of a stamp may come after the cloud: the cloud
+waits, in arrival order (:class:`scanfusion_cli.poses.TfWait`), until every transform on the
+way has a sample at or after its stamp, at most :data:`DECIDE_LAG_S` of log time; a cloud still
+without one is left out and counted (``scans.untransformed``), and a run where none could be
+placed fails with the reason.
 
 Time window (``start_s``, ``end_s``): seconds from the bag's first message, by log time, as
 ``ros2 bag play --start-offset``: a message logged at exactly the start is in, one at exactly

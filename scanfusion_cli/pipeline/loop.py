@@ -116,13 +116,13 @@ class RadarEvent(NamedTuple):
     fixed: Scan | None
     data: Encoded
     bad: Bad | None
+    frame_id: str = ""  # the radar's own frame (/mpr_scan_fixed is in the LiDAR's)
 
 
 class OtherEvent(NamedTuple):
     seq: int
     log_ns: int
     topic: str
-    tf: tuple[str, Any] | None  # (type, message) of a /tf, /tf_static or /odom message
     stamp_ns: int
     msgtype: str
     data: Encoded
@@ -218,6 +218,8 @@ class _Tally:
     lines_sum: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LIDAR_SCAN_TOPICS, 0))
     warnings: int = 0
     warning_first: str | None = None
+    untransformed: int = 0  # clouds left out: no transform into target_frame at their stamp
+    untransformed_first: str | None = None
     radar_scans: int = 0
     paired: int = 0
     unpaired: int = 0
@@ -245,7 +247,7 @@ class FrameLoop:
                  progress: Any = None) -> None:
         from scanfusion_cli.io import ros2_store
         from scanfusion_cli.io.writer import encoder_for
-        from scanfusion_cli.poses import TfBuffer
+        from scanfusion_cli.poses import TfBuffer, TfWait
 
         self.plan, self.bag, self.writer, self.ex = plan, bag, writer, executor
         self.progress = progress
@@ -256,7 +258,11 @@ class FrameLoop:
         self.store = ros2_store()
         self.pairer = Pairer(int(cfg.sync.sync_tolerance * 1e9), int(DECIDE_LAG_S * 1e9))
         self.clocks = ClockCheck()
-        self.mounts = TfBuffer(max_age_ns=10**10)  # where the radar sits (the last 10 s)
+        # /tf, /tf_static, /odom as read (the last 10 s): where the radar sits, target_frame
+        self.tf = TfBuffer(max_age_ns=10**10)
+        self.target = cfg.sync.target_frame
+        self.waiting: TfWait[Message] | None = (
+            TfWait(self.tf, self.target, int(DECIDE_LAG_S * 1e9)) if self.target else None)
         self.tally = _Tally(shares={a: {k: ShareStats() for k in FUSED_KINDS}
                                     for a in plan.options.algorithms})
         self.fused_topics = plan.fused_topics
@@ -272,13 +278,60 @@ class FrameLoop:
         self.seq = 0
 
     # ---------------------------------------------------------------------------- read
-    def read(self, m: Message) -> Event:
-        """A message as an event: the LiDAR's extraction submitted, the rest done here."""
+    def observe(self, m: Message) -> None:
+        """A /tf, /tf_static or /odom message into the tf buffer (also one before --start)."""
+        if m.msgtype in PASSTHROUGH_TYPES:
+            try:
+                self.tf.add(m.msgtype, m.topic, m.msg)
+            except PoseError:  # not ours to judge: the message passes through as it is
+                pass
+
+    def admit(self, m: Message) -> list[Event]:
+        """The events a message makes: with target_frame a cloud waits (in arrival order,
+        :class:`~scanfusion_cli.poses.TfWait`) until the buffer can place it at its stamp, at
+        most DECIDE_LAG_S of log time; the clouds that waited long enough go before the
+        message, those it places after it."""
+        if self.waiting is None:
+            self.observe(m)
+            return [self.read(m)]
+        self.waiting.tick(m.log_time_ns)  # (before the message: a wait is at most that long)
+        events = self._placed(self.waiting.ready())
+        self.observe(m)
+        if m.topic == self.plan.lidar.name:
+            hdr = getattr(m.msg, "header", None)
+            stamp = frame_stamp(m.msg, m.log_time_ns)
+            frame = str(getattr(hdr, "frame_id", "")) if stamp is not None else self.target
+            self.waiting.push(m._replace(msg=_own(m.msg)), frame,
+                              m.log_time_ns if stamp is None else stamp, m.log_time_ns)
+        else:
+            events.append(self.read(m))
+        return events + self._placed(self.waiting.ready())
+
+    def admit_rest(self) -> list[Event]:
+        """At the end of the stream: the clouds still waiting (placed, or left out)."""
+        return [] if self.waiting is None else self._placed(self.waiting.ready(final=True))
+
+    def _placed(self, released: list[Any]) -> list[Event]:
+        out: list[Event] = []
+        for p in released:
+            if p.transform is None:  # pointcloud_to_laserscan drops such a cloud too
+                self.tally.untransformed += 1
+                self.tally.untransformed_first = (self.tally.untransformed_first
+                                                  or str(p.error))
+                continue
+            frame = str(getattr(getattr(p.item.msg, "header", None), "frame_id", ""))
+            same = frame.lstrip("/") == self.target  # (an unreadable header: the job says)
+            out.append(self.read(p.item, None if same else p.transform.matrix()))
+        return out
+
+    def read(self, m: Message, transform: Any = None) -> Event:
+        """A message as an event: the LiDAR's extraction submitted (its cloud moved by
+        ``transform``, a 4x4 matrix into target_frame), the rest done here."""
         seq = self.seq
         self.seq += 1
         plan = self.plan
         if m.topic == plan.lidar.name:
-            job = self.ex.frame(m.msg, m.log_time_ns)
+            job = self.ex.frame(m.msg, m.log_time_ns, transform)
             stamp = frame_stamp(m.msg, m.log_time_ns)
             if stamp is None:  # an unreadable header: know now what the frame gives
                 stamp = self.ex.value(job).stamp_ns
@@ -293,16 +346,16 @@ class FrameLoop:
             data = encode_scan(fixed, self.writer.kind)
             self.tally.add_time("radar", t1 - t0)
             self.tally.add_time("write", time.perf_counter() - t1)
-            return RadarEvent(seq, m.log_time_ns, fixed, data, None)
+            return RadarEvent(seq, m.log_time_ns, fixed, data, None,
+                              str(getattr(m.msg.header, "frame_id", "")))
         t0 = time.perf_counter()
-        static = (m.msgtype, m.msg) if m.msgtype in PASSTHROUGH_TYPES else None
         try:
             stamp, msgtype, data = passthrough(m.topic, m.msgtype, m.msg, m.log_time_ns,
                                                self.encode)
         except Bad as err:
-            return OtherEvent(seq, m.log_time_ns, m.topic, static, 0, "", b"", err)
+            return OtherEvent(seq, m.log_time_ns, m.topic, 0, "", b"", err)
         self.tally.add_time("write", time.perf_counter() - t0)
-        return OtherEvent(seq, m.log_time_ns, m.topic, static, stamp, msgtype, data, None)
+        return OtherEvent(seq, m.log_time_ns, m.topic, stamp, msgtype, data, None)
 
     # ---------------------------------------------------------------------------- pair
     def step(self, ev: Event) -> None:
@@ -460,7 +513,7 @@ class FrameLoop:
                     t.skip(ev.bad)
                 return
             t.radar_scans += 1
-            t.radar_frame = t.radar_frame or ev.fixed.frame_id
+            t.radar_frame = t.radar_frame or ev.frame_id or ev.fixed.frame_id
             self._put(RADAR_FIXED_TOPIC, LASERSCAN, ev.fixed.stamp_ns, ev.data)
             self.clocks.add_radar(ev.fixed.stamp_ns, ev.log_ns)
         elif isinstance(slot, OtherSlot):
@@ -502,11 +555,6 @@ class FrameLoop:
             self.progress(t.frames, self.plan.total)
 
     def _write_other(self, ev: OtherEvent) -> None:
-        if ev.tf is not None:
-            try:
-                self.mounts.add(ev.tf[0], ev.topic, ev.tf[1])
-            except PoseError:  # not ours to judge
-                pass
         if ev.bad is not None:
             if self.keep_going:
                 self.tally.skip(ev.bad)
@@ -571,7 +619,9 @@ class FrameLoop:
             scans=ScanStats(frames=t.frames, empty_frames=t.empty_frames,
                             points_sum=t.points_sum, beams_sum=dict(t.beams_sum),
                             lines_sum=dict(t.lines_sum), warnings=t.warnings,
-                            warning_first=t.warning_first),
+                            warning_first=t.warning_first, target_frame=self.target,
+                            untransformed=t.untransformed,
+                            untransformed_first=t.untransformed_first),
             pairing=pairing, mount=self._mount(), damage=d,
             timing=Timing(stage_seconds=dict(t.stage_seconds),
                           wall_seconds=time.perf_counter() - t_start, jobs=self.ex.workers or 1),
@@ -610,7 +660,7 @@ class FrameLoop:
         if t.lidar_frame and t.radar_frame and \
                 t.lidar_frame.lstrip("/") != t.radar_frame.lstrip("/"):
             try:
-                mount = self.mounts.relative(t.radar_frame, t.lidar_frame)
+                mount = self.tf.relative(t.radar_frame, t.lidar_frame)
             except PoseError:  # a broken tree: the check is a hint, the run is fine
                 mount = None
             if mount is not None:
@@ -618,6 +668,22 @@ class FrameLoop:
         return RadarMount(lidar_frame=t.lidar_frame, radar_frame=t.radar_frame,
                           offset_deg=f.radar_offset_deg,
                           rotation_calibration_deg=f.Rotation_calibration, tf_static=tf)
+
+
+def _own(msg: Any) -> Any:
+    """A LiDAR message with data of its own: a waiting cloud outlives the reader's buffer."""
+    import copy
+
+    import numpy as np
+
+    own = copy.copy(msg)
+    if hasattr(own, "packets"):  # VelodyneScan
+        own.packets = [copy.copy(p) for p in own.packets]
+        for p in own.packets:
+            p.data = np.array(p.data)
+    elif hasattr(own, "data"):
+        own.data = np.array(own.data)
+    return own
 
 
 def _size(path: Path) -> int | None:

@@ -92,6 +92,9 @@ class ScanStats:
     lines_sum: Mapping[str, int] = field(default_factory=dict)
     warnings: int = 0  # warnings the extraction gave (ScanWarning and others), all frames
     warning_first: str | None = None
+    target_frame: str = ""  # the frame of the scans ('' = the cloud's own)
+    untransformed: int = 0  # clouds left out: no transform into target_frame at their stamp
+    untransformed_first: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,6 +227,14 @@ class RunResult:
         return self.scans.warnings
 
     @property
+    def untransformed(self) -> int:
+        return self.scans.untransformed
+
+    @property
+    def target_frame(self) -> str:
+        return self.scans.target_frame
+
+    @property
     def partial(self) -> str | None:
         return self.damage.partial
 
@@ -314,6 +325,10 @@ class RunResult:
         out = []
         if s.warnings:
             out.append(f"scanfusion: warning: {s.warnings} frames: {s.warning_first}")
+        if s.untransformed:
+            out.append(f"scanfusion: warning: {s.untransformed} clouds left out, no transform "
+                       f"into target_frame '{s.target_frame}' at their stamp (first: "
+                       f"{s.untransformed_first})")
         if p is not None and p.unpaired:
             if p.clocks_disagree and p.clock_skew_s is not None:
                 way_out = (f"the radar's header stamps are {p.clock_skew_s:+.3f} s off the "

@@ -188,7 +188,8 @@ def _executor(plan: RunPlan, kind: str) -> Executor:
     spec = WorkSpec(topic=plan.lidar.name,
                     packets=plan.lidar.msgtype == "velodyne_msgs/msg/VelodyneScan",
                     lidar_model=opts.lidar_model, extract=plan.config.extract,
-                    fusion=plan.config.fusion, algorithms=opts.algorithms, out_kind=kind)
+                    fusion=plan.config.fusion, algorithms=opts.algorithms, out_kind=kind,
+                    target_frame=plan.config.sync.target_frame)
     workers = min(opts.jobs, plan.total // MIN_FRAMES_PER_WORKER)
     if workers < 2 or multiprocessing.current_process().daemon:
         return InlineExecutor(spec)  # (a daemon process may not start workers)
@@ -239,6 +240,9 @@ def _finish(loop: FrameLoop, plan: RunPlan, bag: Any, reader_error: type[Excepti
     partial = loop.partial()
     if partial is not None and not loop.tally.frames:
         raise reader_error(f"{partial} (no LiDAR frame could be read before it)")
+    if loop.tally.untransformed and not loop.tally.frames:
+        raise PipelineError(f"{plan.input}: no cloud could be moved into target_frame "
+                            f"'{loop.target}': {loop.tally.untransformed_first}")
     if plan.window_ns != (None, None) and not loop.tally.frames and partial is None:
         raise PipelineError(_empty_window(plan, bag))
     loop.step(FinalEvent(loop.seq))
@@ -259,9 +263,11 @@ def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
             if end_ns is not None and m.log_time_ns >= end_ns:
                 break
             if start_ns is not None and m.log_time_ns < start_ns and not _latched(m):
+                loop.observe(m)  # the poses before the window still place its first clouds
                 t0 = time.perf_counter()
                 continue
-            loop.step(loop.read(m))
+            for ev in loop.admit(m):
+                loop.step(ev)
             loop.flush()
             while (ex.busy or len(loop.queue) > MAX_QUEUE) and loop.stop is None:
                 if not ex.poll(block=True):
@@ -275,6 +281,10 @@ def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
             t0 = time.perf_counter()
     except reader_error as err:
         read_error = str(err)
+    for ev in loop.admit_rest():  # target_frame: the clouds still waiting, with what was read
+        if loop.stop is not None:
+            break
+        loop.step(ev)
     if loop.stop is None:
         loop.step(EndEvent(loop.seq, read_error, signum))
     loop.drain()

@@ -88,6 +88,9 @@ class FrameOut:
     lines: tuple[int, ...] = ()
     warnings: tuple[str, ...] = ()
     seconds: tuple[tuple[str, float], ...] = ()
+    #: target_frame: the cloud frame's planar pose in it (x, y m, yaw rad), which the radar
+    #: (turned into the cloud's frame) is re-expressed by for the fusion; None: no target_frame
+    radar_pose: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,9 +116,12 @@ def frame_stamp(msg: Any, log_ns: int) -> int | None:
 
 
 def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model: str | None,
-                params: ExtractParams, out_kind: str) -> FrameOut:
+                params: ExtractParams, out_kind: str, transform: Any = None,
+                target_frame: str = "") -> FrameOut:
     """Decode one LiDAR message and make its four virtual scans (see :class:`FrameOut`);
-    out_kind: the output format the scans are serialised for (io.writer.FORMATS)."""
+    out_kind: the output format the scans are serialised for (io.writer.FORMATS).
+    transform: a (4, 4) matrix moving the cloud into ``target_frame`` before the extraction
+    (pointcloud_to_laserscan's target_frame; the scans then carry that frame), or None."""
     from scanfusion_cli.extract import extract_scans
     from scanfusion_cli.extract.scans import ScanWarning
     from scanfusion_cli.io import cloud_from_msg, decode_scan_msg
@@ -126,6 +132,14 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
                  else cloud_from_msg(msg))
     except ScanfusionError as err:
         return FrameOut(_bad(f"LiDAR message at t = {log_ns * 1e-9:.3f} s: {err}", err))
+    frame_id, radar_pose = cloud.frame_id, None
+    if transform is not None:
+        from scanfusion_cli.poses import Transform, transform_cloud
+
+        tr = Transform.from_matrix(transform)
+        cloud = transform_cloud(cloud, tr, target_frame)
+        pose = tr.planar()
+        radar_pose = (pose.x, pose.y, pose.yaw)
     t1 = time.perf_counter()
     stamp = cloud.stamp_ns if cloud.stamp_ns > 0 else log_ns
     try:
@@ -134,7 +148,7 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
             vs = extract_scans(cloud, params)
     except ScanfusionError as err:
         return FrameOut(_bad(f"LiDAR cloud at t = {log_ns * 1e-9:.3f} s: {err}", err),
-                        frame_id=cloud.frame_id)
+                        frame_id=frame_id)
     t2 = time.perf_counter()
     scans = []
     beams, lines, encoded = [], [], []
@@ -149,23 +163,31 @@ def lidar_frame(msg: Any, *, log_ns: int, topic: str, packets: bool, lidar_model
         encoded.append(encode_scan(sc, out_kind))
     t3 = time.perf_counter()
     return FrameOut(
-        None, frame_id=cloud.frame_id, stamp_ns=stamp,
+        None, frame_id=frame_id, stamp_ns=stamp,
         scans=vs if all(a is b for a, b in zip(vs, scans, strict=True)) else type(vs)(*scans),
         encoded=tuple(encoded), points=len(cloud), beams=tuple(beams), lines=tuple(lines),
         warnings=tuple(str(w.message) for w in caught),
-        seconds=(("decode", t1 - t0), ("extract", t2 - t1), ("write", t3 - t2)))
+        seconds=(("decode", t1 - t0), ("extract", t2 - t1), ("write", t3 - t2)),
+        radar_pose=radar_pose)
 
 
 def fuse_frame(scans: VirtualScans, stamp_ns: int, radar: Scan, *,
-               algorithms: tuple[str, ...], params: FusionParams, out_kind: str) -> FusedOut:
+               algorithms: tuple[str, ...], params: FusionParams, out_kind: str,
+               radar_pose: tuple[float, float, float] | None = None,
+               target_frame: str = "") -> FusedOut:
     """Every strategy's three fused scans of one frame (all or none: a strategy that fails
-    leaves the frame without fused scans)."""
+    leaves the frame without fused scans). radar_pose: with target_frame, the radar (in the
+    cloud's frame) is re-expressed in it first (:func:`scanfusion_cli.poses.reexpress_scan`)."""
     from scanfusion_cli.fusion import STRATEGIES
     from scanfusion_cli.pipeline.result import source_counts
 
     seconds = []
     fused: list[Scan] = []
     t0 = time.perf_counter()
+    if radar_pose is not None:
+        from scanfusion_cli.poses import Pose2D, reexpress_scan
+
+        radar = reexpress_scan(radar, Pose2D(*radar_pose), target_frame)
     for a in algorithms:
         fn = STRATEGIES[a]
         try:

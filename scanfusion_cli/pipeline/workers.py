@@ -54,20 +54,23 @@ class WorkSpec:
     fusion: FusionParams
     algorithms: tuple[str, ...]
     out_kind: str  # the output format, for io.writer.encoder_for
+    target_frame: str = ""  # SyncParams.target_frame (the frames' transforms come per task)
     #: the main process's warnings.filters, pickled (so warnings count alike); b"": none
     warning_filters: bytes = b""
 
 
-def compute_frame(spec: WorkSpec, msg: Any, log_ns: int) -> FrameOut:
+def compute_frame(spec: WorkSpec, msg: Any, log_ns: int, transform: Any = None) -> FrameOut:
     return lidar_frame(msg, log_ns=log_ns, topic=spec.topic, packets=spec.packets,
                        lidar_model=spec.lidar_model, params=spec.extract,
-                       out_kind=spec.out_kind)
+                       out_kind=spec.out_kind, transform=transform,
+                       target_frame=spec.target_frame)
 
 
 def compute_fusion(spec: WorkSpec, frame: FrameOut, radar: Scan) -> FusedOut:
     assert frame.scans is not None
     return fuse_frame(frame.scans, frame.stamp_ns, radar, algorithms=spec.algorithms,
-                      params=spec.fusion, out_kind=spec.out_kind)
+                      params=spec.fusion, out_kind=spec.out_kind, radar_pose=frame.radar_pose,
+                      target_frame=spec.target_frame)
 
 
 class Job:
@@ -96,8 +99,10 @@ class Executor:
     def __init__(self, spec: WorkSpec) -> None:
         self.spec = spec
 
-    def frame(self, msg: Any, log_ns: int) -> Job:
-        job = Job("frame", (msg, log_ns))
+    def frame(self, msg: Any, log_ns: int, transform: Any = None) -> Job:
+        """The extraction of a LiDAR message (its cloud first moved by ``transform``, a 4x4
+        matrix into the spec's target_frame, when given)."""
+        job = Job("frame", (msg, log_ns, transform))
         self._submit(job)
         return job
 
@@ -306,14 +311,14 @@ class ProcessExecutor(Executor):
     def _task(job: Job) -> tuple[Any, ...] | None:
         assert job.args is not None
         if job.kind == "frame":
-            msg, log_ns = job.args
+            msg, log_ns, transform = job.args
             wire = wire_message(msg)
-            return None if wire is None else ("frame", wire, log_ns)
+            return None if wire is None else ("frame", wire, log_ns, transform)
         frame_job, radar_seq, radar = job.args
         fv: FrameOut = frame_job.value
         assert fv.scans is not None
         return ("fusion", fv.stamp_ns, tuple(map(pack_scan, fv.scans)), radar_seq,
-                pack_scan(radar))
+                pack_scan(radar), fv.radar_pose)
 
     def poll(self, block: bool = False) -> bool:
         self._dispatch()
@@ -548,14 +553,15 @@ def worker_main(task_fd: int, result_fd: int) -> None:
             return
         try:
             if kind == "frame":
-                wire, log_ns = args
-                value: Any = _pack_frame(compute_frame(spec, _unwire(wire), log_ns))
+                wire, log_ns, transform = args
+                value: Any = _pack_frame(compute_frame(spec, _unwire(wire), log_ns, transform))
             else:
                 from scanfusion_cli.extract import VirtualScans
 
-                stamp, scans, radar_seq, radar = args
+                stamp, scans, radar_seq, radar, radar_pose = args
                 frame = FrameOut(None, stamp_ns=stamp,
-                                 scans=VirtualScans(*map(unpack_scan, scans)))
+                                 scans=VirtualScans(*map(unpack_scan, scans)),
+                                 radar_pose=radar_pose)
                 radar = radar_cache.setdefault(radar_seq, unpack_scan(radar))  # its caches too
                 if len(radar_cache) > 16:
                     del radar_cache[next(iter(radar_cache))]
