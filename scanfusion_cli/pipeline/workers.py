@@ -102,7 +102,8 @@ class Executor:
     def frame(self, msg: Any, log_ns: int, transform: Any = None) -> Job:
         """The extraction of a LiDAR message (its cloud first moved by ``transform``, a 4x4
         matrix into the spec's target_frame, when given)."""
-        job = Job("frame", (msg, log_ns, transform))
+        # (the transform only when there is one: the job's arguments stay what they were)
+        job = Job("frame", (msg, log_ns) if transform is None else (msg, log_ns, transform))
         self._submit(job)
         return job
 
@@ -311,9 +312,9 @@ class ProcessExecutor(Executor):
     def _task(job: Job) -> tuple[Any, ...] | None:
         assert job.args is not None
         if job.kind == "frame":
-            msg, log_ns, transform = job.args
+            msg, log_ns, *transform = job.args
             wire = wire_message(msg)
-            return None if wire is None else ("frame", wire, log_ns, transform)
+            return None if wire is None else ("frame", wire, log_ns, *transform)
         frame_job, radar_seq, radar = job.args
         fv: FrameOut = frame_job.value
         assert fv.scans is not None
@@ -553,8 +554,8 @@ def worker_main(task_fd: int, result_fd: int) -> None:
             return
         try:
             if kind == "frame":
-                wire, log_ns, transform = args
-                value: Any = _pack_frame(compute_frame(spec, _unwire(wire), log_ns, transform))
+                wire, log_ns, *transform = args
+                value: Any = _pack_frame(compute_frame(spec, _unwire(wire), log_ns, *transform))
             else:
                 from scanfusion_cli.extract import VirtualScans
 
