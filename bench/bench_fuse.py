@@ -13,9 +13,10 @@ of 28,800 points at 10 Hz, the MPR at 5 Hz, /tf and /odom at 50 Hz) into a bag o
     strategies), wall time of the call (opening the bag to the closed, fsync'ed output).
 
 The best of each is kept. Targets: frames / time(b) >= 200 frames/s on one core (20x the
-sensor's real time) and, for the zstd MCAP, time(b) / time(a) <= 3, judged on wall time; the same figures in CPU
-time of the child are the cross-check on a shared machine (other work holding the CPU inflates
-wall time, not CPU time; ``cpu_share`` = CPU / wall of the fastest fuse). The per-stage
+sensor's real time) and, for the zstd MCAP, time(b) / time(a) <= 3, judged on wall time; the
+same figures in CPU time of the child are the cross-check on a shared machine (other work
+holding the CPU inflates wall time, not CPU time; ``cpu_share`` = CPU / wall of the fastest
+fuse). The per-stage
 seconds of the fastest fuse (``RunResult.stage_seconds``) show where the time goes.
 
 Memory (:func:`run_memory`): peak RSS of a child process that runs ``fuse`` on a ``short``-frame

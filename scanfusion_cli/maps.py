@@ -1,10 +1,12 @@
 """Occupancy maps from a scan topic and the bag's poses (document Fig. 14), and a figure of
 merit against the true walls of a simulated scene.
 
-The map is built with known poses (the bag's /tf or /odom), not by SLAM: it shows what a scan
-topic would put into a map, free of any SLAM front end's own errors. Each beam marks the cells
-it passes as free and its end cell as hit; a cell is occupied when it was hit at least
-``min_hits`` times and hit in at least half of the passes that reached it.
+The map is built with known poses, not by SLAM: it shows what a scan topic would put into a
+map, free of any SLAM front end's own errors. Each scan is placed at its stamp by the bag's
+transforms (/tf, /tf_static and /odom, any chain, composed by :class:`poses.TfBuffer`) in the
+root frame of its tf tree (odom, or map when the bag has map -> odom), or a frame given. Each
+beam marks the cells it passes as free and its end cell as hit; a cell is occupied when it was
+hit at least ``min_hits`` times and hit in at least half of the passes that reached it.
 
 Figure of merit (``spike_share``): the share of occupied cells farther than ``tol`` from any true
 wall or box edge. Spikes and outliers (radar multipath, smoke) raise it; a clean map is near 0.
@@ -23,7 +25,7 @@ import numpy.typing as npt
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io import open_bag, scan_from_msg
 from scanfusion_cli.io.results import ResultReader
-from scanfusion_cli.poses import PoseTrack, TfCollector, to_frame
+from scanfusion_cli.poses import ODOM_TYPE, TF_TYPE, PoseError, collect
 
 F64 = npt.NDArray[np.float64]
 
@@ -50,6 +52,8 @@ class OccupancyMap:
     #: None for a whole file; else where it is damaged and what was read (see
     #: :class:`scanfusion_cli.io.results.ResultReader`): the map holds the scans before it
     damage: str | None = None
+    frame: str = ""  # the tf frame the map is in
+    unposed: int = 0  # scans left out: no transform at their stamp
 
     @property
     def occupied(self) -> npt.NDArray[np.bool_]:
@@ -67,9 +71,12 @@ class OccupancyMap:
                                 self.origin[1] + (i + 0.5) * self.res))
 
 
-def _collect(path: Path, topic: str, max_range: float,
+def _collect(path: Path, topic: str, max_range: float, frame: str | None,
              progress: Callable[[int, int], None] | None = None
-             ) -> tuple[list[F64], list[tuple[float, float]], str | None]:
+             ) -> tuple[list[F64], list[tuple[float, float]], str, int, str | None]:
+    """(endpoints per scan, sensor origin per scan, the map's frame, scans without a pose, the
+    damage met), all in the map's frame: ``frame``, or the root of the scan frame's tf tree.
+    ``progress(done, total)`` counts steps, two per scan (read, then drawn into the map)."""
     with open_bag(path) as bag:
         reader = ResultReader(bag)
         t = bag.info.topic(topic)
@@ -80,47 +87,64 @@ def _collect(path: Path, topic: str, max_range: float,
             names = ", ".join(x.name for x in bag.info.topics if x.msgtype.endswith("LaserScan"))
             raise MapError(f"{path}: topic '{topic}' is {t.msgtype}, not a LaserScan topic; "
                            f"scan topics: {names or 'none'}")
-        tf_topics = [x.name for x in bag.info.topics
-                     if x.msgtype in ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")]
+        tf_topics = [x.name for x in bag.info.topics if x.msgtype in (TF_TYPE, ODOM_TYPE)]
         if not tf_topics:
             raise MapError(f"{path}: no /tf or /odom: a map needs the poses of the scans")
-        tf = TfCollector()
-        for m in reader.messages(tf_topics):
-            tf.add(m.msgtype, m.topic, m.msg)
+        try:
+            tf = collect(reader.messages(tf_topics))
+        except PoseError as err:
+            raise MapError(f"{path}: {err}") from err
         ends: list[F64] = []
         origins: list[tuple[float, float]] = []
-        track: PoseTrack | None = None
+        world = frame
+        unposed = 0
         for m in reader.messages([topic]):
             scan = scan_from_msg(m.msg)
-            if track is None:
-                track = tf.sensor_track(scan.frame_id)
-                if track is None:
-                    raise MapError(f"{path}: no pose links frame '{scan.frame_id}' to odometry")
+            try:
+                if world is None:
+                    world = tf.root_of(scan.frame_id)
+                if not tf.has_dynamic(world, scan.frame_id):
+                    raise MapError(
+                        f"{path}: no /tf or /odom pose moves frame '{scan.frame_id}' in "
+                        f"'{world}' (only /tf_static links them): a map needs the robot's "
+                        f"poses")
+                placed = tf.lookup_many(world, scan.frame_id, [scan.stamp_ns])
+            except PoseError as err:
+                raise MapError(f"{path}: {err}") from err
+            if not placed.ok[0]:
+                unposed += 1
+                continue
+            pose = placed.transform.take(0)
             r = scan.ranges
             ok = np.isfinite(r) & (r <= max_range)
             a = scan.angles[ok]
-            pts = np.column_stack((r[ok] * np.cos(a), r[ok] * np.sin(a))).astype(np.float64)
-            x, y, _ = track.at(scan.stamp_ns)
-            ends.append(to_frame(track, scan.stamp_ns, pts))
-            origins.append((float(x), float(y)))
+            pts = np.column_stack((r[ok] * np.cos(a), r[ok] * np.sin(a), np.zeros(len(a))))
+            ends.append(pose.apply(pts)[:, :2])
+            origins.append((float(pose.translation[0]), float(pose.translation[1])))
             if progress is not None:
-                progress(len(ends), 2 * t.count)
+                progress(len(ends) + unposed, 2 * t.count)
         damage = reader.damage
-    return ends, origins, damage
+    return ends, origins, world or "", unposed, damage
 
 
 def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: float = 30.0,
-              min_hits: int = 2, progress: Callable[[int, int], None] | None = None
-              ) -> OccupancyMap:
-    """The occupancy counts of ``topic`` over the whole bag (see the module docstring); of a
-    damaged bag (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`).
+              min_hits: int = 2, frame: str | None = None,
+              progress: Callable[[int, int], None] | None = None) -> OccupancyMap:
+    """The occupancy counts of ``topic`` over the whole bag (see the module docstring), in
+    ``frame`` (default: the root of the scans' tf tree, e.g. odom or map). Scans at stamps the
+    bag's transforms do not cover are left out and counted (``unposed``); of a damaged bag
+    (cut short), over the scans before the damage (:attr:`OccupancyMap.damage`).
     ``progress(done, total)`` counts steps, two per scan (read, then drawn into the map)."""
     if not (res > 0 and math.isfinite(res)):
         raise MapError(f"map resolution must be a finite number > 0 m, got {res}")
-    ends, origins, damage = _collect(Path(path), topic, max_range, progress)
+    ends, origins, world, unposed, damage = _collect(Path(path), topic, max_range, frame,
+                                                     progress)
     if not ends:
         if damage is not None:
             raise MapError(f"{path}: no scan of '{topic}' could be read: {damage}")
+        if unposed:
+            raise MapError(f"{path}: none of the {unposed} scans of '{topic}' lies within the "
+                           f"time span of the transforms placing it in '{world}'")
         raise MapError(f"{path}: topic '{topic}' has no messages")
     allpts = np.concatenate([*ends, np.asarray(origins, dtype=np.float64)])
     lo = np.floor(allpts.min(axis=0) / res) * res - 2 * res
@@ -160,7 +184,7 @@ def build_map(path: str | Path, topic: str, *, res: float = 0.05, max_range: flo
         progress(2 * len(ends), 2 * len(ends))
     return OccupancyMap(topic, res, (float(lo[0]), float(lo[1])),
                         hits.reshape(h, w).astype(np.int32), passes.reshape(h, w).astype(np.int32),
-                        len(ends), min_hits, damage)
+                        len(ends), min_hits, damage, world, unposed)
 
 
 def _cells(x: F64, y: F64, lo: F64, res: float, w: int, h: int) -> npt.NDArray[np.int64]:
@@ -196,33 +220,51 @@ def spike_share(m: OccupancyMap, segments: Sequence[Sequence[float]] | F64,
     return float(np.mean(d > tol + 0.5 * m.res))
 
 
-def plot_map(m: OccupancyMap, path: str | Path, *, title: str | None = None,
-             segments: F64 | None = None, ax: object = None, force: bool = False,
-             inputs: Iterable[str | Path] = ()) -> Path | None:
-    """Draw the map (occupied black, free light grey, unknown mid grey) into ``ax``, or into
-    the image file ``path`` in the format its suffix names (written by
-    :func:`scanfusion_cli.plots.save_figure`: an existing file only with ``force``, never one
-    of ``inputs``)."""
-    from scanfusion_cli.plots import pyplot, save_figure
+#: map_server's reading of a pixel x: p = (255 - x) / 255 (negate 0), occupied above
+#: occupied_thresh, free below free_thresh, else unknown. The pixel values are map_saver's:
+#: occupied 0 (p = 1), free 254 (p = 0.004), unknown 205 (p = 0.196, between the two).
+MAP_SERVER = {"occupied": 0, "free": 254, "unknown": 205, "occupied_thresh": 0.65,
+              "free_thresh": 0.196}
 
-    plt = pyplot()
-    rows, cols = (int(v) for v in m.hits.shape[:2])
-    img = np.full((rows, cols), 0.6)
-    img[m.free] = 0.95
-    img[m.occupied] = 0.0
-    own = ax is None
-    if own:
-        fig, ax = plt.subplots(figsize=(7, 7 * rows / max(cols, 1) + 0.5))
-    extent = (m.origin[0], m.origin[0] + cols * m.res, m.origin[1], m.origin[1] + rows * m.res)
-    ax.imshow(img, cmap="gray", vmin=0, vmax=1, origin="lower", extent=extent,  # type: ignore[attr-defined]
-              interpolation="nearest")
-    if segments is not None:
-        for x0, y0, x1, y1 in np.asarray(segments).reshape(-1, 4):
-            ax.plot([x0, x1], [y0, y1], color="tab:red", lw=0.6, alpha=0.6)  # type: ignore[attr-defined]
-    ax.set_title(title or m.topic, fontsize=9)  # type: ignore[attr-defined]
-    ax.set_xlabel("x [m]")  # type: ignore[attr-defined]
-    ax.set_ylabel("y [m]")  # type: ignore[attr-defined]
-    ax.set_aspect("equal")  # type: ignore[attr-defined]
-    if own:
-        return save_figure(fig, path, force=force, inputs=inputs)
-    return None
+
+def map_server_image(m: OccupancyMap) -> npt.NDArray[np.uint8]:
+    """(H, W) uint8 pixels of a map_server image: row 0 is the map's top (largest y), as
+    map_server reads an image; values per :data:`MAP_SERVER`."""
+    img = np.full(m.hits.shape, MAP_SERVER["unknown"], dtype=np.uint8)
+    img[m.free] = MAP_SERVER["free"]
+    img[m.occupied] = MAP_SERVER["occupied"]
+    return np.ascontiguousarray(img[::-1])
+
+
+def write_map_server(m: OccupancyMap, yaml_path: str | Path, *, force: bool = False,
+                     inputs: Iterable[str | Path] = ()) -> tuple[Path, Path]:
+    """Write the map as map_server loads it: ``NAME.yaml`` and the image ``NAME.pgm`` beside it
+    (binary PGM, P5). The YAML holds image (relative to the YAML), resolution (m/pixel),
+    origin (x, y, yaw of the lower-left pixel's corner, m and rad, in the map's tf frame),
+    negate 0, occupied_thresh, free_thresh and mode trinary. Both files are written by
+    :mod:`scanfusion_cli.io.outputs` (atomic; an existing file only with ``force``, never one
+    of ``inputs``), both checked before either is written. Raises WriterError."""
+    from scanfusion_cli.io.outputs import check_output, open_output
+
+    yaml_path = Path(yaml_path)
+    pgm = yaml_path.with_suffix(".pgm")
+    for p in (yaml_path, pgm):
+        check_output(p, force, inputs=inputs)
+    img = map_server_image(m)
+    h, w = img.shape
+    header = f"P5\n# scanfusion map of {m.topic} in frame {m.frame or '?'}\n{w} {h}\n255\n"
+    meta = (f"# map_server map written by scanfusion: {m.topic}, {m.frames} scans, "
+            f"frame {m.frame or '?'}\n"
+            f"image: {pgm.name}\n"
+            f"resolution: {m.res!r}\n"
+            f"origin: [{float(m.origin[0])!r}, {float(m.origin[1])!r}, 0.0]\n"
+            f"negate: 0\n"
+            f"occupied_thresh: {MAP_SERVER['occupied_thresh']}\n"
+            f"free_thresh: {MAP_SERVER['free_thresh']}\n"
+            f"mode: trinary\n")
+    # the image first: a YAML never names a missing image
+    with open_output(pgm, force=force, inputs=inputs) as out:
+        out.open("wb").write(header.encode("ascii") + img.tobytes())
+    with open_output(yaml_path, force=force, inputs=inputs) as out:
+        out.open("wb").write(meta.encode("utf-8"))
+    return yaml_path, pgm

@@ -17,9 +17,12 @@ gmapping and the fusion need a constant grid. :func:`fix_radar`:
 Ranges are copied, never interpolated, so an inf never blends into a finite range. A range
 beyond ``params.radar_range_max`` (m: the radar's physical reach) is no return (+inf), whatever
 the scan's own range_max says (a driver may publish inf there); the fixed scan's range_max is
-the smaller of the two. The stamp, frame_id, range_min and scan_time of the radar scan are
-kept; time_increment is 0 (the resampled beams are no longer in firing order). Intensities
-follow their ranges (0 where the radar has none or the beam is uncovered).
+the smaller of the two. The stamp, range_min and scan_time of the radar scan are kept;
+time_increment is 0 (the resampled beams are no longer in firing order). frame_id is
+``frame_id``: the frame the rotated bearings are in, the LiDAR's (the pipeline passes it), so
+that a viewer that knows /tf_static does not turn the scan a second time; without it, the
+radar's own. Intensities follow their ranges (0 where the radar has none or the beam is
+uncovered).
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ def _reach(scan_max: float, reach: float) -> float:
     return m if math.isfinite(m) and m <= reach else float(reach)
 
 
-def fix_radar(radar: Scan, params: FusionParams) -> Scan:
+def fix_radar(radar: Scan, params: FusionParams, frame_id: str | None = None) -> Scan:
     """The radar scan as /mpr_scan_fixed (see the module docstring).
 
     radar: any number of beams (0 allowed: the result is all +inf), angle_increment > 0
@@ -72,7 +75,7 @@ def fix_radar(radar: Scan, params: FusionParams) -> Scan:
             intens = np.where(ok, src_i[idx], np.float32(0.0)).astype(np.float32)
     return Scan(
         stamp_ns=radar.stamp_ns,
-        frame_id=radar.frame_id,
+        frame_id=radar.frame_id if frame_id is None else frame_id,
         angle_min=amin,
         angle_increment=inc,
         ranges=ranges,

@@ -110,8 +110,9 @@ def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
         end = dur + 1 if window[1] is None else min(window[1] - info.start_ns, dur + 1)
         total = round(lidar.count * (end - start) / (dur + 1))
     scan_time = opts.config.extract.scan_time or lidar_period(bag, lidar.name, lidar.count)
+    fixed_frame = _first_frame_id(bag, lidar.name) if radar is not None else None
     return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total,
-                   scan_time)
+                   scan_time, fixed_frame)
 
 
 def lidar_period(bag: Any, topic: str, count: int) -> float:
@@ -126,6 +127,25 @@ def lidar_period(bag: Any, topic: str, count: int) -> float:
     except (ScanfusionError, OSError, KeyError):
         return 0.0
     return max(0.0, (last - first) * 1e-9 / (count - 1))
+
+
+def _first_frame_id(bag: Any, topic: str) -> str | None:
+    """frame_id of the first message of ``topic`` (None when it cannot be read: the run itself
+    then says why)."""
+    from scanfusion_cli.errors import ScanfusionError
+
+    gen = bag.messages([topic])
+    try:
+        m = next(iter(gen), None)
+        if m is None:
+            return None
+        return str(m.msg.header.frame_id) or None
+    except (ScanfusionError, AttributeError):
+        return None
+    finally:
+        close = getattr(gen, "close", None)
+        if close is not None:
+            close()
 
 
 def _fused(strategy: str, namespace: str | None) -> list[str]:
@@ -193,7 +213,8 @@ def _executor(plan: RunPlan, kind: str) -> Executor:
                     # scan_time 0 is the LiDAR's period (the stored config keeps the 0)
                     extract=replace(plan.config.extract, scan_time=plan.scan_time),
                     fusion=plan.config.fusion, algorithms=opts.algorithms,
-                    out=output_style(plan, kind))
+                    out=output_style(plan, kind),
+                    target_frame=plan.config.sync.target_frame)
     workers = min(opts.jobs, plan.total // MIN_FRAMES_PER_WORKER)
     if workers < 2 or multiprocessing.current_process().daemon:
         return InlineExecutor(spec)  # (a daemon process may not start workers)
@@ -249,6 +270,9 @@ def _finish(loop: FrameLoop, plan: RunPlan, bag: Any, reader_error: type[Excepti
     partial = loop.partial()
     if partial is not None and not loop.tally.frames:
         raise reader_error(f"{partial} (no LiDAR frame could be read before it)")
+    if loop.tally.untransformed and not loop.tally.frames:
+        raise PipelineError(f"{plan.input}: no cloud could be moved into target_frame "
+                            f"'{loop.target}': {loop.tally.untransformed_first}")
     if plan.window_ns != (None, None) and not loop.tally.frames and partial is None:
         raise PipelineError(_empty_window(plan, bag))
     loop.step(FinalEvent(loop.seq))
@@ -269,9 +293,11 @@ def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
             if end_ns is not None and m.log_time_ns >= end_ns:
                 break
             if start_ns is not None and m.log_time_ns < start_ns and not _latched(m):
+                loop.observe(m)  # the poses before the window still place its first clouds
                 t0 = time.perf_counter()
                 continue
-            loop.step(loop.read(m))
+            for ev in loop.admit(m):
+                loop.step(ev)
             loop.flush()
             while (ex.busy or len(loop.queue) > MAX_QUEUE) and loop.stop is None:
                 if not ex.poll(block=True):
@@ -285,6 +311,10 @@ def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
             t0 = time.perf_counter()
     except reader_error as err:
         read_error = str(err)
+    for ev in loop.admit_rest():  # target_frame: the clouds still waiting, with what was read
+        if loop.stop is not None:
+            break
+        loop.step(ev)
     if loop.stop is None:
         loop.step(EndEvent(loop.seq, read_error, signum))
     loop.drain()
