@@ -207,7 +207,10 @@ def run_memory(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
 
 def run_latency(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
     """Wall time of ``scanfusion fuse`` (the console script, a new process each time) of a
-    one-frame bag, after one untimed run (warm page cache and .pyc files); best of N."""
+    one-frame bag, after one untimed run (warm page cache and .pyc files); best of N. The
+    children run without PYTHONDONTWRITEBYTECODE (set in some shells and CI images), so that
+    the untimed run leaves the .pyc files a pip install compiles: without them each start
+    compiles the package's 45 modules from source again (about 0.2 s here)."""
     import subprocess
     import tempfile
 
@@ -219,10 +222,11 @@ def run_latency(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
         bag = Path(tmp) / "one.mcap"
         simulate("corridor", bag, frames=1, seed=0, start_s=10.0, force=True)
         cmd = [str(exe), "fuse", str(bag), "-o", str(Path(tmp) / "out.mcap"), "--force"]
-        subprocess.run(cmd, check=True, capture_output=True)
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+        subprocess.run(cmd, check=True, capture_output=True, env=env)
         for _ in range(sz["repeats"]):
             t0 = time.perf_counter()
-            subprocess.run(cmd, check=True, capture_output=True)
+            subprocess.run(cmd, check=True, capture_output=True, env=env)
             times.append(time.perf_counter() - t0)
     return {"best_s": min(times), "times_s": times, "target_s": LATENCY_TARGET_S}
 

@@ -36,6 +36,7 @@ from scanfusion_cli.config import Config
 from scanfusion_cli.executors import Executor, LocalExecutor
 from scanfusion_cli.sweep import (
     bag_labels,
+    check_window,
     drive,
     find_bags,
     prepare_out_dir,
@@ -106,6 +107,8 @@ def batch(
     force: bool = False,
     executor: Executor | None = None,
     progress: Callable[[int, int], None] | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
 ) -> BatchResult:
     """fuse every bag of ``inputs`` into ``out_dir`` (resumable); writes batch.csv. Raises
     SweepError for what stops the whole batch (no input, an output directory that cannot be
@@ -114,6 +117,7 @@ def batch(
 
     if fmt not in SUFFIX:
         raise SweepError(f"unknown output format '{fmt}': choose one of {', '.join(SUFFIX)}")
+    check_window(start_s, end_s)
     cfg = config or Config()
     out = Path(out_dir)
     paths = find_bags(inputs, exclude=out)
@@ -122,7 +126,8 @@ def batch(
     remove_temporaries(out)  # what the workers of a killed batch left
     spec = FuseSpec(algorithms=tuple(algorithms) if algorithms is not None else None,
                     lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
-                    windows=tuple(windows), t0_ns=t0_ns, keep_going=keep_going)
+                    windows=tuple(windows), t0_ns=t0_ns, keep_going=keep_going,
+                    start_s=start_s, end_s=end_s)
     tasks: list[Task] = []
     rows: dict[str, dict[str, Any]] = {}
     todo: list[Task] = []

@@ -547,6 +547,15 @@ seconds), warnings, "wrote ..." and the last line of a partial run go to stderr.
 """
 
 
+start_option = click.option(
+    "--start", "start_s", type=float, default=None, metavar="SECONDS",
+    help="Begin at this time after the bag's first message (inclusive), as `ros2 bag play "
+         "--start-offset`.")
+end_option = click.option(
+    "--end", "end_s", type=float, default=None, metavar="SECONDS",
+    help="Stop at this time after the bag's first message (exclusive).")
+
+
 def run_options(fn: Callable[..., Any]) -> Callable[..., Any]:
     """The options `fuse` and `extract` share."""
     opts = [
@@ -557,10 +566,7 @@ def run_options(fn: Callable[..., Any]) -> Callable[..., Any]:
         click.option("--jobs", "-j", type=int, default=None, metavar="N",
                      help="Worker processes for the frames [default: the cores this process "
                           "may use]; the output is the same for any N."),
-        click.option("--start", "start_s", type=float, default=None, metavar="SECONDS",
-                     help="Begin at this time after the bag's first message (inclusive)."),
-        click.option("--end", "end_s", type=float, default=None, metavar="SECONDS",
-                     help="Stop at this time after the bag's first message (exclusive)."),
+        start_option, end_option,
         click.option("--passthrough", "passthrough", multiple=True, metavar="TOPIC",
                      help="Copy this topic to the output (repeatable) [default: /tf, "
                           "/tf_static and odometry, by type]."),
@@ -710,9 +716,12 @@ def _scenario_truth(scenario: str, data: Path | Sequence[Path] | None = None) ->
               metavar="FILE",
               help="Draw A_Radar and the LiDAR and fused shares over time, per strategy and "
                    "scan, into FILE (.png, .svg, .pdf ... any format matplotlib writes).")
+@start_option
+@end_option
 @force_option
 def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path | None,
-            plot_path: Path | None, force: bool) -> None:
+            plot_path: Path | None, start_s: float | None, end_s: float | None,
+            force: bool) -> None:
     """The document's metrics from a fused bag alone: per frame and topic the LiDAR, radar and
     fused beam counts, A_Radar, RANSAC line beams, and the points inside A_C (the aerosol
     count); totals per topic at the end (stdout).
@@ -720,13 +729,22 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
     \b
     --plot FILE: the figure is drawn from the per-frame table as it is saved (with -o read
     back from that file), as evo plots saved results: `pd.read_csv(TABLE)` and
-    `scanfusion_cli.plots.metrics_figure` redraw it later."""
-    from scanfusion_cli.metrics import as_saved, evaluate, write_table
+    `scanfusion_cli.plots.metrics_figure` redraw it later.
 
+    \b
+    --start / --end: only the scans logged in that window, seconds from FUSED's first
+    message (as `fuse --start/--end`)."""
+    from scanfusion_cli.metrics import MetricsError, as_saved, evaluate, write_table
+    from scanfusion_cli.pipeline.options import window_problem
+
+    problem = window_problem(start_s, end_s)
+    if problem:
+        raise MetricsError(problem)
     _check_outputs([output, plot_path], force, [path], figure=plot_path)
     area, windows, _, t0 = _truth(area_c, scenario, path)
     with progress_bar(0, "evaluating", lines=True, unit="scans") as prog:
-        ev = evaluate(path, area=area, windows=windows, t0_ns=t0, progress=prog)
+        ev = evaluate(path, area=area, windows=windows, t0_ns=t0, progress=prog,
+                      start_s=start_s, end_s=end_s)
     if plot_path is not None and not any(r["source"] == "fused" for r in ev.rows):
         from scanfusion_cli.plots import PlotError
 
@@ -956,11 +974,14 @@ def _some_failed(what: str, n_failed: int, total: int, first: str, table: str) -
 @lidar_topic_option
 @radar_topic_option
 @click.option("--keep-mcap", is_flag=True, help="Keep each task's fused MCAP in runs/.")
+@start_option
+@end_option
 def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
           values_texts: tuple[str, ...], algorithm: str | None, out_dir: Path,
           jobs: int | None, scheduler: str | None, params_file: str | None,
           sets: tuple[str, ...], area_c: str | None, scenario: str | None,
-          lidar_topic: str | None, radar_topic: str | None, keep_mcap: bool) -> None:
+          lidar_topic: str | None, radar_topic: str | None, keep_mcap: bool,
+          start_s: float | None, end_s: float | None) -> None:
     """Run fuse + metrics for every bag and every combination of the swept parameters' values
     (the product of the --param/--values pairs), resumably. Writes the tidy table OUT/sweep.csv
     (one row per bag x combination x strategy x topic: bag, input, one column per swept
@@ -976,6 +997,7 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
         f"the workers were stopped (a cluster's tasks cancelled); the results finished so far "
         f"are kept in {out_dir / 'runs'} (one complete table each, no temporaries); run the "
         f"same command again to compute only the missing ones")
+    sweep_mod.check_window(start_s, end_s)
     cfg = _load_config(params_file, sets)
     grid = [(p, sweep_mod.parse_values(p, v)) for p, v in zip(params_swept, values_texts,
                                                                strict=True)]
@@ -991,7 +1013,8 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
         res = sweep_mod.sweep(bags, grid, out_dir, config=cfg,
                               algorithms=_algorithms(algorithm), lidar_topic=lidar_topic,
                               radar_topic=radar_topic, area=area, windows=windows, t0_ns=t0,
-                              executor=executor, keep_mcap=keep_mcap, progress=prog)
+                              executor=executor, keep_mcap=keep_mcap, progress=prog,
+                              start_s=start_s, end_s=end_s)
     what = " x ".join(p for p, _ in grid)
     n = f"{res.combinations} {'values' if len(grid) == 1 else 'combinations'}"
     if len(bags) > 1:
@@ -1055,11 +1078,13 @@ def _sweep_summary(table_path: str, has_area: bool) -> None:
 @keep_going_option
 @click.option("--force", is_flag=True,
               help="Replace outputs in OUT that this batch did not make.")
+@start_option
+@end_option
 def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: str,
           jobs: int | None, scheduler: str | None, params_file: str | None,
           sets: tuple[str, ...], area_c: str | None, scenario: str | None,
           lidar_topic: str | None, radar_topic: str | None, keep_going: bool,
-          force: bool) -> None:
+          force: bool, start_s: float | None, end_s: float | None) -> None:
     """`fuse` every bag (+ the aerosol count in A_C with --area-c or --scenario), resumably:
     one output per bag in OUT (named by its stem; clashing stems are told apart by the file
     name, then the parent folder), and OUT/batch.csv, one row per bag: frames, paired frames,
@@ -1067,8 +1092,9 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
     input, the output holds the frames before the damage; failed: no output) and its reason.
     One bad bag never stops the others."""
     from scanfusion_cli.batch import batch as run_batch
-    from scanfusion_cli.sweep import find_bags
+    from scanfusion_cli.sweep import check_window, find_bags
 
+    check_window(start_s, end_s)
     click.get_current_context().meta[INTERRUPT_NOTE] = (
         f"the workers were stopped (a cluster's tasks cancelled); the bags finished so far are "
         f"kept in {out_dir} (their records in {out_dir / 'runs'}, no temporaries); run the "
@@ -1081,7 +1107,8 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
         res = run_batch(bags, out_dir, config=cfg, algorithms=_algorithms(algorithm),
                         lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
                         windows=windows, t0_ns=t0, fmt=fmt, keep_going=keep_going,
-                        force=force, executor=executor, progress=prog)
+                        force=force, executor=executor, progress=prog, start_s=start_s,
+                        end_s=end_s)
     click.echo(f"batch of {len(res.rows)} bags ({res.computed} computed, {res.reused} reused): "
                f"{res.ok} ok, {res.partial} partial, {res.failed} failed", err=True)
     wb = max(len(str(r["bag"])) for r in res.rows)

@@ -197,7 +197,8 @@ def evaluate(path: str | Path, *, area: Area | None = None,
              windows: Sequence[tuple[str, float, float]] = (),
              topics: Sequence[str] | None = None, t0_ns: int | None = None,
              complete: bool = False,
-             progress: Callable[[int, int], None] | None = None) -> Evaluation:
+             progress: Callable[[int, int], None] | None = None,
+             start_s: float | None = None, end_s: float | None = None) -> Evaluation:
     """Metric rows for every scan of a written bag (see the module docstring).
 
     windows: named time windows (name, t0 s, t1 s): each row gets a ``window`` column naming
@@ -207,8 +208,14 @@ def evaluate(path: str | Path, *, area: Area | None = None,
     :class:`~scanfusion_cli.io.results.DamagedResult` instead (for sweep and batch tasks).
     Raises MetadataError when its ``scanfusion`` metadata record is malformed.
     ``progress(done, total)`` is called after every scan (total: the scans the file's index
-    counts, 0 when it has none).
+    counts, 0 when it has none). start_s, end_s: only the scans logged in [start, end),
+    seconds from the file's first message (as `fuse --start/--end`); None: open.
     """
+    from scanfusion_cli.pipeline.options import in_window, window_problem
+
+    problem = window_problem(start_s, end_s)
+    if problem:
+        raise MetricsError(problem)
     path = Path(path)
     meta = run_metadata(path)
     algs = list(meta.algorithms) if meta is not None else []
@@ -244,7 +251,10 @@ def evaluate(path: str | Path, *, area: Area | None = None,
         unposed = 0
         t0 = bag.info.start_ns if t0_ns is None else int(t0_ns)
         n_scans = sum(t.count for t in bag.info.topics if t.name in roles)
+        first_ns = bag.info.start_ns
         for m in reader.messages(list(roles)):
+            if not in_window(m.log_time_ns, first_ns, start_s, end_s):
+                continue
             scan = scan_from_msg(m.msg)
             role = roles[m.topic]
             inside = None

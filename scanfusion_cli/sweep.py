@@ -379,14 +379,15 @@ def sweep(
     keep_mcap: bool = False,
     progress: Progress | None = None,
     plot: bool = True,
+    start_s: float | None = None,
+    end_s: float | None = None,
 ) -> SweepResult:
     """fuse + metrics for every bag x combination of ``grid`` (resumable); writes sweep.csv
     (and the figure, and params.yaml). Raises SweepError / ConfigError for bad values or an
     output that cannot be written; a task that fails gets a failed row instead."""
-    import pandas as pd
 
-    from scanfusion_cli.config import dump_yaml
 
+    check_window(start_s, end_s)
     cfg = config or Config()
     pairs = list(grid.items()) if isinstance(grid, Mapping) else list(grid)
     pairs = [(n, [coerce(n, v) for v in vals]) for n, vals in pairs]
@@ -398,6 +399,65 @@ def sweep(
         raise SweepError(f"{len(combos)} combinations x {len(paths)} bags = "
                          f"{len(paths) * len(combos)} tasks; at most {MAX_TASKS}")
     labels = bag_labels(paths)
+    configs = _combo_configs(cfg, combos)
+    out = Path(out_dir)
+    runs = prepare_out_dir(out)
+    remove_temporaries(runs)  # leftovers of a run that was killed
+    spec = FuseSpec(algorithms=tuple(algorithms) if algorithms is not None else None,
+                    lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
+                    windows=tuple(windows), t0_ns=t0_ns, start_s=start_s, end_s=end_s)
+    has_area = area is not None
+
+    slots, todo, tables, stale, damaged = _plan_tasks(
+        paths, labels, combos, configs, spec, runs, keep_mcap=keep_mcap, has_area=has_area)
+    total = len(slots)
+    state = {"done": total - len(todo)}
+    if progress:
+        progress(state["done"], total)
+
+    def tick() -> None:
+        state["done"] += 1
+        if progress:
+            progress(state["done"], total)
+
+    table_of = {t.key: (p, f) for t, p, f in slots}
+
+    def on_done(task: Task, res: Outcome) -> None:
+        path, file = table_of[task.key]
+        frame = _task_frame(task, path, res, has_area)
+        if res.usable:
+            write_csv_atomic(frame, file, f"the tables finished so far are kept in {runs}; "
+                                          f"free some space and run the same command again")
+            frame = _cached(task, file, has_area)  # as a rerun will read it back
+            if frame is None:
+                raise SweepError(f"{file}: cannot read the table just written back")
+        tables[task.key] = frame
+
+    try:
+        drive(executor or LocalExecutor(), run_sweep_task, todo, on_done, tick)
+    except BaseException:
+        remove_temporaries(runs)
+        raise
+    for t, p, _ in slots:  # an executor that skipped a task (cannot happen): a failed row
+        if t.key not in tables:
+            tables[t.key] = _task_frame(t, p, failed("not run"), has_area)
+    return _finish(out, cfg, params, slots, tables, plot=plot, computed=len(todo),
+                   stale=stale, damaged=damaged, n_combos=len(combos), labels=labels)
+
+
+def check_window(start_s: float | None, end_s: float | None) -> None:
+    """SweepError for a bad --start/--end (see pipeline.options.window_problem)."""
+    from scanfusion_cli.pipeline.options import window_problem
+
+    problem = window_problem(start_s, end_s)
+    if problem:
+        raise SweepError(problem)
+
+
+def _combo_configs(cfg: Config, combos: Sequence[tuple[tuple[str, Any], ...]]
+                   ) -> list[Config]:
+    """The configuration of each combination; one that breaks a relation between parameters
+    is a SweepError naming the combination."""
     configs = []
     for combo in combos:
         c = cfg.updated(dict(combo))
@@ -407,14 +467,15 @@ def sweep(
             what = ", ".join(f"{k} = {_fmt_value(v)}" for k, v in combo)
             raise SweepError(f"{what}: {err}") from err
         configs.append(c)
-    out = Path(out_dir)
-    runs = prepare_out_dir(out)
-    remove_temporaries(runs)  # leftovers of a run that was killed
-    spec = FuseSpec(algorithms=tuple(algorithms) if algorithms is not None else None,
-                    lidar_topic=lidar_topic, radar_topic=radar_topic, area=area,
-                    windows=tuple(windows), t0_ns=t0_ns)
-    has_area = area is not None
+    return configs
 
+
+def _plan_tasks(paths: Sequence[Path], labels: Sequence[str],
+                combos: Sequence[tuple[tuple[str, Any], ...]], configs: Sequence[Config],
+                spec: FuseSpec, runs: Path, *, keep_mcap: bool, has_area: bool
+                ) -> tuple[list[tuple[Task, str, Path]], list[Task], dict[str, Any], int, int]:
+    """(slots: (task, input path, its table) per bag x combination, the tasks to compute,
+    the tables found in ``runs`` by their key, stale tables, damaged tables)."""
     slots: list[tuple[Task, str, Path]] = []  # (task, input path, its table)
     todo: list[Task] = []
     stale = damaged = 0
@@ -449,37 +510,19 @@ def sweep(
                 damaged += bool(found)
                 if any(p != table for p in by_name.get(name, ()) if p not in found):
                     stale += 1
+    return slots, todo, tables, stale, damaged
+
+
+def _finish(out: Path, cfg: Config, params: list[str], slots: list[tuple[Task, str, Path]],
+            tables: dict[str, Any], *, plot: bool, computed: int, stale: int, damaged: int,
+            n_combos: int, labels: Sequence[str]) -> SweepResult:
+    """sweep.csv (one row per bag x combination x strategy x topic, swept parameters as
+    columns), params.yaml, the figure; the result."""
+    import pandas as pd
+
+    from scanfusion_cli.config import dump_yaml
+
     total = len(slots)
-    state = {"done": total - len(todo)}
-    if progress:
-        progress(state["done"], total)
-
-    def tick() -> None:
-        state["done"] += 1
-        if progress:
-            progress(state["done"], total)
-
-    table_of = {t.key: (p, f) for t, p, f in slots}
-
-    def on_done(task: Task, res: Outcome) -> None:
-        path, file = table_of[task.key]
-        frame = _task_frame(task, path, res, has_area)
-        if res.usable:
-            write_csv_atomic(frame, file, f"the tables finished so far are kept in {runs}; "
-                                          f"free some space and run the same command again")
-            frame = _cached(task, file, has_area)  # as a rerun will read it back
-            if frame is None:
-                raise SweepError(f"{file}: cannot read the table just written back")
-        tables[task.key] = frame
-
-    try:
-        drive(executor or LocalExecutor(), run_sweep_task, todo, on_done, tick)
-    except BaseException:
-        remove_temporaries(runs)
-        raise
-    for t, p, _ in slots:  # an executor that skipped a task (cannot happen): a failed row
-        if t.key not in tables:
-            tables[t.key] = _task_frame(t, p, failed("not run"), has_area)
     table = pd.concat([tables[t.key] for t, _, _ in slots], ignore_index=True)
     front = ["bag", "input", *params]
     table = table[front + [c for c in table.columns if c not in front]]
@@ -494,10 +537,12 @@ def sweep(
               for t, _, _ in slots]
     n_failed = sum(1 for s, _ in status if s == "failed")
     n_partial = sum(1 for s, _ in status if s == "partial")
-    return SweepResult(str(table_path), plot_path, len(todo), total - len(todo), n_failed,
-                       n_partial, stale, damaged, len(combos), tuple(labels),
+    return SweepResult(str(table_path), plot_path, computed, total - computed, n_failed,
+                       n_partial, stale, damaged, n_combos, tuple(labels),
                        next((r for s, r in status if s == "failed"), ""),
                        next((r for s, r in status if s == "partial"), ""))
+
+
 
 
 def save_sweep_figure(table_path: str | Path, png: Path) -> Path:

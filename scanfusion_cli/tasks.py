@@ -123,6 +123,8 @@ class FuseSpec:
     windows: tuple[tuple[str, float, float], ...] = ()
     t0_ns: int | None = None  # the scenario's start (times of the windows count from it)
     keep_going: bool = False
+    start_s: float | None = None  # fuse's time window (s from each bag's first message)
+    end_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -200,6 +202,7 @@ def run_sweep_task(task: Task) -> Outcome:
             res = fuse(task.input, mcap, config=task.config, algorithms=task.spec.algorithms,
                        lidar_topic=task.spec.lidar_topic, radar_topic=task.spec.radar_topic,
                        force=True, keep_going=task.spec.keep_going, handle_signals=False,
+                       start_s=task.spec.start_s, end_s=task.spec.end_s,
                        **_fuse_kwargs())
             damage = _damage(res)
             if res.frames == 0:
@@ -225,7 +228,8 @@ def run_batch_task(task: Task) -> Outcome:
         res = fuse(task.input, task.output, config=task.config,
                    algorithms=task.spec.algorithms, lidar_topic=task.spec.lidar_topic,
                    radar_topic=task.spec.radar_topic, fmt=task.fmt, force=True,
-                   keep_going=task.spec.keep_going, handle_signals=False, **_fuse_kwargs())
+                   keep_going=task.spec.keep_going, handle_signals=False,
+                   start_s=task.spec.start_s, end_s=task.spec.end_s, **_fuse_kwargs())
         damage = _damage(res)
         rows = [dict(r) for r in res.share_table()]
         aerosol: dict[tuple[str, str], int] = {}

@@ -333,3 +333,66 @@ def test_ctrl_c_to_the_process_group_with_workers(tmp_path: Path, long_run: Path
     assert last.startswith("scanfusion: interrupted: ") and last.endswith("(SIGINT)"), stderr
     assert 5 <= _one_count(check_mcap(out)) < 60
     assert stdout.startswith("fused ") and ", 2 jobs)" in stdout.splitlines()[0]
+
+
+# ------------------------------------------- the window in metrics, sweep and batch (14.4)
+def _log_counts(path: Path, lo_ns: int, hi_ns: int) -> Counter[str]:
+    """Messages per topic logged in [lo, hi), read with the mcap library itself."""
+    from mcap.reader import make_reader
+
+    with path.open("rb") as f:
+        return Counter(ch.topic for _, ch, m in make_reader(f).iter_messages()
+                       if lo_ns <= m.log_time < hi_ns)
+
+
+def test_metrics_window_takes_the_scans_logged_inside(tmp_path: Path, timed: Path) -> None:
+    """metrics --start 1.2 --end 1.5 of a whole fused run counts, per scan topic, exactly the
+    scans the file logs in [1.2 s, 1.5 s) from its first message (/tf_static at 0 s): the
+    frames at 1.2, 1.3 and 1.4 s; a start 1 ns later drops the first of them."""
+    from scanfusion_cli.metrics import evaluate
+
+    fused = tmp_path / "all.mcap"
+    fuse(timed, fused, algorithms=("heuristic",))
+    full = evaluate(fused)
+    rows = evaluate(fused, start_s=1.2, end_s=1.5).rows
+    expect = _log_counts(fused, STAMP0 + 1200 * MS, STAMP0 + 1500 * MS)
+    got = Counter(r["topic"] for r in rows)
+    assert got == {t: expect[t] for t in got} and set(got) == {r["topic"] for r in full.rows}
+    slam = sorted(r["t_s"] for r in rows if r["topic"] == SLAM)
+    assert slam == pytest.approx([1.2, 1.3, 1.4], abs=1e-9)
+    later = evaluate(fused, start_s=1.200000001, end_s=1.5).rows
+    assert sorted(r["t_s"] for r in later if r["topic"] == SLAM) == pytest.approx([1.3, 1.4])
+    r = _cli("metrics", str(fused), "--start", "1.5", "--end", "1.2")
+    assert r.exit_code == 1 and r.stderr.strip().splitlines() == [
+        "scanfusion: error: --end 1.2 s must be after --start 1.5 s"], r.stderr
+    r = _cli("metrics", str(fused), "--start", "1.2", "--end", "1.5")
+    assert r.exit_code == 0, r.stderr
+    slam_line = next(line for line in r.stdout.splitlines() if line.startswith(SLAM))
+    assert slam_line.split()[1] == "3", slam_line  # the totals: 3 scans of the topic
+
+
+def test_batch_and_sweep_fuse_the_window_and_key_their_results_by_it(
+        tmp_path: Path, timed: Path) -> None:
+    """batch/sweep --end 1.5: every task fuses the frames before 1.5 s (5 of the 10); the
+    window is part of what made a result, so another --end recomputes, the same one reuses."""
+    from scanfusion_cli.batch import batch
+    from scanfusion_cli.executors import SerialExecutor
+    from scanfusion_cli.sweep import sweep
+
+    out = tmp_path / "b"
+    res = batch([timed], out, algorithms=("heuristic",), executor=SerialExecutor(), end_s=1.5)
+    assert res.ok == 1 and res.rows[0]["frames"] == 5
+    again = batch([timed], out, algorithms=("heuristic",), executor=SerialExecutor(), end_s=1.5)
+    assert (again.computed, again.reused) == (0, 1)
+    other = batch([timed], out, algorithms=("heuristic",), executor=SerialExecutor(),
+                  start_s=1.25, end_s=1.5)
+    assert other.computed == 1 and other.rows[0]["frames"] == 2  # 1.3 and 1.4 s
+    sw = sweep(timed, {"dF": [0.2, 0.3]}, tmp_path / "s", algorithms=("heuristic",),
+               executor=SerialExecutor(), plot=False, start_s=1.0, end_s=1.3)
+    import pandas as pd
+
+    table = pd.read_csv(sw.table)
+    assert set(table["frames"]) == {3}  # 1.0, 1.1 and 1.2 s
+    r = _cli("batch", str(timed), "-o", str(tmp_path / "c"), "--start", "nan")
+    assert r.exit_code == 1 and "--start must be a finite number of seconds >= 0" in r.stderr
+    assert not (tmp_path / "c").exists()

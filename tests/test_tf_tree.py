@@ -34,7 +34,7 @@ from scanfusion_cli.maps import build_map, spike_share
 from scanfusion_cli.metrics import evaluate, scenario_truth
 from scanfusion_cli.pipeline import extract
 from scanfusion_cli.sim import simulate
-from scanfusion_cli.sim.scenario import SCENARIO_DIR
+from scanfusion_cli.sim.scenario import shipped_dir
 
 SCANFUSION = [sys.executable, "-m", "scanfusion_cli"]
 SLAM = "/laser_scan_with_ransac"
@@ -44,7 +44,7 @@ CUT = "/laser_scan_with_ransac_2D_cut"
 def offset_scenario(name: str, out: Path) -> Path:
     """A shipped scenario with both sensors off the robot's centre (and a static robot off
     the odom origin), so that a mount applied in the wrong frame moves every point."""
-    d = yaml.safe_load((SCENARIO_DIR / f"{name}.yaml").read_text())
+    d = yaml.safe_load(shipped_dir().joinpath(f"{name}.yaml").read_text(encoding="utf-8"))
     d["name"] = f"{name}_offset"
     d["sensors"]["lidar"].update(xyz=[0.25, -0.1, 0.5], rpy_deg=[0, 0, 15])
     d["sensors"]["radar"].update(xyz=[0.25, -0.1, 0.3], rpy_deg=[0, 0, 15])

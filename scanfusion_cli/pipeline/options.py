@@ -26,6 +26,27 @@ def default_jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def window_problem(start_s: float | None, end_s: float | None) -> str | None:
+    """What is wrong with the time window --start/--end (seconds from a bag's first message;
+    None for an open side), or None: each a finite number >= 0, the end after the start."""
+    for name, v in (("--start", start_s), ("--end", end_s)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            return (f"{name} must be a finite number of seconds >= 0 (from the bag's first "
+                    f"message), got {v}")
+    if start_s is not None and end_s is not None and end_s <= start_s:
+        return f"--end {end_s:g} s must be after --start {start_s:g} s"
+    return None
+
+
+def in_window(log_ns: int, bag_start_ns: int, start_s: float | None, end_s: float | None
+              ) -> bool:
+    """Whether a message logged at ``log_ns`` lies in [start, end) (seconds from the bag's
+    first message at ``bag_start_ns``), the rule of :meth:`RunOptions.window_ns`."""
+    if start_s is not None and log_ns < bag_start_ns + round(start_s * 1e9):
+        return False
+    return end_s is None or log_ns < bag_start_ns + round(end_s * 1e9)
+
+
 @dataclass(frozen=True, slots=True)
 class RunOptions:
     """Everything a run needs besides its input and output paths.
@@ -59,13 +80,9 @@ class RunOptions:
     def __post_init__(self) -> None:
         if not isinstance(self.jobs, int) or isinstance(self.jobs, bool) or self.jobs < 1:
             raise PipelineError(f"--jobs must be at least 1 (worker processes), got {self.jobs}")
-        for name, v in (("--start", self.start_s), ("--end", self.end_s)):
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                raise PipelineError(f"{name} must be a finite number of seconds >= 0 (from the "
-                                    f"bag's first message), got {v}")
-        if self.start_s is not None and self.end_s is not None and self.end_s <= self.start_s:
-            raise PipelineError(f"--end {self.end_s:g} s must be after --start "
-                                f"{self.start_s:g} s")
+        problem = window_problem(self.start_s, self.end_s)
+        if problem:
+            raise PipelineError(problem)
 
     @property
     def fusing(self) -> bool:

@@ -13,8 +13,10 @@ folders hold no metadata records: nothing can be checked there, and nothing is s
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from scanfusion_cli.sim.scenario import Scenario, ScenarioError
+if TYPE_CHECKING:  # fuse reads the record without the scenario machinery (its start-up)
+    from scanfusion_cli.sim.scenario import Scenario
 
 SIM_METADATA_NAME = "scanfusion_sim"
 
@@ -45,6 +47,8 @@ def check_scenario(path: str | Path, sc: Scenario) -> str | None:
     (ScenarioError naming both and the way out); a note when it was simulated from the same
     scenario but from a file with other contents; None when they agree or ``path`` says
     nothing."""
+    from scanfusion_cli.sim.scenario import ScenarioError
+
     meta = read_sim_metadata(path)
     if meta is None:
         return None
