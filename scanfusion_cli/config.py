@@ -657,6 +657,9 @@ RADAR_FIXED_TOPIC = "/mpr_scan_fixed"
 #: Fused scan kind -> the LiDAR scan it fuses with the radar.
 FUSED_KINDS: dict[str, str] = {"2D": "cut", "obstacles": "obstacles", "slam": "slam"}
 METADATA_NAME = "scanfusion"
+#: The record a simulated bag says what it was simulated from with (sim/metadata.py); `fuse`
+#: and `extract` copy it into their output.
+SIM_METADATA_NAME = "scanfusion_sim"
 
 
 class OptionError(ConfigError):

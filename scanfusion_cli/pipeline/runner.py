@@ -16,7 +16,13 @@ from pathlib import Path
 from typing import Any
 
 from scanfusion_cli import __version__
-from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, METADATA_NAME, RADAR_FIXED_TOPIC
+from scanfusion_cli.config import (
+    FUSED_KINDS,
+    LIDAR_SCAN_TOPICS,
+    METADATA_NAME,
+    RADAR_FIXED_TOPIC,
+    SIM_METADATA_NAME,
+)
 from scanfusion_cli.pipeline.loop import EndEvent, FinalEvent, FrameLoop, RunPlan
 from scanfusion_cli.pipeline.options import PASSTHROUGH_TYPES, PipelineError, RunOptions
 from scanfusion_cli.pipeline.result import RunResult
@@ -113,6 +119,19 @@ def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
     fixed_frame = _first_frame_id(bag, lidar.name) if radar is not None else None
     return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total,
                    scan_time, fixed_frame)
+
+
+def _sim_record(inp: Path) -> dict[str, str] | None:
+    """The input's ``scanfusion_sim`` record (sim/metadata.py), None without one or when it
+    cannot be read (the run's own reading reports the damage). Read here without the
+    simulator's import: `fuse` starts faster."""
+    from scanfusion_cli.errors import ScanfusionError
+    from scanfusion_cli.io.results import read_metadata
+
+    try:
+        return read_metadata(inp, SIM_METADATA_NAME)
+    except (ScanfusionError, OSError):
+        return None
 
 
 def lidar_period(bag: Any, topic: str, count: int) -> float:
@@ -241,9 +260,7 @@ def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None
         with open_writer(out, opts.fmt, force=opts.force, inputs=(inp,)) as writer, \
                 _StopRequest(handle_signals) as stop:
             writer.metadata(METADATA_NAME, _metadata(plan))
-            from scanfusion_cli.sim.metadata import SIM_METADATA_NAME, read_sim_metadata
-
-            sim = read_sim_metadata(inp)  # carried through: metrics/map check --scenario by it
+            sim = _sim_record(inp)  # carried through: metrics/map check --scenario by it
             if sim is not None:
                 writer.metadata(SIM_METADATA_NAME, sim)
             for topic in LIDAR_SCAN_TOPICS.values():

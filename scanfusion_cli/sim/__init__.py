@@ -8,38 +8,17 @@
 - :mod:`.simulate`: :func:`simulate` runs a scenario and writes the bag.
 """
 
-from __future__ import annotations
-
-import importlib
-from typing import TYPE_CHECKING, Any
-
-if TYPE_CHECKING:
-    from scanfusion_cli.sim.scenario import (
-        AreaC,
-        Scenario,
-        ScenarioError,
-        Window,
-        find_scenario,
-        load_scenario,
-        scenario_from_dict,
-        shipped_scenarios,
-    )
-    from scanfusion_cli.sim.simulate import SimResult, SimulationError, simulate
-
-#: where each public name lives: loaded on first use, so that `fuse` reading a simulated bag's
-#: record (:mod:`.metadata`) does not pay for the simulator's import
-_HOME = {**dict.fromkeys(("AreaC", "Scenario", "ScenarioError", "Window", "find_scenario",
-                          "load_scenario", "scenario_from_dict", "shipped_scenarios"),
-                         "scanfusion_cli.sim.scenario"),
-         **dict.fromkeys(("SimResult", "SimulationError", "simulate"),
-                         "scanfusion_cli.sim.simulate")}
-
-
-def __getattr__(name: str) -> Any:
-    home = _HOME.get(name)
-    if home is None:
-        raise AttributeError(f"module 'scanfusion_cli.sim' has no attribute {name!r}")
-    return getattr(importlib.import_module(home), name)
+from scanfusion_cli.sim.scenario import (
+    AreaC,
+    Scenario,
+    ScenarioError,
+    Window,
+    find_scenario,
+    load_scenario,
+    scenario_from_dict,
+    shipped_scenarios,
+)
+from scanfusion_cli.sim.simulate import SimResult, SimulationError, simulate
 
 __all__ = [
     "AreaC", "Scenario", "ScenarioError", "SimResult", "SimulationError", "Window",

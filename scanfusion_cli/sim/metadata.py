@@ -15,10 +15,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # fuse reads the record without the scenario machinery (its start-up)
-    from scanfusion_cli.sim.scenario import Scenario
+from scanfusion_cli.config import SIM_METADATA_NAME
 
-SIM_METADATA_NAME = "scanfusion_sim"
+if TYPE_CHECKING:
+    from scanfusion_cli.sim.scenario import Scenario
 
 
 def read_sim_metadata(path: str | Path) -> dict[str, str] | None:
