@@ -41,6 +41,7 @@ from scanfusion_cli.sweep import (
     find_bags,
     prepare_out_dir,
     remove_temporaries,
+    ticker,
 )
 from scanfusion_cli.tasks import (
     FuseSpec,
@@ -161,15 +162,7 @@ def batch(
                                           f"pass --force to replace it"))
             continue
         todo.append(task)
-    total = len(tasks)
-    state = {"done": total - len(todo)}
-    if progress:
-        progress(state["done"], total)
-
-    def tick() -> None:
-        state["done"] += 1
-        if progress:
-            progress(state["done"], total)
+    tick = ticker(len(tasks) - len(todo), len(tasks), progress)
 
     def on_done(task: Task, res: Outcome) -> None:
         row = _row(task, res)
@@ -190,7 +183,7 @@ def batch(
     table = table.reindex(columns=cols)
     table_path = write_csv_atomic(table, out / "batch.csv")
     st = [r["status"] for r in ordered]
-    return BatchResult(str(table_path), len(todo), total - len(todo), st.count("ok"),
+    return BatchResult(str(table_path), len(todo), len(tasks) - len(todo), st.count("ok"),
                        st.count("partial"), st.count("failed"), tuple(ordered))
 
 

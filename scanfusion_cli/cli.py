@@ -672,6 +672,20 @@ def _check_outputs(outputs: Sequence[Path | None], force: bool, inputs: Sequence
         figure_format(figure)
 
 
+def table_option(what: str) -> Callable[[Any], Any]:
+    """-o: write ``what`` to a .csv or .parquet file."""
+    return click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
+                        help=f"Write {what} (.csv or .parquet).")
+
+
+def plot_option(what: str) -> Callable[[Any], Any]:
+    """--plot FILE: draw ``what`` into a figure."""
+    return click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=None,
+                        metavar="FILE",
+                        help=f"Draw {what} into FILE (.png, .svg, .pdf ... any format "
+                             f"matplotlib writes).")
+
+
 def _truth(area_c: str | None, scenario: str | None,
            data: Path | Sequence[Path] | None = None
            ) -> tuple[Any, tuple[Any, ...], Any, int | None]:
@@ -710,12 +724,8 @@ def _scenario_truth(scenario: str, data: Path | Sequence[Path] | None = None) ->
 @click.argument("path", metavar="FUSED", type=click.Path(path_type=Path, readable=False))
 @area_option
 @scenario_option
-@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="Write the per-frame table (.csv or .parquet).")
-@click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=None,
-              metavar="FILE",
-              help="Draw A_Radar and the LiDAR and fused shares over time, per strategy and "
-                   "scan, into FILE (.png, .svg, .pdf ... any format matplotlib writes).")
+@table_option("the per-frame table")
+@plot_option("A_Radar and the LiDAR and fused shares over time, per strategy and scan")
 @start_option
 @end_option
 @force_option
@@ -808,12 +818,8 @@ read; 1 none could (or a bad option).
                 type=click.Path(path_type=Path, readable=False))
 @area_option
 @scenario_option
-@click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="Write the table (.csv or .parquet).")
-@click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=None,
-              metavar="FILE",
-              help="Draw the runs side by side into FILE (.png, .svg, .pdf ... any format "
-                   "matplotlib writes).")
+@table_option("the table")
+@plot_option("the runs side by side")
 @force_option
 def compare(paths: tuple[Path, ...], area_c: str | None, scenario: str | None,
             output: Path | None, plot_path: Path | None, force: bool) -> None:

@@ -244,18 +244,10 @@ def remove_temporaries(folder: Path) -> None:
     """What tasks that did not finish left in ``folder``: their work MCAPs (``.*.work-*``, and
     the writer's temporaries of them) and the temporaries of processes that are gone; never a
     finished table, nor a live process's temporary."""
-    import shutil
-
-    from scanfusion_cli.io.outputs import remove_stale_temporaries
+    from scanfusion_cli.io.outputs import remove_quietly, remove_stale_temporaries
 
     for p in folder.glob(".*.work-*"):
-        try:
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                p.unlink(missing_ok=True)
-        except OSError:
-            pass
+        remove_quietly(p)
     remove_stale_temporaries(folder)
     _remove_unheld_locks(folder)
 
@@ -410,16 +402,7 @@ def sweep(
 
     slots, todo, tables, stale, damaged = _plan_tasks(
         paths, labels, combos, configs, spec, runs, keep_mcap=keep_mcap, has_area=has_area)
-    total = len(slots)
-    state = {"done": total - len(todo)}
-    if progress:
-        progress(state["done"], total)
-
-    def tick() -> None:
-        state["done"] += 1
-        if progress:
-            progress(state["done"], total)
-
+    tick = ticker(len(slots) - len(todo), len(slots), progress)
     table_of = {t.key: (p, f) for t, p, f in slots}
 
     def on_done(task: Task, res: Outcome) -> None:
@@ -443,6 +426,21 @@ def sweep(
             tables[t.key] = _task_frame(t, p, failed("not run"), has_area)
     return _finish(out, cfg, params, slots, tables, plot=plot, computed=len(todo),
                    stale=stale, damaged=damaged, n_combos=len(combos), labels=labels)
+
+
+def ticker(done: int, total: int, progress: Progress | None) -> Callable[[], None]:
+    """Report ``done`` of ``total`` tasks to ``progress`` now (the results reused), and one
+    more at each call of the function returned (a task finished)."""
+    state = {"done": done}
+    if progress:
+        progress(done, total)
+
+    def tick() -> None:
+        state["done"] += 1
+        if progress:
+            progress(state["done"], total)
+
+    return tick
 
 
 def check_window(start_s: float | None, end_s: float | None) -> None:

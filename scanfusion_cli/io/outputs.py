@@ -291,7 +291,8 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _remove(p: Path) -> None:
+def remove_quietly(p: Path) -> None:
+    """Remove a file or folder (not what a link points to); an error leaves it."""
     try:
         if p.is_dir() and not p.is_symlink():
             shutil.rmtree(p, ignore_errors=True)
@@ -308,7 +309,7 @@ def remove_stale_temporaries(directory: PathLike) -> list[Path]:
     for p in temporaries(directory):
         pid = _pid_of(p.name)
         if pid is not None and pid != os.getpid() and not _alive(pid):
-            _remove(p)
+            remove_quietly(p)
             gone.append(p)
     return gone
 
@@ -483,7 +484,7 @@ class Output:
                 pass
             self._file = None
         if self.tmp != self.path:
-            _remove(self.tmp)
+            remove_quietly(self.tmp)
         self._lock.release()
 
     def __enter__(self) -> Output:
