@@ -1,9 +1,10 @@
-"""The package as a user installs it (issue 15 item 1): the wheel the project builds holds its
-data (the shipped scenarios), and `simulate`, `fuse` and `metrics` run from that install alone,
-outside the checkout, with the same results as the checkout.
+"""The package as a user installs it (issue 15 item 1, issue 11's build limits): the sdist holds
+the kernels' sources and builds from them, the wheel built from it holds the compiled kernels
+and the package data (the shipped scenarios), and `simulate`, `fuse` and `metrics` run from
+that install alone, outside the checkout, with the same results as the checkout.
 
-The wheel is built from a copy of the source tree (so no stale ``build/`` of the checkout can
-leak into it) with ``pip wheel --no-deps`` (whatever the build section compiles), installed with
+The sdist is built from a copy of the source tree (so no stale ``build/`` of the checkout can
+leak into it), the wheel from the sdist with ``pip wheel --no-deps``, installed with
 ``pip install --no-deps --target SITE``, and run by SITE's own console script with
 ``PYTHONPATH=SITE`` from a folder outside the checkout; the dependencies come from the test's
 interpreter. The test first proves that ``scanfusion_cli`` is imported from SITE.
@@ -16,6 +17,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tarfile
 import zipfile
 from pathlib import Path
 
@@ -45,9 +47,28 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path: Path) -> None:
     src, wheels, site, run = (tmp_path / d for d in ("src", "wheels", "site", "run"))
     _copy_tree(src)
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    subprocess.run([*pip, "wheel", str(src), "--no-deps", "-w", str(wheels)], check=True,
-                   cwd=src, timeout=900)
+    # the sdist first (setuptools' own backend, as `python -m build --sdist` calls it): the
+    # kernels' sources go in, nothing generated or compiled; then the wheel is built from it
+    # alone (pip unpacks it and compiles the kernels in an isolated build environment)
+    subprocess.run([sys.executable, "-c", "import sys; from setuptools import build_meta; "
+                    "print(build_meta.build_sdist(sys.argv[1]))", str(wheels)], check=True,
+                   cwd=src, timeout=300, capture_output=True)
+    (sdist,) = wheels.glob("scanfusion-*.tar.gz")
+    with tarfile.open(sdist) as tar:
+        names = [n.split("/", 1)[1] for n in tar.getnames() if "/" in n]
+    kernels = ("scanfusion_cli/extract/_binning", "scanfusion_cli/extract/_ransac",
+               "scanfusion_cli/fusion/_kernels")
+    for k in kernels:
+        assert f"{k}.pyx" in names and f"{k}.pyi" in names, k
+    assert {"scanfusion_cli/extract/_scanpass.h", "scanfusion_cli/extract/_simd.h"} <= set(names)
+    assert not [n for n in names if n.endswith((".so", ".c", ".pyc"))]
+    subprocess.run([*pip, "wheel", str(sdist), "--no-deps", "-w", str(wheels)], check=True,
+                   cwd=tmp_path, timeout=900)
     (wheel,) = wheels.glob("scanfusion-*.whl")
+    with zipfile.ZipFile(wheel) as z:
+        built = z.namelist()
+    for k in kernels:  # compiled for this interpreter, e.g. _binning.cpython-311-x86_64-...so
+        assert [n for n in built if n.startswith(f"{k}.") and n.endswith(".so")], (k, built)
     shipped = sorted(shipped_scenarios())
     assert shipped == ["corridor", "fog_room", "fog_static"]
     with zipfile.ZipFile(wheel) as z:
