@@ -537,6 +537,16 @@ def md_fuse(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
             lines += ["", f"Everything but `extract` takes {1e3 * rest / b['frames']:.2f} "
                       f"ms/frame: were extraction free, fuse would run at "
                       f"{b['frames'] / rest:.0f} frames/s on this machine."]
+        io = st.get("read", 0.0) + st.get("write", 0.0) + other
+        if io > 0.0:
+            ms = 1e3 / b["frames"]
+            lines += ["", f"What bounds the speed: the I/O around the kernels. Reading "
+                      f"(decompression and deserialisation) takes {ms * st.get('read', 0.0):.2f} "
+                      f"ms/frame, writing (serialisation of the 14 scans and the passed-through "
+                      f"messages, compression, fsync) {ms * st.get('write', 0.0):.2f} ms/frame, "
+                      f"opening, pairing and closing {ms * other:.2f} ms/frame: "
+                      f"{ms * io:.2f} ms/frame in all, a ceiling of {b['frames'] / io:.0f} "
+                      f"frames/s with extraction and fusion free."]
     met = [t for t in judge("fuse", res) if t["ok"]]
     lines += ["", "Met: " + ("; ".join(f"{t['target']} ({t['measured']})" for t in met)
                             if met else "none of the targets") + "."]
@@ -678,6 +688,7 @@ def render(doc: dict[str, Any]) -> str:
         "- 1-min load average at the start of each section (other work on the machine): "
         + ", ".join(f"{n} {meta['section_load'][n]:.2f}" for n in doc["sections"]),
     ]
+    lines += before_after(res, BEFORE)
     for name in doc["sections"]:
         lines += ["", f"## {TITLES[name]}", ""]
         if name in errors:
@@ -694,6 +705,63 @@ def render(doc: dict[str, Any]) -> str:
             p = doc["profile_gridbased"]
             lines += ["", *_profile_md(p, f"{p['calls']} grid-based fusions, {p['scene']} scene")]
     return "\n".join(lines) + "\n"
+
+
+#: The figures of the numpy code before the compiled kernels (issue 11), from the same
+#: benchmarks: bench/results.json as committed at 719f14e (the run of git bf06068).
+BEFORE = BENCH / "before.json"
+
+
+def _fuse_fps(res: dict[str, Any], fmt: str) -> float | None:
+    f = res.get("fuse", {}).get("formats", {}).get(fmt)
+    return None if not f else f["best"]["frames"] / min(f["fuse_s"])
+
+
+def _fuse_ratio(res: dict[str, Any], fmt: str) -> float | None:
+    f = res.get("fuse", {}).get("formats", {}).get(fmt)
+    return None if not f else min(f["fuse_s"]) / min(f["bare_s"])
+
+
+def _stage_ms(res: dict[str, Any], fmt: str, stage: str) -> float | None:
+    f = res.get("fuse", {}).get("formats", {}).get(fmt)
+    if not f:
+        return None
+    return 1e3 * f["best"]["stage_seconds"].get(stage, 0.0) / f["best"]["frames"]
+
+
+def before_after(now: dict[str, Any], path: Path) -> list[str]:
+    """A table of the headline figures of ``path`` (an earlier results.json) next to this
+    run's; nothing when the file is missing."""
+    if not path.is_file():
+        return []
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    old, m = doc["results"], doc["meta"]
+
+    def ext(r: dict[str, Any]) -> float | None:
+        return r.get("extract", {}).get("total_ms")
+
+    rows: list[tuple[str, Callable[[dict[str, Any]], float | None], str]] = [
+        ("extraction, benchmark frame (ms/frame)", ext, "{:.2f}"),
+        ("fuse, MCAP zstd (frames/s)", lambda r: _fuse_fps(r, "mcap"), "{:.0f}"),
+        ("fuse, ROS 1 bag (frames/s)", lambda r: _fuse_fps(r, "bag"), "{:.0f}"),
+        ("fuse / bare read, MCAP zstd", lambda r: _fuse_ratio(r, "mcap"), "{:.1f}x"),
+        ("extract stage inside fuse, MCAP (ms/frame)",
+         lambda r: _stage_ms(r, "mcap", "extract"), "{:.2f}"),
+        ("fuse:gridbased stage, MCAP (ms/frame)",
+         lambda r: _stage_ms(r, "mcap", "fuse:gridbased"), "{:.2f}"),
+        ("read stage, MCAP (ms/frame)", lambda r: _stage_ms(r, "mcap", "read"), "{:.2f}"),
+        ("write stage, MCAP (ms/frame)", lambda r: _stage_ms(r, "mcap", "write"), "{:.2f}"),
+    ]
+    out = ["", "## Before and after the compiled kernels", "",
+           f"Before: {path.name}, the run of git {m['machine']['git']} ({m['date'][:10]}, the "
+           "numpy code) on this machine with the same benchmarks; after: this run.", "",
+           "| figure | before | after | after / before |", "|---|---:|---:|---:|"]
+    for label, get, fmt in rows:
+        a, b = get(old), get(now)
+        if a is None or b is None:
+            continue
+        out.append(f"| {label} | {fmt.format(a)} | {fmt.format(b)} | {b / a:.2f} |")
+    return out
 
 
 # ---------------------------------------------------------------------------------- main
