@@ -47,12 +47,12 @@ def test_wheel_installs_and_runs_outside_the_checkout(tmp_path: Path) -> None:
     src, wheels, site, run = (tmp_path / d for d in ("src", "wheels", "site", "run"))
     _copy_tree(src)
     pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
-    # the sdist first (setuptools' own backend, as `python -m build --sdist` calls it): the
-    # kernels' sources go in, nothing generated or compiled; then the wheel is built from it
-    # alone (pip unpacks it and compiles the kernels in an isolated build environment)
-    subprocess.run([sys.executable, "-c", "import sys; from setuptools import build_meta; "
-                    "print(build_meta.build_sdist(sys.argv[1]))", str(wheels)], check=True,
-                   cwd=src, timeout=300, capture_output=True)
+    # the sdist first (PyPA's `build`, in an isolated environment with pyproject's
+    # build-system.requires, as a release would make it): the kernels' sources go in, nothing
+    # generated or compiled; then the wheel is built from it alone (pip unpacks it and compiles
+    # the kernels in an isolated build environment of its own)
+    subprocess.run([sys.executable, "-m", "build", "--sdist", "--outdir", str(wheels), str(src)],
+                   check=True, cwd=src, timeout=600, capture_output=True)
     (sdist,) = wheels.glob("scanfusion-*.tar.gz")
     with tarfile.open(sdist) as tar:
         names = [n.split("/", 1)[1] for n in tar.getnames() if "/" in n]
