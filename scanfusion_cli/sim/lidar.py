@@ -49,6 +49,28 @@ DISTANCE_UNIT_M = 0.002
 INTENSITY_FALLOFF = 0.3  # relative fall-off of the reflectivity at 100 m
 
 
+def measured_range(r_true: F64, rng: np.random.Generator, noise_m: float) -> F64:
+    """(N,) m: the sensor's reading of true ranges (N,) m: Gaussian noise of ``noise_m``
+    (one draw per ray from ``rng``), quantised to the 2 mm distance unit."""
+    noise = rng.standard_normal(r_true.shape[0]) * noise_m
+    return np.asarray(np.round((r_true + noise) / DISTANCE_UNIT_M) * DISTANCE_UNIT_M)
+
+
+def intensity_of(power: F64, r_true: F64) -> F64:
+    """(N,) the calibrated intensity (whole numbers 0..255) of returns of received power
+    (N,) (:mod:`.smoke`'s normalisation) at true ranges (N,) m (module docstring)."""
+    inten = 100.0 * math.pi * power * r_true * r_true * (
+        1.0 - INTENSITY_FALLOFF * np.minimum(r_true / 100.0, 1.0))
+    return np.asarray(np.clip(np.round(inten), 0.0, 255.0))
+
+
+def reflectance_of(intensity: F64, r: F64) -> F64:
+    """(N,) rho cos_i: the apparent reflectance that :func:`intensity_of` turns into the
+    intensity (N,) of a clear-air target at range r (N,) m (its inverse, up to rounding)."""
+    return np.asarray(intensity / (100.0 * (1.0 - INTENSITY_FALLOFF * np.minimum(r / 100.0,
+                                                                                 1.0))))
+
+
 @dataclass(frozen=True, slots=True, eq=False)
 class LidarFrame:
     """One simulated revolution and its ground-truth statistics."""
@@ -134,14 +156,11 @@ class VLP16:
         ret = smk.lidar_returns(field, origins, dirs, hits.range, hits.reflectivity,
                                 hits.cos_inc, rng, range_min=cfg.range_min,
                                 range_max=cfg.range_max, mode=cfg.return_mode)
-        noise = rng.standard_normal(self.n) * cfg.range_noise_m
         got = ret.kind != smk.NONE
         r_true = np.where(got, ret.range, 0.0)
-        r = np.round((r_true + noise) / DISTANCE_UNIT_M) * DISTANCE_UNIT_M
+        r = measured_range(r_true, rng, cfg.range_noise_m)
         got &= (r >= cfg.range_min) & (r <= cfg.range_max)
-        inten = 100.0 * math.pi * ret.power * r_true * r_true * (
-            1.0 - INTENSITY_FALLOFF * np.minimum(r_true / 100.0, 1.0))
-        inten = np.clip(np.round(inten), 0.0, 255.0)
+        inten = intensity_of(ret.power, r_true)
         label = (ret.kind == smk.EARLY).astype(np.uint8)
         xyz = (self.dirs_sensor * r[:, None]).astype(np.float32)
         n_pts = int(np.count_nonzero(got))

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 import numpy.typing as npt
@@ -208,22 +209,26 @@ class Returns:
     kind: (N,) int8 NONE, TARGET or EARLY; range: (N,) m (noise-free; inf for NONE);
     power: (N,) received power of the reported return (normalised, see module docstring);
     lost: (N,) bool, Type II: no return where clear air would have given one.
+    smoky: (M,) int64 indices of the rays that cross smoke (the others kept their clear-air
+    return untouched).
     """
 
     kind: npt.NDArray[np.int8]
     range: F64
     power: F64
     lost: BoolA
+    smoky: npt.NDArray[np.int64] = dc_field(default_factory=lambda: np.zeros(0, np.int64))
 
 
 def lidar_returns(field: SmokeField, origins: F64, dirs: F64, r: F64, rho: F64, cos_inc: F64,
                   rng: np.random.Generator, *, range_min: float, range_max: float,
                   mode: str = "strongest") -> Returns:
-    """Decide every ray's return (module docstring, steps 1-4).
+    """Decide every ray's return (module docstring, steps 1-4) for a simulated scene.
 
     origins, dirs: (N, 3) world m / unit; r, rho, cos_inc: (N,) the scene hit of each ray
-    (r = inf for none). Randomness from ``rng``: N target speckles, then one Exp(1) depth and one
-    particle speckle per ray that crosses smoke, in ray order.
+    (r = inf for none). Randomness from ``rng``: N target speckles, then (in
+    :func:`smoke_returns`) one Exp(1) depth and one particle speckle per ray that crosses
+    smoke, in ray order.
     """
     n = r.shape[0]
     f_t = speckle(rng, n)
@@ -232,7 +237,24 @@ def lidar_returns(field: SmokeField, origins: F64, dirs: F64, r: F64, rho: F64, 
     p_clear = np.where(hit, target_power(rho, cos_inc, np.where(hit, r, 1.0), np.zeros(n)), 0.0)
     p_clear = p_clear * f_t
     det_clear = hit & (p_clear >= P_FLOOR)
+    return smoke_returns(field, origins, dirs, r_eff, p_clear, det_clear, rng,
+                         range_min=range_min, range_max=range_max, mode=mode)
 
+
+def smoke_returns(field: SmokeField, origins: F64, dirs: F64, r: F64, p_clear: F64,
+                  det_clear: BoolA, rng: np.random.Generator, *, range_min: float,
+                  range_max: float, mode: str = "strongest") -> Returns:
+    """The smoke's effect on N rays whose clear-air returns are known (steps 1-4): the one
+    smoke model of scanfusion, used by the simulated scenes (:func:`lidar_returns`) and by
+    smoke injected into a real recording (:mod:`scanfusion_cli.sim.over`).
+
+    origins, dirs: (N, 3) world m / unit; r: (N,) m the target's range (range_max where the
+    ray meets nothing); p_clear: (N,) the target's clear-air received power (speckle
+    included); det_clear: (N,) whether the clear-air return is detected. A ray that meets no
+    smoke keeps its clear-air return. Randomness from ``rng``: one Exp(1) depth and one
+    particle speckle per ray that crosses smoke, in ray order.
+    """
+    n = r.shape[0]
     kind = np.where(det_clear, TARGET, NONE).astype(np.int8)
     rng_out = np.where(det_clear, r, np.inf)
     power = np.where(det_clear, p_clear, 0.0)
@@ -244,7 +266,7 @@ def lidar_returns(field: SmokeField, origins: F64, dirs: F64, r: F64, rho: F64, 
     if smoky.size == 0:
         return Returns(kind, rng_out, power, np.zeros(n, dtype=bool))
     a, b = enter[smoky], exit_[smoky]
-    rs = r_eff[smoky]
+    rs = r[smoky]
     tau_r = optical_depth(a, b, field.sigma, rs)
     u = rng.standard_exponential(smoky.size)
     f_p = speckle(rng, smoky.size)
@@ -279,4 +301,4 @@ def lidar_returns(field: SmokeField, origins: F64, dirs: F64, r: F64, rho: F64, 
     power[smoky] = np.where(early, p_p, np.where(target, p_t, 0.0))
     lost = np.zeros(n, dtype=bool)
     lost[smoky] = det_clear[smoky] & (k == NONE)
-    return Returns(kind, rng_out, power, lost)
+    return Returns(kind, rng_out, power, lost, smoky)
