@@ -11,6 +11,8 @@ from scanfusion_cli.errors import ScanfusionError
 
 #: Message types copied to the output by default (the poses: the output alone can be mapped).
 PASSTHROUGH_TYPES = ("tf2_msgs/msg/TFMessage", "nav_msgs/msg/Odometry")
+#: Ground-truth scans of `simulate --over` (LaserScan topics under it) pass through by default.
+TRUTH_PREFIX = "/truth"
 
 
 class PipelineError(ScanfusionError):
@@ -39,7 +41,8 @@ class RunOptions:
     start_s, end_s: the time window, seconds from the bag's first message (its log time):
         a message logged at exactly ``start_s`` is in, one at exactly ``end_s`` is out.
     passthrough: the other topics copied to the output; None: those of
-        :data:`PASSTHROUGH_TYPES` (/tf, /tf_static, /odom), () none.
+        :data:`PASSTHROUGH_TYPES` (/tf, /tf_static, /odom) and the LaserScan topics under
+        :data:`TRUTH_PREFIX` (the ground truth of `simulate --over`), () none.
     """
 
     config: Config = field(default_factory=Config)

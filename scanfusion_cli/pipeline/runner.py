@@ -18,7 +18,12 @@ from typing import Any
 from scanfusion_cli import __version__
 from scanfusion_cli.config import FUSED_KINDS, LIDAR_SCAN_TOPICS, METADATA_NAME, RADAR_FIXED_TOPIC
 from scanfusion_cli.pipeline.loop import EndEvent, FinalEvent, FrameLoop, RunPlan
-from scanfusion_cli.pipeline.options import PASSTHROUGH_TYPES, PipelineError, RunOptions
+from scanfusion_cli.pipeline.options import (
+    PASSTHROUGH_TYPES,
+    TRUTH_PREFIX,
+    PipelineError,
+    RunOptions,
+)
 from scanfusion_cli.pipeline.result import RunResult
 from scanfusion_cli.pipeline.work import OutputStyle
 from scanfusion_cli.pipeline.workers import (
@@ -156,13 +161,16 @@ def _fused(strategy: str, namespace: str | None) -> list[str]:
 
 def _passthrough(inp: Path, opts: RunOptions, bag: Any, lidar: str, radar: str | None,
                  written: set[str]) -> tuple[str, ...]:
-    """The topics copied: by type (default), none, or the ones named (checked)."""
+    """The topics copied: by type (default: /tf, /tf_static, /odom and the ground-truth
+    scans /truth/... of `simulate --over`), none, or the ones named (checked)."""
     from scanfusion_cli.io import ros2_store
 
     info = bag.info
     if opts.passthrough is None:
-        return tuple(t.name for t in info.topics if t.msgtype in PASSTHROUGH_TYPES
-                     and t.name not in written)
+        return tuple(t.name for t in info.topics if (
+            t.msgtype in PASSTHROUGH_TYPES or (t.name.startswith(TRUTH_PREFIX + "/") and
+                                               t.msgtype == "sensor_msgs/msg/LaserScan"))
+            and t.name not in written)
     known = ros2_store().types
     out = []
     for name in opts.passthrough:

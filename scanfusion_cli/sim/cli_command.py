@@ -17,7 +17,7 @@ from scanfusion_cli.io.writer import FORMATS
 
 
 @click.command("simulate")
-@click.argument("scenario", metavar="SCENARIO")
+@click.argument("scenario", metavar="[SCENARIO]", required=False)
 @click.option("-o", "--output", "output", required=True,
               type=click.Path(dir_okay=True, path_type=Path),
               help="Output bag: .mcap, .bag (ROS 1) or a rosbag2 folder.")
@@ -27,20 +27,47 @@ from scanfusion_cli.io.writer import FORMATS
               help="Seed of all randomness (0 ... 2^64-1): the same seed gives the same bytes.")
 @click.option("--frames", type=int, default=None,
               help="Simulate only this many LiDAR frames (>= 1; a prefix of the full run).")
-@click.option("--start", "start_s", type=float, default=0.0,
-              show_default=True, metavar="SECONDS",
+@click.option("--start", "start_s", type=float, default=None, metavar="SECONDS",
               help="Begin with the first LiDAR revolution at or after this scenario time "
-                   "(a window of the full run).")
+                   "(a window of the full run) [default: 0].")
+@click.option("--over", "over", type=click.Path(path_type=Path, readable=False), default=None,
+              metavar="IN", help="Put smoke over this recording instead of simulating a "
+                                 "scenario (any bag scanfusion reads; needs --smoke).")
+@click.option("--smoke", "smoke", type=click.Path(path_type=Path, dir_okay=False,
+                                                  readable=False),
+              default=None, metavar="SMOKE.yaml",
+              help="With --over: the smoke file (volumes, sigma over time, frame, A_C).")
+@click.option("--radar", is_flag=True,
+              help="With --over, for a recording without radar: synthesise /mpr_scan from "
+                   "the clean cloud (the simulator's radar model; smoke does not affect it).")
+@click.option("--lidar-topic", default=None,
+              help="With --over: the LiDAR topic (default: the only one, or /velodyne_points).")
+@click.option("--params", "params_file", default=None, metavar="FILE",
+              help="With --over: parameters of the truth scans (default: scanfusion's).")
 @click.option("--force", is_flag=True, help="Replace an existing output.")
-def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames: int | None,
-                 start_s: float, force: bool) -> None:
-    """Simulate a smoke scenario into a bag (LiDAR, radar, /tf, /odom, ground truth).
+def simulate_cmd(scenario: str | None, output: Path, fmt: str | None, seed: int,
+                 frames: int | None, start_s: float | None, over: Path | None,
+                 smoke: Path | None, radar: bool, lidar_topic: str | None,
+                 params_file: str | None, force: bool) -> None:
+    """Simulate a smoke scenario into a bag (LiDAR, radar, /tf, /odom, ground truth), or put
+    smoke over a real recording (--over IN --smoke SMOKE.yaml).
 
     SCENARIO is a shipped scenario's name (corridor, fog_static, fog_room) or a YAML file: a
     path with a slash or a .yaml suffix (./corridor, my_scene.yaml) is always a file; a bare
     name is the shipped scenario of that name first (a note says when a file of that name
     here was passed over).
     The LiDAR cloud carries a `label` field per point: 0 structure, 1 aerosol.
+
+    \b
+    --over IN --smoke SMOKE.yaml: OUT holds every message of IN at its log time; the LiDAR
+    clouds are replaced (same topic, stamps, frame, point layout; VelodyneScan packets become
+    PointCloud2 on /velodyne_points). A point whose ray misses the smoke is kept bit for bit;
+    a ray through it goes through the scenarios' smoke model (early return with probability
+    1 - exp(-tau), Type II loss). The smoke file holds the scenarios' `smoke:` list (t in s
+    from the bag's start), optional `frame` (the LiDAR's, base_link, odom: default odom where
+    the bag has poses), `area_c`, `lidar`, `radar`. The clean cloud's virtual scans go on
+    /truth/<scan topic> (`fuse` passes them, `metrics` scores against them). --radar adds
+    /mpr_scan where IN has no radar.
 
     \b
     Ctrl-C / SIGTERM / SIGHUP: the run stops before the next LiDAR revolution; OUT is
@@ -50,13 +77,22 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
     """
     from scanfusion_cli.cli import ABANDONED, INTERRUPT_NOTE, progress_bar
     from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED
-    from scanfusion_cli.sim.simulate import simulate
+    from scanfusion_cli.sim.simulate import SimulationError, simulate
 
     click.get_current_context().meta[INTERRUPT_NOTE] = ABANDONED
-
+    if over is not None or smoke is not None:
+        _over(scenario, output, fmt, seed, frames, start_s, over, smoke, radar, lidar_topic,
+              params_file, force)
+        return
+    if scenario is None:
+        raise SimulationError("give a SCENARIO, or --over IN --smoke SMOKE.yaml")
+    for name, given in (("--radar", radar), ("--lidar-topic", lidar_topic),
+                        ("--params", params_file)):
+        if given:
+            raise SimulationError(f"{name} goes with --over IN (a scenario has its own)")
     with progress_bar(0, "simulating", lines=True) as progress:  # a bar, or lines in a log
         res = simulate(scenario, output, fmt=fmt, seed=seed, frames=frames, force=force,
-                       progress=progress, start_s=start_s)
+                       progress=progress, start_s=start_s or 0.0)
     for note in res.notes:
         click.echo(f"scanfusion: note: {note}", err=True)
     click.echo(res.summary())
@@ -67,3 +103,31 @@ def simulate_cmd(scenario: str, output: Path, fmt: str | None, seed: int, frames
         except OSError:
             pass
         sys.exit(EXIT_HANGUP if res.stop_signal == signal.SIGHUP else EXIT_INTERRUPTED)
+
+
+def _over(scenario: str | None, output: Path, fmt: str | None, seed: int, frames: int | None,
+          start_s: float | None, over: Path | None, smoke: Path | None, radar: bool,
+          lidar_topic: str | None, params_file: str | None, force: bool) -> None:
+    """``simulate --over IN --smoke SMOKE.yaml``: check the options, run, report."""
+    from scanfusion_cli.cli import _load_config, progress_bar, sigterm_as_interrupt
+    from scanfusion_cli.sim.over import simulate_over
+    from scanfusion_cli.sim.simulate import SimulationError
+
+    if over is None:
+        raise SimulationError("--smoke goes with --over IN (a scenario has its own smoke)")
+    if smoke is None:
+        raise SimulationError("--over IN needs --smoke SMOKE.yaml (the volumes to inject)")
+    if scenario is not None:
+        raise SimulationError(f"give either a SCENARIO ({scenario}) or --over IN, not both")
+    for name, given in (("--frames", frames), ("--start", start_s)):
+        if given is not None:
+            raise SimulationError(f"{name} is not offered with --over (every cloud of IN is "
+                                  f"smoked; cut IN first)")
+    config = _load_config(params_file, ()) if params_file else None
+    with sigterm_as_interrupt(hangup=True), \
+            progress_bar(0, "smoking", lines=True, unit="clouds") as progress:
+        res = simulate_over(over, smoke, output, seed=seed, radar=radar, fmt=fmt, force=force,
+                            lidar_topic=lidar_topic, config=config, progress=progress)
+    for note in res.notes:
+        click.echo(f"scanfusion: note: {note}", err=True)
+    click.echo(res.summary())

@@ -78,25 +78,40 @@ class MPR:
     def scan(self, robot: Trajectory, t0: float, stamp_ns: int, rng: np.random.Generator
              ) -> Scan:
         """The turn starting at scenario time t0 (s), stamped ``stamp_ns``."""
-        cfg = self.cfg
-        nb = cfg.beams
-        angle_min = -math.pi + math.radians(cfg.start_jitter_deg) * float(rng.random())
-        inc = 2.0 * math.pi / nb * (1.0 + cfg.increment_jitter * float(rng.standard_normal()))
-        bearings = angle_min + inc * np.arange(nb, dtype=np.float64)
+        angle_min, inc = draw_bearings(self.cfg, rng)
+        bearings = angle_min + inc * np.arange(self.cfg.beams, dtype=np.float64)
         r = self.true_ranges(robot, t0, bearings)
-        r = r + rng.standard_normal(nb) * cfg.range_noise_m
-        multipath = rng.random(nb) < cfg.multipath_prob
-        r = np.where(multipath, r * rng.uniform(1.5, 2.0, nb), r)
-        clutter = rng.random(nb) < cfg.clutter_prob
-        r = np.where(clutter, rng.uniform(cfg.range_min, cfg.range_max / 2.0, nb), r)
-        ok = np.isfinite(r) & (r >= cfg.range_min) & (r <= cfg.range_max)
-        inten = np.where(ok, 100.0 / np.maximum(np.where(ok, r, 1.0), 1.0) ** 2, 0.0)
-        missing = {"inf": math.inf, "range_max_plus_1": cfg.range_max + 1.0,
-                   "zero": 0.0}[cfg.no_return]
-        ranges = np.where(ok, r, missing).astype(np.float32)
-        return Scan(
-            stamp_ns=stamp_ns, frame_id=cfg.frame_id, angle_min=angle_min,
-            angle_increment=inc, ranges=ranges, intensities=inten.astype(np.float32),
-            range_min=cfg.range_min, range_max=cfg.range_max, scan_time=self.scan_time,
-            time_increment=self.time_increment,
-        )
+        return measure(self.cfg, r, angle_min, inc, stamp_ns, rng)
+
+
+def draw_bearings(cfg: RadarConfig, rng: np.random.Generator) -> tuple[float, float]:
+    """(angle_min, angle_increment) rad of one turn: the jittered start and increment (module
+    docstring); two draws from ``rng``."""
+    angle_min = -math.pi + math.radians(cfg.start_jitter_deg) * float(rng.random())
+    inc = 2.0 * math.pi / cfg.beams * (1.0 + cfg.increment_jitter * float(rng.standard_normal()))
+    return angle_min, inc
+
+
+def measure(cfg: RadarConfig, r_true: F64, angle_min: float, inc: float, stamp_ns: int,
+            rng: np.random.Generator) -> Scan:
+    """The scan the radar reports for the true ranges (beams,) m (inf: no reflector) of a turn
+    on the bearings ``angle_min + i * inc``: noise, multipath, clutter, the no-return
+    convention (module docstring). The radar model of the simulated scenes and of
+    ``simulate --over --radar``."""
+    nb = cfg.beams
+    r = r_true + rng.standard_normal(nb) * cfg.range_noise_m
+    multipath = rng.random(nb) < cfg.multipath_prob
+    r = np.where(multipath, r * rng.uniform(1.5, 2.0, nb), r)
+    clutter = rng.random(nb) < cfg.clutter_prob
+    r = np.where(clutter, rng.uniform(cfg.range_min, cfg.range_max / 2.0, nb), r)
+    ok = np.isfinite(r) & (r >= cfg.range_min) & (r <= cfg.range_max)
+    inten = np.where(ok, 100.0 / np.maximum(np.where(ok, r, 1.0), 1.0) ** 2, 0.0)
+    missing = {"inf": math.inf, "range_max_plus_1": cfg.range_max + 1.0,
+               "zero": 0.0}[cfg.no_return]
+    ranges = np.where(ok, r, missing).astype(np.float32)
+    return Scan(
+        stamp_ns=stamp_ns, frame_id=cfg.frame_id, angle_min=angle_min,
+        angle_increment=inc, ranges=ranges, intensities=inten.astype(np.float32),
+        range_min=cfg.range_min, range_max=cfg.range_max, scan_time=1.0 / cfg.rate_hz,
+        time_increment=1.0 / cfg.rate_hz / nb,
+    )
