@@ -188,7 +188,10 @@ def smoke_cloud(cloud: Cloud, field: smk.SmokeField, to_world: Transform | None,
     ret = smk.smoke_returns(field, origins, dirs, rv, p_clear, np.ones(rv.size, dtype=bool),
                             rng, range_min=cfg.range_min, range_max=cfg.range_max,
                             mode=cfg.return_mode)
-    sm = ret.smoky
+    # the rays whose smoke lies before their point: tau(R) > 0 (a volume behind the point
+    # leaves the ray as it was: same kind, same power)
+    sm = ret.smoky[(ret.kind[ret.smoky] != smk.TARGET)
+                   | (ret.power[ret.smoky] < p_clear[ret.smoky])]
     k = ret.kind[sm].copy()
     early = np.flatnonzero(k == smk.EARLY)
     s_true = ret.range[sm][early]
@@ -197,7 +200,7 @@ def smoke_cloud(cloud: Cloud, field: smk.SmokeField, to_world: Transform | None,
     k[early[gone]] = smk.NONE
     new_int = np.full(sm.size, np.nan)
     tgt = k == smk.TARGET  # attenuated: the intensity times the two-way transmission
-    new_int[tgt] = np.round(inten[sm][tgt] * ret.power[sm][tgt] / p_clear[sm][tgt])
+    new_int[tgt] = inten[sm][tgt] * ret.power[sm][tgt] / p_clear[sm][tgt]
     ok = early[~gone]
     new_int[ok] = intensity_of(ret.power[sm][ok], s_true[~gone])
     rows = valid[sm]
@@ -221,7 +224,8 @@ def rewrite_cloud(msg: Any, res: CloudSmoke) -> Any:
     dtype = cloud_dtype(msg.fields, step, bool(msg.is_bigendian))
     raw = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
     mat = raw[: height * row_step].reshape(height, row_step).copy()
-    recs = np.ascontiguousarray(mat[:, : width * step]).reshape(-1).view(dtype)
+    body = np.ascontiguousarray(mat[:, : width * step]).reshape(-1, step)  # (N, step) bytes
+    recs = body.reshape(-1).view(dtype)  # a view: assignments change ``body`` in place
     names = dtype.names or ()
     early = rows[res.kind[rows] == smk.EARLY]
     gone = rows[res.kind[rows] == smk.NONE]
@@ -234,7 +238,7 @@ def rewrite_cloud(msg: Any, res: CloudSmoke) -> Any:
         vals = res.intensity[has]
         if col.dtype.kind in "iu":
             info = np.iinfo(col.dtype)
-            vals = np.clip(vals, info.min, info.max)
+            vals = np.clip(np.round(vals), info.min, info.max)
         col[has] = vals
     if "label" in names:
         recs["label"][early] = 1
@@ -248,12 +252,12 @@ def rewrite_cloud(msg: Any, res: CloudSmoke) -> Any:
     elif gone.size:
         keep = np.ones(recs.size, dtype=bool)
         keep[gone] = False
-        recs = recs[keep]
+        body = body[keep]  # whole rows of bytes: a structured copy would lose the padding
         pad = mat[0, width * step:]
-        width = int(recs.size)
-        data = np.concatenate((recs.view(np.uint8).reshape(-1), pad))
+        width = int(body.shape[0])
+        data = np.concatenate((body.reshape(-1), pad))
         return replace(msg, width=width, row_step=width * step + pad.size, data=data)
-    mat[:, : width * step] = recs.view(np.uint8).reshape(height, width * step)
+    mat[:, : width * step] = body.reshape(height, width * step)
     data = np.concatenate((mat.reshape(-1), raw[height * row_step:]))
     return replace(msg, data=data, is_dense=dense)
 

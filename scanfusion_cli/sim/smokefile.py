@@ -99,6 +99,7 @@ def smoke_from_dict(data: Any, source: str = "<smoke>") -> SmokeSpec:
         ps.fail("(top level)", "the file is empty")
     root = _Node(ps, data, "")
     frame = root.text("frame") if root.has("frame") else None
+    root.used.add("frame")  # (known, so that a misspelt one is suggested)
     if not root.has("smoke"):
         ps.fail("smoke", "missing (required): a list of volumes (sphere or box, sigma)")
     vols = tuple(ps.smoke(w, item, i) for i, (w, item) in enumerate(root.items("smoke")))

@@ -1,0 +1,455 @@
+"""`simulate --over IN --smoke SMOKE.yaml` (issue 16): smoke over a real recording.
+
+Expected values come from geometry and the smoke model's own physics:
+
+- a ray whose segment from the sensor to its point misses every volume keeps its point's bytes
+  (exact ray-sphere test in the test, independent of the code under test);
+- the fraction of rays through a sphere of extinction sigma that return early is
+  sum_i (1 - exp(-sigma L_i)) / N for chords L_i (return mode ``first``, every particle return
+  detectable: see the constants in the test), within 4 binomial standard deviations
+  sqrt(sum_i p_i (1 - p_i)) (a false failure about once in 16,000 runs);
+- the depth of an early return inside a chord of length L is the truncated exponential with
+  CDF (1 - exp(-sigma x)) / (1 - exp(-sigma L)): its probability transform is uniform;
+- smoke given in ``odom`` stays where it is in the world while the simulated robot drives and
+  turns (an asymmetric scene: the sphere off the x axis).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from bagfactory import (
+    FORMATS,
+    LAYOUTS,
+    STAMP0,
+    make_cloud,
+    point_dtype,
+    synthetic_run,
+    write_bag,
+)
+from click.testing import CliRunner
+
+from scanfusion_cli.cli import main
+from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.io import cloud_from_msg, open_bag
+from scanfusion_cli.io.typestore import ros2_store
+from scanfusion_cli.sim.over import simulate_over
+from scanfusion_cli.sim.scenario import ScenarioError, scenario_from_dict
+from scanfusion_cli.sim.smokefile import smoke_from_dict
+
+SUFFIX = {"bag": ".bag", "rosbag2-sqlite3": "", "rosbag2-mcap": "", "db3": ".db3",
+          "mcap": ".mcap", "mcap-ros1": ".mcap"}
+
+
+# ----------------------------------------------------------------------------- helpers
+def through_sphere(xyz: np.ndarray, c: tuple[float, float, float], a: float) -> np.ndarray:
+    """(N,) whether the segment from the origin to each point (N, 3) passes through the
+    sphere (centre c, radius a) before the point (a chord of positive length before it)."""
+    p = np.asarray(xyz, dtype=np.float64)
+    r = np.linalg.norm(p, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = p / r[:, None]
+        tc = d @ np.asarray(c, dtype=np.float64)
+        b2 = float(np.dot(c, c)) - tc * tc
+        half = np.sqrt(np.maximum(a * a - b2, 0.0))
+        return np.isfinite(r) & (b2 < a * a) & (tc - half < r) & (tc + half > 0)
+
+
+def cloud_of(xyz: np.ndarray, intensity: float | np.ndarray, *, stamp: int = STAMP0,
+             frame: str = "velodyne", layout: str = "xyzi") -> Any:
+    """A PointCloud2 (ROS 2 store) of the given points (layout of bagfactory)."""
+    step, fields = LAYOUTS[layout]
+    rec = np.zeros(len(xyz), dtype=point_dtype(layout))
+    rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    if "intensity" in rec.dtype.names:
+        rec["intensity"] = intensity
+    t = ros2_store().types
+    hdr = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+        sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=frame)
+    pf = t["sensor_msgs/msg/PointField"]
+    return t["sensor_msgs/msg/PointCloud2"](
+        header=hdr, height=1, width=len(xyz), is_bigendian=False, point_step=step,
+        row_step=step * len(xyz), is_dense=True, data=rec.view(np.uint8).reshape(-1),
+        fields=[pf(name=n, offset=o, datatype=d, count=1) for n, o, d in fields])
+
+
+def write_smoke(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def sphere_yaml(c: tuple[float, float, float], a: float, sigma: float, *, frame: str | None,
+                extra: str = "") -> str:
+    head = f"frame: {frame}\n" if frame else ""
+    return (f"{head}smoke:\n  - name: fog\n    sphere: {{center: [{c[0]}, {c[1]}, {c[2]}], "
+            f"radius: {a}}}\n    sigma: {sigma}\n{extra}")
+
+
+def clouds(path: Path, topic: str = "/velodyne_points") -> list[Any]:
+    with open_bag(path) as bag:
+        return [m.msg for m in bag.messages([topic])]
+
+
+def rows(msg: Any) -> np.ndarray:
+    """(N, point_step) bytes of every point of a PointCloud2 (row padding dropped)."""
+    data = np.asarray(msg.data, dtype=np.uint8)
+    w, h, step, rs = int(msg.width), int(msg.height), int(msg.point_step), int(msg.row_step)
+    return data[: h * rs].reshape(h, rs)[:, : w * step].reshape(-1, step)
+
+
+def fields(msg: Any) -> list[tuple[str, int, int, int]]:
+    return [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+
+
+def counts(path: Path) -> dict[str, int]:
+    with open_bag(path) as bag:
+        return {t.name: t.count for t in bag.info.topics}
+
+
+# ----------------------------------------------------------------------------- the model
+@pytest.mark.parametrize("layout,organised,bigendian,row_pad", [
+    ("xyzirt", False, False, 0), ("pcl32", True, False, 3), ("xyz64", False, False, 0),
+    ("izyx", False, True, 0)], ids=["xyzirt", "pcl32-organised-padded", "xyz64",
+                                    "izyx-bigendian"])
+def test_points_off_the_smoke_keep_their_bytes(tmp_path: Path, layout: str, organised: bool,
+                                               bigendian: bool, row_pad: int) -> None:
+    """Every point whose segment misses the sphere keeps all its bytes (padding junk
+    included), in order; the points behind dense smoke (tau > 3) mostly change."""
+    rng = np.random.default_rng(1)
+    c, a = (6.0, 2.0, 0.0), 2.0
+    msgs = []
+    for k in range(2):
+        msg, _ = make_cloud(4000, rng, layout, organised=organised, bigendian=bigendian,
+                                row_pad=row_pad, stamp_ns=STAMP0 + k * 100_000_000)
+        msgs.append(("/velodyne_points", STAMP0 + k * 100_000_000, msg))
+    inp = write_bag(tmp_path / "in.mcap", "mcap", msgs)
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(c, a, 3.0, frame="velodyne"))
+    res = simulate_over(inp, smoke, tmp_path / "out.mcap", seed=3)
+    assert res.frames == 2 and res.frame == "velodyne"
+    for (_, _, before), after in zip(msgs, clouds(tmp_path / "out.mcap"), strict=True):
+        assert after.point_step == before.point_step and fields(after) == fields(before)
+        assert after.header.frame_id == "velodyne" and after.is_bigendian == bigendian
+        assert after.header.stamp.sec == before.header.stamp.sec
+        cin = cloud_from_msg(before)
+        smoky = through_sphere(cin.xyz, c, a)
+        rin, rout = rows(before), rows(after)
+        if organised:  # same layout, same positions
+            assert (after.width, after.height) == (before.width, before.height)
+            assert np.array_equal(rin[~smoky], rout[~smoky])
+            changed = np.any(rin[smoky] != rout[smoky], axis=1)
+        else:  # absorbed points are removed: the others keep their order
+            keep = [bytes(r) for r in rin[~smoky]]
+            out = [bytes(r) for r in rout]
+            it = iter(out)
+            assert all(any(o == k for o in it) for k in keep), "a clear point changed"
+            before_set = {bytes(r) for r in rin}
+            moved = sum(o not in before_set for o in out)  # early returns
+            changed = np.array([True] * (len(rin) - len(out) + moved)  # + the absorbed
+                               + [False] * (int(smoky.sum()) - (len(rin) - len(out) + moved)))
+        assert smoky.sum() > 200
+        assert changed.mean() > 0.8  # 1 - exp(-3 * chord) for the typical chord of 2-4 m
+
+
+def test_early_return_fraction_is_beer_lambert(tmp_path: Path) -> None:
+    """N = 20,000 rays through a sphere (centre 5 m ahead, radius a = 1 m, sigma 0.5 1/m) to
+    a wall 10 m away: the early returns number sum_i (1 - exp(-sigma L_i)) within 4 binomial
+    sigmas, and their depths inside the chord follow the truncated exponential.
+
+    Return mode ``first`` reports the particle return whenever it is detectable; here it
+    always is: p_p >= (1 - exp(-2 * 0.5 * 0.5)) / (2 * 20 * 6^2) * exp(-2) ~ 5e-5 against
+    the floor 3.2e-6, 15 times more even at a speckle 3 sigmas low (0.4)."""
+    rng = np.random.default_rng(11)
+    n, c, a, sigma = 20_000, np.array([5.0, 0.0, 0.0]), 1.0, 0.5
+    half = math.asin(0.98 * a / 5.0)  # every ray meets the sphere
+    cos_t = rng.uniform(math.cos(half), 1.0, n)  # uniform over the cone's solid angle
+    phi = rng.uniform(0, 2 * math.pi, n)
+    sin_t = np.sqrt(1 - cos_t**2)
+    d = np.column_stack((cos_t, sin_t * np.cos(phi), sin_t * np.sin(phi)))
+    xyz = (d * 10.0).astype(np.float32)
+    inp = write_bag(tmp_path / "in.mcap", "mcap",
+                    [("/velodyne_points", STAMP0, cloud_of(xyz, 50.0))])
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(
+        (5.0, 0.0, 0.0), a, sigma, frame=None, extra="lidar: {return_mode: first}\n"))
+    res = simulate_over(inp, smoke, tmp_path / "out.mcap", seed=5)
+    (out,) = clouds(tmp_path / "out.mcap")
+    got = np.asarray(cloud_from_msg(out).xyz, dtype=np.float64)
+    assert len(got) == n and res.absorbed == 0  # nothing lost, order kept
+    # the chords, from the points as stored (float32)
+    dd = xyz.astype(np.float64) / np.linalg.norm(xyz.astype(np.float64), axis=1)[:, None]
+    tc = dd @ c
+    L = 2 * np.sqrt(a * a - (c @ c - tc * tc))
+    p = 1 - np.exp(-sigma * L)
+    r_out = np.linalg.norm(got, axis=1)
+    early = r_out < 8.0  # the wall is at 10 m, the sphere ends before 6 m
+    expected, sd = p.sum(), math.sqrt(float(np.sum(p * (1 - p))))
+    assert abs(early.sum() - expected) <= 4 * sd, (early.sum(), expected, sd)
+    assert res.early == early.sum()
+    # depth into the chord -> its CDF: uniform on [0, 1] (chords > 1 m: noise 3 cm small)
+    x = r_out[early] - (tc[early] - L[early] / 2)
+    long = L[early] > 1.0
+    u = np.clip((1 - np.exp(-sigma * x[long])) / p[early][long], 0, 1)
+    m = long.sum()
+    assert abs(u.mean() - 0.5) < 4 * math.sqrt(1 / 12 / m) + 0.01
+    assert abs(np.mean(u < 0.25) - 0.25) < 4 * math.sqrt(0.25 * 0.75 / m) + 0.01
+    # the rest are the wall points, untouched
+    assert np.array_equal(got[~early], xyz[~early])
+
+
+def test_same_seed_same_bytes_other_seed_other_smoke(tmp_path: Path) -> None:
+    msgs = list(synthetic_run(3, 3000, radar=False))
+    inp = write_bag(tmp_path / "in.mcap", "mcap", msgs)
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.4, frame=None))
+    a = simulate_over(inp, smoke, tmp_path / "a.mcap", seed=9)
+    simulate_over(inp, smoke, tmp_path / "b.mcap", seed=9)
+    simulate_over(inp, smoke, tmp_path / "c.mcap", seed=10)
+    assert a.early > 100
+    assert (tmp_path / "a.mcap").read_bytes() == (tmp_path / "b.mcap").read_bytes()
+    assert (tmp_path / "a.mcap").read_bytes() != (tmp_path / "c.mcap").read_bytes()
+
+
+# ----------------------------------------------------------------------------- poses
+DRIVE = {
+    "name": "drive", "duration_s": 5.0, "ceiling": {"z": 3.0},
+    "walls": [{"polyline": [[-3, -4], [11, -4], [11, 7], [-3, 7]], "closed": True}],
+    "robot": {"waypoints": [[0, 0], [2.5, 0], [2.5, 1.5]], "speed_mps": 1.0,
+              "turn_rate_deg_s": 90},
+    "sensors": {"lidar": {"xyz": [0.2, 0.1, 0.5], "azimuth_step_deg": 0.4},
+                "radar": {"xyz": [0, 0, 0.3]}},
+}
+
+
+def test_smoke_in_odom_stays_put_while_the_robot_drives(tmp_path: Path) -> None:
+    """A simulated drive (2.5 m along x, a 90 deg turn, 1.5 m along y, LiDAR mounted off
+    centre): a dense sphere in odom at (5.5, 3.0, 0.5) r 0.6 m. Every early return, placed
+    in odom by the bag's /tf at its own time, lies in the sphere (within 4 x 3 cm noise
+    and the 2 mm unit), in every cloud; in the sensor frame the sphere's returns move by
+    metres (so the smoke did not ride with the sensor)."""
+    from scanfusion_cli.poses import collect
+    from scanfusion_cli.sim.simulate import simulate
+
+    sim = tmp_path / "drive.mcap"
+    simulate(scenario_from_dict(DRIVE), sim, frames=45, seed=1)
+    c, a = np.array([5.5, 3.0, 0.5]), 0.6
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(tuple(c), a, 30.0, frame="odom"))
+    res = simulate_over(sim, smoke, tmp_path / "out.mcap", seed=2)
+    assert res.frame == "odom" and res.unposed == 0
+    with open_bag(tmp_path / "out.mcap") as bag:
+        tf = collect(bag.messages(["/tf", "/tf_static"]))
+        centroids = []
+        for m in bag.messages(["/velodyne_points"]):
+            cl = cloud_from_msg(m.msg)
+            lab = np.asarray(cl.label) == 1
+            assert lab.sum() > 30, "the sphere is in view in every cloud"
+            pts = np.asarray(cl.xyz, dtype=np.float64)[lab]
+            t = cl.stamp_ns + np.round(np.asarray(cl.time)[lab] * 1e9).astype(np.int64)
+            tr = tf.lookup_many("odom", cl.frame_id, t).transform
+            world = np.einsum("nij,nj->ni", tr.rotation, pts) + tr.translation
+            dist = np.linalg.norm(world - c, axis=1)
+            assert dist.max() <= a + 4 * 0.03 + 0.002, dist.max()
+            centroids.append(pts.mean(axis=0))
+    span = np.ptp(np.array(centroids)[:, :2], axis=0)
+    assert np.hypot(*span) > 1.5
+
+
+def test_default_frame_is_odom_with_poses_else_the_lidar_frame(tmp_path: Path) -> None:
+    from scanfusion_cli.sim.simulate import simulate
+
+    sim = tmp_path / "drive.mcap"
+    simulate(scenario_from_dict(DRIVE), sim, frames=3, seed=1)
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5.5, 3.0, 0.5), 0.6, 1.0, frame=None))
+    assert simulate_over(sim, smoke, tmp_path / "o1.mcap").frame == "odom"
+    inp = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(2, 500, radar=False))
+    assert simulate_over(inp, smoke, tmp_path / "o2.mcap").frame == "velodyne"
+    base = write_smoke(tmp_path / "b.yaml", sphere_yaml((3, 0, 0.5), 0.6, 1.0, frame="base_link"))
+    assert simulate_over(sim, base, tmp_path / "o3.mcap").frame == "base_link"
+
+
+# ----------------------------------------------------------------------------- formats
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_every_input_format(tmp_path: Path, fmt: str) -> None:
+    """Every bag format: OUT holds every topic of IN with its messages (the radar's ranges
+    unchanged), the clouds smoked, the truth scans beside them."""
+    inp = write_bag(tmp_path / f"in{SUFFIX[fmt]}" if SUFFIX[fmt] else tmp_path / "in", fmt,
+                    synthetic_run(3, 2000, radar=True))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.5, frame=None))
+    res = simulate_over(inp, smoke, tmp_path / "out.mcap", seed=1)
+    assert res.early > 50 and res.frames == 3
+    got, want = counts(tmp_path / "out.mcap"), counts(inp)
+    for t, n in want.items():
+        assert got[t] == n
+    for t in ("laser_scan_with_ransac_2D_cut", "laser_scan_with_ransac", "laser_scan_obstacles",
+              "laser_scan_obstacles_without_walls"):
+        assert got[f"/truth/{t}"] == 3
+    with open_bag(inp) as a, open_bag(tmp_path / "out.mcap") as b:
+        ra = [np.asarray(m.msg.ranges) for m in a.messages(["/mpr_scan"])]
+        rb = [np.asarray(m.msg.ranges) for m in b.messages(["/mpr_scan"])]
+    assert len(ra) == 3 and all(np.array_equal(x, y) for x, y in zip(ra, rb, strict=True))
+
+
+@pytest.mark.realdata
+@pytest.mark.parametrize("name,topic", [
+    ("nebula_vlp16_velodynescan_ros2/1673400471837873222", "/velodyne_packets"),
+    ("einride_vlp16_recording_1000pkts.bin", "/velodyne_points")],
+    ids=["VelodyneScan packets", "raw packet file"])
+def test_packet_inputs(tmp_path: Path, realdata: Path, name: str, topic: str) -> None:
+    """Packets (a VelodyneScan rosbag2, a raw packet file): the decoded clouds, smoked, on
+    /velodyne_points; the points off the sphere are the decoder's, value for value."""
+    from scanfusion_cli.io import decode_scan_msg
+
+    c, a = (1.5, 0.0, 0.0), 1.0
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(c, a, 2.0, frame=None))
+    res = simulate_over(realdata / name, smoke, tmp_path / "out.mcap", seed=1)
+    assert res.lidar_topic == topic and res.cloud_topic == "/velodyne_points"
+    assert res.frames >= 4 and res.smoky > 100
+    with open_bag(realdata / name) as bag:
+        dec = [decode_scan_msg(m.msg) if m.msgtype.endswith("VelodyneScan")
+               else cloud_from_msg(m.msg) for m in bag.messages([topic])]
+    outs = [cloud_from_msg(m) for m in clouds(tmp_path / "out.mcap")]
+    assert len(outs) == len(dec)
+    for d, o in zip(dec, outs, strict=True):
+        clear = ~through_sphere(d.xyz, c, a)
+        ok = np.isfinite(np.asarray(d.xyz)).all(axis=1)
+        o_xyz = np.asarray(o.xyz)
+        kept = {tuple(p) for p in o_xyz.tolist()}
+        assert all(tuple(p) in kept for p in np.asarray(d.xyz)[clear & ok].tolist())
+    assert "/velodyne_packets" not in counts(tmp_path / "out.mcap")
+
+
+# ----------------------------------------------------------------------------- errors
+BAD = [
+    ("frame: odom\n", "smoke: missing"),
+    ("smoke:\n  - sphere: {center: [1, 0, 0], radius: 1}\n", "smoke[0].sigma: missing"),
+    ("smoke:\n  - sphere: {center: [1, 0, 0], radius: big}\n    sigma: 1\n",
+     "smoke[0].sphere.radius: must be a number"),
+    ("smoke:\n  - sphere: {center: [1, 0, 0], radius: 1}\n    sigma: .nan\n",
+     "smoke[0].sigma: must be a finite number"),
+    ("smoke:\n  - sphere: {center: [1, 0, .nan], radius: 1}\n    sigma: 1\n",
+     "smoke[0].sphere.center[2]: must be a finite number"),
+    ("frame: 3\nsmoke:\n  - sphere: {center: [1, 0, 0], radius: 1}\n    sigma: 1\n",
+     "frame: must be a non-empty string"),
+    ("farme: odom\nsmoke:\n  - sphere: {center: [1, 0, 0], radius: 1}\n    sigma: 1\n",
+     "farme: unknown key; did you mean 'frame'?"),
+    ("frame: nowhere\nsmoke:\n  - sphere: {center: [1, 0, 0], radius: 1}\n    sigma: 1\n",
+     "frame: 'nowhere' is not a frame"),
+]
+
+
+@pytest.mark.parametrize("text,expected", BAD, ids=[
+    "missing smoke", "missing sigma", "wrong type", "NaN sigma", "NaN centre", "frame type",
+    "misspelt key", "unknown frame"])
+def test_bad_smoke_files_are_one_line(tmp_path: Path, text: str, expected: str) -> None:
+    inp = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(1, 100, radar=False))
+    smoke = write_smoke(tmp_path / "bad.yaml", text)
+    out = tmp_path / "out.mcap"
+    res = CliRunner().invoke(main, ["simulate", "--over", str(inp), "--smoke", str(smoke),
+                                    "-o", str(out)])
+    assert res.exit_code != 0
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr
+    assert lines[0].startswith(f"scanfusion: error: {smoke}: ") and expected in lines[0], lines
+    assert "Traceback" not in res.output and not out.exists()
+    assert list(tmp_path.iterdir()) == sorted([inp, smoke], key=lambda p: p.name) or \
+        set(tmp_path.iterdir()) == {inp, smoke}
+
+
+def test_smoke_from_dict_checks_shapes() -> None:
+    with pytest.raises(ScenarioError, match=r"<smoke>: smoke\[0\]: needs exactly one shape"):
+        smoke_from_dict({"smoke": [{"sigma": 1}]})
+    spec = smoke_from_dict({"smoke": [{"box": {"min": [1, -1, 0], "max": [2, 1, 1]},
+                                       "sigma": [[0, 0], [10, 2]]}], "area_c": {"disc": [1, 0, 1]}})
+    assert spec.volumes[0].shape == "box" and spec.volumes[0].sigma.at(5) == 1.0
+    assert spec.area_c is not None and spec.frame is None
+
+
+def test_an_existing_output_is_refused_and_left_untouched(tmp_path: Path) -> None:
+    inp = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(1, 100, radar=False))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.5, frame=None))
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"precious")
+    res = CliRunner().invoke(main, ["simulate", "--over", str(inp), "--smoke", str(smoke),
+                                    "-o", str(out)])
+    assert res.exit_code != 0 and "exists" in res.stderr and len(res.stderr.splitlines()) == 1
+    assert out.read_bytes() == b"precious"
+    res = CliRunner().invoke(main, ["simulate", "--over", str(inp), "--smoke", str(smoke),
+                                    "-o", str(out), "--force"])
+    assert res.exit_code == 0, res.output
+    assert out.read_bytes()[:5] == b"\x89MCAP"
+    with pytest.raises(ScanfusionError, match="exists"):
+        simulate_over(inp, smoke, out)
+
+
+def test_option_mistakes_are_one_line(tmp_path: Path) -> None:
+    inp = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(1, 100, radar=False))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.5, frame=None))
+    for args, text in (([ "--over", str(inp)], "needs --smoke"),
+                       (["--smoke", str(smoke)], "goes with --over"),
+                       (["corridor", "--over", str(inp), "--smoke", str(smoke)], "not both"),
+                       (["--over", str(inp), "--smoke", str(smoke), "--frames", "3"],
+                        "--frames is not offered")):
+        res = CliRunner().invoke(main, ["simulate", *args, "-o", str(tmp_path / "o.mcap")])
+        assert res.exit_code != 0 and text in res.stderr, res.output
+        assert len(res.stderr.strip().splitlines()) == 1
+
+
+# ----------------------------------------------------------------------------- readback
+def test_mcap_output_reads_with_mcap_ros2(tmp_path: Path) -> None:
+    """An independent reader (mcap_ros2) decodes every message of OUT; the clouds' point
+    layout is the input's and the truth scans have the extraction's 720 beams."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    msgs = list(synthetic_run(2, 2000, radar=True, layout="pcl32"))
+    inp = write_bag(tmp_path / "in.mcap", "mcap", msgs)
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.5, frame=None))
+    simulate_over(inp, smoke, tmp_path / "out.mcap")
+    seen: dict[str, int] = {}
+    with (tmp_path / "out.mcap").open("rb") as f:
+        for _, ch, _, ros in make_reader(f, decoder_factories=[DecoderFactory()]
+                                         ).iter_decoded_messages(log_time_order=True):
+            seen[ch.topic] = seen.get(ch.topic, 0) + 1
+            if ch.topic == "/velodyne_points":
+                assert ros.point_step == 32 and [p.name for p in ros.fields] == [
+                    "x", "y", "z", "intensity", "ring", "time"]
+            elif ch.topic.startswith("/truth/"):
+                assert len(ros.ranges) == 720 and ros.header.frame_id == "velodyne"
+    assert seen["/velodyne_points"] == 2 and seen["/mpr_scan"] == 2
+    assert seen["/truth/laser_scan_with_ransac"] == 2
+
+
+@pytest.mark.rosbag1
+def test_bag_output_reads_with_the_real_ros1_api(tmp_path: Path, real_rosbag: str) -> None:
+    """A .bag OUT read by Debian's python3-rosbag: every topic, the md5sums of the
+    installed types, the clouds' fields."""
+    inp = write_bag(tmp_path / "in.bag", "bag", synthetic_run(2, 1000, radar=True))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.5, frame=None))
+    simulate_over(inp, smoke, tmp_path / "out.bag")
+    script = tmp_path / "read.py"
+    script.write_text(
+        "import json, sys, rosbag\n"
+        "from sensor_msgs.msg import LaserScan, PointCloud2\n"
+        "inst = {'sensor_msgs/LaserScan': LaserScan, 'sensor_msgs/PointCloud2': PointCloud2}\n"
+        "bag = rosbag.Bag(sys.argv[1])\n"
+        "info = bag.get_type_and_topic_info()\n"
+        "out = {'md5': {t: [m, inst[t]._md5sum] for t, m in info.msg_types.items()},\n"
+        "       'counts': {t: v.message_count for t, v in info.topics.items()}, 'fields': []}\n"
+        "for _, msg, _ in bag.read_messages(topics=['/velodyne_points']):\n"
+        "    out['fields'].append([f.name for f in msg.fields] + [msg.point_step])\n"
+        "print(json.dumps(out))\n")
+    p = subprocess.run([real_rosbag, str(script), str(tmp_path / "out.bag")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    got = json.loads(p.stdout)
+    for ours, theirs in got["md5"].values():
+        assert ours == theirs
+    assert got["counts"]["/velodyne_points"] == 2 and got["counts"]["/mpr_scan"] == 2
+    assert got["counts"]["/truth/laser_scan_with_ransac_2D_cut"] == 2
+    assert got["fields"][0] == ["x", "y", "z", "intensity", "ring", "time", 22]
+
+
+
