@@ -704,6 +704,10 @@ def _scenario_truth(scenario: str, data: Path | Sequence[Path] | None = None) ->
 @click.argument("path", metavar="FUSED", type=click.Path(path_type=Path, readable=False))
 @area_option
 @scenario_option
+@click.option("--smoke", "smoke", type=click.Path(path_type=Path, dir_okay=False,
+                                                  readable=False), default=None,
+              metavar="SMOKE.yaml",
+              help="Take A_C from the smoke file of `simulate --over` (in its frame).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
               help="Write the per-frame table (.csv or .parquet).")
 @click.option("--plot", "plot_path", type=click.Path(path_type=Path), default=None,
@@ -711,11 +715,17 @@ def _scenario_truth(scenario: str, data: Path | Sequence[Path] | None = None) ->
               help="Draw A_Radar and the LiDAR and fused shares over time, per strategy and "
                    "scan, into FILE (.png, .svg, .pdf ... any format matplotlib writes).")
 @force_option
-def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path | None,
-            plot_path: Path | None, force: bool) -> None:
+def metrics(path: Path, area_c: str | None, scenario: str | None, smoke: Path | None,
+            output: Path | None, plot_path: Path | None, force: bool) -> None:
     """The document's metrics from a fused bag alone: per frame and topic the LiDAR, radar and
     fused beam counts, A_Radar, RANSAC line beams, and the points inside A_C (the aerosol
     count); totals per topic at the end (stdout).
+
+    \b
+    With ground truth (a fused run of a `simulate --over` output: its /truth/... scans), per
+    strategy and scan also the aerosol beams (the LiDAR returned early; in A_C when given)
+    removed and kept, and the true beams kept and lost, overall and behind the smoke
+    ("shadow": the beams whose LiDAR return the smoke changed).
 
     \b
     --plot FILE: the figure is drawn from the per-frame table as it is saved (with -o read
@@ -724,7 +734,14 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
     from scanfusion_cli.metrics import as_saved, evaluate, write_table
 
     _check_outputs([output, plot_path], force, [path], figure=plot_path)
-    area, windows, _, t0 = _truth(area_c, scenario, path)
+    if smoke is not None and (area_c or scenario):
+        raise click.UsageError("give one of --area-c, --scenario, --smoke")
+    if smoke is not None:
+        from scanfusion_cli.metrics import smoke_area
+
+        area, windows, t0 = smoke_area(smoke, _lidar_frames(path)), (), None
+    else:
+        area, windows, _, t0 = _truth(area_c, scenario, path)
     with progress_bar(0, "evaluating", lines=True, unit="scans") as prog:
         ev = evaluate(path, area=area, windows=windows, t0_ns=t0, progress=prog)
     if plot_path is not None and not any(r["source"] == "fused" for r in ev.rows):
@@ -756,6 +773,7 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         if area:
             line += f" {r['aerosol_count']:>8d}"
         click.echo(line)
+    _truth_table(tot, wt, area is not None)
     if ev.meta.get("unposed"):
         click.echo(f"note: {ev.meta['unposed']} scans counted no point in A_C: no pose at their "
                    f"stamp (outside the time span of the bag's transforms)", err=True)
@@ -766,6 +784,44 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, output: Path |
         click.echo(f"scanfusion: partial result: {_one_line(ev.damage)}; the table covers "
                    f"the {len(ev.rows)} scans before it", err=True)
         sys.exit(EXIT_PARTIAL)
+
+
+def _lidar_frames(path: Path) -> list[str]:
+    """The frame of the first LiDAR scan of a result (empty when it cannot be read here)."""
+    from scanfusion_cli.config import LIDAR_SCAN_TOPICS
+    from scanfusion_cli.io import ReaderError, open_bag
+
+    try:
+        with open_bag(path) as bag:
+            for m in bag.messages(list(LIDAR_SCAN_TOPICS.values())):
+                return [str(m.msg.header.frame_id)]
+    except ReaderError:
+        pass  # evaluate says what is wrong with it
+    return []
+
+
+def _truth_table(tot: list[dict[str, Any]], wt: int, in_area: bool) -> None:
+    """The ground-truth totals (a `simulate --over` run): aerosol beams removed / kept, true
+    beams kept / lost, overall and behind the smoke."""
+    rows = [r for r in tot if "aer_beams" in r]
+    if not rows:
+        return
+    where = "in A_C" if in_area else "all"
+    click.echo(f"ground truth (/truth/...): aerosol beams ({where}) removed / kept, true beams "
+               f"kept / lost, behind the smoke kept / lost")
+    click.echo(f"{'topic':<{wt}} {'aerosol':>8} {'removed':>8} {'kept':>6} {'true':>7} "
+               f"{'kept':>7} {'lost':>6} {'shadow':>7} {'kept':>7} {'lost':>6}")
+
+    def pct(a: int, b: int) -> str:
+        return f"{a / b:>6.1%}" if b else f"{'-':>6}"
+
+    for r in rows:
+        click.echo(f"{r['topic']:<{wt}} {r['aer_beams']:>8d} "
+                   f"{pct(r['aer_removed'], r['aer_beams'])}   {r['aer_kept']:>6d} "
+                   f"{r['true_beams']:>7d} "
+                   f"{pct(r['true_kept'], r['true_beams'])} {r['true_lost']:>6d} "
+                   f"{r['shadow_beams']:>7d} {pct(r['shadow_kept'], r['shadow_beams'])} "
+                   f"{r['shadow_lost']:>6d}")
 
 
 # ------------------------------------------------------------------------------- compare

@@ -7,6 +7,15 @@ Per frame and scan topic:
 - for the LiDAR scans, the beams on RANSAC lines (``intensities`` 1.0);
 - the scan points inside the area A_C (Fig. 19, 20: the aerosol count is their sum over the run).
 
+- with ground truth (the ``/truth/<scan topic>`` scans of ``simulate --over``, which `fuse`
+  passes through): per LiDAR and fused scan, the aerosol beams (the LiDAR beam of that kind
+  returned early: nearer than the truth by more than :data:`SAME_BEAM_M`, or where the truth
+  has none; inside A_C when one is given) removed and kept (kept: the scan's beam within
+  SAME_BEAM_M of the aerosol return), and the true beams (finite truth) kept (within
+  :data:`KEPT_BEAM_M` of the truth) and lost; of those, the *shadow* beams, whose LiDAR beam
+  the smoke changed (Type I or II): the structure behind the smoke. A LiDAR scan is its own
+  fused scan there (it keeps every aerosol beam: the baseline).
+
 A_C is a disc or polygon. Given in the sensor frame (``--area-c`` for a static robot) it is
 tested on the scan endpoints directly; given in a tf frame (a scenario's A_C is in its odometry
 frame, ``odom``) the endpoints are first moved there at each scan's stamp by the bag's
@@ -39,6 +48,17 @@ from scanfusion_cli.types import Scan, Source
 F64 = npt.NDArray[np.float64]
 _FUSED_RE = re.compile(r"^/(?:(?P<ns>.+)/)?fused_scan_(?P<kind>2D|obstacles|slam)$")
 _LIDAR_BY_TOPIC = {v: k for k, v in LIDAR_SCAN_TOPICS.items()}
+TRUTH_PREFIX = "/truth"
+_TRUTH_BY_TOPIC = {TRUTH_PREFIX + v: k for k, v in LIDAR_SCAN_TOPICS.items()}
+#: m: a LiDAR beam within this of the truth's is the truth (the 3 cm range noise of an
+#: injected return, the 2 mm unit, float32); nearer by more is an aerosol return.
+SAME_BEAM_M = 0.1
+#: m: a fused beam within this of the truth keeps the true beam (the radar's 5 cm noise
+#: and the nearest reflector of its 5 deg beam, the fused average of the two sensors).
+KEPT_BEAM_M = 0.2
+#: The truth-based columns of a row (zero without truth; see the module docstring).
+TRUTH_COLUMNS = ("aer_beams", "aer_removed", "aer_kept", "true_beams", "true_kept",
+                 "true_lost", "shadow_beams", "shadow_kept", "shadow_lost")
 
 
 class MetricsError(ScanfusionError):
@@ -78,6 +98,21 @@ class Area:
         if self.disc is not None:
             return f"disc ({self.disc[0]:g}, {self.disc[1]:g}) r={self.disc[2]:g} m in {self.frame}"
         return f"polygon of {len(self.polygon or ())} vertices in {self.frame}"
+
+
+def smoke_area(smoke: str | Path, lidar_frames: Sequence[str] = ()) -> Area | None:
+    """A_C of a smoke file (``simulate --over``) in its frame: the file's ``frame`` (the
+    sensor frame when it is one of ``lidar_frames``), by default ``odom`` (where a bag with
+    poses had its smoke). None when the file has no ``area_c``."""
+    from scanfusion_cli.sim.smokefile import load_smoke
+
+    spec = load_smoke(smoke)
+    if spec.area_c is None:
+        return None
+    frame = (spec.frame or "odom").lstrip("/")
+    if frame in {f.lstrip("/") for f in lidar_frames}:
+        frame = "sensor"
+    return Area(frame=frame, disc=spec.area_c.disc, polygon=spec.area_c.polygon)
 
 
 def parse_area(text: str, frame: str = "sensor") -> Area:
@@ -139,6 +174,9 @@ class Evaluation:
             t["a_radar_sum"] += r["a_radar"]
             for k in ("n_lidar", "n_radar", "n_fused", "n_return", "n_on_line"):
                 t[k] += r[k]
+            for k in TRUTH_COLUMNS:
+                if k in r:
+                    t[k] = t.get(k, 0) + r[k]
         out = []
         for t in by.values():
             valid = t["n_lidar"] + t["n_radar"] + t["n_fused"]
@@ -151,6 +189,7 @@ class Evaluation:
                 "share_fused": t["n_fused"] / valid if valid else 0.0,
                 "mean_returns": t["n_return"] / t["frames"] if t["frames"] else 0.0,
                 "share_on_line": t["n_on_line"] / t["n_return"] if t["n_return"] else 0.0,
+                **{k: t[k] for k in TRUTH_COLUMNS if k in t},
             })
         return sorted(out, key=lambda r: (r["source"], r["strategy"], r["kind"]))
 
@@ -191,6 +230,75 @@ def frame_row(scan: Scan, role: TopicRole, topic: str, t0_ns: int,
         "a_radar": n_r / valid if valid else 0.0, "n_on_line": n_line,
         "n_in_area": int(pts_area.sum()) if pts_area is not None else 0,
     }
+
+
+def truth_counts(f: npt.NDArray[np.float32], lidar: npt.NDArray[np.float32],
+                 truth: npt.NDArray[np.float32], in_area: npt.NDArray[np.bool_] | None
+                 ) -> dict[str, int]:
+    """The truth-based columns (:data:`TRUTH_COLUMNS`) of one scan: its ranges ``f`` (n,) m,
+    the LiDAR scan of its kind ``lidar`` (n,) m (the smoked one), the truth (n,) m, and which
+    LiDAR beams end inside A_C (n,) (None: all count). +inf: no return."""
+    with np.errstate(invalid="ignore"):
+        fin_l, fin_t, fin_f = np.isfinite(lidar), np.isfinite(truth), np.isfinite(f)
+        same = (~fin_l & ~fin_t) | (fin_l & fin_t & (np.abs(lidar - truth) <= SAME_BEAM_M))
+        aer = fin_l & (~fin_t | (lidar < truth - SAME_BEAM_M))
+        if in_area is not None:
+            aer &= in_area
+        aer_kept = aer & fin_f & (np.abs(f - lidar) <= SAME_BEAM_M)
+        true_kept = fin_t & fin_f & (np.abs(f - truth) <= KEPT_BEAM_M)
+    shadow = fin_t & ~same
+    n_aer, n_ak, n_true = int(aer.sum()), int(aer_kept.sum()), int(fin_t.sum())
+    n_tk, n_sh, n_sk = int(true_kept.sum()), int(shadow.sum()), int((shadow & true_kept).sum())
+    return {"aer_beams": n_aer, "aer_removed": n_aer - n_ak, "aer_kept": n_ak,
+            "true_beams": n_true, "true_kept": n_tk, "true_lost": n_true - n_tk,
+            "shadow_beams": n_sh, "shadow_kept": n_sk, "shadow_lost": n_sh - n_sk}
+
+
+class _TruthTable:
+    """The truth and LiDAR scans of a result by (LiDAR kind, stamp), filled as they are read;
+    rows wait for them (a fused scan may be written before its truth). Bounded: the oldest
+    stamps go once more than :data:`KEEP` frames are held."""
+
+    KEEP = 2000
+
+    def __init__(self) -> None:
+        self.truth: dict[tuple[str, int], npt.NDArray[np.float32]] = {}
+        self.lidar: dict[tuple[str, int], tuple[npt.NDArray[np.float32],
+                                                npt.NDArray[np.bool_] | None]] = {}
+        self.waiting: list[tuple[dict[str, Any], str, int, npt.NDArray[np.float32]]] = []
+
+    def add_truth(self, kind: str, scan: Scan) -> None:
+        self.truth[kind, scan.stamp_ns] = np.asarray(scan.ranges)
+        self._trim(self.truth)
+        self.settle()
+
+    def add_lidar(self, kind: str, scan: Scan, in_area: npt.NDArray[np.bool_] | None) -> None:
+        self.lidar[kind, scan.stamp_ns] = (np.asarray(scan.ranges), in_area)
+        self._trim(self.lidar)
+        self.settle()
+
+    def row(self, row: dict[str, Any], kind: str, scan: Scan) -> None:
+        """Give ``row`` (of ``scan``, whose LiDAR kind is ``kind``) its truth columns, now or
+        once its truth arrives."""
+        row.update(dict.fromkeys(TRUTH_COLUMNS, 0))
+        self.waiting.append((row, kind, scan.stamp_ns, np.asarray(scan.ranges)))
+        self.settle()
+
+    def settle(self) -> None:
+        left = []
+        for row, kind, stamp, f in self.waiting:
+            t = self.truth.get((kind, stamp))
+            lid = self.lidar.get((kind, stamp))
+            if t is None or lid is None:
+                left.append((row, kind, stamp, f))
+            elif len(t) == len(f) == len(lid[0]):
+                row.update(truth_counts(f, lid[0], t, lid[1]))
+        self.waiting = left[-self.KEEP:]
+
+    def _trim(self, d: dict[Any, Any]) -> None:
+        if len(d) > self.KEEP:
+            for key in sorted(d, key=lambda k: k[1])[: len(d) - self.KEEP]:
+                del d[key]
 
 
 def evaluate(path: str | Path, *, area: Area | None = None,
@@ -244,13 +352,20 @@ def evaluate(path: str | Path, *, area: Area | None = None,
         unposed = 0
         t0 = bag.info.start_ns if t0_ns is None else int(t0_ns)
         n_scans = sum(t.count for t in bag.info.topics if t.name in roles)
-        for m in reader.messages(list(roles)):
+        truth_topics = {t.name: _TRUTH_BY_TOPIC[t.name] for t in bag.info.topics
+                        if t.name in _TRUTH_BY_TOPIC and t.msgtype == "sensor_msgs/msg/LaserScan"}
+        table = _TruthTable() if truth_topics else None
+        for m in reader.messages([*roles, *truth_topics]):
             scan = scan_from_msg(m.msg)
+            if m.topic in truth_topics:
+                assert table is not None
+                table.add_truth(truth_topics[m.topic], scan)
+                continue
             role = roles[m.topic]
             inside = None
             if area is not None:
                 pts = scan.points()
-                if posed:
+                if posed and area.frame.lstrip("/") != scan.frame_id.lstrip("/"):
                     placed = _place(tf, area.frame, scan, path)
                     if placed is None:
                         unposed += 1
@@ -258,7 +373,18 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                     else:
                         pts = placed.apply(np.column_stack((pts, np.zeros(len(pts)))))[:, :2]
                 inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
-            rows.append(frame_row(scan, role, m.topic, t0, inside))
+            row = frame_row(scan, role, m.topic, t0, inside)
+            rows.append(row)
+            if table is not None and role.source in ("lidar", "fused"):
+                kind = role.kind if role.source == "lidar" else FUSED_KINDS[role.kind]
+                if role.source == "lidar":
+                    full = None
+                    if inside is not None:
+                        full = np.zeros(len(scan), dtype=bool)
+                        full[np.flatnonzero(np.isfinite(scan.ranges))] = (
+                            inside if len(inside) else False)
+                    table.add_lidar(kind, scan, full)
+                table.row(row, kind, scan)
             if progress is not None:
                 progress(len(rows), n_scans)
         have = {r["topic"] for r in rows}

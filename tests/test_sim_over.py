@@ -453,3 +453,118 @@ def test_bag_output_reads_with_the_real_ros1_api(tmp_path: Path, real_rosbag: st
 
 
 
+
+
+# ----------------------------------------------------------------------------- truth, radar
+def test_truth_counts_by_hand() -> None:
+    """Six beams: truth 5 m (beams 0-3), none (4, 5); the smoked LiDAR: 5, 2 (early), inf
+    (lost), 5, 3 (early, nothing behind), inf; the fused scan: 5, 5.1 (radar), 5.05, inf,
+    3.02 (kept the aerosol), inf."""
+    from scanfusion_cli.metrics import truth_counts
+
+    inf = np.inf
+    T = np.array([5, 5, 5, 5, inf, inf], np.float32)
+    L = np.array([5, 2, inf, 5, 3, inf], np.float32)
+    F = np.array([5, 5.1, 5.05, inf, 3.02, inf], np.float32)
+    got = truth_counts(F, L, T, None)
+    assert got == {"aer_beams": 2, "aer_removed": 1, "aer_kept": 1, "true_beams": 4,
+                   "true_kept": 3, "true_lost": 1, "shadow_beams": 2, "shadow_kept": 2,
+                   "shadow_lost": 0}
+    area = np.array([True, False, False, False, True, False])  # beam 1's aerosol outside A_C
+    assert truth_counts(F, L, T, area)["aer_beams"] == 1
+
+
+def round_room(frames: int, radius: float = 5.0) -> list[tuple[str, int, Any]]:
+    """A VLP-16-like organised cloud (16 rings x 900 columns) inside a cylindrical wall of
+    ``radius`` m around the sensor, at 10 Hz, no radar."""
+    step, fields = LAYOUTS["xyzirt"]
+    elev = np.radians(-15.0 + 2.0 * np.arange(16))
+    az = np.radians(np.arange(900) * 0.4 - 180.0)
+    e, a = np.meshgrid(elev, az, indexing="ij")
+    r = radius / np.cos(e)
+    xyz = np.stack((r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e)),
+                   -1).reshape(-1, 3)
+    rec = np.zeros(len(xyz), dtype=point_dtype("xyzirt"))
+    rec["x"], rec["y"], rec["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    rec["intensity"] = 40.0
+    rec["ring"] = np.repeat(np.arange(16), 900)
+    t = ros2_store().types
+    pf = t["sensor_msgs/msg/PointField"]
+    out = []
+    for k in range(frames):
+        stamp = STAMP0 + k * 100_000_000
+        hdr = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+            sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id="velodyne")
+        out.append(("/velodyne_points", stamp, t["sensor_msgs/msg/PointCloud2"](
+            header=hdr, height=16, width=900, is_bigendian=False, point_step=step,
+            row_step=step * 900, is_dense=True, data=rec.view(np.uint8).reshape(-1).copy(),
+            fields=[pf(name=n, offset=o, datatype=d, count=1) for n, o, d in fields])))
+    return out
+
+
+def test_radar_is_synthesised_from_the_clean_cloud(tmp_path: Path) -> None:
+    """--radar in a round room of 5 m: /mpr_scan at 5 Hz from the first cloud + 50 ms, 200
+    beams, nearly every range 5 m within the 5 cm noise (0.5 % clutter and 0.5 % multipath
+    aside); the same with or without smoke (smoke does not touch it)."""
+    inp = write_bag(tmp_path / "in.mcap", "mcap", round_room(10))
+    dense = write_smoke(tmp_path / "s.yaml", sphere_yaml((2.5, 0, 0), 0.5, 50.0, frame=None))
+    none = write_smoke(tmp_path / "n.yaml", sphere_yaml((2.5, 0, 0), 0.5, 0.0, frame=None))
+    res = simulate_over(inp, dense, tmp_path / "a.mcap", radar=True, seed=4)
+    simulate_over(inp, none, tmp_path / "b.mcap", radar=True, seed=4)
+    assert res.radar == "synthesised" and res.early > 100
+    with open_bag(tmp_path / "a.mcap") as a, open_bag(tmp_path / "b.mcap") as b:
+        sa = [m for m in a.messages(["/mpr_scan"])]
+        sb = [np.asarray(m.msg.ranges) for m in b.messages(["/mpr_scan"])]
+    # clouds at 0 ... 0.9 s, the last one held for a period: turns at 0.05, 0.25, ..., 0.85
+    assert [m.log_time_ns - STAMP0 for m in sa] == [50_000_000 + j * 200_000_000
+                                                    for j in range(5)]
+    ranges = np.concatenate([np.asarray(m.msg.ranges) for m in sa])
+    assert all(len(m.msg.ranges) == 200 and m.msg.header.frame_id == "radar" for m in sa)
+    assert np.mean(np.abs(ranges - 5.0) < 4 * 0.05) > 0.97
+    assert np.median(np.abs(ranges - 5.0)) < 0.05
+    assert all(np.array_equal(np.asarray(x.msg.ranges), y) for x, y in zip(sa, sb, strict=True))
+
+
+def test_fuse_passes_the_truth_and_metrics_scores_against_it(tmp_path: Path) -> None:
+    """A dense sphere (r 0.5 m, 2.5 m ahead) in the round room of 5 m, the radar
+    synthesised: every LiDAR beam through the sphere returns early at about 2 m (the 2D
+    cut's aerosol beams: a sector of 2 asin(0.5 / 2.5) = 23 deg, about 46 of 720), the radar
+    sees the wall. `fuse` passes the four /truth/ topics; `metrics` counts the LiDAR cut
+    keeping every aerosol beam (the baseline) and the heuristic and model replacing them
+    with the radar's wall (L - R < -dF inside R_F: Type I).
+
+    planar_points 60: the sphere's dense face (an arc of about 46 beams) holds no line of 60
+    inliers, nor does the round wall (60 beams span 30 deg: a sagitta of 5 (1 - cos 15 deg)
+    = 0.17 m, more than distanceThreshold 0.05 m); with the default 10 the smooth face of
+    the dense sphere is taken for a wall (its beams are on lines: LiDAR kept), the effect
+    Fig. 19's sweep of planar_points shows."""
+    from scanfusion_cli.config import load_config
+    from scanfusion_cli.metrics import evaluate
+    from scanfusion_cli.pipeline import fuse
+
+    inp = write_bag(tmp_path / "in.mcap", "mcap", round_room(10))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((2.5, 0, 0), 0.5, 50.0, frame=None))
+    simulate_over(inp, smoke, tmp_path / "over.mcap", radar=True, seed=4)
+    fuse(tmp_path / "over.mcap", tmp_path / "fused.mcap", algorithms=("heuristic", "model"),
+         config=load_config(None, ("planar_points=60",)))
+    got = counts(tmp_path / "fused.mcap")
+    for t in LIDAR_TOPICS:
+        assert got[f"/truth/{t}"] == 10
+    tot = {r["topic"]: r for r in evaluate(tmp_path / "fused.mcap").totals()}
+    cut = tot["/laser_scan_with_ransac_2D_cut"]
+    assert 40 * 10 <= cut["aer_beams"] <= 52 * 10 and cut["aer_kept"] == cut["aer_beams"]
+    # behind the smoke: the aerosol beams and a few lost ones (Type II at the sphere's rim)
+    assert cut["aer_beams"] <= cut["shadow_beams"] <= 1.05 * cut["aer_beams"]
+    assert cut["shadow_kept"] == 0
+    for strat in ("heuristic", "model"):
+        f = tot[f"/{strat}/fused_scan_2D"]
+        assert f["aer_beams"] == cut["aer_beams"]
+        assert f["aer_removed"] >= 0.9 * f["aer_beams"], f
+        assert f["shadow_kept"] >= 0.9 * f["shadow_beams"], f
+        assert f["true_kept"] >= 0.95 * f["true_beams"], f
+    res = CliRunner().invoke(main, ["metrics", str(tmp_path / "fused.mcap")])
+    assert res.exit_code == 0 and "ground truth (/truth/...)" in res.stdout
+
+
+LIDAR_TOPICS = ("laser_scan_with_ransac_2D_cut", "laser_scan_with_ransac", "laser_scan_obstacles",
+                "laser_scan_obstacles_without_walls")
