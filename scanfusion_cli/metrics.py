@@ -284,6 +284,21 @@ class _TruthTable:
         self.waiting.append((row, kind, scan.stamp_ns, np.asarray(scan.ranges)))
         self.settle()
 
+    def scan(self, row: dict[str, Any], role: TopicRole, scan: Scan,
+             inside: npt.NDArray[np.bool_] | None) -> None:
+        """A LiDAR or fused scan read (its row, and for a LiDAR scan which of its finite
+        beams end in A_C); other scans are left alone."""
+        if role.source not in ("lidar", "fused"):
+            return
+        kind = role.kind if role.source == "lidar" else FUSED_KINDS[role.kind]
+        if role.source == "lidar":
+            full = None
+            if inside is not None:
+                full = np.zeros(len(scan), dtype=bool)
+                full[np.flatnonzero(np.isfinite(scan.ranges))] = inside if len(inside) else False
+            self.add_lidar(kind, scan, full)
+        self.row(row, kind, scan)
+
     def settle(self) -> None:
         left = []
         for row, kind, stamp, f in self.waiting:
@@ -375,16 +390,8 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                 inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
             row = frame_row(scan, role, m.topic, t0, inside)
             rows.append(row)
-            if table is not None and role.source in ("lidar", "fused"):
-                kind = role.kind if role.source == "lidar" else FUSED_KINDS[role.kind]
-                if role.source == "lidar":
-                    full = None
-                    if inside is not None:
-                        full = np.zeros(len(scan), dtype=bool)
-                        full[np.flatnonzero(np.isfinite(scan.ranges))] = (
-                            inside if len(inside) else False)
-                    table.add_lidar(kind, scan, full)
-                table.row(row, kind, scan)
+            if table is not None:
+                table.scan(row, role, scan, inside)
             if progress is not None:
                 progress(len(rows), n_scans)
         have = {r["topic"] for r in rows}
