@@ -6,6 +6,7 @@ Sections (``--only`` takes a comma-separated subset of these names):
 - ``extract``: bench_extract.run — four scans + RANSAC from one 28,800-point frame;
 - ``fusion``:  bench_fusion.run — ms per fusion per strategy on 720 beams (room and hall);
 - ``sim``:     bench_sim.run    — VLP-16 simulator frames/s;
+- ``over``:    bench_over.run   — ``simulate --over`` (smoke over a recording) frames/s;
 - ``fuse``:    bench_fuse.run_speed  — the whole ``fuse`` vs a bare read of the same bag;
 - ``memory``:  bench_fuse.run_memory — peak RSS of fuse on a 1-minute vs a 10-minute bag.
 
@@ -51,9 +52,10 @@ BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 
-SECTIONS = ("reader", "extract", "fusion", "sim", "fuse", "latency", "jobs", "scale", "memory")
+SECTIONS = ("reader", "extract", "fusion", "sim", "over", "fuse", "latency", "jobs", "scale",
+            "memory")
 TITLES = {"reader": "Reader", "extract": "Extraction", "fusion": "Fusion",
-          "sim": "Simulator", "fuse": "Whole fuse", "latency": "One-frame latency",
+          "sim": "Simulator", "over": "Smoke over a recording", "fuse": "Whole fuse", "latency": "One-frame latency",
           "jobs": "fuse --jobs", "scale": "Cluster scaling", "memory": "Streaming memory"}
 READ_TARGET = 1.2
 EXTRACT_TARGET_MS = 1.0  # the benchmark frame
@@ -71,6 +73,7 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
         "extract": {"n_frames": 50, "corridor_frames": 30},
         "fusion": {"repeats": 200},
         "sim": {"n_frames": 20},
+        "over": {"n_frames": 40},
         "fuse": {"frames": 300, "repeats": 3},
         "memory": {"short": 600, "long": 6000},
         "profile": {"frames": 100},
@@ -83,6 +86,7 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
         "extract": {"n_frames": 5, "corridor_frames": 5},
         "fusion": {"repeats": 20},
         "sim": {"n_frames": 2},
+        "over": {"n_frames": 3},
         "fuse": {"frames": 50, "repeats": 2},
         "memory": {"short": 60, "long": 600},
         "profile": {"frames": 20},
@@ -193,6 +197,12 @@ def run_sim(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
     return bench_sim.run(**sz)
 
 
+def run_over(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_over
+
+    return bench_over.run(**sz)
+
+
 def run_fuse(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
     import bench_fuse
 
@@ -265,7 +275,7 @@ def run_scale(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
 
 RUNNERS: dict[str, Callable[[dict[str, Any], int | None], dict[str, Any]]] = {
     "reader": run_reader, "extract": run_extract, "fusion": run_fusion, "sim": run_sim,
-    "fuse": run_fuse, "latency": run_latency, "jobs": run_jobs, "scale": run_scale,
+    "over": run_over, "fuse": run_fuse, "latency": run_latency, "jobs": run_jobs, "scale": run_scale,
     "memory": run_memory,
 }
 
@@ -354,6 +364,12 @@ def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
         return [{"target": f">= {res['target_fps']:g} frames/s on one core (every scenario)",
                  "ok": res["min_frame_fps"] >= res["target_fps"],
                  "measured": f"slowest {res['min_frame_fps']:.0f} frames/s"}]
+    if name == "over":
+        return [{"target": f"`simulate --over` end to end: >= {res['target_fps']:g} frames/s of "
+                           f"{res['points']:,.0f}-point clouds on one core",
+                 "ok": res["over_fps"] >= res["target_fps"],
+                 "measured": f"{res['over_fps']:.0f} frames/s (the smoke alone: "
+                             f"{res['frame_fps']:.0f} frames/s)"}]
     if name == "fuse":
         out = []
         for r in res["formats"].values():
@@ -487,6 +503,17 @@ def md_sim(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
     return lines
 
 
+def md_over(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    return [f"`simulate --over` on {res['frames']:.0f} frames of a simulated closed room "
+            f"({res['points']:,.0f} points a cloud, /tf, /odom, radar) with a fog sphere in odom "
+            f"({100 * res['smoky_share']:.1f} % of the rays cross it), one core. frame: the "
+            f"smoke of one cloud (decode, placing, the smoke model, the new message); over: end "
+            f"to end into an MCAP (read, smoke, the four truth scans, zstd), the target's "
+            f"measure.", "",
+            "| frame frames/s | over frames/s |", "|---:|---:|",
+            f"| {res['frame_fps']:.0f} | {res['over_fps']:.0f} |"]
+
+
 def md_fuse(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
     lines = [f"`scanfusion_cli.pipeline.fuse` (read, extract, all three strategies, write MCAP "
              f"zstd, fsync) on {res['frames']} frames of the simulated `{res['scenario']}` "
@@ -616,7 +643,7 @@ def md_memory(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
 
 MD: dict[str, Callable[[dict[str, Any], dict[str, Any]], list[str]]] = {
     "reader": md_reader, "extract": md_extract, "fusion": md_fusion, "sim": md_sim,
-    "fuse": md_fuse, "latency": md_latency, "jobs": md_jobs, "scale": md_scale,
+    "over": md_over, "fuse": md_fuse, "latency": md_latency, "jobs": md_jobs, "scale": md_scale,
     "memory": md_memory,
 }
 
