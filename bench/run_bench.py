@@ -55,7 +55,8 @@ sys.path.insert(0, str(BENCH))
 SECTIONS = ("reader", "extract", "fusion", "sim", "over", "fuse", "latency", "jobs", "scale",
             "memory")
 TITLES = {"reader": "Reader", "extract": "Extraction", "fusion": "Fusion",
-          "sim": "Simulator", "over": "Smoke over a recording", "fuse": "Whole fuse", "latency": "One-frame latency",
+          "sim": "Simulator", "over": "Smoke over a recording", "fuse": "Whole fuse",
+          "latency": "One-frame latency",
           "jobs": "fuse --jobs", "scale": "Cluster scaling", "memory": "Streaming memory"}
 READ_TARGET = 1.2
 EXTRACT_TARGET_MS = 1.0  # the benchmark frame
@@ -275,8 +276,8 @@ def run_scale(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
 
 RUNNERS: dict[str, Callable[[dict[str, Any], int | None], dict[str, Any]]] = {
     "reader": run_reader, "extract": run_extract, "fusion": run_fusion, "sim": run_sim,
-    "over": run_over, "fuse": run_fuse, "latency": run_latency, "jobs": run_jobs, "scale": run_scale,
-    "memory": run_memory,
+    "over": run_over, "fuse": run_fuse, "latency": run_latency, "jobs": run_jobs,
+    "scale": run_scale, "memory": run_memory,
 }
 
 
