@@ -15,8 +15,23 @@ import click
 
 from scanfusion_cli.io.writer import FORMATS
 
+OVER_EPILOG = """\b
+A smoke file for --over (t in seconds from the bag's first message):
+  frame: odom                     # or the LiDAR's frame, base_link
+  smoke:
+    - name: fog
+      sphere: {center: [4, 1.5, 0.3], radius: 0.8}   # or box: {min: [...], max: [...]}
+      sigma: [[0, 0.0], [5, 1.5]]                    # 1/m, a number or keyframes
+      sway: {amplitude_m: [0.1, 0, 0], period_s: 8}
+  area_c: {disc: [4, 1.5, 1.2]}   # for `metrics --smoke`
+  lidar: {return_mode: strongest}
+  radar: {height_band_m: [-0.4, 0.4], range_min: 0.3}  # --radar
+\b
+Then: scanfusion fuse OUT -o OUT_fused.mcap; scanfusion metrics OUT_fused.mcap --smoke FILE
+"""
 
-@click.command("simulate")
+
+@click.command("simulate", epilog=OVER_EPILOG)
 @click.argument("scenario", metavar="[SCENARIO]", required=False)
 @click.option("-o", "--output", "output", required=True,
               type=click.Path(dir_okay=True, path_type=Path),
@@ -73,7 +88,8 @@ def simulate_cmd(scenario: str | None, output: Path, fmt: str | None, seed: int,
     Ctrl-C / SIGTERM / SIGHUP: the run stops before the next LiDAR revolution; OUT is
     completed with every revolution simulated so far (the same messages as a run with --frames
     of that many), exit code 130 (129 for SIGHUP). A second signal abandons the output. No
-    temporary is left either way.
+    temporary is left either way. With --over a signal abandons the output at once (OUT
+    would lack the rest of IN's messages).
     """
     from scanfusion_cli.cli import ABANDONED, INTERRUPT_NOTE, progress_bar
     from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED
