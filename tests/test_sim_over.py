@@ -568,3 +568,39 @@ def test_fuse_passes_the_truth_and_metrics_scores_against_it(tmp_path: Path) -> 
 
 LIDAR_TOPICS = ("laser_scan_with_ransac_2D_cut", "laser_scan_with_ransac", "laser_scan_obstacles",
                 "laser_scan_obstacles_without_walls")
+
+
+def test_sigma_over_time_counts_from_the_bags_start(tmp_path: Path) -> None:
+    """sigma [[0, 0], [0.45, 0], [0.46, 5]]: the clouds at 0 ... 0.4 s from the bag's first
+    message are copied byte for byte, those from 0.5 s on are smoked."""
+    msgs = list(synthetic_run(10, 3000, radar=False))
+    inp = write_bag(tmp_path / "in.mcap", "mcap", msgs)
+    smoke = write_smoke(tmp_path / "s.yaml", "smoke:\n  - sphere: {center: [5, 0, 0], "
+                        "radius: 3}\n    sigma: [[0, 0], [0.45, 0], [0.46, 5]]\n")
+    simulate_over(inp, smoke, tmp_path / "out.mcap")
+    for k, ((_, _, before), after) in enumerate(zip(msgs, clouds(tmp_path / "out.mcap"),
+                                                    strict=True)):
+        same = bytes(before.data) == bytes(after.data)
+        assert same == (k < 5), k
+
+
+def test_metrics_takes_a_c_from_the_smoke_file(tmp_path: Path) -> None:
+    """`metrics --smoke`: A_C of the smoke file, in its frame (here the LiDAR's: the sensor
+    frame); the LiDAR cut's aerosol beams in A_C are its points in A_C (A_C holds only fog)."""
+    from scanfusion_cli.pipeline import fuse
+
+    inp = write_bag(tmp_path / "in.mcap", "mcap", round_room(4))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(
+        (2.5, 0, 0), 0.5, 50.0, frame="velodyne", extra="area_c: {disc: [2.5, 0, 0.7]}\n"))
+    simulate_over(inp, smoke, tmp_path / "over.mcap", radar=True, seed=4)
+    fuse(tmp_path / "over.mcap", tmp_path / "fused.mcap", algorithms=("heuristic",))
+    res = CliRunner().invoke(main, ["metrics", str(tmp_path / "fused.mcap"), "--smoke",
+                                    str(smoke), "-o", str(tmp_path / "m.csv")])
+    assert res.exit_code == 0, res.output
+    assert "A_C = disc (2.5, 0) r=0.7 m in sensor" in res.stdout
+    assert "aerosol beams (in A_C)" in res.stdout
+    import pandas as pd
+
+    t = pd.read_csv(tmp_path / "m.csv")
+    cut = t[t["topic"] == "/laser_scan_with_ransac_2D_cut"]
+    assert (cut["aer_beams"] == cut["n_in_area"]).all() and cut["aer_beams"].sum() > 100
