@@ -5,7 +5,9 @@
   chords of rays through smoke volumes;
 - :mod:`.smoke`: Beer-Lambert smoke physics (Type I early returns, Type II lost returns);
 - :mod:`.lidar`: the VLP-16 model; :mod:`.radar`: the MPR-like radar model;
-- :mod:`.simulate`: :func:`simulate` runs a scenario and writes the bag.
+- :mod:`.simulate`: :func:`simulate` runs a scenario and writes the bag;
+- :mod:`.over` (:func:`~.over.simulate_over`) puts the same smoke over a real recording, with
+  the volumes of a smoke file (:mod:`.smokefile`).
 """
 
 from scanfusion_cli.sim.scenario import (

@@ -1,5 +1,9 @@
 r"""Smoke on the LiDAR: one Beer-Lambert model that gives both the Type I and the Type II effect.
 
+:func:`smoke_returns` is the model, for rays whose clear-air returns are known: the simulated
+scenes call it through :func:`lidar_returns` (their targets' power from the scene), smoke over
+a real recording (:mod:`scanfusion_cli.sim.over`) with the recorded points as the targets.
+
 Field
 -----
 Each smoke volume k (a sphere or an axis-aligned box, moving with its drift and sway) is uniform
