@@ -604,3 +604,36 @@ def test_metrics_takes_a_c_from_the_smoke_file(tmp_path: Path) -> None:
     t = pd.read_csv(tmp_path / "m.csv")
     cut = t[t["topic"] == "/laser_scan_with_ransac_2D_cut"]
     assert (cut["aer_beams"] == cut["n_in_area"]).all() and cut["aer_beams"].sum() > 100
+
+
+def test_rays_without_a_point_of_an_organised_cloud_meet_the_smoke(tmp_path: Path) -> None:
+    """An organised cloud (rows = lasers, columns = azimuths) with an open window: no return
+    on the four lasers at -3 ... +3 deg within 30 deg of ahead (NaN). A dense sphere (r 0.5 m,
+    2.5 m ahead, sigma 50 1/m) in that window: those rays, whose directions the rows and
+    columns give, return early from its face (within 4 x 3 cm of the sphere) as a simulated
+    ray into open space would; the window's other rays stay NaN, byte for byte."""
+    msgs = round_room(1)
+    _, stamp, msg = msgs[0]
+    rec = np.frombuffer(bytes(msg.data), dtype=point_dtype("xyzirt")).copy()
+    az = np.tile(np.radians(np.arange(900) * 0.4 - 180.0), 16)
+    ring = np.repeat(np.arange(16), 900)
+    window = (np.abs(az) < np.radians(30)) & (ring >= 6) & (ring <= 9)
+    for axis in "xyz":
+        rec[axis][window] = np.nan
+    msg.data = rec.view(np.uint8).reshape(-1).copy()
+    msg.is_dense = False
+    inp = write_bag(tmp_path / "in.mcap", "mcap", [("/velodyne_points", stamp, msg)])
+    c, a = np.array([2.5, 0.0, 0.0]), 0.5
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(tuple(c), a, 50.0, frame=None))
+    simulate_over(inp, smoke, tmp_path / "out.mcap", seed=1)
+    (after,) = clouds(tmp_path / "out.mcap")
+    got = np.asarray(cloud_from_msg(after).xyz, dtype=np.float64)
+    elev = np.radians(-15.0 + 2.0 * ring)
+    d = np.column_stack((np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az), np.sin(elev)))
+    hits = window & through_sphere(d * 10.0, tuple(c), a)
+    new = window & np.isfinite(got).all(axis=1)
+    assert hits.sum() > 100
+    assert not np.any(new & ~hits)  # only rays through the sphere gain a point
+    assert new.sum() >= 0.9 * hits.sum()
+    assert np.linalg.norm(got[new] - c, axis=1).max() <= a + 4 * 0.03 + 0.002
+    assert rows(after)[window & ~hits].tobytes() == rows(msg)[window & ~hits].tobytes()

@@ -24,8 +24,10 @@ message by message, each at its own log time; only the LiDAR clouds change:
   * nothing detectable (Type II): removed (NaN x, y, z and zero intensity in an organised
     cloud, which keeps its width and height).
 
-  Rays the recording has no point for (no return, NaN of an organised cloud) carry no
-  direction and are left as they are: smoke in front of open sky adds no return here.
+  The rays of an organised cloud without a point (NaN: no return) get the direction of
+  their row (laser) and column (azimuth) and meet nothing, as a simulated ray into open
+  space: smoke there may return early (:func:`missing_rays`). An unorganised cloud holds no
+  trace of its rays without a return: smoke in front of open sky adds nothing there.
 - **Layout.** Topic, stamps, frame and point layout (fields, point_step, padding, endianness,
   organised or not) are the input's. ``velodyne_msgs/VelodyneScan`` packets are decoded and
   written as PointCloud2 clouds (the driver's XYZIRT layout) on ``/velodyne_points``; the
@@ -145,10 +147,47 @@ class CloudSmoke:
     smoky: npt.NDArray[np.int64]
 
 
+def missing_rays(cloud: Cloud, xyz: F64, has_point: npt.NDArray[np.bool_]
+                 ) -> tuple[npt.NDArray[np.int64], F64]:
+    """(indices (M,), unit directions (M, 3)) of the rays of an organised cloud that have no
+    point (NaN): a row is a laser and a column a firing azimuth (the VLP-16 and Ouster
+    drivers' layout), so a missing ray points at its row's median elevation and its column's
+    mean azimuth. Empty for unorganised clouds, and where the layout is not so: the
+    directions rebuilt for the points that are there must agree with theirs within 0.5 deg
+    (the 95th percentile)."""
+    h, w = int(cloud.height), int(cloud.width)
+    none = (np.zeros(0, np.int64), np.zeros((0, 3)))
+    if h < 2 or w < 2 or h * w != xyz.shape[0] or has_point.all() or not has_point.any():
+        return none
+    grid = has_point.reshape(h, w)
+    p = np.where(has_point[:, None], xyz, 0.0).reshape(h, w, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        elev = np.arctan2(p[..., 2], np.hypot(p[..., 0], p[..., 1]))
+        az = np.arctan2(p[..., 1], p[..., 0])
+        row_e = np.nanmedian(np.where(grid, elev, np.nan), axis=1)  # (h,)
+        col_a = np.arctan2(np.sum(np.where(grid, np.sin(az), 0.0), axis=0),
+                           np.sum(np.where(grid, np.cos(az), 0.0), axis=0))  # (w,)
+    col_ok = grid.any(axis=0)
+    ee, aa = np.meshgrid(row_e, col_a, indexing="ij")
+    d = np.stack((np.cos(ee) * np.cos(aa), np.cos(ee) * np.sin(aa), np.sin(ee)), -1)
+    d = d.reshape(-1, 3)
+    have = np.flatnonzero(has_point)
+    with np.errstate(invalid="ignore"):
+        actual = xyz[have] / np.linalg.norm(xyz[have], axis=1)[:, None]
+        err = np.arccos(np.clip(np.einsum("ij,ij->i", actual, d[have]), -1.0, 1.0))
+    if not np.nanpercentile(err, 95) <= math.radians(0.5):
+        return none
+    ok = ~has_point & np.isfinite(d).all(axis=1) & np.tile(col_ok, h)
+    idx = np.flatnonzero(ok)
+    return idx, d[idx]
+
+
 def smoke_cloud(cloud: Cloud, field: smk.SmokeField, to_world: Transform | None,
                 point_bins: npt.NDArray[np.int64] | None, spec: SmokeSpec,
                 rng: np.random.Generator) -> CloudSmoke:
-    """Run the points of ``cloud`` (LiDAR frame) through the smoke ``field`` (world frame).
+    """Run the rays of ``cloud`` (LiDAR frame) through the smoke ``field`` (world frame): its
+    points, and the rays of an organised cloud without a point (:func:`missing_rays`: they
+    meet nothing, as a simulated ray into open space).
 
     to_world: the LiDAR frame -> the smoke's frame, one transform (3, 3)/(3,) or a batch
     (B, 3, 3)/(B, 3) indexed per point by ``point_bins`` (N,); None: the same frame.
@@ -157,41 +196,39 @@ def smoke_cloud(cloud: Cloud, field: smk.SmokeField, to_world: Transform | None,
     n = xyz.shape[0]
     with np.errstate(invalid="ignore", over="ignore"):
         r = np.sqrt(np.einsum("ij,ij->i", xyz, xyz))
-        valid = np.flatnonzero(np.isfinite(r) & (r > 0))
+        has_point = np.isfinite(r) & (r > 0)
+    valid = np.flatnonzero(has_point)
     kind = np.full(n, smk.NONE, dtype=np.int8)
     kind[valid] = smk.TARGET
     out_xyz = np.full((n, 3), np.nan)
     out_int = np.full(n, np.nan)
-    if field.empty or valid.size == 0:
+    if field.empty or n == 0:
         return CloudSmoke(kind, out_xyz, out_int, np.zeros(0, np.int64))
-    rv = r[valid]
-    d = xyz[valid] / rv[:, None]
-    if to_world is None:
-        origins, dirs = np.zeros_like(d), d
-    elif to_world.rotation.ndim == 2:
-        origins = np.broadcast_to(to_world.translation, d.shape)
-        dirs = d @ to_world.rotation.T
-    else:
-        assert point_bins is not None
-        b = point_bins[valid]
-        origins = to_world.translation[b]
-        dirs = np.einsum("nij,nj->ni", to_world.rotation[b], d)
+    cfg = spec.lidar
+    miss, miss_d = missing_rays(cloud, xyz, has_point)
+    rays = np.concatenate((valid, miss))
+    det = np.concatenate((np.ones(valid.size, bool), np.zeros(miss.size, bool)))
+    rv = np.concatenate((r[valid], np.full(miss.size, cfg.range_max)))
+    d = np.concatenate((xyz[valid] / r[valid][:, None], miss_d))
+    origins, dirs = _to_world(d, to_world, None if point_bins is None else point_bins[rays])
     if cloud.intensity is not None:
-        inten = np.asarray(cloud.intensity, dtype=np.float64)[valid]
+        inten = np.asarray(cloud.intensity, dtype=np.float64)[rays]
         rho = reflectance_of(np.where(np.isfinite(inten), np.maximum(inten, 0.0), 0.0), rv)
     else:
         inten = np.full(rv.size, np.nan)
         rho = np.full(rv.size, DEFAULT_REFLECTANCE)
-    p_clear = np.maximum(smk.target_power(rho, np.ones_like(rv), rv, np.zeros_like(rv)),
-                         smk.P_FLOOR)
-    cfg = spec.lidar
-    ret = smk.smoke_returns(field, origins, dirs, rv, p_clear, np.ones(rv.size, dtype=bool),
-                            rng, range_min=cfg.range_min, range_max=cfg.range_max,
+    p_clear = np.where(det, np.maximum(smk.target_power(rho, np.ones_like(rv), rv,
+                                                        np.zeros_like(rv)), smk.P_FLOOR), 0.0)
+    ret = smk.smoke_returns(field, origins, dirs, rv, p_clear, det, rng,
+                            range_min=cfg.range_min, range_max=cfg.range_max,
                             mode=cfg.return_mode)
     # the rays whose smoke lies before their point: tau(R) > 0 (a volume behind the point
-    # leaves the ray as it was: same kind, same power)
-    sm = ret.smoky[(ret.kind[ret.smoky] != smk.TARGET)
-                   | (ret.power[ret.smoky] < p_clear[ret.smoky])]
+    # leaves the ray as it was: same kind, same power); of the rays without a point, those
+    # that return early
+    sm = ret.smoky[np.where(det[ret.smoky],
+                            (ret.kind[ret.smoky] != smk.TARGET)
+                            | (ret.power[ret.smoky] < p_clear[ret.smoky]),
+                            ret.kind[ret.smoky] == smk.EARLY)]
     k = ret.kind[sm].copy()
     early = np.flatnonzero(k == smk.EARLY)
     s_true = ret.range[sm][early]
@@ -199,15 +236,32 @@ def smoke_cloud(cloud: Cloud, field: smk.SmokeField, to_world: Transform | None,
     gone = (s < cfg.range_min) | (s > cfg.range_max)
     k[early[gone]] = smk.NONE
     new_int = np.full(sm.size, np.nan)
+    new_xyz = np.full((sm.size, 3), np.nan)
     tgt = k == smk.TARGET  # attenuated: the intensity times the two-way transmission
-    new_int[tgt] = inten[sm][tgt] * ret.power[sm][tgt] / p_clear[sm][tgt]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        new_int[tgt] = inten[sm][tgt] * ret.power[sm][tgt] / p_clear[sm][tgt]
     ok = early[~gone]
     new_int[ok] = intensity_of(ret.power[sm][ok], s_true[~gone])
-    rows = valid[sm]
-    kind[rows] = k
-    out_xyz[rows[ok]] = d[sm][ok] * s[~gone][:, None]
-    out_int[rows] = new_int
+    new_xyz[ok] = d[sm][ok] * s[~gone][:, None]
+    keep = det[sm] | (k == smk.EARLY)  # a ray without a point that stays without one
+    rows = rays[sm][keep]
+    kind[rows] = k[keep]
+    out_xyz[rows] = new_xyz[keep]
+    out_int[rows] = new_int[keep]
     return CloudSmoke(kind, out_xyz, out_int, rows)
+
+
+def _to_world(d: F64, to_world: Transform | None, bins: npt.NDArray[np.int64] | None
+              ) -> tuple[F64, F64]:
+    """(origins, directions), each (M, 3), of rays along ``d`` (M, 3) from the LiDAR's origin,
+    in the smoke's frame (one transform, or a batch indexed by ``bins`` (M,))."""
+    if to_world is None:
+        return np.zeros_like(d), d
+    if to_world.rotation.ndim == 2:
+        return np.broadcast_to(to_world.translation, d.shape), d @ to_world.rotation.T
+    assert bins is not None
+    return (np.asarray(to_world.translation[bins]),
+            np.einsum("nij,nj->ni", to_world.rotation[bins], d))
 
 
 def rewrite_cloud(msg: Any, res: CloudSmoke) -> Any:
