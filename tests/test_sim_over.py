@@ -637,3 +637,14 @@ def test_rays_without_a_point_of_an_organised_cloud_meet_the_smoke(tmp_path: Pat
     assert new.sum() >= 0.9 * hits.sum()
     assert np.linalg.norm(got[new] - c, axis=1).max() <= a + 4 * 0.03 + 0.002
     assert rows(after)[window & ~hits].tobytes() == rows(msg)[window & ~hits].tobytes()
+
+
+def test_smoke_over_smoke_replaces_the_truth(tmp_path: Path) -> None:
+    """An --over output smoked again: its /truth/ scans are replaced (one set, the clean
+    cloud's of this run's input: the first run's smoked clouds), not doubled."""
+    inp = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(2, 2000, radar=False))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5, 0, 0), 3.0, 0.5, frame=None))
+    simulate_over(inp, smoke, tmp_path / "a.mcap", seed=1)
+    res = simulate_over(tmp_path / "a.mcap", smoke, tmp_path / "b.mcap", seed=2)
+    assert counts(tmp_path / "b.mcap")["/truth/laser_scan_with_ransac"] == 2
+    assert any("ground truth" in n and "replaced" in n for n in res.notes)

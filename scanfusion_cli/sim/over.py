@@ -28,6 +28,9 @@ message by message, each at its own log time; only the LiDAR clouds change:
   their row (laser) and column (azimuth) and meet nothing, as a simulated ray into open
   space: smoke there may return early (:func:`missing_rays`). An unorganised cloud holds no
   trace of its rays without a return: smoke in front of open sky adds nothing there.
+- **Other topics.** Every other message of IN is copied as it is (other LiDAR topics too),
+  except IN's own ``/truth/...`` scans (an output of ``--over`` smoked again): this run's
+  replace them.
 - **Layout.** Topic, stamps, frame and point layout (fields, point_step, padding, endianness,
   organised or not) are the input's. ``velodyne_msgs/VelodyneScan`` packets are decoded and
   written as PointCloud2 clouds (the driver's XYZIRT layout) on ``/velodyne_points``; the
@@ -530,11 +533,18 @@ class _Run:
         self.frames = self.points = self.smoky = self.early = self.absorbed = 0
         self.unposed = 0
         self.last_log: list[int] = []
+        #: IN's ground-truth topics: this run writes its own (those of the clean cloud)
+        self.replaced = {truth_topic(t) for t in LIDAR_SCAN_TOPICS.values()}
 
     def notes(self) -> tuple[str, ...]:
-        if not self.unposed:
-            return ()
-        return (f"{self.unposed} clouds outside the transforms' span: copied without smoke",)
+        out = []
+        old = sorted(t.name for t in self.bag.info.topics if t.name in self.replaced)
+        if old:
+            out.append(f"IN's own ground truth ({', '.join(old)}) is replaced by this run's")
+        if self.unposed:
+            out.append(f"{self.unposed} clouds outside the transforms' span: copied without "
+                       f"smoke")
+        return tuple(out)
 
     def write(self, w: Any) -> None:
         from scanfusion_cli.io.writer import encoder_for
@@ -546,6 +556,8 @@ class _Run:
             self.flush_radar(w, m.log_time_ns)
             if m.topic == self.lidar_topic:
                 self.cloud(w, m)
+                continue
+            if m.topic in self.replaced:  # IN's own truth (an --over output smoked again)
                 continue
             _, wtype, data = passthrough(m.topic, m.msgtype, m.msg, m.log_time_ns, encode)
             if isinstance(data, bytes | bytearray | memoryview):
