@@ -648,3 +648,24 @@ def test_smoke_over_smoke_replaces_the_truth(tmp_path: Path) -> None:
     res = simulate_over(tmp_path / "a.mcap", smoke, tmp_path / "b.mcap", seed=2)
     assert counts(tmp_path / "b.mcap")["/truth/laser_scan_with_ransac"] == 2
     assert any("ground truth" in n and "replaced" in n for n in res.notes)
+
+
+def test_sway_moves_the_volume_with_the_bags_time(tmp_path: Path) -> None:
+    """A dense sphere (r 0.5 m, 2.5 m ahead) swaying sideways, 0.4 m sin(2 pi t / 0.8 s): in
+    the cloud at t (s from the bag's first message) the mean bearing of its early returns
+    (the face towards the sensor, symmetric about the centre's bearing) is that of the centre
+    (2.5, 0.4 sin(2 pi t / 0.8)), within 5 cm at 2.5 m."""
+    inp = write_bag(tmp_path / "in.mcap", "mcap", round_room(8))
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml(
+        (2.5, 0, 0), 0.5, 50.0, frame=None).replace(
+        "    sigma: 50.0\n", "    sigma: 50.0\n    sway: {amplitude_m: [0, 0.4, 0], "
+                            "period_s: 0.8}\n"))
+    simulate_over(inp, smoke, tmp_path / "out.mcap", seed=1)
+    for k, msg in enumerate(clouds(tmp_path / "out.mcap")):
+        xyz = np.asarray(cloud_from_msg(msg).xyz, dtype=np.float64)
+        early = np.linalg.norm(xyz, axis=1) < 4.0  # the wall is at 5 m and more
+        y = 0.4 * math.sin(2 * math.pi * (k * 0.1) / 0.8)
+        # the centre's bearing from the sensor: the face is symmetric about it
+        bearing = np.arctan2(xyz[early, 1], xyz[early, 0]).mean()
+        assert early.sum() > 100
+        assert abs(math.atan2(y, 2.5) - bearing) < 0.05 / 2.5, (k, y)
