@@ -669,3 +669,28 @@ def test_sway_moves_the_volume_with_the_bags_time(tmp_path: Path) -> None:
         bearing = np.arctan2(xyz[early, 1], xyz[early, 0]).mean()
         assert early.sum() > 100
         assert abs(math.atan2(y, 2.5) - bearing) < 0.05 / 2.5, (k, y)
+
+
+def test_the_synthesised_radar_is_stamped_on_the_clouds_clock(tmp_path: Path) -> None:
+    """Clouds whose header stamps run 2 s behind their log times (a sensor clock): the radar
+    turns are logged on the bag's clock and stamped on the clouds', so `fuse` (pairing by
+    header stamps) pairs every frame."""
+    from scanfusion_cli.pipeline import fuse
+
+    msgs = round_room(6)
+    t = ros2_store().types
+    for _, stamp, msg in msgs:
+        s = stamp - 2_000_000_000
+        msg.header = t["std_msgs/msg/Header"](stamp=t["builtin_interfaces/msg/Time"](
+            sec=s // 10**9, nanosec=s % 10**9), frame_id="velodyne")
+    inp = write_bag(tmp_path / "in.mcap", "mcap", msgs)
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((2.5, 0, 0), 0.5, 5.0, frame=None))
+    simulate_over(inp, smoke, tmp_path / "over.mcap", radar=True)
+    with open_bag(tmp_path / "over.mcap") as bag:
+        scans = [m for m in bag.messages(["/mpr_scan"])]
+    assert len(scans) == 3
+    for m in scans:
+        h = m.msg.header.stamp
+        assert h.sec * 10**9 + h.nanosec == m.log_time_ns - 2_000_000_000
+    res = fuse(tmp_path / "over.mcap", tmp_path / "f.mcap", algorithms=("heuristic",))
+    assert res.frames == 6 and res.paired == 6

@@ -43,7 +43,8 @@ message by message, each at its own log time; only the LiDAR clouds change:
   synthesises ``/mpr_scan`` (LaserScan, frame ``radar``, at the LiDAR's origin) from the
   clean cloud with the simulator's radar model (:func:`scanfusion_cli.sim.radar.measure`):
   per bearing the nearest point within the beam width and the height band, at ``rate_hz``
-  from the first cloud plus ``phase_s``, each from the latest cloud read by then. Smoke does
+  from the first cloud's log time plus ``phase_s``, each from the latest cloud read by then,
+  stamped on the clouds' clock (their header stamp minus their log time). Smoke does
   not touch it.
 
 Randomness: cloud k draws from ``default_rng([seed, 3, k])`` and radar turn j from
@@ -384,11 +385,12 @@ class RadarSynth:
     BINS = 1440  # 0.25 deg azimuth bins of the profile
 
     def __init__(self, spec: SmokeSpec, seed: int) -> None:
-        self.cfg = replace(spec.radar, frame_id=spec.radar.frame_id)
+        self.cfg = spec.radar
         self.band = spec.height_band_m
         self.seed = seed
         self.profile: F64 | None = None
         self.t0: int | None = None
+        self.clock_ns = 0  # the clouds' header stamp minus their log time
         self.j = 0
         self.count = 0
         half = math.radians(self.cfg.beam_width_deg) / 2.0
@@ -407,19 +409,23 @@ class RadarSynth:
         prof = np.full(self.BINS, np.inf)
         np.minimum.at(prof, b, rh[ok])
         self.profile = prof
+        if cloud.stamp_ns > 0:
+            self.clock_ns = cloud.stamp_ns - log_ns
         if self.t0 is None:
             self.t0 = log_ns + round(self.cfg.phase_s * 1e9)
 
-    def due(self, before_ns: int) -> list[Scan]:
-        """The turns stamped before ``before_ns`` not yet made (none before the first cloud)."""
-        out: list[Scan] = []
+    def due(self, before_ns: int) -> list[tuple[int, Scan]]:
+        """(log time, scan) of the turns logged before ``before_ns`` not yet made (none before
+        the first cloud). A turn's header stamp is its log time on the clouds' clock (their
+        header stamp minus their log time, of the latest cloud)."""
+        out: list[tuple[int, Scan]] = []
         if self.profile is None or self.t0 is None:
             return out
         while True:
-            stamp = self.t0 + round(self.j * 1e9 / self.cfg.rate_hz)
-            if stamp >= before_ns:
+            log = self.t0 + round(self.j * 1e9 / self.cfg.rate_hz)
+            if log >= before_ns:
                 return out
-            out.append(self.scan(stamp))
+            out.append((log, self.scan(log + self.clock_ns)))
             self.j += 1
 
     def scan(self, stamp: int) -> Scan:
@@ -587,8 +593,8 @@ class _Run:
 
         if self.synth is None:
             return
-        for scan in self.synth.due(before_ns):
-            w.write(RADAR_OUT_TOPIC, scan.stamp_ns, scan_to_msg(scan, self.store))
+        for log, scan in self.synth.due(before_ns):
+            w.write(RADAR_OUT_TOPIC, log, scan_to_msg(scan, self.store))
 
     def cloud(self, w: Any, m: Message) -> None:
         """Smoke one LiDAR message, write it and its truth scans."""
