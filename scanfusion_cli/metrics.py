@@ -320,7 +320,8 @@ def evaluate(path: str | Path, *, area: Area | None = None,
              windows: Sequence[tuple[str, float, float]] = (),
              topics: Sequence[str] | None = None, t0_ns: int | None = None,
              complete: bool = False,
-             progress: Callable[[int, int], None] | None = None) -> Evaluation:
+             progress: Callable[[int, int], None] | None = None,
+             start_s: float | None = None, end_s: float | None = None) -> Evaluation:
     """Metric rows for every scan of a written bag (see the module docstring).
 
     windows: named time windows (name, t0 s, t1 s): each row gets a ``window`` column naming
@@ -330,8 +331,14 @@ def evaluate(path: str | Path, *, area: Area | None = None,
     :class:`~scanfusion_cli.io.results.DamagedResult` instead (for sweep and batch tasks).
     Raises MetadataError when its ``scanfusion`` metadata record is malformed.
     ``progress(done, total)`` is called after every scan (total: the scans the file's index
-    counts, 0 when it has none).
+    counts, 0 when it has none). start_s, end_s: only the scans logged in [start, end),
+    seconds from the file's first message (as `fuse --start/--end`); None: open.
     """
+    from scanfusion_cli.pipeline.options import in_window, window_problem
+
+    problem = window_problem(start_s, end_s)
+    if problem:
+        raise MetricsError(problem)
     path = Path(path)
     meta = run_metadata(path)
     algs = list(meta.algorithms) if meta is not None else []
@@ -370,7 +377,10 @@ def evaluate(path: str | Path, *, area: Area | None = None,
         truth_topics = {t.name: _TRUTH_BY_TOPIC[t.name] for t in bag.info.topics
                         if t.name in _TRUTH_BY_TOPIC and t.msgtype == "sensor_msgs/msg/LaserScan"}
         table = _TruthTable() if truth_topics else None
+        first_ns = bag.info.start_ns
         for m in reader.messages([*roles, *truth_topics]):
+            if not in_window(m.log_time_ns, first_ns, start_s, end_s):
+                continue
             scan = scan_from_msg(m.msg)
             if m.topic in truth_topics:
                 assert table is not None
@@ -378,16 +388,10 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                 continue
             role = roles[m.topic]
             inside = None
-            if area is not None:
-                pts = scan.points()
-                if posed and area.frame.lstrip("/") != scan.frame_id.lstrip("/"):
-                    placed = _place(tf, area.frame, scan, path)
-                    if placed is None:
-                        unposed += 1
-                        pts = pts[:0]
-                    else:
-                        pts = placed.apply(np.column_stack((pts, np.zeros(len(pts)))))[:, :2]
-                inside = area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
+            if area is not None:  # (not posed at its stamp: no point counts in A_C)
+                inside = _in_area(area, tf if posed else None, scan, path)
+                unposed += inside is None
+                inside = np.zeros(0, dtype=bool) if inside is None else inside
             row = frame_row(scan, role, m.topic, t0, inside)
             rows.append(row)
             if table is not None:
@@ -407,6 +411,20 @@ def evaluate(path: str | Path, *, area: Area | None = None,
                              "unposed": unposed,
                              "config": meta.config if meta is not None else {},
                              "algorithms": algs}, damage=damage)
+
+
+def _in_area(area: Area, tf: TfBuffer | None, scan: Scan, path: Path
+             ) -> npt.NDArray[np.bool_] | None:
+    """Which of the scan's finite beams (m,) end inside A_C: placed by ``tf`` into A_C's
+    frame at the scan's stamp (None: A_C is in the scan's own frame); None when the
+    transforms do not cover the stamp."""
+    pts = scan.points()
+    if tf is not None and area.frame.lstrip("/") != scan.frame_id.lstrip("/"):
+        placed = _place(tf, area.frame, scan, path)
+        if placed is None:
+            return None
+        pts = placed.apply(np.column_stack((pts, np.zeros(len(pts)))))[:, :2]
+    return area.contains(pts) if len(pts) else np.zeros(0, dtype=bool)
 
 
 def _place(tf: TfBuffer, frame: str, scan: Scan, path: Path) -> Any:

@@ -13,10 +13,12 @@ folders hold no metadata records: nothing can be checked there, and nothing is s
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from scanfusion_cli.sim.scenario import Scenario, ScenarioError
+from scanfusion_cli.config import SIM_METADATA_NAME
 
-SIM_METADATA_NAME = "scanfusion_sim"
+if TYPE_CHECKING:
+    from scanfusion_cli.sim.scenario import Scenario
 
 
 def read_sim_metadata(path: str | Path) -> dict[str, str] | None:
@@ -45,6 +47,8 @@ def check_scenario(path: str | Path, sc: Scenario) -> str | None:
     (ScenarioError naming both and the way out); a note when it was simulated from the same
     scenario but from a file with other contents; None when they agree or ``path`` says
     nothing."""
+    from scanfusion_cli.sim.scenario import ScenarioError
+
     meta = read_sim_metadata(path)
     if meta is None:
         return None
