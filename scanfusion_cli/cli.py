@@ -756,7 +756,8 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, smoke: Path | 
     if smoke is not None:
         from scanfusion_cli.metrics import smoke_area
 
-        area, windows, t0 = smoke_area(smoke, _lidar_frames(path)), (), None
+        frames, posed = _lidar_frames(path)
+        area, windows, t0 = smoke_area(smoke, frames, has_poses=posed), (), None
     else:
         area, windows, _, t0 = _truth(area_c, scenario, path)
     with progress_bar(0, "evaluating", lines=True, unit="scans") as prog:
@@ -804,18 +805,21 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, smoke: Path | 
         sys.exit(EXIT_PARTIAL)
 
 
-def _lidar_frames(path: Path) -> list[str]:
-    """The frame of the first LiDAR scan of a result (empty when it cannot be read here)."""
+def _lidar_frames(path: Path) -> tuple[list[str], bool]:
+    """(the frame of the first LiDAR scan of a result, whether it has /tf or /odom); ([],
+    True) when it cannot be read here (evaluate says what is wrong with it)."""
     from scanfusion_cli.config import LIDAR_SCAN_TOPICS
     from scanfusion_cli.io import ReaderError, open_bag
+    from scanfusion_cli.poses import ODOM_TYPE, TF_TYPE
 
     try:
         with open_bag(path) as bag:
+            posed = any(t.msgtype in (TF_TYPE, ODOM_TYPE) for t in bag.info.topics)
             for m in bag.messages(list(LIDAR_SCAN_TOPICS.values())):
-                return [str(m.msg.header.frame_id)]
+                return [str(m.msg.header.frame_id)], posed
     except ReaderError:
-        pass  # evaluate says what is wrong with it
-    return []
+        pass
+    return [], True
 
 
 def _truth_table(tot: list[dict[str, Any]], wt: int, in_area: bool) -> None:

@@ -100,16 +100,18 @@ class Area:
         return f"polygon of {len(self.polygon or ())} vertices in {self.frame}"
 
 
-def smoke_area(smoke: str | Path, lidar_frames: Sequence[str] = ()) -> Area | None:
+def smoke_area(smoke: str | Path, lidar_frames: Sequence[str] = (), *,
+               has_poses: bool = True) -> Area | None:
     """A_C of a smoke file (``simulate --over``) in its frame: the file's ``frame`` (the
-    sensor frame when it is one of ``lidar_frames``), by default ``odom`` (where a bag with
-    poses had its smoke). None when the file has no ``area_c``."""
+    sensor frame when it is one of ``lidar_frames``), by default where ``simulate --over``
+    put the smoke: ``odom`` in a bag with poses, else the sensor frame. None when the file
+    has no ``area_c``."""
     from scanfusion_cli.sim.smokefile import load_smoke
 
     spec = load_smoke(smoke)
     if spec.area_c is None:
         return None
-    frame = (spec.frame or "odom").lstrip("/")
+    frame = (spec.frame or ("odom" if has_poses else "sensor")).lstrip("/")
     if frame in {f.lstrip("/") for f in lidar_frames}:
         frame = "sensor"
     return Area(frame=frame, disc=spec.area_c.disc, polygon=spec.area_c.polygon)

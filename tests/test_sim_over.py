@@ -604,6 +604,12 @@ def test_metrics_takes_a_c_from_the_smoke_file(tmp_path: Path) -> None:
     t = pd.read_csv(tmp_path / "m.csv")
     cut = t[t["topic"] == "/laser_scan_with_ransac_2D_cut"]
     assert (cut["aer_beams"] == cut["n_in_area"]).all() and cut["aer_beams"].sum() > 100
+    # without `frame`: where --over put it, the sensor frame in a bag without poses
+    plain = write_smoke(tmp_path / "p.yaml", sphere_yaml(
+        (2.5, 0, 0), 0.5, 50.0, frame=None, extra="area_c: {disc: [2.5, 0, 0.7]}\n"))
+    res = CliRunner().invoke(main, ["metrics", str(tmp_path / "fused.mcap"), "--smoke",
+                                    str(plain)])
+    assert res.exit_code == 0 and "r=0.7 m in sensor" in res.stdout, res.output
 
 
 def test_rays_without_a_point_of_an_organised_cloud_meet_the_smoke(tmp_path: Path) -> None:
