@@ -67,7 +67,14 @@ from scanfusion_cli.config import LIDAR_SCAN_TOPICS, Config
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io.base import RADAR_TYPES, Message
 from scanfusion_cli.pipeline.options import TRUTH_PREFIX
-from scanfusion_cli.poses import ODOM_TYPE, TF_TYPE, PoseError, TfBuffer, Transform
+from scanfusion_cli.poses import (
+    ODOM_TYPE,
+    TF_TYPE,
+    PoseError,
+    TfBuffer,
+    TfTreeError,
+    Transform,
+)
 from scanfusion_cli.sim import smoke as smk
 from scanfusion_cli.sim.lidar import intensity_of, measured_range, reflectance_of
 from scanfusion_cli.sim.radar import draw_bearings, measure
@@ -347,8 +354,12 @@ class _Placer:
         return want
 
     def _linked(self, frame: str) -> bool:
+        """Whether the bag's transforms link ``frame`` to the LiDAR's; a broken tree on the
+        way (two parents, a loop, a NaN transform) is an OverError saying so."""
         try:
             self.tf.lookup_many(frame, self.lidar_frame or "", [0])
+        except TfTreeError as err:
+            raise OverError(f"{self.inp}: cannot place the smoke: {err}") from err
         except PoseError:
             return False
         return True
