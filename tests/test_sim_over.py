@@ -354,8 +354,7 @@ def test_bad_smoke_files_are_one_line(tmp_path: Path, text: str, expected: str) 
     assert len(lines) == 1, res.stderr
     assert lines[0].startswith(f"scanfusion: error: {smoke}: ") and expected in lines[0], lines
     assert "Traceback" not in res.output and not out.exists()
-    assert list(tmp_path.iterdir()) == sorted([inp, smoke], key=lambda p: p.name) or \
-        set(tmp_path.iterdir()) == {inp, smoke}
+    assert set(tmp_path.iterdir()) == {inp, smoke}  # no output, no temporary
 
 
 def test_smoke_from_dict_checks_shapes() -> None:
