@@ -699,3 +699,21 @@ def test_the_synthesised_radar_is_stamped_on_the_clouds_clock(tmp_path: Path) ->
         assert h.sec * 10**9 + h.nanosec == m.log_time_ns - 2_000_000_000
     res = fuse(tmp_path / "over.mcap", tmp_path / "f.mcap", algorithms=("heuristic",))
     assert res.frames == 6 and res.paired == 6
+
+
+def test_the_metadata_of_an_mcap_input_is_copied(tmp_path: Path) -> None:
+    """A simulated bag's `scanfusion_sim` record goes into OUT (so `metrics --scenario` can
+    still check it), beside OUT's own `scanfusion_over`."""
+    from scanfusion_cli.sim.metadata import read_sim_metadata
+    from scanfusion_cli.sim.simulate import simulate
+
+    sim = tmp_path / "drive.mcap"
+    simulate(scenario_from_dict(DRIVE), sim, frames=2, seed=1)
+    smoke = write_smoke(tmp_path / "s.yaml", sphere_yaml((5.5, 3.0, 0.5), 0.6, 1.0, frame=None))
+    simulate_over(sim, smoke, tmp_path / "o.mcap", seed=3)
+    assert read_sim_metadata(tmp_path / "o.mcap") == read_sim_metadata(sim)
+    from mcap.reader import make_reader
+
+    with (tmp_path / "o.mcap").open("rb") as f:
+        meta = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert meta["scanfusion_over"]["seed"] == "3" and meta["scanfusion_over"]["smoke_sha256"]

@@ -30,7 +30,8 @@ message by message, each at its own log time; only the LiDAR clouds change:
   trace of its rays without a return: smoke in front of open sky adds nothing there.
 - **Other topics.** Every other message of IN is copied as it is (other LiDAR topics too),
   except IN's own ``/truth/...`` scans (an output of ``--over`` smoked again): this run's
-  replace them.
+  replace them. The metadata records of an MCAP input are copied too; OUT's own record
+  ``scanfusion_over`` says what was injected (smoke file and its SHA-256, seed, topics).
 - **Layout.** Topic, stamps, frame and point layout (fields, point_step, padding, endianness,
   organised or not) are the input's. ``velodyne_msgs/VelodyneScan`` packets are decoded and
   written as PointCloud2 clouds (the driver's XYZIRT layout) on ``/velodyne_points``; the
@@ -532,6 +533,22 @@ def simulate_over(input_path: str | Path, smoke: SmokeSpec | str | Path,
         notes=tuple(notes) + run.notes())
 
 
+def input_metadata(path: Path) -> list[tuple[str, dict[str, str]]]:
+    """The metadata records of a bare MCAP input (a simulated bag's ``scanfusion_sim`` ...),
+    to copy into OUT; none for other formats or a file whose summary cannot be read."""
+    try:
+        from mcap.reader import make_reader
+
+        with path.open("rb") as f:
+            if f.read(5) != b"\x89MCAP":
+                return []
+            f.seek(0)
+            return [(str(r.name), {str(k): str(v) for k, v in r.metadata.items()})
+                    for r in make_reader(f).iter_metadata()]
+    except Exception:  # a folder, a damaged file: the read of the messages says what is wrong
+        return []
+
+
 class _Run:
     """The message loop of one :func:`simulate_over` run, and its counts."""
 
@@ -568,6 +585,9 @@ class _Run:
         from scanfusion_cli.pipeline.work import passthrough
 
         encode = encoder_for(w.kind)
+        for name, record in input_metadata(self.inp):
+            if name != OVER_METADATA_NAME:
+                w.metadata(name, record)
         w.metadata(OVER_METADATA_NAME, self.metadata())
         for m in self.bag.messages():
             self.flush_radar(w, m.log_time_ns)
