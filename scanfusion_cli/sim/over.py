@@ -30,7 +30,8 @@ message by message, each at its own log time; only the LiDAR clouds change:
   trace of its rays without a return: smoke in front of open sky adds nothing there.
 - **Other topics.** Every other message of IN is copied as it is (other LiDAR topics too),
   except IN's own ``/truth/...`` scans (an output of ``--over`` smoked again): this run's
-  replace them. The metadata records of an MCAP input are copied too; OUT's own record
+  replace them. The metadata records of an MCAP input are copied too (not a ``scanfusion``
+  record of a fuse run: OUT is none); OUT's own record
   ``scanfusion_over`` says what was injected (smoke file and its SHA-256, seed, topics).
 - **Layout.** Topic, stamps, frame and point layout (fields, point_step, padding, endianness,
   organised or not) are the input's. ``velodyne_msgs/VelodyneScan`` packets are decoded and
@@ -64,7 +65,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from scanfusion_cli.config import LIDAR_SCAN_TOPICS, Config
+from scanfusion_cli.config import LIDAR_SCAN_TOPICS, METADATA_NAME, Config
 from scanfusion_cli.errors import ScanfusionError
 from scanfusion_cli.io.base import RADAR_TYPES, Message
 from scanfusion_cli.pipeline.options import TRUTH_PREFIX
@@ -586,7 +587,7 @@ class _Run:
 
         encode = encoder_for(w.kind)
         for name, record in input_metadata(self.inp):
-            if name != OVER_METADATA_NAME:
+            if name not in (OVER_METADATA_NAME, METADATA_NAME):  # (not a fuse run's record)
                 w.metadata(name, record)
         w.metadata(OVER_METADATA_NAME, self.metadata())
         for m in self.bag.messages():
