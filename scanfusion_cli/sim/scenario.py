@@ -480,17 +480,17 @@ def load_scenario(path: str | Path | Traversable) -> Scenario:
 
 def scenario_from_dict(data: Any, source: str = "<scenario>") -> Scenario:
     """Validate an already parsed scenario (a mapping); errors name ``source`` and the field."""
-    return _Parser(source).scenario(data)
+    return FieldParser(source).scenario(data)
 
 
 # ------------------------------------------------------------------------------ validation
 _NUM = (int, float)
 
 
-class _Node:
+class FieldNode:
     """A mapping being validated: tracks its path and which keys were consumed."""
 
-    def __init__(self, parser: _Parser, data: Any, path: str) -> None:
+    def __init__(self, parser: FieldParser, data: Any, path: str) -> None:
         self.p = parser
         self.path = path
         if not isinstance(data, Mapping):
@@ -550,11 +550,11 @@ class _Node:
         v = self.raw(key, default, required=required or default is None)
         return self.p.vector(v, n, self.sub(key), lo=lo)
 
-    def node(self, key: str, *, required: bool = False) -> _Node | None:
+    def node(self, key: str, *, required: bool = False) -> FieldNode | None:
         v = self.raw(key, None, required=required)
         if v is None:
             return None
-        return _Node(self.p, v, self.sub(key))
+        return FieldNode(self.p, v, self.sub(key))
 
     def items(self, key: str) -> list[tuple[str, Any]]:
         """(path, item) of a list value (empty when absent)."""
@@ -587,7 +587,10 @@ def _kind(v: Any) -> str:
             int: "a number", float: "a number"}.get(type(v), type(v).__name__)
 
 
-class _Parser:
+class FieldParser:
+    """Reads the fields of a YAML mapping against their schema, naming the file and key in
+    every error (scenario files and smoke files)."""
+
     def __init__(self, source: str) -> None:
         self.source = source
 
@@ -642,7 +645,7 @@ class _Parser:
     def scenario(self, data: Any) -> Scenario:
         if data is None:
             self.fail("(top level)", "the file is empty")
-        root = _Node(self, data, "")
+        root = FieldNode(self, data, "")
         name = root.text("name")
         description = root.raw("description", "")
         if not isinstance(description, str):
@@ -712,10 +715,10 @@ class _Parser:
             area_c=area, windows=windows,
         )
 
-    def walls(self, root: _Node, defaults: dict[str, float]) -> tuple[Wall, ...]:
+    def walls(self, root: FieldNode, defaults: dict[str, float]) -> tuple[Wall, ...]:
         out: list[Wall] = []
         for where, item in root.items("walls"):
-            n = _Node(self, item, where)
+            n = FieldNode(self, item, where)
             z_min = n.num("z_min", defaults["z_min"])
             z_max = n.num("z_max", defaults["z_max"])
             if z_max <= z_min:
@@ -744,7 +747,7 @@ class _Parser:
         return tuple(out)
 
     def box(self, where: str, item: Any) -> Box:
-        n = _Node(self, item, where)
+        n = FieldNode(self, item, where)
         lo = n.vec("min", 3, required=True)
         hi = n.vec("max", 3, required=True)
         refl = n.num("reflectivity", 0.4, lo=0.0, hi=1.0)
@@ -755,7 +758,7 @@ class _Parser:
         return Box((lo[0], lo[1], lo[2]), (hi[0], hi[1], hi[2]), refl)
 
     def smoke(self, where: str, item: Any, index: int) -> SmokeVolume:
-        n = _Node(self, item, where)
+        n = FieldNode(self, item, where)
         name = n.text("name", f"smoke{index}")
         sigma = self.schedule(n.raw("sigma", required=True), n.sub("sigma"))
         kw: dict[str, Any] = {}
@@ -791,7 +794,7 @@ class _Parser:
         n.done()
         return SmokeVolume(name=name, sigma=sigma, **kw)
 
-    def robot(self, n: _Node | None) -> Trajectory:
+    def robot(self, n: FieldNode | None) -> Trajectory:
         assert n is not None
         rate = n.num("odom_rate_hz", 50.0, lo=0.0, lo_open=True, hi=1000.0)
         if n.has("static") and n.has("waypoints"):
@@ -823,7 +826,7 @@ class _Parser:
                 if start_yaw_deg is not None else first)
         return _plan(wps, speed, turn, delay, yaw0, rate)
 
-    def lidar(self, n: _Node | None) -> LidarConfig:
+    def lidar(self, n: FieldNode | None) -> LidarConfig:
         assert n is not None
         d = LidarConfig()
         mount = self.mount(n, d.mount)
@@ -847,7 +850,7 @@ class _Parser:
                       f"must divide 360 deg, got {cfg.azimuth_step_deg:g}")
         return cfg
 
-    def radar(self, n: _Node | None) -> RadarConfig:
+    def radar(self, n: FieldNode | None) -> RadarConfig:
         assert n is not None
         d = RadarConfig()
         mount = self.mount(n, d.mount)
@@ -879,13 +882,13 @@ class _Parser:
                                         f"{1.0 / cfg.rate_hz:g} s), got {cfg.phase_s:g}")
         return cfg
 
-    def mount(self, n: _Node, default: Mount) -> Mount:
+    def mount(self, n: FieldNode, default: Mount) -> Mount:
         xyz = n.vec("xyz", 3, default.xyz)
         rpy = n.vec("rpy_deg", 3, (0.0, 0.0, 0.0))
         return Mount((xyz[0], xyz[1], xyz[2]),
                      (math.radians(rpy[0]), math.radians(rpy[1]), math.radians(rpy[2])))
 
-    def area(self, n: _Node | None) -> AreaC | None:
+    def area(self, n: FieldNode | None) -> AreaC | None:
         if n is None:
             return None
         if n.has("disc") == n.has("polygon"):
@@ -903,7 +906,7 @@ class _Parser:
         n.done()
         return AreaC(polygon=tuple((p[0], p[1]) for p in pts))
 
-    def windows(self, n: _Node | None, duration: float) -> tuple[Window, ...]:
+    def windows(self, n: FieldNode | None, duration: float) -> tuple[Window, ...]:
         if n is None:
             return ()
         out: list[Window] = []
