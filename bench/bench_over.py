@@ -17,12 +17,13 @@ place it at every point's time), so about a tenth of the rays cross it. Two meas
 
 from __future__ import annotations
 
-import os
 import sys
 import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+from bench_sim import best_per_call, one_core
 
 TARGET_FPS = 20.0
 
@@ -37,17 +38,6 @@ SMOKE: dict[str, Any] = {
     "smoke": [{"name": "fog", "sphere": {"center": [3.0, 0.5, 0.5], "radius": 1.0},
                "sigma": 1.0}],
 }
-
-
-def _best(f: Any, n: int, repeat: int = 3) -> float:
-    """Best-of-``repeat`` seconds per call of f over n calls."""
-    best = float("inf")
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        for _ in range(n):
-            f()
-        best = min(best, (time.perf_counter() - t0) / n)
-    return best
 
 
 def run(n_frames: int = 40) -> dict[str, float]:
@@ -83,7 +73,7 @@ def run(n_frames: int = 40) -> dict[str, float]:
             res = smoke_cloud(cloud, field, to_world, bins, spec, np.random.default_rng(k[0]))
             rewrite_cloud(msg, res)
 
-        out["frame_fps"] = 1.0 / _best(one, len(msgs))
+        out["frame_fps"] = 1.0 / best_per_call(one, len(msgs))
         t0 = time.perf_counter()
         res = simulate_over(bag, spec, Path(tmp) / "over.mcap", seed=0)
         out["over_fps"] = res.frames / (time.perf_counter() - t0)
@@ -95,10 +85,7 @@ def run(n_frames: int = 40) -> dict[str, float]:
 
 
 if __name__ == "__main__":
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    one_core()
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 40
     res = run(n)
     for key, val in res.items():

@@ -28,7 +28,7 @@ SCENARIOS = ("corridor", "fog_static", "fog_room")
 TARGET_FPS = 20.0
 
 
-def _best(f: object, n: int, repeat: int = 3) -> float:
+def best_per_call(f: object, n: int, repeat: int = 3) -> float:
     """Best-of-``repeat`` seconds per call of f over n calls."""
     assert callable(f)
     best = float("inf")
@@ -61,7 +61,7 @@ def run(n_frames: int = 20) -> dict[str, float]:
         org, yaw = lidar._columns(sc.robot, t)
         head = yaw + lidar.col_yaw
         hd = np.column_stack((np.cos(head), np.sin(head)))
-        out[f"{name}_cast_fps"] = 1.0 / _best(
+        out[f"{name}_cast_fps"] = 1.0 / best_per_call(
             lambda s=scene, o=org, h=hd, e=lidar.elevations: cast_fan(s, o, h, e), n_frames)
         k = [0]
 
@@ -69,7 +69,7 @@ def run(n_frames: int = 20) -> dict[str, float]:
             k[0] += 1
             lidar.frame(sc.robot, field, t, 0, frame_rng(0, 1, k[0]))
 
-        out[f"{name}_frame_fps"] = 1.0 / _best(one, n_frames)
+        out[f"{name}_frame_fps"] = 1.0 / best_per_call(one, n_frames)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             res = simulate(sc, Path(tmp) / "b.mcap", seed=0, frames=n_frames, start_s=t)
@@ -80,11 +80,16 @@ def run(n_frames: int = 20) -> dict[str, float]:
     return out
 
 
-if __name__ == "__main__":
+def one_core() -> None:
+    """Run the rest of this process on one CPU with one BLAS thread (a one-core figure)."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+
+if __name__ == "__main__":
+    one_core()
     n = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     res = run(n)
     for key, val in res.items():
