@@ -715,6 +715,7 @@ def render(doc: dict[str, Any]) -> str:
         + ", ".join(f"{n} {meta['section_s'][n]:.0f} s" for n in doc["sections"]) + ")",
         "- 1-min load average at the start of each section (other work on the machine): "
         + ", ".join(f"{n} {meta['section_load'][n]:.2f}" for n in doc["sections"]),
+        *(f"- note: {n}" for n in meta.get("notes", [])),
     ]
     lines += before_after(res, BEFORE)
     for name in doc["sections"]:
