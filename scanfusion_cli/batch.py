@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from scanfusion_cli.config import Config
+from scanfusion_cli.errors import one_line
 from scanfusion_cli.executors import Executor, LocalExecutor
 from scanfusion_cli.sweep import (
     bag_labels,
@@ -70,6 +71,20 @@ class BatchResult:
     partial: int
     failed: int
     rows: tuple[dict[str, Any], ...]
+
+    def report(self) -> tuple[list[str], list[str]]:
+        """(stdout lines: one per bag, its status, frames and reason; stderr lines: the counts
+        and what was written)."""
+        wb = max((len(str(r["bag"])) for r in self.rows), default=0)
+        out = []
+        for r in self.rows:
+            frames = "" if r.get("frames") is None else (
+                f"{int(r['frames'])} frames, {int(r['paired'] or 0)} paired")
+            why = f": {one_line(r['reason'])[:200]}" if r["reason"] else ""
+            out.append(f"  {r['bag']:<{wb}}  {r['status']:<7} {frames}{why}")
+        head = (f"batch of {len(self.rows)} bags ({self.computed} computed, {self.reused} "
+                f"reused): {self.ok} ok, {self.partial} partial, {self.failed} failed")
+        return out, [head, f"wrote {self.table}"]
 
 
 def _row(task: Task, out: Outcome) -> dict[str, Any]:

@@ -28,6 +28,7 @@ from scanfusion_cli.errors import (
     EXIT_SOME_FAILED,
     Interrupted,
     ScanfusionError,
+    one_line,
 )
 
 if TYPE_CHECKING:
@@ -80,7 +81,7 @@ class Group(click.Group):
         try:
             return super().invoke(ctx)
         except ScanfusionError as err:
-            click.echo(f"scanfusion: error: {_one_line(err)}", err=True)
+            click.echo(f"scanfusion: error: {one_line(err)}", err=True)
             ctx.exit(err.exit_code)
         except KeyboardInterrupt:
             note = ctx.meta.get(INTERRUPT_NOTE, "nothing was written")
@@ -102,11 +103,6 @@ MAP_RES_RANGE = (0.01, 10.0)
 
 #: ctx.meta key: what a KeyboardInterrupt leaves behind, for the one line that reports it.
 INTERRUPT_NOTE = "scanfusion.interrupt_note"
-
-
-def _one_line(err: object) -> str:
-    """The text of an error (or a message) on one line."""
-    return " ".join(str(err).split()) or type(err).__name__
 
 
 @click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"],
@@ -260,7 +256,7 @@ def _load_config(params: str | None, sets: tuple[str, ...], base: Any = None) ->
     notes: list[str] = []
     cfg = load_config(params, sets, base=base, notes=notes)
     for note in notes:  # what the parameter file held that is not ours (ROS system keys ...)
-        click.echo(f"scanfusion: note: {_one_line(note)}", err=True)
+        click.echo(f"scanfusion: note: {one_line(note)}", err=True)
     return cfg
 
 
@@ -390,8 +386,8 @@ def _result_metadata(path: Path) -> tuple[list[tuple[str, str]], dict[str, Any]]
     try:
         meta = run_metadata(path)
     except ScanfusionError as err:
-        rows.append(("metadata", _one_line(err)))
-        out["scanfusion"] = {"error": _one_line(err)}
+        rows.append(("metadata", one_line(err)))
+        out["scanfusion"] = {"error": one_line(err)}
         meta = None
     if meta is not None:
         from scanfusion_cli.config import SPECS
@@ -716,7 +712,7 @@ def _scenario_truth(scenario: str, data: Path | Sequence[Path] | None = None) ->
         sc = load_scenario(where.file)
         notes += [check_scenario(d, sc) for d in ([data] if isinstance(data, Path) else data)]
     for note in filter(None, notes):
-        click.echo(f"scanfusion: note: {_one_line(note)}", err=True)
+        click.echo(f"scanfusion: note: {one_line(note)}", err=True)
     return scenario_truth(scenario)
 
 
@@ -810,7 +806,7 @@ def metrics(path: Path, area_c: str | None, scenario: str | None, smoke: Path | 
         if written is not None:
             click.echo(f"wrote {written}", err=True)
     if ev.damage is not None:
-        click.echo(f"scanfusion: partial result: {_one_line(ev.damage)}; the table covers "
+        click.echo(f"scanfusion: partial result: {one_line(ev.damage)}; the table covers "
                    f"the {len(ev.rows)} scans before it", err=True)
         sys.exit(EXIT_PARTIAL)
 
@@ -896,9 +892,9 @@ def compare(paths: tuple[Path, ...], area_c: str | None, scenario: str | None,
     with progress_bar(0, "comparing", lines=True, unit="scans") as prog:
         res = compare_mod.compare(paths, area=area, windows=windows, t0_ns=t0, progress=prog)
     for run in res.failed:
-        _echo_err(f"scanfusion: {run.path}: not compared: {_one_line(run.reason)}")
+        _echo_err(f"scanfusion: {run.path}: not compared: {one_line(run.reason)}")
     for run in res.partial:
-        _echo_err(f"scanfusion: partial result: {_one_line(run.reason)}; its rows cover "
+        _echo_err(f"scanfusion: partial result: {one_line(run.reason)}; its rows cover "
                   f"what could be read")
     table = res.to_frame()
     if output is not None:
@@ -1014,7 +1010,7 @@ def task_progress(total: int, label: str, interval_s: float = 5.0
 
 def _some_failed(what: str, n_failed: int, total: int, first: str, table: str) -> None:
     click.echo(f"scanfusion: some {what} failed: {n_failed} of {total} (first: "
-               f"{_one_line(first)[:300]}); their rows in {table} say failed, with the reason; "
+               f"{one_line(first)[:300]}); their rows in {table} say failed, with the reason; "
                f"the others are complete, and a rerun retries only the failed ones", err=True)
     sys.exit(EXIT_SOME_FAILED)
 
@@ -1081,48 +1077,23 @@ def sweep(inputs: tuple[Path, ...], params_swept: tuple[str, ...],
                               radar_topic=radar_topic, area=area, windows=windows, t0_ns=t0,
                               executor=executor, keep_mcap=keep_mcap, progress=prog,
                               start_s=start_s, end_s=end_s)
-    what = " x ".join(p for p, _ in grid)
-    n = f"{res.combinations} {'values' if len(grid) == 1 else 'combinations'}"
-    if len(bags) > 1:
-        n += f" x {len(bags)} bags"
-    click.echo(f"swept {what} over {n} ({res.computed} computed, {res.reused} reused from "
-               f"{out_dir / 'runs'})", err=True)
-    if res.stale:
-        click.echo(f"  note: {res.stale} earlier results in {out_dir / 'runs'} of the same bag "
-                   f"and values were made from another input, parameters or version: "
-                   f"recomputed", err=True)
-    if res.damaged:
-        click.echo(f"  note: {res.damaged} saved tables in {out_dir / 'runs'} could not be read "
-                   f"(empty, cut short or not ours): computed again", err=True)
-    _sweep_summary(res.table, area is not None)
-    click.echo(f"wrote {res.table}" + (f" and {res.plot}" if res.plot else ""), err=True)
+    _print_report(*res.report())
     total = res.computed + res.reused
     if res.failed:
         _some_failed("tasks", res.failed, total, res.first_failure, res.table)
     if res.partial:
         click.echo(f"scanfusion: partial result: {res.partial} of {total} tasks read a damaged "
-                   f"input (first: {_one_line(res.first_partial)[:300]}); their rows say "
+                   f"input (first: {one_line(res.first_partial)[:300]}); their rows say "
                    f"partial", err=True)
         sys.exit(EXIT_PARTIAL)
 
 
-def _sweep_summary(table_path: str, has_area: bool) -> None:
-    import pandas as pd
-
-    from scanfusion_cli.config import SPECS
-
-    t = pd.read_csv(table_path)
-    params = [c for c in t.columns if c in SPECS]
-    fused = t[(t["source"] == "fused") & (t["status"] != "failed")]
-    if not len(fused):
-        return
-    index = params if t["bag"].nunique() == 1 else ["bag", *params]
-    metric = "aerosol_count" if has_area else "mean_a_radar"
-    pivot = fused.pivot_table(index=index, columns=["strategy", "kind"], values=metric)
-    with pd.option_context("display.width", 160, "display.max_columns", 20,
-                           "display.max_rows", 60):
-        click.echo(f"{metric} per {' x '.join(index)} (rows) and strategy/scan (columns):")
-        click.echo(pivot.round(3).to_string())
+def _print_report(out: list[str], err: list[str]) -> None:
+    """A result's summary on stdout, then its messages on stderr."""
+    for line in out:
+        click.echo(line)
+    for line in err:
+        click.echo(line, err=True)
 
 
 # --------------------------------------------------------------------------------- batch
@@ -1175,15 +1146,7 @@ def batch(inputs: tuple[Path, ...], out_dir: Path, algorithm: str | None, fmt: s
                         windows=windows, t0_ns=t0, fmt=fmt, keep_going=keep_going,
                         force=force, executor=executor, progress=prog, start_s=start_s,
                         end_s=end_s)
-    click.echo(f"batch of {len(res.rows)} bags ({res.computed} computed, {res.reused} reused): "
-               f"{res.ok} ok, {res.partial} partial, {res.failed} failed", err=True)
-    wb = max(len(str(r["bag"])) for r in res.rows)
-    for r in res.rows:
-        frames = "" if r.get("frames") is None else f"{int(r['frames'])} frames, " \
-                                                     f"{int(r['paired'] or 0)} paired"
-        why = f": {_one_line(r['reason'])[:200]}" if r["reason"] else ""
-        click.echo(f"  {r['bag']:<{wb}}  {r['status']:<7} {frames}{why}")
-    click.echo(f"wrote {res.table}", err=True)
+    _print_report(*res.report())
     if res.failed:
         _some_failed("bags", res.failed, len(res.rows),
                      next(r["reason"] for r in res.rows if r["status"] == "failed"), res.table)
@@ -1255,7 +1218,7 @@ def map_cmd(path: Path, topic: str, outputs: tuple[Path, ...], res: float,
                    f"time span of the bag's transforms)", err=True)
     click.echo(f"wrote {', '.join(written)}", err=True)
     if m.damage is not None:
-        click.echo(f"scanfusion: partial result: {_one_line(m.damage)}; the map holds the "
+        click.echo(f"scanfusion: partial result: {one_line(m.damage)}; the map holds the "
                    f"{m.frames} scans before it", err=True)
         sys.exit(EXIT_PARTIAL)
 

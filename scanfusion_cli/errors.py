@@ -27,3 +27,8 @@ class Interrupted(ScanfusionError):
     """SIGINT or SIGTERM arrived; the work so far was closed cleanly."""
 
     exit_code = EXIT_INTERRUPTED
+
+
+def one_line(text: object) -> str:
+    """The text of an error (or a message) on one line (its class name when it has none)."""
+    return " ".join(str(text).split()) or type(text).__name__

@@ -230,6 +230,48 @@ class SweepResult:
     bags: tuple[str, ...]
     first_failure: str = ""
     first_partial: str = ""
+    params: tuple[str, ...] = ()  # the swept parameters, in the order of the grid
+    runs: str = ""  # the folder of the tasks' tables
+    has_area: bool = False  # the tables count aerosol points in A_C
+
+    def report(self) -> tuple[list[str], list[str]]:
+        """(stdout lines: the table's fused rows as a pivot of the aerosol count (with an
+        area) or the mean A_Radar, per combination and strategy/scan; stderr lines: what was
+        computed and reused, notes, what was written)."""
+        n = f"{self.combinations} {'values' if len(self.params) == 1 else 'combinations'}"
+        if len(self.bags) > 1:
+            n += f" x {len(self.bags)} bags"
+        err = [f"swept {' x '.join(self.params)} over {n} ({self.computed} computed, "
+               f"{self.reused} reused from {self.runs})"]
+        if self.stale:
+            err.append(f"  note: {self.stale} earlier results in {self.runs} of the same bag "
+                       f"and values were made from another input, parameters or version: "
+                       f"recomputed")
+        if self.damaged:
+            err.append(f"  note: {self.damaged} saved tables in {self.runs} could not be read "
+                       f"(empty, cut short or not ours): computed again")
+        err.append(f"wrote {self.table}" + (f" and {self.plot}" if self.plot else ""))
+        return pivot_lines(self.table, self.has_area), err
+
+
+def pivot_lines(table_path: str, has_area: bool) -> list[str]:
+    """The fused rows of a saved sweep.csv as a pivot table's lines (none without any)."""
+    import pandas as pd
+
+    from scanfusion_cli.config import SPECS
+
+    t = pd.read_csv(table_path)
+    params = [c for c in t.columns if c in SPECS]
+    fused = t[(t["source"] == "fused") & (t["status"] != "failed")]
+    if not len(fused):
+        return []
+    index = params if t["bag"].nunique() == 1 else ["bag", *params]
+    metric = "aerosol_count" if has_area else "mean_a_radar"
+    pivot = fused.pivot_table(index=index, columns=["strategy", "kind"], values=metric)
+    with pd.option_context("display.width", 160, "display.max_columns", 20,
+                           "display.max_rows", 60):
+        return [f"{metric} per {' x '.join(index)} (rows) and strategy/scan (columns):",
+                *pivot.round(3).to_string().splitlines()]
 
 
 def _fmt_value(v: Any) -> str:
@@ -425,7 +467,8 @@ def sweep(
         if t.key not in tables:
             tables[t.key] = _task_frame(t, p, failed("not run"), has_area)
     return _finish(out, cfg, params, slots, tables, plot=plot, computed=len(todo),
-                   stale=stale, damaged=damaged, n_combos=len(combos), labels=labels)
+                   stale=stale, damaged=damaged, n_combos=len(combos), labels=labels,
+                   has_area=has_area)
 
 
 def ticker(done: int, total: int, progress: Progress | None) -> Callable[[], None]:
@@ -513,7 +556,7 @@ def _plan_tasks(paths: Sequence[Path], labels: Sequence[str],
 
 def _finish(out: Path, cfg: Config, params: list[str], slots: list[tuple[Task, str, Path]],
             tables: dict[str, Any], *, plot: bool, computed: int, stale: int, damaged: int,
-            n_combos: int, labels: Sequence[str]) -> SweepResult:
+            n_combos: int, labels: Sequence[str], has_area: bool) -> SweepResult:
     """sweep.csv (one row per bag x combination x strategy x topic, swept parameters as
     columns), params.yaml, the figure; the result."""
     import pandas as pd
@@ -538,9 +581,8 @@ def _finish(out: Path, cfg: Config, params: list[str], slots: list[tuple[Task, s
     return SweepResult(str(table_path), plot_path, computed, total - computed, n_failed,
                        n_partial, stale, damaged, n_combos, tuple(labels),
                        next((r for s, r in status if s == "failed"), ""),
-                       next((r for s, r in status if s == "partial"), ""))
-
-
+                       next((r for s, r in status if s == "partial"), ""),
+                       tuple(params), str(out / "runs"), has_area)
 
 
 def save_sweep_figure(table_path: str | Path, png: Path) -> Path:

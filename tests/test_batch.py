@@ -90,6 +90,11 @@ def test_a_bag_that_fails_does_not_stop_the_others(tmp_path: Path) -> None:
     assert row["junk"]["status"] == "failed" and "junk.bag" in row["junk"]["reason"]
     assert row["junk"]["output"] == "" and not (tmp_path / "out" / "junk.mcap").exists()
     assert row["good"]["frames"] == 10
+    out, err = res.report()  # the result renders itself; the command only prints it
+    assert err == ["batch of 2 bags (2 computed, 0 reused): 1 ok, 0 partial, 1 failed",
+                   f"wrote {res.table}"]
+    lines = {line.split()[0]: line.split() for line in out}
+    assert lines["good"][1:4] == ["ok", "10", "frames,"] and lines["junk"][1] == "failed"
     r = run_cli("batch", str(bags), "-o", str(tmp_path / "out"), "--algorithm", "heuristic")
     assert r.returncode == EXIT_SOME_FAILED, r.stderr
     assert "(1 computed, 1 reused)" in r.stderr  # the failed bag is retried, the other kept

@@ -65,6 +65,13 @@ def test_stale_cache_of_another_bag_is_not_reused(tmp_path: Path) -> None:
     pd.testing.assert_frame_equal(table(again.table), table(fresh.table))
     t = table(again.table)
     assert set(t["bag"]) == {"fog_room"} and (t["frames"][t["source"] == "lidar"] == 20).all()
+    lines, err = again.report()  # the result renders itself: the pivot of its saved table
+    assert err[0] == f"swept planar_points over 2 values (2 computed, 0 reused from {out}/runs)"
+    assert lines[0] == "mean_a_radar per planar_points (rows) and strategy/scan (columns):"
+    rows = {line.split()[0]: line.split()[1:] for line in lines[1:] if line[:1].isdigit()}
+    fused = t[(t["source"] == "fused") & (t["kind"] == "2D")].set_index("planar_points")
+    for pp in (30, 300):  # the first column is heuristic/2D
+        assert float(rows[str(pp)][0]) == round(float(fused.loc[pp, "mean_a_radar"]), 3)
 
 
 def test_changed_input_parameters_or_layout_recompute(tmp_path: Path) -> None:

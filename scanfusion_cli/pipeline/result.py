@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_OK, EXIT_PARTIAL
+from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_OK, EXIT_PARTIAL, one_line
 from scanfusion_cli.types import Source
 
 #: deg: a radar yaw from /tf_static further than this from the one applied is reported.
@@ -368,11 +368,11 @@ class RunResult:
             return (f"scanfusion: interrupted: {self.output} is a valid file holding the {n} "
                     f"frames read so far ({name})")
         if d.partial:
-            return (f"scanfusion: partial result: {_one_line(d.partial)}; {self.output} holds "
+            return (f"scanfusion: partial result: {one_line(d.partial)}; {self.output} holds "
                     f"the {n} frames before the damage")
         if d.skipped:
             return (f"scanfusion: partial result: skipped {self._skipped_what()} (first: "
-                    f"{_one_line(d.skipped_first or '?')}); {self.output} holds the other "
+                    f"{one_line(d.skipped_first or '?')}); {self.output} holds the other "
                     f"{n} frames")
         return None
 
@@ -382,10 +382,6 @@ def _window(window: tuple[float | None, float | None]) -> str:
     if start is None and end is None:
         return ""
     return f" from {start or 0.0:g} s to " + ("the end" if end is None else f"{end:g} s")
-
-
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split()) or type(text).__name__
 
 
 def _human_size(n: float) -> str:
