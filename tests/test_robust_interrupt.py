@@ -165,13 +165,25 @@ def _alive_with(marker: str) -> list[int]:
     return found
 
 
-VALUES = (10, 20, 30, 40)
+#: Eight tasks of a 30-frame bag (each some tenths of a second with the compiled kernels, on
+#: two workers): the interrupt, sent when the first table appears, lands while most of them
+#: are still to do (with four tasks of 8 frames all four were sometimes done by then).
+VALUES = (10, 20, 30, 40, 50, 60, 70, 80)
+
+
+@pytest.fixture(scope="module")
+def sweep_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from scanfusion_cli.sim import simulate
+
+    path = tmp_path_factory.mktemp("sim") / "sweep.mcap"
+    simulate("corridor", path, seed=2, frames=30)
+    return path
 
 
 @pytest.mark.parametrize("how", ["SIGINT to the process group", "SIGTERM to the parent"])
-def test_sweep_interrupted_then_resumed(tmp_path: Path, short_run: Path, how: str) -> None:
+def test_sweep_interrupted_then_resumed(tmp_path: Path, sweep_run: Path, how: str) -> None:
     out = tmp_path / "sweep"
-    cmd = [SCANFUSION, "sweep", str(short_run), "--param", "planar_points", "--values",
+    cmd = [SCANFUSION, "sweep", str(sweep_run), "--param", "planar_points", "--values",
            ",".join(map(str, VALUES)), "-o", str(out), "--jobs", "2", "--algorithm",
            "heuristic"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -191,7 +203,9 @@ def test_sweep_interrupted_then_resumed(tmp_path: Path, short_run: Path, how: st
     lines = [ln for ln in err.splitlines() if not ln.startswith("sweep: ")]  # no progress
     assert len(lines) == 1 and lines[0].startswith("scanfusion: interrupted: "), err
     assert "run the same command again" in lines[0]
-    time.sleep(0.2)
+    gone = time.monotonic() + 5.0  # the workers exit with their parent (not left for good)
+    while _alive_with(str(out)) and time.monotonic() < gone:
+        time.sleep(0.05)
     assert _alive_with(str(out)) == []  # no orphaned worker
     files = sorted(os.listdir(out / "runs"))
     assert files and all(not f.startswith(".") for f in files), files  # no temporary
