@@ -28,6 +28,7 @@ from scanfusion_cli.errors import (
     EXIT_SOME_FAILED,
     Interrupted,
     ScanfusionError,
+    human_size,
     one_line,
 )
 
@@ -130,14 +131,6 @@ def main() -> None:
 
 
 # ------------------------------------------------------------------------------- helpers
-def _human_size(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB"):
-        if n < 1024 or unit == "GB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
-        n /= 1024
-    return f"{n:.1f} GB"
-
-
 def _fmt_time(ns: int) -> str:
     dt = datetime.fromtimestamp(ns / 1e9, tz=timezone.utc)
     return f"{dt:%b %d %Y %H:%M:%S}.{dt.microsecond // 10000:02d} ({ns / 1e9:.6f})"
@@ -349,7 +342,7 @@ def info(path: Path, as_json: bool, lidar_model: str | None) -> None:
     rows += [r for r in details if r[0] == "version"]
     rows += [
         ("format", f"{i.format} (storage {i.storage})"),
-        ("size", _human_size(i.size_bytes)),
+        ("size", human_size(i.size_bytes)),
         ("duration", _fmt_duration(i.duration_ns)),
     ]
     if i.message_count:

@@ -32,3 +32,12 @@ class Interrupted(ScanfusionError):
 def one_line(text: object) -> str:
     """The text of an error (or a message) on one line (its class name when it has none)."""
     return " ".join(str(text).split()) or type(text).__name__
+
+
+def human_size(n: float) -> str:
+    """A byte count as people read it: 512 B, 32.0 KB, 6.5 MB."""
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
+        n /= 1024
+    return f"{n:.1f} GB"

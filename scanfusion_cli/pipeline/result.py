@@ -18,7 +18,14 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from scanfusion_cli.errors import EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_OK, EXIT_PARTIAL, one_line
+from scanfusion_cli.errors import (
+    EXIT_HANGUP,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_PARTIAL,
+    human_size,
+    one_line,
+)
 from scanfusion_cli.types import Source
 
 #: deg: a radar yaw from /tf_static further than this from the one applied is reported.
@@ -279,7 +286,7 @@ class RunResult:
         the last line of a run that ended early)."""
         err = self._warning_lines()
         if self.output_bytes is not None:
-            err.append(f"wrote {self.output} ({_human_size(self.output_bytes)}, "
+            err.append(f"wrote {self.output} ({human_size(self.output_bytes)}, "
                        f"{self.messages_written} messages)")
         last = self._outcome_line()
         if last:
@@ -382,11 +389,3 @@ def _window(window: tuple[float | None, float | None]) -> str:
     if start is None and end is None:
         return ""
     return f" from {start or 0.0:g} s to " + ("the end" if end is None else f"{end:g} s")
-
-
-def _human_size(n: float) -> str:
-    for unit in ("B", "KB", "MB", "GB"):
-        if n < 1024 or unit == "GB":
-            return f"{n:.1f} {unit}" if unit != "B" else f"{int(n)} B"
-        n /= 1024
-    return f"{n:.1f} GB"

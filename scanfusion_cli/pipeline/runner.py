@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import json
 import pickle
-import signal
-import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -38,10 +36,9 @@ from scanfusion_cli.pipeline.workers import (
     ProcessExecutor,
     WorkSpec,
 )
+from scanfusion_cli.signals import StopRequest
 
 Progress = Callable[[int, int], None]
-#: Signals that end a run early with a complete output (the first; a second abandons it).
-STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 #: Workers are started only for bags of at least this many LiDAR frames per worker: a worker
 #: costs about 0.8 s of CPU to start (an interpreter, numpy, the typestore), what 100 frames of
 #: today's extraction save, and more once it is compiled.
@@ -49,41 +46,6 @@ MIN_FRAMES_PER_WORKER = 100
 #: Writes waiting behind a job still running (a slow frame) before the reading waits too: what
 #: is held stays bounded whatever the other workers finish meanwhile.
 MAX_QUEUE = 256
-
-
-class _StopRequest:
-    """SIGINT / SIGTERM / SIGHUP during a run: the first sets :attr:`signum` (the loop stops at
-    the next message and completes the output), a second raises KeyboardInterrupt (the output
-    is abandoned). Only in the main thread, and never for a signal that is ignored (a worker
-    process of `sweep` ignores SIGINT: the parent handles it; `nohup` ignores SIGHUP)."""
-
-    def __init__(self, enabled: bool = True) -> None:
-        self.enabled = enabled
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handler(self, signum: int, frame: object) -> None:
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self) -> _StopRequest:
-        if self.enabled and threading.current_thread() is threading.main_thread():
-            for sig in STOP_SIGNALS:
-                try:
-                    old = signal.getsignal(sig)
-                    if old is signal.SIG_IGN or old is None:
-                        continue
-                    signal.signal(sig, self._handler)
-                    self._old[sig] = old
-                except (ValueError, OSError):  # pragma: no cover - not the main interpreter
-                    pass
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
 
 
 def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
@@ -266,7 +228,7 @@ def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None
         plan = plan_run(inp, out, opts, bag)
         kind = format_for(out, opts.fmt)
         with open_writer(out, opts.fmt, force=opts.force, inputs=(inp,)) as writer, \
-                _StopRequest(handle_signals) as stop:
+                StopRequest(handle_signals) as stop:
             writer.metadata(METADATA_NAME, _metadata(plan))
             sim = _sim_record(inp)  # carried through: metrics/map check --scenario by it
             if sim is not None:
@@ -304,7 +266,7 @@ def _finish(loop: FrameLoop, plan: RunPlan, bag: Any, reader_error: type[Excepti
     loop.drain()
 
 
-def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: _StopRequest,
+def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: StopRequest,
             reader_error: type[Exception]) -> None:
     """Read, step and write every message of the window, then wait for all jobs."""
     start_ns, end_ns = plan.window_ns

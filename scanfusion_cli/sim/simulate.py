@@ -31,8 +31,6 @@ from __future__ import annotations
 import heapq
 import json
 import math
-import signal
-import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,6 +42,7 @@ from scanfusion_cli.errors import Interrupted, ScanfusionError
 from scanfusion_cli.io.messages import cloud_to_msg, header, scan_to_msg
 from scanfusion_cli.io.typestore import ros2_store
 from scanfusion_cli.io.writer import format_for, open_writer
+from scanfusion_cli.signals import StopRequest
 from scanfusion_cli.sim.geometry import Scene
 from scanfusion_cli.sim.lidar import VLP16
 from scanfusion_cli.sim.metadata import SIM_METADATA_NAME
@@ -157,38 +156,6 @@ def lidar_frame_times(sc: Scenario, start_s: float = 0.0, frames: int | None = N
     return k0, n
 
 
-class _StopRequest:
-    """SIGINT / SIGTERM / SIGHUP during a run: the first sets :attr:`signum` (the run stops at
-    the next revolution and completes its output), a second raises KeyboardInterrupt (the
-    output is abandoned). Installed in the main thread only, and never over a signal that is
-    ignored (nohup).
-    (The same rule as :mod:`scanfusion_cli.pipeline`'s for `fuse`.)"""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def _handler(self, signum: int, frame: object) -> None:
-        if self.signum is not None:
-            raise KeyboardInterrupt
-        self.signum = signum
-
-    def __enter__(self) -> _StopRequest:
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
-                old = signal.getsignal(sig)  # (nohup: SIGHUP ignored, and left so)
-                if old is signal.SIG_IGN or old is None:
-                    continue
-                signal.signal(sig, self._handler)
-                self._old[sig] = old
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
-
-
 #: ROS 1 definitions the Noetic typestore of rosbags lacks (same md5 as ROS: 94810edd...).
 _ROS1_EXTRA = {"tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms\n"}
 
@@ -252,7 +219,7 @@ def simulate(scenario: Scenario | str | Path, out_path: str | Path, *, fmt: str 
     stop_t: float | None = None  # after a stop request: the end of the last revolution written
 
     with open_writer(out, kind, force=force, inputs=(sc.source,)) as w, \
-            _StopRequest() as stop:
+            StopRequest() as stop:
         for topic, msgtype in ((TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage"),
                                (TF_TOPIC, "tf2_msgs/msg/TFMessage"),
                                (ODOM_TOPIC, "nav_msgs/msg/Odometry"),
