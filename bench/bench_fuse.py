@@ -12,7 +12,8 @@ of 28,800 points at 10 Hz, the MPR at 5 Hz, /tf and /odom at 50 Hz) into a bag o
 (b) ``scanfusion_cli.pipeline.fuse(bag, out.mcap)`` with the default configuration (all three
     strategies), wall time of the call (opening the bag to the closed, fsync'ed output).
 
-The best of each is kept. Targets: frames / time(b) >= 200 frames/s on one core (20x the
+The best of each is kept. Targets (issue 22): frames / time(b) >= 250 frames/s on one core for
+the zstd MCAP and >= 400 frames/s for the ROS 1 bag (:data:`TARGET_FPS`; 25x and 40x the
 sensor's real time) and, for the zstd MCAP, time(b) / time(a) <= 3, judged on wall time; the
 same figures in CPU time of the child are the cross-check on a shared machine (other work
 holding the CPU inflates wall time, not CPU time; ``cpu_share`` = CPU / wall of the fastest
@@ -34,8 +35,12 @@ written with scanfusion's writer (ROS 1 ``.bag``: rosbags' rosbag1 writer, uncom
 ``.mcap``: zstd) into a temporary directory under /tmp that is removed afterwards. The child
 also samples its current RSS and anonymous RSS (RssAnon: the heap, without the mapped
 libraries) every ``sample_every`` frames, so growth within one run is visible too. Target:
-peak(long) <= 1.1 x peak(short). Skipped, with the reason, when the temporary directory has
-less than 10 GB free.
+peak(long) <= 1.1 x peak(short). The same two bags are then fused with ``--jobs 2`` (issue 22:
+the workers read the bag themselves) by a child that is not pinned: its own peak (VmHWM, read at
+the end) and the sum over its workers of theirs (:class:`WorkerPeaks`: each worker's VmHWM read
+from /proc every 50 ms while it runs; GNU time's figure would be the largest of the processes,
+not a sum) are each flat when the long bag's is within 10 % of the short bag's. Skipped, with
+the reason, when the temporary directory has less than 10 GB free.
 
     python bench/bench_fuse.py [--quick]
 """
@@ -59,7 +64,8 @@ from typing import Any
 SCENARIO = "corridor"
 #: Seconds into the scenario where the simulated window starts (the robot is driving by then).
 START_S = 10.0
-TARGET_FPS = 200.0
+#: frames/s of the whole fuse on one core, per input format (issue 22's targets)
+TARGET_FPS: dict[str, float] = {"mcap": 250.0, "bag": 400.0}
 TARGET_READ_RATIO = 3.0
 TARGET_MEM_GROWTH = 0.10
 MIN_FREE_BYTES = 10 * 10**9
@@ -213,8 +219,77 @@ def _child_speed(bag: Path, out: Path, repeats: int) -> dict[str, Any]:
             "fuse_cpu_s": fuse_cpu, "best": results[best], "output_bytes": _size(out)}
 
 
-def _child_memory(bag: Path, out: Path, sample_every: int) -> dict[str, Any]:
+def _descendants(pid: int) -> list[int]:
+    """The processes below ``pid`` (children, theirs, ...), from /proc/PID/task/*/children."""
+    out: list[int] = []
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            tasks = os.listdir(f"/proc/{p}/task")
+        except OSError:
+            continue
+        for t in tasks:
+            try:
+                with open(f"/proc/{p}/task/{t}/children", encoding="ascii") as f:
+                    kids = [int(x) for x in f.read().split()]
+            except (OSError, ValueError):
+                continue
+            out += kids
+            todo += kids
+    return out
+
+
+def _status_kib(pid: int, key: str) -> int:
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith(key):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+class WorkerPeaks:
+    """Samples the peak RSS (VmHWM, the kernel's own figure per process) of every process
+    below this one every ``every_s`` seconds in a thread; :attr:`peaks` (pid -> bytes) keeps the
+    last figure read of each, so a worker's growth in its last ``every_s`` before it exits is
+    missed."""
+
+    def __init__(self, every_s: float = 0.05) -> None:
+        import threading
+
+        self.every_s = every_s
+        self.peaks: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+
+    def _loop(self) -> None:
+        me = os.getpid()
+        while not self._stop.wait(self.every_s):
+            for pid in _descendants(me):
+                kib = _status_kib(pid, "VmHWM:")
+                if kib:
+                    self.peaks[pid] = max(self.peaks.get(pid, 0), kib * 1024)
+
+    def __enter__(self) -> WorkerPeaks:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
+def _child_memory(bag: Path, out: Path, sample_every: int, jobs: int = 1) -> dict[str, Any]:
     from scanfusion_cli.pipeline import fuse
+
+    forced: list[str] = []
+    if jobs > 1:
+        import bench_jobs
+
+        forced = bench_jobs.force_workers()  # the --quick bags are below the small-bag rule
 
     samples: list[tuple[int, int]] = []
     anon: list[tuple[int, int]] = []
@@ -229,11 +304,15 @@ def _child_memory(bag: Path, out: Path, sample_every: int) -> dict[str, Any]:
     anon_imports = _anon_now()
     peak_imports = _vmhwm()
     t0 = time.perf_counter()
-    res = fuse(bag, out, force=True, progress=progress)
+    with WorkerPeaks() as peaks:
+        res = fuse(bag, out, force=True, progress=progress, jobs=jobs)
     wall = time.perf_counter() - t0
     return {"rss_after_imports": rss_imports, "peak_after_imports": peak_imports,
             "anon_after_imports": anon_imports, "rss_samples": samples, "anon_samples": anon,
-            "wall_s": wall, "result": _result_dict(res),
+            "wall_s": wall, "result": _result_dict(res), "jobs": jobs,
+            "jobs_used": res.timing.jobs, "forced": forced,
+            "worker_peaks_bytes": sorted(peaks.peaks.values()),
+            "workers_peak_sum_bytes": sum(peaks.peaks.values()),
             "ru_maxrss_self": _maxrss_bytes(resource.getrusage(resource.RUSAGE_SELF))}
 
 
@@ -357,7 +436,7 @@ def run_speed(frames: int = 300, formats: tuple[str, ...] = ("mcap", "bag"), rep
               cpu: int | None = 0) -> dict[str, Any]:
     """Whole-fuse speed per input format (see the module doc)."""
     out: dict[str, Any] = {"scenario": SCENARIO, "start_s": START_S, "frames": frames,
-                           "repeats": repeats, "cpu": cpu, "target_fps": TARGET_FPS,
+                           "repeats": repeats, "cpu": cpu, "target_fps": dict(TARGET_FPS),
                            "target_read_ratio": TARGET_READ_RATIO, "formats": {}}
     with tempfile.TemporaryDirectory(prefix="bench_fuse_", dir=_tmp_parent()) as tmp:
         for fmt in formats:
@@ -370,10 +449,11 @@ def run_speed(frames: int = 300, formats: tuple[str, ...] = ("mcap", "bag"), rep
             n = data["best"]["frames"]
             out["formats"][fmt] = {
                 "label": LABEL[fmt], "bag": info, **data, "peak_rss_bytes": peak["bytes"],
+                "target_fps": TARGET_FPS[fmt],
                 "bare_best_s": a, "fuse_best_s": b, "fuse_fps": n / b, "bare_fps": n / a,
                 "ratio": b / a, "fuse_cpu_fps": n / cb, "ratio_cpu": cb / ca,
                 "cpu_share": cb / b,
-                "fps_ok": n / b >= TARGET_FPS, "ratio_ok": b / a <= TARGET_READ_RATIO,
+                "fps_ok": n / b >= TARGET_FPS[fmt], "ratio_ok": b / a <= TARGET_READ_RATIO,
             }
             bag.unlink()
     return out
@@ -392,10 +472,12 @@ def profile_fuse(frames: int = 100, fmt: str = "mcap", top: int = 15,
 
 def run_memory(short: int = 600, long: int = 6000, formats: tuple[str, ...] = ("bag", "mcap"),
                template_frames: int = 20, cpu: int | None = 0,
-               sample_every: int | None = None) -> dict[str, Any]:
-    """Peak RSS of a fuse child on a short and a long bag, per format (see the module doc)."""
+               sample_every: int | None = None,
+               jobs: tuple[int, ...] = (1, 2)) -> dict[str, Any]:
+    """Peak RSS of a fuse child on a short and a long bag, per format (see the module doc);
+    with each N > 1 of ``jobs`` too: the main process's peak and the sum of its workers'."""
     every = sample_every or max(long // 30, 1)
-    out: dict[str, Any] = {"short_frames": short, "long_frames": long,
+    out: dict[str, Any] = {"short_frames": short, "long_frames": long, "jobs": list(jobs),
                            "template_frames": template_frames, "target_growth": TARGET_MEM_GROWTH,
                            "sample_every": every, "formats": {}, "skipped": None}
     with tempfile.TemporaryDirectory(prefix="bench_fuse_mem_", dir=_tmp_parent()) as tmp:
@@ -413,18 +495,31 @@ def run_memory(short: int = 600, long: int = 6000, formats: tuple[str, ...] = ("
             for key, n in (("short", short), ("long", long)):
                 bag = Path(tmp) / f"{key}{SUFFIX[fmt]}"
                 info = repeated_bag(template, bag, n)
-                data, peak = _spawn(["memory", str(bag), str(Path(tmp) / "fused.mcap"),
-                                     "--sample-every", str(every if key == "long"
-                                                           else max(n // 30, 1))], cpu)
+                each = str(every if key == "long" else max(n // 30, 1))
+                fused = str(Path(tmp) / "fused.mcap")
+                data, peak = _spawn(["memory", str(bag), fused, "--sample-every", each], cpu)
                 row[key] = {"bag": info, **data, "peak_rss_bytes": peak["bytes"],
                             "peak_how": peak["how"],
                             "fps": data["result"]["frames"] / data["wall_s"]}
+                for j in jobs[1:]:  # not pinned: the workers take the other cores
+                    data, _ = _spawn(["memory", str(bag), fused, "--sample-every", each,
+                                      "--jobs", str(j)], None)
+                    row[f"{key}_jobs{j}"] = {**data, "main_peak_bytes": data["vmhwm_bytes"],
+                                             "fps": data["result"]["frames"] / data["wall_s"]}
                 bag.unlink()
                 (Path(tmp) / "fused.mcap").unlink(missing_ok=True)
             p_s, p_l = row["short"]["peak_rss_bytes"], row["long"]["peak_rss_bytes"]
             row["growth"] = p_l / p_s - 1.0
             row["ok"] = row["growth"] <= TARGET_MEM_GROWTH
             row["slope_mib_per_1000"] = _slope(row["long"]["anon_samples"])
+            for j in jobs[1:]:
+                s_, l_ = row[f"short_jobs{j}"], row[f"long_jobs{j}"]
+                g_main = l_["main_peak_bytes"] / s_["main_peak_bytes"] - 1.0
+                g_work = (l_["workers_peak_sum_bytes"] / s_["workers_peak_sum_bytes"] - 1.0
+                          if s_["workers_peak_sum_bytes"] else None)
+                row[f"jobs{j}"] = {"growth_main": g_main, "growth_workers": g_work,
+                                   "ok": g_main <= TARGET_MEM_GROWTH and g_work is not None
+                                   and g_work <= TARGET_MEM_GROWTH}
             out["formats"][fmt] = row
     return out
 
@@ -460,12 +555,13 @@ def _child_main(argv: list[str]) -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--sample-every", type=int, default=100)
     p.add_argument("--top", type=int, default=15)
+    p.add_argument("--jobs", type=int, default=1)
     a = p.parse_args(argv)
     affinity = pin(a.cpu)
     if a.what == "speed":
         data = _child_speed(a.bag, a.out, a.repeats)
     elif a.what == "memory":
-        data = _child_memory(a.bag, a.out, a.sample_every)
+        data = _child_memory(a.bag, a.out, a.sample_every, a.jobs)
     else:
         data = _child_profile(a.bag, a.out, a.top)
     data["affinity"] = affinity

@@ -9,7 +9,13 @@ Sections (``--only`` takes a comma-separated subset of these names):
 - ``over``:    bench_over.run   — ``simulate --over`` (smoke over a recording) frames/s;
 - ``odometry``: bench_odometry.run — ``odometry`` scans/s per topic (720 beams, kiss-icp);
 - ``fuse``:    bench_fuse.run_speed  — the whole ``fuse`` vs a bare read of the same bag;
-- ``memory``:  bench_fuse.run_memory — peak RSS of fuse on a 1-minute vs a 10-minute bag.
+- ``bounds``:  bench_bounds.run — the floors under the ``fuse`` figures (zstd, memory bandwidth,
+  the CDR walk, the writer) and what bounds each stage;
+- ``latency``: ``scanfusion fuse`` of a one-frame bag, a new process each time;
+- ``jobs``:    bench_jobs.run — ``fuse --jobs 1, 2, 3`` (all CPUs), and the Amdahl table;
+- ``scale``:   bench_scale.run — a sweep on a dask cluster of 1 and 2 workers;
+- ``memory``:  bench_fuse.run_memory — peak RSS of fuse on a 1-minute vs a 10-minute bag, with
+  ``--jobs 1`` and ``--jobs 2``.
 
 The process pins itself to one CPU (``--cpu``, default 0) and sets OMP_NUM_THREADS=1 before
 numpy is imported, so every in-process figure is a one-core figure; the fuse and memory
@@ -17,12 +23,18 @@ children pin themselves to the same CPU. The machine is assumed noisy: each benc
 interleaves its repetitions and keeps the best, and targets are ratios within this run or
 frames/s on one core. A missed target is reported as MISS; for a MISS of the fuse or fusion
 targets a cProfile of the code in question is added to the section. A section that crashes is
-reported as ERROR and the exit status is 1; a MISS does not change the exit status.
+reported as ERROR and the exit status is 1; a MISS does not change the exit status. A check
+that is not a speed target (the outputs of ``--jobs N`` against ``--jobs 1``) is PASS or FAIL.
 
     .venv/bin/python bench/run_bench.py --out bench/RESULTS.md            # `make bench`
     .venv/bin/python bench/run_bench.py --out /tmp/R.md --quick           # smoke run
     .venv/bin/python bench/run_bench.py --out /tmp/R.md --only fusion,sim
     .venv/bin/python bench/run_bench.py --render bench/results.json      # rewrite RESULTS.md
+    .venv/bin/python bench/run_bench.py --only jobs,fuse --keep bench/results.json
+
+``--keep JSON`` runs the ``--only`` sections and takes every other section of a saved
+results.json as it is (its figures, verdicts and the notes of that run), adding a note of what
+was kept from which run; without it a partial run's report holds only what it ran.
 
 The report is rendered from the figures alone (``render(doc)``), so ``--render`` rewrites it from
 a saved results.json without running anything (after a change to the report's text).
@@ -45,6 +57,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 import traceback  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from functools import partial  # noqa: E402
 from importlib import metadata  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
@@ -53,18 +66,19 @@ BENCH = Path(__file__).resolve().parent
 ROOT = BENCH.parent
 sys.path.insert(0, str(BENCH))
 
-SECTIONS = ("reader", "extract", "fusion", "sim", "over", "odometry", "fuse", "latency", "jobs",
-            "scale", "memory")
+SECTIONS = ("reader", "extract", "fusion", "sim", "over", "odometry", "fuse", "bounds",
+            "latency", "jobs", "scale", "memory")
 TITLES = {"reader": "Reader", "extract": "Extraction", "fusion": "Fusion",
           "sim": "Simulator", "over": "Smoke over a recording",
           "odometry": "Odometry (kiss-icp)", "fuse": "Whole fuse",
+          "bounds": "What bounds the one-core figures",
           "latency": "One-frame latency",
           "jobs": "fuse --jobs", "scale": "Cluster scaling", "memory": "Streaming memory"}
 READ_TARGET = 1.2
 EXTRACT_TARGET_MS = 1.0  # the benchmark frame
 EXTRACT_CORRIDOR_TARGET_MS = 2.0  # the simulated corridor frames
 LATENCY_TARGET_S = 1.0  # `scanfusion fuse` of a one-frame bag, warm cache
-JOBS_TARGET = 1.7  # --jobs 2 over --jobs 1 on this 2-core machine
+JOBS_TARGET = 1.7  # --jobs 2 over --jobs 1 on this 2-core machine (issue 22: both formats)
 #: "grid-based within a few times the others": read as <= 5x each of the other strategies.
 GRID_FEW_TIMES = 5.0
 PROFILE_TOP = 12
@@ -79,10 +93,11 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
         "over": {"n_frames": 40},
         "odometry": {"n_frames": 300},
         "fuse": {"frames": 300, "repeats": 3},
-        "memory": {"short": 600, "long": 6000},
+        "memory": {"short": 600, "long": 6000, "jobs": (1, 2)},
         "profile": {"frames": 100},
         "latency": {"repeats": 5},
-        "jobs": {"frames": 600, "jobs": 2},
+        "bounds": {"frames": 300, "repeats": 5},
+        "jobs": {"frames": 600, "jobs": (1, 2, 3), "repeats": 3},
         "scale": {"tasks": 8},
     },
     "quick": {
@@ -93,10 +108,11 @@ SIZES: dict[str, dict[str, dict[str, Any]]] = {
         "over": {"n_frames": 3},
         "odometry": {"n_frames": 30},
         "fuse": {"frames": 50, "repeats": 2},
-        "memory": {"short": 60, "long": 600},
+        "memory": {"short": 60, "long": 600, "jobs": (1, 2)},
         "profile": {"frames": 20},
         "latency": {"repeats": 2},
-        "jobs": {"frames": 60, "jobs": 2},
+        "bounds": {"frames": 30, "repeats": 2},
+        "jobs": {"frames": 60, "jobs": (1, 2, 3), "repeats": 1},
         "scale": {"tasks": 2},
     },
 }
@@ -263,23 +279,19 @@ def _all_cpus() -> Any:
 def run_jobs(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
     import bench_jobs
 
-    had = _all_cpus()
+    had = _all_cpus()  # the children are not pinned either
     try:
-        out = {"frames": sz["frames"], "jobs": sz["jobs"], "formats": {}}
-        for fmt, suffix in (("mcap", ".mcap"), ("bag", ".bag")):
-            import tempfile
-
-            from scanfusion_cli.sim.simulate import simulate
-
-            with tempfile.TemporaryDirectory(prefix="bench_jobs_") as tmp:
-                bag = Path(tmp) / f"corridor{suffix}"
-                simulate("corridor", bag, frames=sz["frames"], seed=1, start_s=10.0,
-                         force=True)
-                out["formats"][fmt] = bench_jobs.bench_jobs(bag, jobs=sz["jobs"], workdir=tmp)
+        return bench_jobs.run(frames=sz["frames"], jobs=tuple(sz["jobs"]),
+                              repeats=sz["repeats"])
     finally:
         if had is not None:
             os.sched_setaffinity(0, had)
-    return out
+
+
+def run_bounds(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
+    import bench_bounds
+
+    return bench_bounds.run(**sz)
 
 
 def run_scale(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
@@ -290,8 +302,8 @@ def run_scale(sz: dict[str, Any], cpu: int | None) -> dict[str, Any]:
 
 RUNNERS: dict[str, Callable[[dict[str, Any], int | None], dict[str, Any]]] = {
     "reader": run_reader, "extract": run_extract, "fusion": run_fusion, "sim": run_sim,
-    "over": run_over, "odometry": run_odometry, "fuse": run_fuse, "latency": run_latency,
-    "jobs": run_jobs,
+    "over": run_over, "odometry": run_odometry, "fuse": run_fuse, "bounds": run_bounds,
+    "latency": run_latency, "jobs": run_jobs,
     "scale": run_scale, "memory": run_memory,
 }
 
@@ -318,8 +330,14 @@ def profile_gridbased(repeats: int) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------------------ verdicts
-def verdict(ok: bool | None) -> str:
-    return "n/a" if ok is None else ("PASS" if ok else "MISS")
+def verdict(ok: bool | None, check: bool = False) -> str:
+    """PASS / MISS of a target (``check``: PASS / FAIL of a correctness check); n/a for None."""
+    return "n/a" if ok is None else ("PASS" if ok else ("FAIL" if check else "MISS"))
+
+
+def tverdict(t: dict[str, Any]) -> str:
+    """The verdict of a target row of :func:`judge`."""
+    return verdict(t["ok"], bool(t.get("check")))
 
 
 def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
@@ -351,12 +369,7 @@ def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
                  "ok": res["best_s"] <= res["target_s"],
                  "measured": f"{res['best_s']:.2f} s (best of {len(res['times_s'])})"}]
     if name == "jobs":
-        n = res["jobs"]
-        return [{"target": f"{fmt}: --jobs {n} >= {JOBS_TARGET:g}x --jobs 1 (output identical)",
-                 "ok": r["speedup"] >= JOBS_TARGET,
-                 "measured": f"{r['speedup']:.2f}x ({r['jobs_1']['frames_per_s']:.0f} -> "
-                             f"{r['jobs_' + str(n)]['frames_per_s']:.0f} frames/s)"}
-                for fmt, r in res["formats"].items()]
+        return judge_jobs(res)
     if name == "scale":
         if res["ratio"] is None:
             return [{"target": f"2 dask workers >= {res['target_ratio']:g}x 1", "ok": None,
@@ -398,7 +411,8 @@ def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
     if name == "fuse":
         out = []
         for r in res["formats"].values():
-            out.append({"target": f"{r['label']}: >= {res['target_fps']:g} frames/s on one core",
+            fps = r.get("target_fps", res["target_fps"])  # per format since issue 22
+            out.append({"target": f"{r['label']}: >= {fps:g} frames/s on one core",
                         "ok": r["fps_ok"],
                         "measured": f"{r['fuse_fps']:.0f} frames/s (in CPU time "
                                     f"{r['fuse_cpu_fps']:.0f})"})
@@ -409,13 +423,59 @@ def judge(name: str, res: dict[str, Any]) -> list[dict[str, Any]]:
                         "measured": f"{r['ratio']:.1f}x (in CPU time {r['ratio_cpu']:.1f}x)"})
         return out
     if name == "memory":
-        tgt = (f"peak RSS of the {res['long_frames']}-frame bag within "
-               f"{100 * res['target_growth']:.0f} % of the {res['short_frames']}-frame bag's")
-        if res.get("skipped"):
-            return [{"target": tgt, "ok": None, "measured": f"skipped: {res['skipped']}"}]
-        return [{"target": f"{r['label']}: {tgt}", "ok": r["ok"],
-                 "measured": f"{100 * r['growth']:+.1f} %"} for r in res["formats"].values()]
+        return judge_memory(res)
+    if name == "bounds":
+        z = res["zstd"]
+        return [{"target": "the floors on this machine (measured, no target)", "ok": None,
+                 "measured": f"zstd {z['zstd_mb_per_s']:.0f} MB/s = "
+                             f"{res['zstd_ms_per_frame']:.2f} ms/frame; memory copy "
+                             f"{res['memory']['copy_gb_per_s']:.1f} GB/s = "
+                             f"{res['memory_ms_per_frame']:.3f} ms/frame; the CDR walk "
+                             f"{res['walks']['cdr']['rosbags_ms']:.3f} ms; the MCAP writer "
+                             f"{res['writer']['mcap']['ms_per_frame']:.2f} ms/frame"}]
     raise KeyError(name)
+
+
+def judge_jobs(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """The targets of the jobs section: the speedup, and the outputs as a check."""
+    out = []
+    for r in res["formats"].values():
+        bj = r["by_jobs"]
+        if "2" in bj:
+            out.append({"target": f"{r['label']}: --jobs 2 >= {JOBS_TARGET:g}x --jobs 1",
+                        "ok": bj["2"]["ratio"] >= JOBS_TARGET,
+                        "measured": f"{bj['2']['ratio']:.2f}x ({bj['1']['frames_per_s']:.0f}"
+                                    f" -> {bj['2']['frames_per_s']:.0f} frames/s)"})
+        others = [j for j in bj if j != "1"]
+        bad = [j for j in others if not bj[j]["identical"]]
+        out.append({"target": f"{r['label']}: every output of --jobs "
+                              f"{', '.join(others)} byte-identical to --jobs 1's",
+                    "ok": not bad, "check": True,
+                    "measured": f"differs: --jobs {', '.join(bad)}" if bad else
+                                f"identical ({r['repeats']} runs each)"})
+    return out
+
+
+def judge_memory(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """The targets of the memory section (--jobs 1, and each N > 1)."""
+    tgt = (f"peak RSS of the {res['long_frames']}-frame bag within "
+           f"{100 * res['target_growth']:.0f} % of the {res['short_frames']}-frame bag's")
+    if res.get("skipped"):
+        return [{"target": tgt, "ok": None, "measured": f"skipped: {res['skipped']}"}]
+    out = []
+    for r in res["formats"].values():
+        out.append({"target": f"{r['label']}: {tgt}", "ok": r["ok"],
+                    "measured": f"{100 * r['growth']:+.1f} %"})
+        for j in res.get("jobs", [1])[1:]:
+            g = r[f"jobs{j}"]
+            gw = g["growth_workers"]
+            out.append({"target": f"{r['label']}, --jobs {j}: {tgt}, for the main process "
+                                  f"and for the sum over its workers",
+                        "ok": g["ok"],
+                        "measured": f"main {100 * g['growth_main']:+.1f} %, workers "
+                                    + ("n/a (no worker seen)" if gw is None
+                                       else f"{100 * gw:+.1f} %")})
+    return out
 
 
 # ------------------------------------------------------------------------------ markdown
@@ -621,6 +681,98 @@ def md_fuse(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
     return lines
 
 
+def md_bounds(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    z, mem, wk, wr = res["zstd"], res["memory"], res["walks"], res["writer"]
+    cdr, r1 = wk["cdr"], wk["ros1"]
+    lines = [f"The floors under the one-core `fuse` figures, measured on this machine "
+             f"(bench/bench_bounds.py, one core, best of {res['repeats']}) on the bench bag of "
+             f"the fuse section ({res['frames']} corridor frames, a zstd MCAP of "
+             f"{res['bag']['size_bytes'] / 1e6:.0f} MB):", "",
+             "| floor | measured | per frame |", "|---|---:|---:|",
+             f"| zstd decompression of the MCAP's {z['chunks']} chunks (mcap's StreamReader, "
+             f"`zstandard.decompress` {z['zstandard']}; {z['compressed_bytes'] / 1e6:.1f} -> "
+             f"{z['uncompressed_bytes'] / 1e6:.1f} MB) | {z['zstd_mb_per_s']:.0f} MB/s of "
+             f"output | {res['zstd_ms_per_frame']:.2f} ms for the frame's "
+             f"{res['zstd_bytes_per_frame'] / 1e3:.0f} KB (the cloud alone "
+             f"{res['zstd_cloud_ms_per_frame']:.2f} ms) |",
+             f"| CRC-32 of the uncompressed chunks (zlib, every reader checks it) | "
+             f"{z['crc_mb_per_s']:.0f} MB/s | {res['crc_ms_per_frame']:.2f} ms |",
+             f"| memory bandwidth: numpy copy of a {mem['bytes'] / 2**20:.0f} MB array | "
+             f"{mem['copy_gb_per_s']:.1f} GB/s copied | {res['memory_ms_per_frame']:.3f} ms: the "
+             f"cloud's {cdr['cloud_bytes'] / 1e3:.0f} KB read once and written once |",
+             f"| the CDR walk: rosbags `deserialize_cdr` of one {cdr['points']:,}-point "
+             f"PointCloud2 ({cdr['message_bytes'] / 1e3:.0f} KB) vs a numpy view of its data | "
+             f"{cdr['rosbags_ms']:.4f} ms vs {cdr['view_ms']:.4f} ms | the same |",
+             f"| the ROS 1 walk: `deserialize_ros1` of the same cloud vs a numpy view | "
+             f"{r1['rosbags_ms']:.4f} ms vs {r1['view_ms']:.4f} ms | the same |"]
+    for fmt, label in (("mcap", "MCAP (zstd)"), ("bag", "ROS 1 (uncompressed)")):
+        w = wr[fmt]
+        lines.append(f"| the writer, {label}: `open_writer` + `put` of one frame's "
+                     f"{w['scans_per_frame']:.1f} scans and {w['others_per_frame']:.1f} "
+                     f"passed-through messages, pre-encoded ({w['bytes_per_frame'] / 1e3:.0f} "
+                     f"KB), open to fsync'ed close | {w['put_s']:.3f} s for {w['frames']} frames "
+                     f"| {w['ms_per_frame']:.2f} ms |")
+    fz = all_res.get("fuse")
+    if fz and "formats" in fz:
+        for fmt, r in fz["formats"].items():
+            lines += ["", *bounds_table(fmt, r, res)]
+    else:
+        lines += ["", "(The table of what bounds each figure needs the fuse section's stages: "
+                  "not in this run.)"]
+    return lines
+
+
+def _floors(fmt: str, b: dict[str, Any]) -> dict[str, tuple[float | None, str]]:
+    """stage -> (floor ms/frame, what sets it) for the fuse figures of input ``fmt``."""
+    cdr, r1, mem = b["walks"]["cdr"], b["walks"]["ros1"], b["memory_ms_per_frame"]
+    walk = cdr if fmt == "mcap" else r1
+    w = b["writer"]["mcap"]["ms_per_frame"]  # the fuse section writes an MCAP
+    if fmt == "mcap":
+        read = (b["zstd_ms_per_frame"] + b["crc_ms_per_frame"] + cdr["rosbags_ms"],
+                f"zstd: the frame's {b['zstd_bytes_per_frame'] / 1e3:.0f} KB at "
+                f"{b['zstd']['zstd_mb_per_s']:.0f} MB/s ({b['zstd_ms_per_frame']:.2f}), their "
+                f"CRC-32 ({b['crc_ms_per_frame']:.2f}), the CDR walk ({cdr['rosbags_ms']:.3f})")
+    else:
+        read = (mem + r1["rosbags_ms"],
+                f"memory bandwidth: the file's cloud bytes copied once ({mem:.3f}), the ROS 1 "
+                f"walk ({r1['rosbags_ms']:.3f}); uncompressed, no zstd")
+    return {
+        "read": read,
+        "decode": (walk["view_ms"], "a numpy view of the cloud's data (no copy)"),
+        "extract": (mem, "memory bandwidth: the cloud's bytes read once and written once "
+                         "(the kernels are compute, far above it)"),
+        "write": (w, f"the writer itself: put of the pre-encoded bytes ({w:.2f}; mcap's "
+                     f"records, zstd, fsync); the rest is serialising the scans"),
+    }
+
+
+def bounds_table(fmt: str, r: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """'What bounds each figure' for one input of the fuse section."""
+    best = r["best"]
+    n = best["frames"]
+    st = best["stage_seconds"]
+    floors = _floors(fmt, b)
+    lines = [f"What bounds each figure, one core, {r['label']} (the fuse section's fastest run: "
+             f"{r['fuse_fps']:.0f} frames/s = {1e3 / r['fuse_fps']:.2f} ms/frame):", "",
+             "| stage | ms/frame measured | floor ms/frame | what sets the floor |",
+             "|---|---:|---:|---|"]
+    total_floor = 0.0
+    for k, v in sorted(st.items(), key=lambda kv: kv[1], reverse=True):
+        fl, why = floors.get(k, (None, "none physical: compute on kilobytes a frame (720-beam "
+                                       "scans)" if k.startswith(("fuse:", "radar")) else
+                                 "not measured"))
+        total_floor += fl or 0.0
+        lines.append(f"| {k} | {1e3 * v / n:.2f} | {'-' if fl is None else f'{fl:.3f}'} | "
+                     f"{why} |")
+    other = r["fuse_best_s"] - sum(st.values())
+    lines.append(f"| (outside the stages: open, pairing, close) | {1e3 * other / n:.2f} | - | "
+                 f"- |")
+    lines.append(f"| **whole fuse** | {1e3 / r['fuse_fps']:.2f} | {total_floor:.2f} | the sum "
+                 f"of the floors: {1e3 / total_floor if total_floor else float('inf'):.0f} "
+                 f"frames/s were every stage at its floor |")
+    return lines
+
+
 def md_latency(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
     return [f"`scanfusion fuse one.mcap -o out.mcap --force` (the console script, a new process "
             f"each time: interpreter start, imports, open, one 28,800-point corridor frame, "
@@ -629,18 +781,86 @@ def md_latency(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
 
 
 def md_jobs(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
-    n = res["jobs"]
-    lines = [f"`fuse` of {res['frames']} simulated corridor frames with `--jobs 1` and "
-             f"`--jobs {n}` in one run (bench/bench_jobs.py; all CPUs; the outputs are "
-             f"compared byte for byte), after a warm-up:", "",
-             "| input | jobs | frames/s | wall (s) | main CPU ms/frame | workers CPU ms/frame |",
-             "|---|---:|---:|---:|---:|---:|"]
-    for fmt, r in res["formats"].items():
-        for key in ("jobs_1", f"jobs_{n}"):
-            x = r[key]
-            lines.append(f"| {fmt} | {x['jobs']} | {x['frames_per_s']:.0f} | {x['wall_s']:.2f} "
-                         f"| {x['main_cpu_ms_per_frame']:.2f} | "
-                         f"{x['worker_cpu_ms_per_frame']:.2f} |")
+    jl = ", ".join(str(j) for j in res["jobs_list"])
+    lines = [f"`fuse` of {res['frames']} simulated corridor frames (28,800-point clouds; output "
+             f"an MCAP, zstd) with `--jobs {jl}` (bench/bench_jobs.py): each run in a child "
+             f"process of its own, not pinned ({res['cpus']} CPUs), after an untimed fuse of "
+             f"the bag's first 0.5 s in that child; the N interleaved, best of "
+             f"{res['repeats']}. Main CPU: the child's own (`getrusage(RUSAGE_SELF)` around "
+             f"the call); workers' CPU: its reaped children's (`RUSAGE_CHILDREN`); both per "
+             f"frame of the bag. Every output is compared byte for byte with the first "
+             f"`--jobs 1` output.", "",
+             "| input | jobs | workers used | frames/s | wall (s) | ratio to --jobs 1 | main CPU "
+             "ms/frame | workers CPU ms/frame | output |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in res["formats"].values():
+        for j, x in r["by_jobs"].items():
+            lines.append(f"| {r['label']} | {j} | {x['jobs_used']} | {x['frames_per_s']:.0f} | "
+                         f"{x['wall_s']:.2f} | {x['ratio']:.2f}x | "
+                         f"{x['main_cpu_ms_per_frame']:.2f} | "
+                         f"{x['worker_cpu_ms_per_frame']:.2f} | "
+                         f"{'identical' if x['identical'] else '**FAIL**: differs'} |")
+    lines += md_amdahl(res)
+    return lines
+
+
+def md_amdahl(res: dict[str, Any]) -> list[str]:
+    """The Amdahl table of the jobs section (bench_jobs.amdahl of each format's --jobs 2 run)."""
+    import bench_jobs
+
+    rows = [(r["label"], r["amdahl"]) for r in res["formats"].values() if "amdahl" in r]
+    if not rows:
+        return []
+    cores = bench_jobs.AMDAHL_CORES
+    lines = ["", "### Amdahl: what more cores would give", "",
+             "CPU per frame of the fastest `--jobs 2` run, by stage (wall seconds of each "
+             "stage per frame, in the process that ran it; `RunResult.timing`: "
+             "`main_stage_seconds` for the main process, `stage_seconds` minus those for the "
+             "workers) and in all (the measured CPU):", "",
+             "| input | process | stages (ms/frame) | CPU ms/frame |",
+             "|---|---|---|---:|"]
+    for label, a in rows:
+        for who, st, cpu in (("main", a["main_stages_ms"], a["main_ms"]),
+                             ("workers (all, per frame)", a["worker_stages_ms"],
+                              a["workers_ms"])):
+            parts = ", ".join(f"{k} {v:.2f}" for k, v in
+                              sorted(st.items(), key=lambda kv: kv[1], reverse=True))
+            lines.append(f"| {label} | {who} | {parts or '-'} | {cpu:.2f} |")
+    lines += ["", "Stage split from: " + "; ".join(f"{lb}: {a['split_from']}"
+                                                   for lb, a in rows) + ".", "",
+              "| input | main m | workers w | serial share s = m / (m + w) | "
+              + " | ".join(f"Amdahl {c} cores" for c in cores)
+              + " | bound by the main process (m + w) / m | --jobs 1 CPU c1 | c1 / (m + w) | "
+              "check, 2 cores: Amdahl x c1 / (m + w) vs measured |",
+              "|---|---:|---:|---:|" + "---:|" * len(cores) + "---:|---:|---:|---|"]
+    for r in res["formats"].values():
+        a = r.get("amdahl")
+        if not a:
+            continue
+        lines.append(f"| {r['label']} | {a['main_ms']:.2f} | {a['workers_ms']:.2f} | "
+                     f"{a['serial_share']:.3f} | "
+                     + " | ".join(f"{a['speedup'][str(c)]:.2f}x" for c in cores)
+                     + f" | {a['main_bound']:.1f}x | {a['one_process_ms']:.2f} | "
+                       f"{a['cpu_efficiency']:.2f} | {a['vs_jobs1']['2']:.2f}x vs "
+                       f"{r['by_jobs']['2']['ratio']:.2f}x |")
+    lines += ["",
+              "The model: with N cores the workers' CPU per frame w divides over N and the main "
+              "process's m does not, so the speedup over one process doing the same m + w is 1 / "
+              "(s + (1 - s) / N) with s = m / (m + w) (Amdahl); the main process alone caps it at"
+              " (m + w) / m = 1 / s whatever N. Against `--jobs 1` (the serial loop, c1 ms of CPU"
+              " a frame) each figure is times c1 / (m + w): CPU the parallel path spends beyond "
+              "the serial loop is lost whatever N. Assumptions: m per frame stays as measured (it"
+              " reads what it passes through, merges and writes: work per frame of the bag, not "
+              "per worker); w is spread evenly with no cost per extra worker (a worker's start "
+              "and the margin of the bag each reads twice are in w as measured with 2 workers, "
+              "and grow with N); disk, memory bandwidth and the page cache do not saturate; the "
+              "main process has a core of its own. It overlaps the workers (it writes while they "
+              "compute), so Amdahl's sum is the pessimistic reading and 1 / s the optimistic one."
+              " On this machine N = 2 is the check (last column).", "",
+              "To check it on a machine with more cores (its own `--jobs 2` run gives s, and "
+              "each measured ratio is printed beside the prediction):", "", "```",
+              ".venv/bin/python bench/bench_jobs.py --frames 600 --jobs 1,2,4,8,16 --repeats 3",
+              "```"]
     return lines
 
 
@@ -689,12 +909,40 @@ def md_memory(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
                      f"{_first(lg, 'anon_samples')} | "
                      f"{'n/a' if slope is None else f'{slope:+.2f}'} | {lg['fps']:.0f} | "
                      f"{lg['bag']['size_bytes'] / 1e9:.2f} | {verdict(r['ok'])} |")
+    return lines + md_memory_jobs(res)
+
+
+def md_memory_jobs(res: dict[str, Any]) -> list[str]:
+    """The --jobs N rows of the memory section (issue 22: the workers read the bag)."""
+    more = res.get("jobs", [1])[1:]
+    if not more:
+        return []
+    s, lg = res["short_frames"], res["long_frames"]
+    lines = ["", f"The same bags fused with `--jobs {', '.join(str(j) for j in more)}` by a child "
+             f"that is not pinned: the main process's peak (its VmHWM at the end) and the sum "
+             f"over its workers of theirs (each worker's VmHWM read from /proc every 50 ms "
+             f"while it runs):", "",
+             f"| input | jobs | workers seen | main peak {s} / {lg} frames (MiB) | growth | "
+             f"workers' peaks summed {s} / {lg} frames (MiB) | growth | fuse frames/s (long) "
+             f"| target |", "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+    for r in res["formats"].values():
+        for j in more:
+            a, b, g = r[f"short_jobs{j}"], r[f"long_jobs{j}"], r[f"jobs{j}"]
+            gw = g["growth_workers"]
+            lines.append(f"| {r['label']} | {j} | {len(b['worker_peaks_bytes'])} | "
+                         f"{_mib(a['main_peak_bytes'])} / {_mib(b['main_peak_bytes'])} | "
+                         f"{100 * g['growth_main']:+.1f} % | "
+                         f"{_mib(a['workers_peak_sum_bytes'])} / "
+                         f"{_mib(b['workers_peak_sum_bytes'])} | "
+                         + ("n/a" if gw is None else f"{100 * gw:+.1f} %")
+                         + f" | {b['fps']:.0f} | {verdict(g['ok'])} |")
     return lines
 
 
 MD: dict[str, Callable[[dict[str, Any], dict[str, Any]], list[str]]] = {
     "reader": md_reader, "extract": md_extract, "fusion": md_fusion, "sim": md_sim,
-    "over": md_over, "odometry": md_odometry, "fuse": md_fuse, "latency": md_latency,
+    "over": md_over, "odometry": md_odometry, "fuse": md_fuse, "bounds": md_bounds,
+    "latency": md_latency,
     "jobs": md_jobs, "scale": md_scale,
     "memory": md_memory,
 }
@@ -702,6 +950,8 @@ MD: dict[str, Callable[[dict[str, Any], dict[str, Any]], list[str]]] = {
 
 def overall(targets: list[dict[str, Any]]) -> str:
     oks = [t["ok"] for t in targets]
+    if any(t["ok"] is False and t.get("check") for t in targets):
+        return "FAIL"
     if any(o is False for o in oks):
         return "MISS"
     if all(o is None for o in oks):
@@ -732,7 +982,7 @@ def render(doc: dict[str, Any]) -> str:
             lines.append(f"- **{TITLES[name]}: ERROR** ({errors[name].splitlines()[-1]})")
             continue
         for t in verdicts[name]:
-            lines.append(f"- **{TITLES[name]}: {verdict(t['ok'])}** — {t['target']}: "
+            lines.append(f"- **{TITLES[name]}: {tverdict(t)}** — {t['target']}: "
                          f"{t['measured']}")
     m = meta["machine"]
     la0, la1 = meta["loadavg_start"], meta["loadavg_end"]
@@ -749,12 +999,15 @@ def render(doc: dict[str, Any]) -> str:
         f"- load average (1, 5, 15 min) at start {la0[0]:.2f}, {la0[1]:.2f}, {la0[2]:.2f}; "
         f"at end {la1[0]:.2f}, {la1[1]:.2f}, {la1[2]:.2f}",
         f"- wall time: {meta['wall_s']:.0f} s ("
-        + ", ".join(f"{n} {meta['section_s'][n]:.0f} s" for n in doc["sections"]) + ")",
+        + ", ".join(f"{n} {meta['section_s'][n]:.0f} s"
+                    + (" (kept)" if n in meta.get("kept", []) else "")
+                    for n in doc["sections"]) + ")",
         "- 1-min load average at the start of each section (other work on the machine): "
         + ", ".join(f"{n} {meta['section_load'][n]:.2f}" for n in doc["sections"]),
         *(f"- note: {n}" for n in meta.get("notes", [])),
     ]
     lines += before_after(res, BEFORE)
+    lines += before_after_22(res, BEFORE22)
     for name in doc["sections"]:
         lines += ["", f"## {TITLES[name]}", ""]
         if name in errors:
@@ -765,7 +1018,7 @@ def render(doc: dict[str, Any]) -> str:
         lines += [""]
         for t in verdicts[name]:
             lines.append(f"- Target: {t['target']}. Measured: {t['measured']}. "
-                         f"**{verdict(t['ok'])}**")
+                         f"**{tverdict(t)}**")
         lines += ["", f"**{TITLES[name]}: {overall(verdicts[name])}**"]
         if name == "fusion" and "profile_gridbased" in doc:
             p = doc["profile_gridbased"]
@@ -830,6 +1083,117 @@ def before_after(now: dict[str, Any], path: Path) -> list[str]:
     return out
 
 
+#: The figures before issue 22 (parallel runs that scale): bench/results.json as committed
+#: at ca07fba (the run of git d39481d, with the sections over and odometry of later runs).
+BEFORE22 = BENCH / "before22.json"
+
+
+def _jobs_row(res: dict[str, Any], fmt: str, n: int) -> dict[str, Any] | None:
+    """The --jobs n row of the jobs section (the layout of issue 22, or the one before)."""
+    f = res.get("jobs", {}).get("formats", {}).get(fmt)
+    if not f:
+        return None
+    if "by_jobs" in f:
+        got: dict[str, Any] | None = f["by_jobs"].get(str(n))
+        return got
+    row: dict[str, Any] | None = f.get(f"jobs_{n}")
+    if row is not None and n != 1:
+        row = {**row, "ratio": f["speedup"]}
+    return row
+
+
+def _get(row: dict[str, Any] | None, key: str) -> float | None:
+    return None if row is None or row.get(key) is None else float(row[key])
+
+
+def _jobs_get(res: dict[str, Any], fmt: str, key: str) -> float | None:
+    return _get(_jobs_row(res, fmt, 2), key)
+
+
+def _mem_growth(res: dict[str, Any], fmt: str) -> float | None:
+    f = res.get("memory", {}).get("formats", {}).get(fmt)
+    return None if not f else 100 * f["growth"]
+
+
+def before_after_22(now: dict[str, Any], path: Path) -> list[str]:
+    """Issue 22's figures of ``path`` (the results.json before it) next to this run's."""
+    if not path.is_file():
+        return []
+    doc = json.loads(path.read_text(encoding="utf-8"))
+    old, m = doc["results"], doc["meta"]
+    Get = Callable[[dict[str, Any]], float | None]
+    rows: list[tuple[str, Get, str, str]] = [
+        ("`--jobs 2` vs `--jobs 1`, 600-frame ROS 1 bag",
+         lambda r: _get(_jobs_row(r, "bag", 2), "ratio"), "{:.2f}x", f">= {JOBS_TARGET:g}x"),
+        ("`--jobs 2` vs `--jobs 1`, 600-frame zstd MCAP",
+         lambda r: _get(_jobs_row(r, "mcap", 2), "ratio"), "{:.2f}x", f">= {JOBS_TARGET:g}x"),
+        ("one core, 28,800-point zstd MCAP (frames/s)", lambda r: _fuse_fps(r, "mcap"),
+         "{:.0f}", ">= 250"),
+        ("one core, 28,800-point ROS 1 bag (frames/s)", lambda r: _fuse_fps(r, "bag"),
+         "{:.0f}", ">= 400"),
+        ("extraction, bench frame (ms)", lambda r: r.get("extract", {}).get("total_ms"),
+         "{:.2f}", f"<= {EXTRACT_TARGET_MS:g}"),
+        ("whole `fuse` / a bare read, zstd MCAP", lambda r: _fuse_ratio(r, "mcap"), "{:.1f}x",
+         "<= 3x"),
+        ("memory, 6000 vs 600 frames, ROS 1 bag (growth of the peak, %)",
+         lambda r: _mem_growth(r, "bag"), "{:+.1f}", "<= +10"),
+        ("memory, 6000 vs 600 frames, zstd MCAP (growth of the peak, %)",
+         lambda r: _mem_growth(r, "mcap"), "{:+.1f}", "<= +10"),
+    ]
+    for fmt, name in (("mcap", "zstd MCAP"), ("bag", "ROS 1 bag")):
+        for key, who in (("main_cpu_ms_per_frame", "main process"),
+                         ("worker_cpu_ms_per_frame", "workers")):
+            rows.append((f"`--jobs 2`, {name}: CPU of the {who} (ms/frame)",
+                         partial(_jobs_get, fmt=fmt, key=key), "{:.2f}", ""))
+    for stage in ("read", "write"):
+        rows.append((f"{stage} stage, one core, zstd MCAP (ms/frame)",
+                     partial(_stage_ms, fmt="mcap", stage=stage), "{:.2f}", ""))
+    out = ["", "## Before and after issue 22 (parallel runs that scale)", "",
+           f"Before: {path.name}, bench/results.json before issue 22 (the run of git "
+           f"{m['machine']['git']}, {m['date'][:10]}); after: this run.", "",
+           "| figure | before | after | target |", "|---|---:|---:|---|"]
+    for label, get, fmt, target in rows:
+        a, b = get(old), get(now)
+        if a is None and b is None:
+            continue
+        out.append(f"| {label} | {'-' if a is None else fmt.format(a)} | "
+                   f"{'-' if b is None else fmt.format(b)} | {target} |")
+    return out
+
+
+def keep_sections(doc: dict[str, Any], saved_path: Path) -> None:
+    """Take every section of the saved results.json that this run did not run (``--keep``)."""
+    saved = json.loads(saved_path.read_text(encoding="utf-8"))
+    ran = set(doc["sections"])
+    kept = [n for n in saved["sections"] if n not in ran and n in SECTIONS]
+    meta, old = doc["meta"], saved["meta"]
+    for n in kept:
+        res = saved["results"].get(n)
+        if res is not None:
+            doc["results"][n] = res
+            try:
+                doc["verdicts"][n] = judge(n, res)  # today's targets
+            except (KeyError, TypeError):
+                doc["verdicts"][n] = saved["verdicts"].get(n, [])
+        if n in saved["errors"]:
+            doc["errors"][n] = saved["errors"][n]
+        for key in ("section_s", "section_load", "sizes"):
+            if n in old.get(key, {}):
+                meta[key][n] = old[key][n]
+    doc["sections"] = [n for n in SECTIONS if n in ran or n in kept]
+    meta["kept"] = kept
+    # where each kept section was measured: the saved run, or the run it had kept it from
+    origin = {n: old.get("origin", {}).get(n, f"{old['date']} (git {old['machine']['git']})")
+              for n in kept}
+    meta["origin"] = origin
+    notes = [x for x in old.get("notes", []) if any(f"section {n} " in x for n in kept)]
+    for run_of in dict.fromkeys(origin.values()):
+        names = [n for n in kept if origin[n] == run_of]
+        notes.append(f"section{'s' if len(names) > 1 else ''} {', '.join(names)} kept from the "
+                     f"run of {run_of} (`--keep {saved_path.name}`), not run again")
+    meta["notes"] = [*meta.get("notes", []), *notes]
+
+
 # ---------------------------------------------------------------------------------- main
 def parse_only(text: str | None) -> tuple[str, ...]:
     if not text:
@@ -855,6 +1219,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=0, help="the CPU to pin to (default 0)")
     ap.add_argument("--no-profile", action="store_true",
                     help="do not profile the code behind a missed fuse/fusion target")
+    ap.add_argument("--keep", type=Path, default=None, metavar="JSON",
+                    help="take the sections not run from this saved results.json")
     ap.add_argument("--render", type=Path, default=None, metavar="JSON",
                     help="run nothing: write --out again from a saved results.json")
     args = ap.parse_args(argv)
@@ -899,10 +1265,12 @@ def main(argv: list[str] | None = None) -> int:
             print(doc["errors"][name], file=sys.stderr, flush=True)
         doc["meta"]["section_s"][name] = time.perf_counter() - t0
         for t in doc["verdicts"].get(name, []):
-            print(f"[run_bench]   {verdict(t['ok'])}: {t['target']}: {t['measured']}",
+            print(f"[run_bench]   {tverdict(t)}: {t['target']}: {t['measured']}",
                   flush=True)
     doc["meta"]["wall_s"] = time.perf_counter() - t_start
     doc["meta"]["loadavg_end"] = list(os.getloadavg())
+    if args.keep is not None:
+        keep_sections(doc, args.keep)
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     json_path.parent.mkdir(parents=True, exist_ok=True)
