@@ -232,8 +232,9 @@ def print_report(res: dict[str, Any]) -> None:
             a = r.get("amdahl")
             pred = ""
             if a and j != "1":
-                p = a["cpu_efficiency"] * predict(a["serial_share"], int(j))
-                pred = f"; Amdahl from --jobs 2: {p:.2f}x"
+                cores = min(int(j), res.get("cpus") or os.cpu_count() or 1)
+                p = a["cpu_efficiency"] * predict(a["serial_share"], cores)
+                pred = f"; Amdahl from --jobs 2 on {cores} cores: {p:.2f}x"
             print(f"  --jobs {j} ({x['jobs_used']} used): {x['frames']} frames in "
                   f"{x['wall_s']:.2f} s = {x['frames_per_s']:.1f} frames/s, "
                   f"{x['ratio']:.2f}x --jobs 1{pred}; CPU ms/frame main "
@@ -260,8 +261,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     jobs = tuple(int(j) for j in args.jobs.split(","))
     if args.bag is not None:
-        res = {"formats": {args.bag.name: {"label": str(args.bag), **bench_jobs(
-            args.bag, jobs=jobs, repeats=args.repeats)}}}
+        res = {"cpus": os.cpu_count(), "formats": {args.bag.name: {
+            "label": str(args.bag), **bench_jobs(args.bag, jobs=jobs, repeats=args.repeats)}}}
     else:
         res = run(args.frames, jobs, args.repeats, tuple(args.format.split(",")))
     if args.json:

@@ -821,7 +821,8 @@ def md_amdahl(res: dict[str, Any]) -> list[str]:
              "|---|---|---|---:|"]
     for label, a in rows:
         for who, st, cpu in (("main", a["main_stages_ms"], a["main_ms"]),
-                             ("workers (all, per frame)", a["worker_stages_ms"],
+                             ("workers (all of them, per frame of the bag)",
+                              a["worker_stages_ms"],
                               a["workers_ms"])):
             parts = ", ".join(f"{k} {v:.2f}" for k, v in
                               sorted(st.items(), key=lambda kv: kv[1], reverse=True))
