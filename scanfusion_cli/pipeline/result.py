@@ -224,7 +224,10 @@ class Timing:
 
     stage_seconds: Mapping[str, float] = field(default_factory=dict)  # wall s per stage
     wall_seconds: float = 0.0
-    jobs: int = 1  # worker processes used (1: all in this process)
+    jobs: int = 1  # processes that computed frames (1: all in this process)
+    #: wall s per stage spent in the main process (--jobs 1: all of them; with more, what the
+    #: main process itself did: merging and writing the pieces, and the frames it computed)
+    main_stage_seconds: Mapping[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, slots=True)

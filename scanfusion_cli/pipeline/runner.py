@@ -1,15 +1,14 @@
 """One run from its options to its result: :func:`run` plans it (topics, time window,
-passthrough), opens the bag and the writer, drives :class:`~.loop.FrameLoop` over the messages
-and handles signals."""
+passthrough, the output's format), opens the bag and the writer, and drives
+:class:`~.loop.FrameLoop` over the messages, in this process (:func:`run_serial`) or as pieces
+in worker processes (:mod:`.segments`, ``jobs`` > 1), and handles signals."""
 
 from __future__ import annotations
 
+import contextlib
 import json
-import pickle
 import time
-import warnings
-from collections.abc import Callable
-from dataclasses import replace
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -23,35 +22,29 @@ from scanfusion_cli.contract import (
     RADARS_METADATA,
     RUN_METADATA,
     SIM_METADATA,
-    TF_MESSAGE,
     TRUTH_PREFIX,
-    VELODYNE_SCAN,
 )
-from scanfusion_cli.pipeline.loop import EndEvent, FinalEvent, FrameLoop, RunPlan
+from scanfusion_cli.pipeline.loop import (
+    FrameLoop,
+    Output,
+    RunPlan,
+    drive,
+    final_pairing,
+    finish_stream,
+)
 from scanfusion_cli.pipeline.options import PipelineError, RunOptions
 from scanfusion_cli.pipeline.result import RunResult
 from scanfusion_cli.pipeline.work import OutputStyle
-from scanfusion_cli.pipeline.workers import (
-    Executor,
-    InlineExecutor,
-    ProcessExecutor,
-    WorkSpec,
-)
 from scanfusion_cli.signals import StopRequest
 
 Progress = Callable[[int, int], None]
-#: Workers are started only for bags of at least this many LiDAR frames per worker: starting
-#: one (a fresh interpreter importing numpy and the package) costs about the CPU of this many
-#: frames' virtual scans (measured: docs/design_numbers.md, bench/design_numbers.py).
-MIN_FRAMES_PER_WORKER = 100
-#: Writes waiting behind a job still running (a slow frame) before the reading waits too: what
-#: is held stays bounded whatever the other workers finish meanwhile.
-MAX_QUEUE = 256
 
 
 def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
-    """Check the options against the bag: topics, passthrough, window."""
+    """Check the options against the bag: topics, passthrough, window; the output's format
+    and style."""
     from scanfusion_cli.io import TopicError
+    from scanfusion_cli.io.writer import format_for
 
     given = opts.radar_topics if opts.fusing else ()
     try:
@@ -99,8 +92,10 @@ def plan_run(inp: Path, out: Path, opts: RunOptions, bag: Any) -> RunPlan:
         total = round(lidar.count * (end - start) / (dur + 1))
     scan_time = opts.config.extract.scan_time or lidar_period(bag, lidar.name, lidar.count)
     fixed_frame = _first_frame_id(bag, lidar.name) if radar is not None else None
+    e = opts.config.extract
+    style = OutputStyle(format_for(out, opts.fmt), bool(e.use_inf), float(e.inf_epsilon))
     return RunPlan(inp, out, opts, lidar, radar, passthrough, namespace, window, total,
-                   scan_time, fixed_frame, tuple(radars))
+                   scan_time, fixed_frame, tuple(radars), style)
 
 
 def _sim_record(inp: Path) -> dict[str, str] | None:
@@ -199,75 +194,94 @@ def _metadata(plan: RunPlan) -> dict[str, str]:
     }
 
 
-def output_style(plan: RunPlan, kind: str) -> OutputStyle:
-    """How the run writes its scans (format ``kind``)."""
-    e = plan.config.extract
-    return OutputStyle(kind, bool(e.use_inf), float(e.inf_epsilon))
-
-
-def _executor(plan: RunPlan, kind: str) -> Executor:
-    import multiprocessing
+@contextlib.contextmanager
+def open_output(plan: RunPlan, bag: Any) -> Iterator[Any]:
+    """The run's writer, its metadata and topics declared (atomic: io.outputs)."""
+    from scanfusion_cli.io import open_writer
 
     opts = plan.options
-    spec = WorkSpec(topic=plan.lidar.name,
-                    packets=plan.lidar.msgtype == VELODYNE_SCAN,
-                    lidar_model=opts.lidar_model,
-                    # scan_time 0 is the LiDAR's period (the stored config keeps the 0)
-                    extract=replace(plan.config.extract, scan_time=plan.scan_time),
-                    fusion=plan.config.fusion, algorithms=opts.algorithms,
-                    out=output_style(plan, kind),
-                    target_frame=plan.config.sync.target_frame)
-    workers = min(opts.jobs, plan.total // MIN_FRAMES_PER_WORKER)
-    if workers < 2 or multiprocessing.current_process().daemon:
-        return InlineExecutor(spec)  # (a daemon process may not start workers)
-    try:
-        filters = pickle.dumps(warnings.filters)
-    except Exception:  # an unpicklable filter: the workers keep Python's defaults
-        filters = b""
-    try:
-        return ProcessExecutor(replace(spec, warning_filters=filters), workers)
-    except OSError:  # no interpreter to start (an embedded Python), no fds left: one process
-        return InlineExecutor(spec)
+    with open_writer(plan.output, opts.fmt, force=opts.force, inputs=(plan.input,)) as writer:
+        # the copied topics keep the input's QoS profiles / ROS 1 headers (io.qos)
+        writer.use_profiles({t: p for t, p in bag.profiles().items()
+                             if t in plan.passthrough})
+        writer.metadata(RUN_METADATA, _metadata(plan))
+        sim = _sim_record(plan.input)  # carried through: metrics/map check --scenario by it
+        if sim is not None:
+            writer.metadata(SIM_METADATA, sim)
+        for topic in LIDAR_SCAN_TOPICS.values():
+            writer.add_topic(topic, LASER_SCAN)
+        if plan.radar:
+            writer.add_topic(RADAR_FIXED_TOPIC, LASER_SCAN)
+        for topic in plan.fused_topics:
+            writer.add_topic(topic, LASER_SCAN)
+        yield writer
 
 
 def run(inp: Path, out: Path, opts: RunOptions, progress: Progress | None = None,
         handle_signals: bool = True) -> RunResult:
-    """A whole run (see the package docstring for what it guarantees)."""
-    from scanfusion_cli.io import ReaderError, open_bag, open_writer
-    from scanfusion_cli.io.writer import format_for
+    """A whole run (see the package docstring for what it guarantees): in pieces on worker
+    processes where :func:`~.segments.plan_pieces` finds that pays, else in this process."""
+    from scanfusion_cli.io import open_bag
+    from scanfusion_cli.pipeline import segments
 
     t_start = time.perf_counter()
     with open_bag(inp, lidar_model=opts.lidar_model) as bag:
         plan = plan_run(inp, out, opts, bag)
-        kind = format_for(out, opts.fmt)
-        with open_writer(out, opts.fmt, force=opts.force, inputs=(inp,)) as writer, \
-                StopRequest(handle_signals) as stop:
-            # the copied topics keep the input's QoS profiles / ROS 1 headers (io.qos)
-            writer.use_profiles({t: p for t, p in bag.profiles().items()
-                                 if t in plan.passthrough})
-            writer.metadata(RUN_METADATA, _metadata(plan))
-            sim = _sim_record(inp)  # carried through: metrics/map check --scenario by it
-            if sim is not None:
-                writer.metadata(SIM_METADATA, sim)
-            for topic in LIDAR_SCAN_TOPICS.values():
-                writer.add_topic(topic, LASER_SCAN)
-            if plan.radar:
-                writer.add_topic(RADAR_FIXED_TOPIC, LASER_SCAN)
-            for topic in plan.fused_topics:
-                writer.add_topic(topic, LASER_SCAN)
-            ex = _executor(plan, kind)
+        pieces = segments.plan_pieces(plan, bag)
+        if pieces is not None:
             try:
-                loop = FrameLoop(plan, bag, writer, ex, progress)
-                _stream(loop, plan, bag, stop, ReaderError)
-                _finish(loop, plan, bag, ReaderError)
-            except BaseException:
-                if isinstance(ex, ProcessExecutor):
-                    ex.terminate()  # (abandoned: their results are not needed)
-                raise
-            ex.close()
-            if plan.radar_list:  # per radar: what metrics reads back
-                writer.metadata(RADARS_METADATA, radars_record(loop.radar_stats()))
-    return loop.finish(t_start)
+                return segments.run_parallel(plan, bag, pieces, progress, handle_signals,
+                                             t_start)
+            except segments.Fallback:  # a piece met damage: the serial run says what it is
+                pass
+        return run_serial(plan, bag, progress, handle_signals, t_start)
+
+
+def run_serial(plan: RunPlan, bag: Any, progress: Progress | None, handle_signals: bool,
+               t_start: float) -> RunResult:
+    """The run in this process: read -> pair -> extract -> fuse -> write, message by message."""
+    from scanfusion_cli.io import ReaderError
+
+    with open_output(plan, bag) as writer, StopRequest(handle_signals) as stop:
+        output = Output(plan, writer, progress)
+        loop = FrameLoop(plan, lambda owner, key, slot: output.write(slot))
+        read_error, signum, _ = drive(
+            loop, bag.messages(plan.topics, skip_bad=plan.options.keep_going), plan.window_ns,
+            stop, ReaderError)
+        finish_stream(loop, read_error, signum)
+        check_end(plan, bag, output, loop.partial(bag), loop.untransformed,
+                  loop.untransformed_first)
+        final_pairing(loop)
+        if plan.radar_list:  # per radar: what metrics reads back
+            writer.metadata(RADARS_METADATA, radars_record(output.radar_stats()))
+    from_tf = (output.mount_radar >= 0
+               and output.tally.per_radar[output.mount_radar].mount == "tf")
+    return output.result(damage=loop.damage(bag, output.tally),
+                         mount=loop.mount(output.tally, from_tf),
+                         untransformed=(loop.untransformed, loop.untransformed_first),
+                         stage_seconds=loop.seconds, main_seconds=None, t_start=t_start,
+                         jobs=1)
+
+
+def check_end(plan: RunPlan, bag: Any, output: Output, partial: str | None,
+              untransformed: int, untransformed_first: str | None) -> None:
+    """After the stream: refuse a run without a frame (damage before the first, no cloud
+    placed in target_frame, no radar scan placed, an empty window)."""
+    from scanfusion_cli.io import ReaderError
+
+    t = output.tally
+    if partial is not None and not t.frames:
+        raise ReaderError(f"{partial} (no LiDAR frame could be read before it)")
+    if untransformed and not t.frames:
+        raise PipelineError(f"{plan.input}: no cloud could be moved into target_frame "
+                            f"'{plan.config.sync.target_frame}': {untransformed_first}")
+    rt = t.per_radar
+    if rt and not any(r.scans for r in rt) and any(r.unplaced for r in rt):
+        first = next(r.unplaced_first for r in rt if r.unplaced)
+        raise PipelineError(f"{plan.input}: no radar scan could be moved into the LiDAR's "
+                            f"frame: {first}")
+    if plan.window_ns != (None, None) and not t.frames and partial is None:
+        raise PipelineError(_empty_window(plan, bag))
 
 
 def radars_record(stats: Any) -> dict[str, str]:
@@ -277,71 +291,6 @@ def radars_record(stats: Any) -> dict[str, str]:
                                  "mount": r.mount, "scans": r.scans, "served": r.served,
                                  "missed": r.missed, "unplaced": r.unplaced}, sort_keys=True)
             for r in stats}
-
-
-def _finish(loop: FrameLoop, plan: RunPlan, bag: Any, reader_error: type[Exception]) -> None:
-    """After the stream: refuse a run without a frame, then pair what still waits."""
-    partial = loop.partial()
-    if partial is not None and not loop.tally.frames:
-        raise reader_error(f"{partial} (no LiDAR frame could be read before it)")
-    if loop.tally.untransformed and not loop.tally.frames:
-        raise PipelineError(f"{plan.input}: no cloud could be moved into target_frame "
-                            f"'{loop.target}': {loop.tally.untransformed_first}")
-    rt = loop.tally.per_radar
-    if rt and not any(r.scans for r in rt) and any(r.unplaced for r in rt):
-        first = next(r.unplaced_first for r in rt if r.unplaced)
-        raise PipelineError(f"{plan.input}: no radar scan could be moved into the LiDAR's "
-                            f"frame: {first}")
-    if plan.window_ns != (None, None) and not loop.tally.frames and partial is None:
-        raise PipelineError(_empty_window(plan, bag))
-    loop.step(FinalEvent(loop.seq))
-    loop.drain()
-
-
-def _stream(loop: FrameLoop, plan: RunPlan, bag: Any, stop: StopRequest,
-            reader_error: type[Exception]) -> None:
-    """Read, step and write every message of the window, then wait for all jobs."""
-    start_ns, end_ns = plan.window_ns
-    ex = loop.ex
-    read_error: str | None = None
-    signum: int | None = None
-    t0 = time.perf_counter()
-    try:
-        for m in bag.messages(plan.topics, skip_bad=plan.options.keep_going):
-            loop.tally.add_time("read", time.perf_counter() - t0)
-            if end_ns is not None and m.log_time_ns >= end_ns:
-                break
-            if start_ns is not None and m.log_time_ns < start_ns and not _latched(m):
-                loop.observe(m)  # the poses before the window still place its first clouds
-                t0 = time.perf_counter()
-                continue
-            for ev in loop.admit(m):
-                loop.step(ev)
-            loop.flush()
-            while (ex.busy or len(loop.queue) > MAX_QUEUE) and loop.stop is None:
-                if not ex.poll(block=True):
-                    break
-                loop.flush()
-            if loop.stop is not None:
-                break
-            if stop.signum is not None:
-                signum = stop.signum
-                break
-            t0 = time.perf_counter()
-    except reader_error as err:
-        read_error = str(err)
-    for ev in loop.admit_rest():  # target_frame: the clouds still waiting, with what was read
-        if loop.stop is not None:
-            break
-        loop.step(ev)
-    if loop.stop is None:
-        loop.step(EndEvent(loop.seq, read_error, signum))
-    loop.drain()
-
-
-def _latched(m: Any) -> bool:
-    """/tf_static before the window: kept (a latched topic's messages hold for the whole bag)."""
-    return bool(m.topic.endswith("tf_static") and m.msgtype == TF_MESSAGE)
 
 
 def _empty_window(plan: RunPlan, bag: Any) -> str:
