@@ -510,6 +510,7 @@ class FrameLoop:
         self.final_stop: str | None = None
         self.seq = 0  # the events read (a radar scan's number: the merges' key)
         self.pending_own = 0  # own frames not decided yet (a piece reads on until 0)
+        self.waiting_own = 0  # own clouds waiting for their transform (likewise)
         self._pos: Pos = (-1, 0)  # the message being read
         self._ev = -1  # the step's index among its message's events
         self._slot = 0  # the slot's index in its step
@@ -551,6 +552,7 @@ class FrameLoop:
             stamp = frame_stamp(m.msg, m.log_time_ns)
             frame = str(getattr(hdr, "frame_id", "")) if stamp is not None else self.target
             own = self._own(self._pos)
+            self.waiting_own += own
             self.waiting.push((m._replace(msg=_own_data(m.msg)) if own else m, self._pos),
                               frame, m.log_time_ns if stamp is None else stamp, m.log_time_ns)
             events.extend(self._copy(m))
@@ -567,6 +569,7 @@ class FrameLoop:
         out: list[Event] = []
         for p in released:
             m, pos = p.item
+            self.waiting_own -= self._own(pos)
             if p.transform is None:  # pointcloud_to_laserscan drops such a cloud too
                 if self._own(pos):
                     self.untransformed += 1
