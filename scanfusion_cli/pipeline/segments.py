@@ -66,6 +66,8 @@ MARGIN_S = DECIDE_LAG_S + 1.0
 TF_HISTORY_S = 2.0
 #: LiDAR frames a piece holds, about: what the main process holds per piece in flight.
 PIECE_FRAMES = 150
+#: LiDAR frames a piece holds at least (its margins cost about as much as 10 of them).
+MIN_PIECE_FRAMES = 10
 #: Pieces per process at least (the last ones balance the load).
 PIECES_PER_PROCESS = 2
 #: A parallel run only for bags of at least this many LiDAR frames per process: starting a
@@ -138,7 +140,7 @@ def plan_pieces(plan: RunPlan, bag: Bag, processes: int | None = None) -> list[P
     if last <= first:
         return None
     n = max(procs * PIECES_PER_PROCESS, math.ceil(frames / PIECE_FRAMES))
-    n = min(n, frames // 10)  # at least ten frames a piece
+    n = min(n, frames // MIN_PIECE_FRAMES)
     if n < 2:
         return None
     cuts = [first + (last - first) * i // n for i in range(1, n)]
@@ -192,14 +194,57 @@ def _tf_topics(plan: RunPlan, bag: Bag) -> tuple[list[str], list[str]]:
     return static, dynamic
 
 
+class TfHistory:
+    """Every /tf, /tf_static and /odom message before a time, in a tf buffer, as the serial run
+    holds it there; kept per process and read on incrementally, as its pieces come in time
+    order (a process that needed it once uses it for its later pieces too)."""
+
+    def __init__(self) -> None:
+        self.key: Any = None
+        self.buffer: TfBuffer | None = None
+        self.upto: int | None = None
+
+    def at(self, plan: RunPlan, bag: Bag, t_ns: int) -> TfBuffer:
+        """A copy of the buffer of every tf message the run reads logged before ``t_ns``."""
+        import copy
+
+        key = (str(plan.input), tuple(plan.topics))
+        if self.key != key or self.buffer is None or (self.upto or 0) > t_ns:
+            self.key, self.buffer, self.upto = key, TfBuffer(max_age_ns=10**10), None
+        static, dynamic = _tf_topics(plan, bag)
+        if static or dynamic:
+            for m in read_range(bag, static + dynamic, plan.options.keep_going, self.upto,
+                                t_ns):
+                if m.msgtype in PASSTHROUGH_TYPES:
+                    try:
+                        self.buffer.add(m.msgtype, m.topic, m.msg)
+                    except PoseError:
+                        pass
+        self.upto = t_ns
+        return copy.deepcopy(self.buffer)
+
+
+#: This process's tf history (:class:`TfHistory`), used once a piece needed it.
+_HISTORY = TfHistory()
+_HISTORY_USED: set[Any] = set()
+
+
 def run_piece(plan: RunPlan, bag: Bag, piece: Piece, stop: Any = None) -> PieceResult:
     """One piece (in a worker, or in the main process): see the module docstring."""
     cpu = time.process_time()
-    res = _run_piece(plan, bag, piece, stop, history=piece.start_ns is None)
-    if res.fallback is None and not res.history and res.suspect:
+    key = (str(plan.input), tuple(plan.topics))
+    full = piece.start_ns is None or key in _HISTORY_USED
+    res = _run_piece(plan, bag, piece, stop, history=full)
+    if res.fallback is None and not full and res.suspect:
+        _HISTORY_USED.add(key)
         res = _run_piece(plan, bag, piece, stop, history=True)
     res.cpu_s = time.process_time() - cpu
     return res
+
+
+def _margin_start(plan: RunPlan, start_ns: int) -> int:
+    """Where a piece starting at ``start_ns`` starts reading every topic."""
+    return start_ns - int((MARGIN_S + plan.config.sync.sync_tolerance) * 1e9)
 
 
 def _run_piece(plan: RunPlan, bag: Bag, piece: Piece, stop: Any, history: bool
@@ -219,29 +264,27 @@ def _run_piece(plan: RunPlan, bag: Bag, piece: Piece, stop: Any, history: bool
                 bad.append(why)
 
     start = piece.start_ns
-    tf = HistoryTf(truncated=not history, max_age_ns=10**10)
-    loop = FrameLoop(plan, sink, owns=own, tf=tf)
     kg = plan.options.keep_going
     stats0 = (bag.stats.skipped, bag.stats.damage, len(bag.stats.notes))
+    tf = HistoryTf(truncated=not history, max_age_ns=10**10)
     if start is None:
         messages = bag.messages(plan.topics, skip_bad=kg)
     else:
-        m0 = start - int((MARGIN_S + plan.config.sync.sync_tolerance) * 1e9)
-        static, dynamic = _tf_topics(plan, bag)
+        m0 = _margin_start(plan, start)
         t_read = time.perf_counter()
         try:
-            if static:
-                for m in read_range(bag, static, kg, None, m0):
-                    loop.observe(m)
-            if dynamic:
-                since = None if history else m0 - int(TF_HISTORY_S * 1e9)
-                for m in read_range(bag, dynamic, kg, since, m0):
-                    loop.observe(m)
+            if history:
+                tf = _HISTORY.at(plan, bag, m0)
+            else:
+                _recent_tf(plan, bag, tf, m0)
         except ReaderError as err:
             res.fallback = str(err)
             return res
-        loop._add_time("read", time.perf_counter() - t_read)
+        tf_read = time.perf_counter() - t_read
         messages = read_range(bag, plan.topics, kg, m0, None)
+    loop = FrameLoop(plan, sink, owns=own, tf=tf)
+    if start is not None:
+        loop._add_time("read", tf_read)
     end = piece.end_ns
 
     def done(log_ns: int) -> bool:
@@ -262,10 +305,25 @@ def _run_piece(plan: RunPlan, bag: Bag, piece: Piece, stop: Any, history: bool
     why = (read_error or loop.stop or loop.final_stop or (bad[0] if bad else None)
            or ("damage" if (st.skipped, st.damage, len(st.notes)) != stats0 else None))
     res.fallback = why
-    res.suspect = tf.suspect
+    res.suspect = isinstance(tf, HistoryTf) and tf.suspect
     if end is None or not finished:
         res.mounts = _mounts(loop, records)
     return res
+
+
+def _recent_tf(plan: RunPlan, bag: Bag, tf: TfBuffer, m0: int) -> None:
+    """Into ``tf``: every /tf_static before ``m0`` and the /tf and /odom of the TF_HISTORY_S
+    before it."""
+    static, dynamic = _tf_topics(plan, bag)
+    kg = plan.options.keep_going
+    for topics, since in ((static, None), (dynamic, m0 - int(TF_HISTORY_S * 1e9))):
+        if topics:
+            for m in read_range(bag, topics, kg, since, m0):
+                if m.msgtype in PASSTHROUGH_TYPES:
+                    try:
+                        tf.add(m.msgtype, m.topic, m.msg)
+                    except PoseError:
+                        pass
 
 
 def read_range(bag: Bag, topics: list[str], skip_bad: bool, start_ns: int | None,
@@ -352,6 +410,13 @@ class Merger:
                 self.output.write(slot)
             del self.buffer[:k]
 
+    def flush(self) -> None:
+        """Write what the merged pieces still hold (an interrupt: the next piece never comes;
+        their frames' fused scans are here)."""
+        for _, slot in self.buffer:
+            self.output.write(slot)
+        self.buffer.clear()
+
     @property
     def complete(self) -> bool:
         return self.next == len(self.pieces)
@@ -392,19 +457,18 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
         merger = Merger(output, pieces)
         todo = list(reversed(pieces))
         signum = None
+        window = 2 * processes  # pieces handed out beyond the first not merged: memory flat
         while not merger.complete:
-            while todo and pool.idle:
+            while todo and pool.idle and todo[-1].index < merger.next + window:
                 pool.send(todo.pop())
             if stop.signum is not None:
                 signum = stop.signum
                 break
             t0 = time.perf_counter()
-            if todo and not pool.ready():  # the main process computes one itself
+            ahead = bool(todo) and todo[-1].index < merger.next + window
+            if ahead and not pool.ready():  # the main process computes one itself
                 res = run_piece(plan, bag, todo.pop(), stop)
                 add("pieces", t0)
-                if res.fallback == "interrupted":
-                    signum = stop.signum
-                    break
                 results = [res]
             else:
                 results = pool.wait()
@@ -415,6 +479,10 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
                     add("pieces", t1)
                     if results[-1].fallback == "interrupted":
                         break
+                if not results and not pool.busy and todo:  # no worker left: all here
+                    t1 = time.perf_counter()
+                    results.append(run_piece(plan, bag, todo.pop(), stop))
+                    add("pieces", t1)
             if results and results[-1].fallback == "interrupted":
                 signum = stop.signum
                 break
@@ -427,6 +495,7 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
             merger.write_ready()
             main_s["merge"] = main_s.get("merge", 0.0) + (time.perf_counter() - t0
                                                           - (output.seconds - writes0))
+        merger.flush()
         stages: dict[str, float] = {}
         untransformed, first = 0, None
         cpu = 0.0

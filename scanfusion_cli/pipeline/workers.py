@@ -115,6 +115,11 @@ class PiecePool:
         """A worker is free for a piece."""
         return any(w.alive and w.piece is None for w in self.workers)
 
+    @property
+    def busy(self) -> bool:
+        """A worker holds a piece."""
+        return any(w.piece is not None for w in self.workers)
+
     def send(self, piece: Piece) -> None:
         w = next(w for w in self.workers if w.alive and w.piece is None)
         w.piece = piece

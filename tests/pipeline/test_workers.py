@@ -1,22 +1,19 @@
-"""`--jobs N`: the output of any number of workers is byte for byte the output of one.
+"""`--jobs N`: the output of any number of processes is byte for byte the output of one.
 
-- Real worker processes (MIN_FRAMES_PER_WORKER lowered so that small bags use them): the
-  samples (ROS 1 and MCAP, with /tf, /tf_static, /odom), a slow radar, pairing by log time,
-  a damaged cloud with and without --keep-going, a bag cut short, an interrupt at a given
-  message, clouds the main process must decode itself; every output `cmp`-equal to jobs=1.
-- The speculative run loop against the serial one, in one process: an executor that hands
-  back results late and in random order (and now and then not at all, as a dead worker),
-  with bad frames and bad fusions injected, keep_going or not: same bytes, same result.
+- Real worker processes (segments' thresholds lowered so that small bags are cut in pieces):
+  every input format x every output format with /tf, /tf_static, /odom, `--jobs 1, 2, 3`; the
+  samples; a slow radar, pairing by log time; a radar mount published once on /tf (a piece
+  needs the tf history from the bag's start); a damaged cloud with and without --keep-going
+  and a bag cut short (the serial run says it); a worker killed mid-run; an interrupt; every
+  output `cmp`-equal to jobs=1.
 - The workers: one thread each (numpy's BLAS capped), they ignore SIGINT, `--jobs 0` is one
-  error line.
+  error line; what the main process holds does not grow with the bag.
 """
 
 from __future__ import annotations
 
 import filecmp
-import math
 import os
-import random
 import signal
 from collections.abc import Iterator
 from pathlib import Path
@@ -30,8 +27,8 @@ from scanfusion_cli.campaign.tasks import TaskOptions
 from scanfusion_cli.cli import main
 from scanfusion_cli.config import load_config
 from scanfusion_cli.io import ros2_store
-from scanfusion_cli.pipeline import extract, fuse, runner, work, workers
-from scanfusion_cli.pipeline.work import OutputStyle
+from scanfusion_cli.pipeline import extract, fuse, segments, workers
+from scanfusion_cli.pipeline.loop import LidarSlot
 from tests.helpers.bagfactory import STAMP0, make_cloud, make_scan, synthetic_run, write_bag
 
 SAMPLES = Path(__file__).resolve().parents[2] / "data_samples"
@@ -41,24 +38,51 @@ T = ros2_store().types
 
 @pytest.fixture
 def small_bags_use_workers(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(runner, "MIN_FRAMES_PER_WORKER", 1)
+    small_pieces(monkeypatch)
+
+
+def small_pieces(monkeypatch: pytest.MonkeyPatch, frames: int = 6) -> None:
+    """Bags of a few frames cut in pieces of about ``frames`` (a real run: 150)."""
+    monkeypatch.setattr(segments, "MIN_FRAMES_PER_WORKER", 1)
+    monkeypatch.setattr(segments, "MIN_PIECE_FRAMES", 2)
+    monkeypatch.setattr(segments, "PIECE_FRAMES", frames)
 
 
 def _same(a: Path, b: Path) -> None:
+    if a.is_dir():  # a rosbag2 folder: every file
+        names = sorted(p.name for p in a.iterdir())
+        assert names == sorted(p.name for p in b.iterdir())
+        for n in names:
+            _same(a / n, b / n)
+        return
     assert a.stat().st_size > 0
     assert filecmp.cmp(a, b, shallow=False), f"{a} and {b} differ"
 
 
-def _both(src: Path, tmp: Path, fn: Any = fuse, **kw: Any) -> tuple[Any, Any]:
-    """Run with jobs=1 and jobs=2; assert the outputs are identical; return both results."""
-    r1 = fn(src, tmp / "j1.mcap", jobs=1, **kw)
-    r2 = fn(src, tmp / "j2.mcap", jobs=2, **kw)
-    assert r1.timing.jobs == 1 and r2.timing.jobs == 2
-    _same(tmp / "j1.mcap", tmp / "j2.mcap")
-    # the same warnings, notes and last line
-    assert r1.report()[1] == [x.replace("j2.mcap", "j1.mcap") for x in r2.report()[1]]
-    assert (r1.scans.frames, _paired(r1), r1.damage) == (r2.scans.frames, _paired(r2), r2.damage)
-    return r1, r2
+def _both(src: Path, tmp: Path, fn: Any = fuse, jobs: tuple[int, ...] = (2,), ext: str = ".mcap",
+          parallel: bool = True, **kw: Any) -> tuple[Any, Any]:
+    """Run with jobs=1 and each of ``jobs`` (the output under one name, in a folder per run:
+    a .db3 and a rosbag2 folder hold their own name); assert the outputs are identical and
+    (with ``parallel``) that the runs were parallel; return the results of 1 and the last."""
+    def out(n: int) -> Path:
+        (tmp / f"j{n}").mkdir(exist_ok=True)
+        return tmp / f"j{n}" / f"out{ext}"
+
+    r1 = fn(src, out(1), jobs=1, **kw)
+    assert r1.timing.jobs == 1
+    rn = r1
+    for n in jobs:
+        rn = fn(src, out(n), jobs=n, **kw)
+        if parallel:
+            assert rn.timing.jobs == n, rn.timing
+        _same(out(1), out(n))
+        # the same warnings, notes and last line
+        assert r1.report()[1] == [x.replace(f"/j{n}/", "/j1/") for x in rn.report()[1]]
+        assert (r1.scans.frames, _paired(r1), r1.damage, r1.share_table(), r1.mount,
+                r1.radars, r1.pairing) == \
+            (rn.scans.frames, _paired(rn), rn.damage, rn.share_table(), rn.mount, rn.radars,
+             rn.pairing)
+    return r1, rn
 
 
 def _paired(res: Any) -> tuple[int, int] | None:
@@ -75,6 +99,22 @@ def _tf(stamp: int, static: bool) -> Any:
         transform=T["geometry_msgs/msg/Transform"](
             translation=T["geometry_msgs/msg/Vector3"](x=0.1 * (stamp % 7), y=0.0, z=0.4),
             rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)))
+    return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
+
+
+def _mount_tf(stamp: int) -> Any:
+    """base_link -> mpr: 0.35 m ahead, 0.1 m left, turned 20 deg."""
+    import math
+
+    h = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+        sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id="base_link")
+    yaw = math.radians(20.0)
+    tr = T["geometry_msgs/msg/TransformStamped"](
+        header=h, child_frame_id="mpr",
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=0.35, y=0.1, z=0.2),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                       w=math.cos(yaw / 2))))
     return T["tf2_msgs/msg/TFMessage"](transforms=[tr])
 
 
@@ -96,12 +136,16 @@ def _odom(stamp: int) -> Any:
 
 
 def run_with_poses(frames: int, *, radar_every: int = 1, radar_delay_ns: int = 30 * MS,
-                   seed: int = 3, bad: frozenset[int] = frozenset()) -> Iterator[Any]:
+                   seed: int = 3, bad: frozenset[int] = frozenset(),
+                   mount_once: bool = False) -> Iterator[Any]:
     """Clouds at 10 Hz (those in ``bad`` with truncated data), a radar scan every
     ``radar_every``-th frame ``radar_delay_ns`` later, /tf and /odom at 50 Hz, /tf_static
-    first."""
+    first. ``mount_once``: the radar's frame ('mpr') hangs off base_link by one /tf message
+    before the first cloud (a driver publishing its mount once, on /tf)."""
     rng = np.random.default_rng(seed)
     yield "/tf_static", STAMP0 - MS, _tf(STAMP0 - MS, True)
+    if mount_once:
+        yield "/tf", STAMP0 - MS // 2, _mount_tf(STAMP0 - MS // 2)
     for i in range(frames):
         t = STAMP0 + i * 100 * MS
         msg, _ = make_cloud(400, rng, stamp_ns=t)
@@ -118,15 +162,43 @@ def run_with_poses(frames: int, *, radar_every: int = 1, radar_delay_ns: int = 3
 
 
 # ------------------------------------------------------------------ real worker processes
+_IN = {"bag": "in.bag", "rosbag2-sqlite3": "in_sqlite", "rosbag2-mcap": "in_mcap",
+       "db3": "in.db3", "mcap": "in.mcap", "mcap-ros1": "in_ros1.mcap"}
+_OUT = {"mcap": ".mcap", "bag": ".bag", "db3": ".db3", "rosbag2": ""}
+
+
+@pytest.fixture(scope="module")
+def poses_bags(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The same 36-frame run (a radar every 2nd frame) in every input format."""
+    from tests.helpers.bagfactory import FORMATS
+
+    d = tmp_path_factory.mktemp("formats")
+    return {fmt: write_bag(d / _IN[fmt], fmt, run_with_poses(36, radar_every=2))
+            for fmt in FORMATS}
+
+
+@pytest.mark.parametrize("out", list(_OUT))
+@pytest.mark.parametrize("fmt", list(_IN))
+def test_every_format_jobs_1_2_3_byte_identical(tmp_path: Path, poses_bags: dict[str, Path],
+                                               fmt: str, out: str,
+                                               small_bags_use_workers: None) -> None:
+    """Every input format x every output format, /tf, /tf_static and /odom in the bag: the
+    output of --jobs 2 and 3 (6 pieces) is the file of --jobs 1, and so is the summary."""
+    r1, r3 = _both(poses_bags[fmt], tmp_path, jobs=(2, 3), ext=_OUT[out])
+    assert r1.scans.frames == 36 and r1.pairing.paired > 20 and r1.pairing.unpaired == 0
+
+
 @pytest.mark.parametrize("sample", ["corridor.bag", "fog_room.mcap", "fog_static.mcap"])
 def test_samples_jobs_2_equal_jobs_1(tmp_path: Path, sample: str,
-                                     small_bags_use_workers: None) -> None:
+                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    small_pieces(monkeypatch, frames=3)
     r1, _ = _both(SAMPLES / sample, tmp_path, force=True)
     assert r1.scans.frames > 0 and r1.pairing.paired > 0
 
 
-def test_extract_jobs_2_equals_jobs_1(tmp_path: Path, small_bags_use_workers: None) -> None:
-    _both(SAMPLES / "corridor.bag", tmp_path, fn=extract)
+def test_extract_jobs_2_equals_jobs_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    small_pieces(monkeypatch, frames=3)
+    _both(SAMPLES / "corridor.bag", tmp_path, fn=extract, jobs=(2, 3))
 
 
 def test_the_cloud_and_radar_copied_too_jobs_2_equal_jobs_1(
@@ -142,26 +214,39 @@ def test_the_cloud_and_radar_copied_too_jobs_2_equal_jobs_1(
 def test_poses_slow_radar_and_log_time_pairing(tmp_path: Path, fmt: str,
                                                small_bags_use_workers: None) -> None:
     """/tf, /tf_static, /odom at 50 Hz; a radar every 15th frame (most frames unpaired, some
-    waiting the full DECIDE_LAG_S), and the same paired by log time."""
+    waiting the full DECIDE_LAG_S, across the pieces' boundaries), and the same paired by log
+    time."""
     bag = write_bag(tmp_path / "in", fmt, run_with_poses(40, radar_every=15))
-    r1, _ = _both(bag, tmp_path)
+    r1, _ = _both(bag, tmp_path, jobs=(2, 3))
     assert r1.pairing.unpaired > 0 and r1.pairing.paired > 0 and r1.scans.frames == 40
     (tmp_path / "log").mkdir()
     _both(bag, tmp_path / "log", config=load_config(overrides={"sync_clock": "log",
                                                                "sync_tolerance": 0.35}))
 
 
+def test_a_mount_published_once_needs_the_history(tmp_path: Path,
+                                                  small_bags_use_workers: None) -> None:
+    """The radar's mount is one /tf message before the first cloud (kept by the serial run's
+    tf buffer for the whole bag): a piece that starts later has not read it, notices the
+    lookup it cannot answer, and runs again with the tf history from the bag's start."""
+    bag = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(40, mount_once=True))
+    r1, r2 = _both(bag, tmp_path, jobs=(2, 3))
+    assert r1.radars[0].mount == "tf" and r1.mount.from_tf
+    assert r1.pairing.paired == 40
+
+
 @pytest.mark.parametrize("keep_going", [False, True], ids=["stops", "keep-going"])
 def test_damaged_clouds(tmp_path: Path, keep_going: bool, small_bags_use_workers: None
                         ) -> None:
-    """Clouds 5 and 6 truncated: the run stops before 5 (partial), or skips both."""
+    """Clouds 25 and 26 truncated (in a later piece): the run stops before 25 (partial), or
+    skips both; the serial run says so, the same with jobs."""
     bag = write_bag(tmp_path / "bad.mcap", "mcap",
-                    run_with_poses(24, bad=frozenset({5, 6})))
-    r1, _ = _both(bag, tmp_path, keep_going=keep_going)
+                    run_with_poses(36, bad=frozenset({25, 26})))
+    r1, _ = _both(bag, tmp_path, jobs=(2, 3), parallel=False, keep_going=keep_going)
     if keep_going:
-        assert r1.scans.frames == 22 and r1.damage.skipped == 2 and r1.damage.partial is None
+        assert r1.scans.frames == 34 and r1.damage.skipped == 2 and r1.damage.partial is None
     else:
-        assert r1.scans.frames == 5 and "truncated message" in (r1.damage.partial or "")
+        assert r1.scans.frames == 25 and "truncated message" in (r1.damage.partial or "")
 
 
 def test_a_bag_cut_short(tmp_path: Path, small_bags_use_workers: None) -> None:
@@ -169,88 +254,95 @@ def test_a_bag_cut_short(tmp_path: Path, small_bags_use_workers: None) -> None:
     data = src.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])
-    r1, _ = _both(cut, tmp_path)
+    r1, _ = _both(cut, tmp_path, parallel=False)
     assert r1.damage.partial is not None and 0 < r1.scans.frames < 30
 
 
-def _signal_at(monkeypatch: pytest.MonkeyPatch, at: int) -> None:
-    """SIGINT to this process just before the bag yields its ``at``-th message."""
-    import scanfusion_cli.io as io
+def test_a_worker_killed_mid_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                 small_bags_use_workers: None) -> None:
+    """A worker killed (SIGKILL) as it takes its second piece: the main process computes
+    that piece itself; the output is the serial run's."""
+    bag = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(36, radar_every=2))
+    real = workers.PiecePool.send
+    sent = {"n": 0}
 
-    real = io.open_bag
+    def send(self: Any, piece: Any) -> None:
+        real(self, piece)
+        sent["n"] += 1
+        if sent["n"] == 2:
+            w = next(w for w in self.workers if w.piece is piece)
+            os.kill(w.proc.pid, signal.SIGKILL)
 
-    def open_bag(*a: Any, **kw: Any) -> Any:
-        bag = real(*a, **kw)
-        messages = bag.messages
-
-        def patched(*ma: Any, **mkw: Any) -> Iterator[Any]:
-            for i, m in enumerate(messages(*ma, **mkw)):
-                if i == at:
-                    os.kill(os.getpid(), signal.SIGINT)
-                yield m
-
-        bag.messages = patched
-        return bag
-
-    monkeypatch.setattr(io, "open_bag", open_bag)
+    monkeypatch.setattr(workers.PiecePool, "send", send)
+    _both(bag, tmp_path, jobs=(3,))
+    assert sent["n"] >= 2
 
 
-def test_interrupt_at_a_message(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                small_bags_use_workers: None) -> None:
-    """Ctrl-C while the 200th message is read: both stop after it, the same frames."""
-    bag = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(40))
-    _signal_at(monkeypatch, 200)
-    r1, _ = _both(bag, tmp_path)
-    assert r1.damage.interrupted and 0 < r1.scans.frames < 40 and r1.damage.signal == signal.SIGINT
+def test_an_interrupt_leaves_whole_frames(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                          small_bags_use_workers: None) -> None:
+    """SIGINT while the pieces run: the output is a valid file of the frames of the pieces
+    written so far, each with all its scans, and says it was interrupted."""
+    from scanfusion_cli.io import open_bag
+
+    bag = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(60))
+    real = segments.Merger.write_ready
+
+    def write_ready(self: Any) -> None:
+        real(self)
+        if self.next >= 2:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(segments.Merger, "write_ready", write_ready)
+    r = fuse(bag, tmp_path / "o.mcap", jobs=2)
+    assert r.damage.interrupted and r.damage.signal == signal.SIGINT
+    assert 0 < r.scans.frames < 60
+    with open_bag(tmp_path / "o.mcap") as out:
+        counts = {t.name: t.count for t in out.info.topics}
+    from scanfusion_cli.contract import LIDAR_SCAN_TOPICS
+
+    for topic in LIDAR_SCAN_TOPICS.values():
+        assert counts[topic] == r.scans.frames
+    fused = [t for t in counts if "/fused_scan_" in t]
+    assert len(fused) >= 3 and all(counts[t] == r.pairing.paired for t in fused)
+    assert r.pairing.paired + r.pairing.unpaired == r.scans.frames
 
 
-def test_clouds_the_main_process_decodes_itself(tmp_path: Path,
-                                                monkeypatch: pytest.MonkeyPatch,
-                                                small_bags_use_workers: None) -> None:
-    """Every other cloud cannot be sent (as a message of a damaged bag's own definition):
-    computed in the main process, in the same place of the output."""
-    real = workers.wire_message
-    calls = {"n": 0}
-
-    def some(msg: Any) -> Any:
-        calls["n"] += 1
-        return None if calls["n"] % 2 else real(msg)
-
-    monkeypatch.setattr(workers, "wire_message", some)
-    bag = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(20))
-    _both(bag, tmp_path)
-    assert calls["n"] >= 20
-
-
-def test_workers_run_one_thread_each_and_ignore_sigint(small_bags_use_workers: None) -> None:
-    """After a frame of real work, each worker process has one thread (numpy's OpenBLAS
+def test_workers_run_one_thread_each_and_ignore_sigint(tmp_path: Path) -> None:
+    """After a piece of real work, each worker process has one thread (numpy's OpenBLAS
     would start one per core without the THREAD_ENV caps) and survives a SIGINT."""
-    cfg = load_config()
-    spec = workers.WorkSpec(topic="/velodyne_points", packets=False, lidar_model=None,
-                            extract=cfg.extract, fusion=cfg.fusion, algorithms=("heuristic",),
-                            out=OutputStyle("mcap"))
-    ex = workers.ProcessExecutor(spec, 2)
-    try:
-        rng = np.random.default_rng(0)
+    from scanfusion_cli.io import open_bag
+    from scanfusion_cli.pipeline.options import RunOptions
+    from scanfusion_cli.pipeline.runner import plan_run
 
-        def batch(k: int) -> None:
-            jobs = [ex.frame(make_cloud(2000, rng, stamp_ns=STAMP0 + i)[0], STAMP0 + i)
-                    for i in range(k)]
-            outs = [ex.value(j) for j in jobs]
-            assert all(o.bad is None and o.stamp_ns == STAMP0 + i for i, o in enumerate(outs))
-            assert not any(j.failed for j in jobs)  # computed there, not here
+    bag_path = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(20))
+    opts = RunOptions(algorithms=("heuristic",), jobs=3)
+    with open_bag(bag_path) as bag:
+        plan = plan_run(bag_path, tmp_path / "o.mcap", opts, bag)
+    with workers.PiecePool(plan, 2) as pool:
+        pieces = [segments.Piece(0, None, STAMP0 + 1_000 * MS),
+                  segments.Piece(1, STAMP0 + 1_000 * MS, None)]
 
-        batch(4)
-        for w in ex._workers:
+        def batch() -> None:
+            for p in pieces:
+                pool.send(p)
+            got: list[Any] = []
+            while len(got) < 2:
+                got += pool.wait()
+            assert not pool.lost
+            assert sorted(r.index for r in got) == [0, 1]
+            assert sum(isinstance(s, LidarSlot) for r in got for _, s in r.records) \
+                == 20  # each frame in one piece only
+
+        batch()
+        for w in pool.workers:
             assert os.getsid(w.proc.pid) != os.getsid(0)  # no terminal signal reaches it
             os.kill(w.proc.pid, signal.SIGINT)
-        batch(4)
-        for w in ex._workers:
+        batch()
+        for w in pool.workers:
             assert w.proc.poll() is None
             assert len(os.listdir(f"/proc/{w.proc.pid}/task")) == 1
-    finally:
-        ex.close()
-    assert all(w.proc.poll() is not None for w in ex._workers)  # reaped
+    assert all(w.proc.poll() is not None for w in pool.workers)  # reaped
+    assert not pool.spool.exists()
 
 
 def test_thread_caps_are_what_keeps_numpy_single_threaded() -> None:
@@ -289,154 +381,46 @@ def test_sweep_tasks_fuse_in_their_own_process(tmp_path: Path,
     def refuse(*a: Any, **kw: Any) -> None:
         raise AssertionError("a sweep task started frame workers")
 
-    monkeypatch.setattr(workers.ProcessExecutor, "__init__", refuse)
+    monkeypatch.setattr(workers.PiecePool, "__init__", refuse)
     bag = write_bag(tmp_path / "in.mcap", "mcap", synthetic_run(20, 300))
     res = sweep.sweep(bag, {"planar_points": [50, 80]}, tmp_path / "sw",
                       TaskOptions(algorithms=("model",), executor=SerialExecutor()), plot=False)
     assert res.computed == 2 and res.failed == 0
 
 
-# --------------------------------------------------- the speculative loop, in one process
-class LateExecutor(workers.Executor):
-    """Results handed back late and in random order; some jobs 'lost' (a dead worker: the
-    loop computes them itself)."""
+def test_what_the_main_process_holds_does_not_grow_with_the_bag(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, small_bags_use_workers: None) -> None:
+    """Memory flat in the bag's length: the slots the merge holds back (and the pieces it
+    holds) stay under the same bound for 40 and for 160 frames."""
+    peaks: list[tuple[int, int]] = []
+    real = segments.Merger.write_ready
 
-    workers = 2
+    def write_ready(self: Any) -> None:
+        held = len(self.buffer) + sum(len(r.records) for r in self.got.values())
+        peaks[-1] = (max(peaks[-1][0], held), max(peaks[-1][1], len(self.got)))
+        real(self)
 
-    def __init__(self, spec: Any, rng: random.Random, lose: float) -> None:
-        super().__init__(spec)
-        self.rng, self.lose = rng, lose
-        self.pending: list[workers.Job] = []
-
-    def _submit(self, job: workers.Job) -> None:
-        self.pending.append(job)
-
-    @property
-    def busy(self) -> bool:
-        return len(self.pending) >= 5
-
-    def poll(self, block: bool = False) -> bool:
-        if not self.pending:
-            return False
-        for _ in range(self.rng.randint(1 if block else 0, len(self.pending))):
-            job = self.pending.pop(self.rng.randrange(len(self.pending)))
-            if self.rng.random() < self.lose:
-                job.failed = True
-            else:
-                assert job.args is not None
-                if job.kind == "frame":
-                    job.value = workers.compute_frame(self.spec, *job.args)
-                else:
-                    frame, _, radar = job.args
-                    job.value = workers.compute_fusion(self.spec, frame.value, radar)
-            self._resolved(job)
-        return True
-
-
-def _inject(monkeypatch: pytest.MonkeyPatch, bad_frames: set[int], bad_fusions: set[int]
-            ) -> None:
-    """Frames logged at ``bad_frames`` (ns) come out bad, and so do the fusions of frames
-    stamped ``bad_fusions``."""
-    real_f, real_u = workers.compute_frame, workers.compute_fusion
-
-    def frame(spec: Any, msg: Any, log_ns: int) -> work.FrameOut:
-        if log_ns in bad_frames:
-            return work.FrameOut(work.Bad(f"LiDAR message at t = {log_ns * 1e-9:.3f} s: "
-                                          f"injected"), frame_id="velodyne")
-        return real_f(spec, msg, log_ns)
-
-    def fusion(spec: Any, frame: work.FrameOut, radar: Any) -> work.FusedOut:
-        if frame.stamp_ns in bad_fusions:
-            return work.FusedOut(work.Bad(f"fusing the frame at t = "
-                                          f"{frame.stamp_ns * 1e-9:.3f} s (x): injected"))
-        return real_u(spec, frame, radar)
-
-    monkeypatch.setattr(workers, "compute_frame", frame)
-    monkeypatch.setattr(workers, "compute_fusion", fusion)
-
-
-@pytest.fixture(scope="module")
-def poses_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    d = tmp_path_factory.mktemp("late")
-    return write_bag(d / "in.mcap", "mcap", run_with_poses(30, radar_every=3,
-                                                           radar_delay_ns=120 * MS))
-
-
-@pytest.mark.parametrize("seed", range(12))
-def test_late_results_in_any_order_give_the_serial_output(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, poses_bag: Path, seed: int) -> None:
-    rng = random.Random(seed)
-    frames = [STAMP0 + i * 100 * MS for i in range(30)]
-    bad_frames = set(rng.sample(frames, rng.randint(0, 3)))
-    bad_fusions = set(rng.sample(frames, rng.randint(0, 3)))
-    keep_going = seed % 2 == 1
-    by_log = seed % 3 == 2
-    _inject(monkeypatch, bad_frames, bad_fusions)
-    cfg = load_config(overrides={"sync_clock": "log"} if by_log else {})
-    kw: dict[str, Any] = dict(keep_going=keep_going, config=cfg,
-                              algorithms=("heuristic", "model"))
-    r1 = fuse(poses_bag, tmp_path / "j1.mcap", jobs=1, **kw)
-    real_exec = runner._executor
-    monkeypatch.setattr(runner, "_executor", lambda plan, kind: LateExecutor(
-        real_exec(plan, kind).spec, rng, lose=0.15))
-    r2 = fuse(poses_bag, tmp_path / "j2.mcap", jobs=2, **kw)
-    assert r2.timing.jobs == 2
-    _same(tmp_path / "j1.mcap", tmp_path / "j2.mcap")
-    assert r1.report()[1] == [x.replace("j2.mcap", "j1.mcap") for x in r2.report()[1]]
-    assert (r1.scans.frames, _paired(r1), r1.damage, r1.share_table()) == \
-        (r2.scans.frames, _paired(r2), r2.damage, r2.share_table())
-    if bad_frames or bad_fusions:
-        assert not r1.damage.complete
-    if keep_going:
-        assert r1.scans.frames == 30 - len(bad_frames)
-    assert math.isfinite(r1.timing.wall_seconds)
-
-
-def test_what_the_loop_holds_does_not_grow_with_the_bag(tmp_path: Path,
-                                                        monkeypatch: pytest.MonkeyPatch
-                                                        ) -> None:
-    """Memory flat in the bag's length: the queue of writes, the checkpoints and the jobs in
-    flight stay under the same bound for 30 and for 120 frames (results handed back late)."""
-    from scanfusion_cli.pipeline import loop
-
-    peaks: dict[str, int] = {}
-    real_flush = loop.FrameLoop.flush
-
-    def flush(self: Any) -> None:
-        for key, n in (("queue", len(self.queue)), ("buffer", len(self.buffer)),
-                       ("jobs", len(self.ex.pending)), ("fusions", len(self.fusions))):
-            peaks[key] = max(peaks.get(key, 0), n)
-        real_flush(self)
-
-    monkeypatch.setattr(loop.FrameLoop, "flush", flush)
-    real_exec = runner._executor
-    seen = []
-    for frames in (30, 120):
-        peaks.clear()
+    monkeypatch.setattr(segments.Merger, "write_ready", write_ready)
+    for frames in (40, 160):
+        peaks.append((0, 0))
         bag = write_bag(tmp_path / f"{frames}.mcap", "mcap", run_with_poses(frames))
-        rng = random.Random(frames)
-        monkeypatch.setattr(runner, "_executor", lambda plan, kind, rng=rng: LateExecutor(
-            real_exec(plan, kind).spec, rng, lose=0.0))
-        res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=2, algorithms=("heuristic",))
-        assert res.scans.frames == frames and res.pairing.paired == frames
-        seen.append(dict(peaks))
-    short, long = seen
-    assert long["jobs"] <= 6 and long["fusions"] <= 16
-    for key in ("queue", "buffer"):
-        assert long[key] <= 120, seen  # about 12 messages per frame, 5 frames in flight
-        assert long[key] <= short[key] + 24, seen
+        res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=3, algorithms=("heuristic",))
+        assert res.scans.frames == frames and res.timing.jobs == 3
+    (short, short_pieces), (long, long_pieces) = peaks
+    # at most 2 pieces per process held; a piece: 6 frames, about 20 slots each
+    assert long_pieces <= 2 * 3 and long <= short + 60, peaks
 
 
 @pytest.mark.parametrize("name", ["nebula_vlp16_velodynescan_ros2/1673400471837873222",
                                   "einride_vlp16_recording_1000pkts.bin"],
                          ids=["VelodyneScan packets", "raw packet file"])
 def test_real_recordings_jobs_2_equal_jobs_1(tmp_path: Path, realdata: Path, name: str,
-                                             small_bags_use_workers: None) -> None:
-    """Real VLP-16 data: raw VelodyneScan packets decoded in the workers (a rosbag2 folder),
-    and a packet capture's clouds."""
-    r1, _ = _both(realdata / name, tmp_path, fn=extract)
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Real VLP-16 data: raw VelodyneScan packets decoded in the workers (a rosbag2 folder:
+    in pieces), and a packet capture's clouds (no time index: the serial run)."""
+    small_pieces(monkeypatch, frames=2)
+    r1, _ = _both(realdata / name, tmp_path, fn=extract, parallel=name.endswith("222"))
     assert r1.scans.frames >= 4 and r1.scans.points_sum > 10_000 * r1.scans.frames
-
 
 @pytest.mark.parametrize("out_name", ["o.mcap", "o.bag"])
 def test_a_stamp_the_output_cannot_hold_is_the_same_one_line(tmp_path: Path, out_name: str,
