@@ -95,8 +95,16 @@ class AnyBag(Bag):
         return merge((str(c.topic), from_connection(getattr(c, "ext", None)))
                      for c in self._reader.connections)
 
+    #: rosbags skips what lies outside a window: ROS 1 by its index, MCAP storage by its
+    #: chunk indexes, sqlite3 by the timestamp index (SQL WHERE)
+    supports_ranges = True
+
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. The window goes to AnyReader (start, stop): rosbags
+        orders every storage's messages by a key (time, then position) the window does not
+        change, so a windowed read is the slice of the unbounded one."""
         r = self._reader
         wanted = None if topics is None else set(topics)
         cons = [c for c in r.connections if wanted is None or c.topic in wanted]
@@ -113,9 +121,9 @@ class AnyBag(Bag):
                                         msgtype)
 
         raw = ((con.topic, t, (con.msgtype, data))
-               for con, t, data in r.messages(connections=cons))
+               for con, t, data in r.messages(connections=cons, start=start_ns, stop=end_ns))
         yield from indexed_messages(self.path, raw, decode, self.stats, self._resume, topics,
-                                    skip_bad)
+                                    skip_bad, start_ns, end_ns)
 
     def topic_spans(self) -> dict[str, tuple[int, int]]:
         """From the index (ROS 1), the message indexes (MCAP storage) or one SQL query per

@@ -203,20 +203,47 @@ class ResumePoint:
         return False
 
 
+def in_window(t_ns: int, start_ns: int | None, end_ns: int | None) -> bool:
+    """Whether log time ``t_ns`` lies in the half-open window [start_ns, end_ns) (None:
+    unbounded on that side)."""
+    return (start_ns is None or t_ns >= start_ns) and (end_ns is None or t_ns < end_ns)
+
+
 class Bag:
-    """An open bag. Use as a context manager; iterate with :meth:`messages`."""
+    """An open bag. Use as a context manager; iterate with :meth:`messages`.
+
+    Time windows (a segment worker's share of a bag): ``messages(start_ns=a, end_ns=b)`` gives
+    the messages with a <= log time < b, in exactly the order the unbounded read gives them
+    (ties at one log time included), so reads over [a, b), [b, c), [c, None) concatenated are
+    the unbounded read. :attr:`supports_ranges` says whether the reader skips what lies outside
+    without reading it (by its index: chunks, SQL); where False the reader reads everything and
+    filters (the record-by-record readers, packet files, and this class's default).
+    """
 
     info: BagInfo
     stats: ReadStats
+    #: True where a time-windowed read leaves out what lies outside without reading it
+    supports_ranges: bool = False
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
         """Messages of ``topics`` (all by default), deserialised, in log-time order.
 
         skip_bad: skip (and count in :attr:`stats`) undecodable messages and, where the format
         allows, damaged chunks, instead of raising ReaderError. after: only the messages a read
-        stopped at that point had not returned (record-by-record readers only).
+        stopped at that point had not returned (record-by-record readers only). start_ns,
+        end_ns: only the messages with start_ns <= log time < end_ns (None: unbounded), in the
+        order of the unbounded read. This default filters what :meth:`_all_messages` gives.
         """
+        for m in self._all_messages(topics, skip_bad=skip_bad, after=after):
+            if in_window(m.log_time_ns, start_ns, end_ns):
+                yield m
+
+    def _all_messages(self, topics: Iterable[str] | None, *, skip_bad: bool,
+                      after: ResumePoint | None) -> Iterator[Message]:
+        """The unbounded read of a reader that filters time windows with the default
+        :meth:`messages` (readers that override :meth:`messages` need not define it)."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -311,9 +338,12 @@ Decode = Callable[[Any], tuple[str, Any]]
 
 
 def indexed_messages(path: Path, raw: RawMessages, decode: Decode, stats: ReadStats,
-                     resume: Resume | None, topics: Iterable[str] | None, skip_bad: bool
+                     resume: Resume | None, topics: Iterable[str] | None, skip_bad: bool,
+                     start_ns: int | None = None, end_ns: int | None = None
                      ) -> Iterator[Message]:
     """The message loop of the readers that use a bag's index or summary (AnyBag, McapBag).
+    ``raw`` holds the messages of the time window [start_ns, end_ns) already; a read that goes
+    on record by record after damage keeps to the same window.
 
     A read error mid-way (a damaged chunk) raises ReaderError, or, with ``skip_bad`` and a
     ``resume`` reader, goes on record by record past the damage (the messages already
@@ -337,7 +367,8 @@ def indexed_messages(path: Path, raw: RawMessages, decode: Decode, stats: ReadSt
                                f"went on record by record")
             try:
                 yield from bag.messages(topics, skip_bad=True,
-                                        after=ResumePoint(stats.last_time_ns, at_last))
+                                        after=ResumePoint(stats.last_time_ns, at_last),
+                                        start_ns=start_ns, end_ns=end_ns)
             finally:
                 bag.close()
             return

@@ -14,6 +14,7 @@ record by record (:mod:`.mcap_recover`) instead; a read error mid-way goes on th
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -119,12 +120,20 @@ class McapBag(Bag):
 
         return merge((t, from_mcap_metadata(m)) for t, m in self._channel_meta)
 
-    def _iter_raw(self, topics: list[str] | None) -> Iterator[Any]:
+    def _iter_raw(self, topics: list[str] | None, start_ns: int | None = None,
+                  end_ns: int | None = None) -> Iterator[Any]:
+        """(schema, channel, message) of ``topics`` in [start_ns, end_ns), in log-time order.
+        mcap reads only the chunks whose [start, end] overlaps the window (its chunk index)
+        and orders messages by (log time, chunk offset, position in the chunk): a key the
+        window does not change, so the windowed read is the slice of the unbounded one."""
         self._file.seek(0)
         from mcap.reader import make_reader
 
         reader = make_reader(self._file, validate_crcs=True)  # a flipped bit must not pass
-        yield from reader.iter_messages(topics=topics, log_time_order=True)
+        if start_ns is not None and end_ns is not None and start_ns >= end_ns:
+            return  # (mcap refuses start > end)
+        yield from reader.iter_messages(topics=topics, log_time_order=True,
+                                        **_bounds(start_ns, end_ns))
 
     def _typestore(self, schema: Any, channel: Any) -> tuple[Any, str, bool]:
         hit = self._stores.get(channel.id)
@@ -134,8 +143,12 @@ class McapBag(Bag):
             self._stores[channel.id] = hit
         return hit
 
+    #: mcap's chunk index: chunks outside a window are not read
+    supports_ranges = True
+
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
         wanted = sorted(set(self._topics) if topics is None else set(topics) & set(self._topics))
         if not wanted:
             return
@@ -153,10 +166,10 @@ class McapBag(Bag):
             return name, msg
 
         raw = ((channel.topic, m.log_time, (schema, channel, m))
-               for schema, channel, m in self._iter_raw(wanted)
+               for schema, channel, m in self._iter_raw(wanted, start_ns, end_ns)
                if channel.id not in foreign)  # a topic shared by a ROS and a foreign channel
         yield from indexed_messages(self.path, raw, decode, self.stats, self._resume, topics,
-                                    skip_bad)
+                                    skip_bad, start_ns, end_ns)
 
     def topic_spans(self) -> dict[str, tuple[int, int]]:
         spans = mcap_spans([self.path])
@@ -166,6 +179,24 @@ class McapBag(Bag):
 
     def close(self) -> None:
         self._file.close()
+
+
+def _bounds(start_ns: int | None, end_ns: int | None) -> dict[str, Any]:
+    """iter_messages' keywords of the window [start_ns, end_ns): ``starting_at`` /
+    ``ending_before`` where mcap has them (>= 1.6: ``start_time`` / ``end_time``, the same
+    bounds, are deprecated there), else the older names."""
+    if _has_starting_at():
+        return {"starting_at": start_ns, "ending_before": end_ns}
+    return {"start_time": start_ns, "end_time": end_ns}
+
+
+@functools.cache
+def _has_starting_at() -> bool:
+    import inspect
+
+    from mcap.reader import SeekingReader
+
+    return "starting_at" in inspect.signature(SeekingReader.iter_messages).parameters
 
 
 def mcap_spans(paths: Iterable[Path]) -> dict[str, tuple[int, int]] | None:

@@ -45,6 +45,7 @@ from scanfusion_cli.io.base import (
     TopicInfo,
     error_text,
     file_size,
+    in_window,
     undecodable,
     walked_messages,
 )
@@ -503,13 +504,18 @@ class McapStreamBag(Bag):
         return hit
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. A time window is filtered (the walk reads every record:
+        without a summary there is no chunk index to skip by); what lies outside is not
+        decoded."""
         wanted = None if topics is None else set(topics)
 
         def message(item: tuple[tuple[int, int], int, bytes]) -> Message | None:
             key, t, data = item
             ch = self._channels[key]
             if (wanted is not None and ch.topic not in wanted) or self._foreign(key) or \
+                    not in_window(t, start_ns, end_ns) or \
                     (after is not None and after.seen(ch.topic, t)):
                 return None
             try:

@@ -22,6 +22,7 @@ from scanfusion_cli.io.base import (
     ReadStats,
     ResumePoint,
     TopicInfo,
+    in_window,
 )
 from scanfusion_cli.io.messages import cloud_to_msg
 from scanfusion_cli.io.typestore import ros2_store
@@ -104,12 +105,18 @@ class PacketFileBag(Bag):
         return {LIDAR_TOPIC: (i.start_ns, i.end_ns)} if i.message_count else {}
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. A time window is filtered: every packet is read and
+        decoded (a cloud's time is known once its revolution is), only the clouds in the
+        window become messages."""
         if topics is not None and LIDAR_TOPIC not in set(topics):
             return
         store = ros2_store()
         try:
             for cloud in read_packet_file(self.path, model=self.model):
+                if not in_window(cloud.stamp_ns, start_ns, end_ns):
+                    continue
                 self.stats.last_time_ns = cloud.stamp_ns
                 yield Message(LIDAR_TOPIC, POINT_CLOUD2, cloud.stamp_ns,
                               cloud_to_msg(cloud, store))

@@ -35,6 +35,7 @@ from scanfusion_cli.io.base import (
     ReadStats,
     ResumePoint,
     TopicInfo,
+    in_window,
     undecodable,
     walked_messages,
 )
@@ -330,13 +331,17 @@ class RecoveredRos1Bag(Bag):
         return hit
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. A time window is filtered (the walk reads every record:
+        there is no index to skip by); what lies outside is not decoded."""
         wanted = None if topics is None else set(topics)
 
         def message(item: tuple[int, int, bytes]) -> Message | None:
             cid, t, raw = item
             topic, msgtype, _ = self._conns[cid]
             if (wanted is not None and topic not in wanted) or \
+                    not in_window(t, start_ns, end_ns) or \
                     (after is not None and after.seen(topic, t)):
                 return None
             msg = self.decode(cid, t, raw, skip_bad)

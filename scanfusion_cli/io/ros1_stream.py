@@ -36,6 +36,7 @@ from scanfusion_cli.io.base import (
     ReadStats,
     ResumePoint,
     TopicInfo,
+    in_window,
 )
 from scanfusion_cli.io.ros1_format import (
     OP_CHUNK,
@@ -177,11 +178,13 @@ class IndexedRos1Bag(Bag):
             raise RecordError(f"no chunk at byte {ch.pos}")
         return rec, hlen, dlen
 
-    def _load(self, fd: int, ch: _ChunkInfo, wanted: set[int]
-              ) -> list[tuple[int, int, int, bytes]]:
-        """(time, order, connection, payload) of the chunk's messages on ``wanted``. The chunk
-        is read with pread, not mapped: a mapping would keep every page read in the process's
-        resident memory until the kernel reclaims it."""
+    def _load(self, fd: int, ch: _ChunkInfo, wanted: set[int], start_ns: int | None = None,
+              end_ns: int | None = None) -> list[tuple[int, int, int, bytes]]:
+        """(time, order, connection, payload) of the chunk's messages on ``wanted`` in the
+        window [start_ns, end_ns). The chunk is read with pread, not mapped: a mapping would
+        keep every page read in the process's resident memory until the kernel reclaims it.
+        ``order`` is the message's place in the file (chunk position, then place in the
+        chunk): with the time, the key of the heap, which no window changes."""
         rec, hlen, dlen = self._chunk_header(fd, ch)
         (size,) = struct.unpack("<I", rec["size"])
         raw = decompress_chunk(rec.get("compression", b"none"),
@@ -190,17 +193,26 @@ class IndexedRos1Bag(Bag):
         for k, (kind, item) in enumerate(self._records.chunk_messages(raw, count_only=False)):
             if kind == "msg":
                 cid, t, payload = item
-                if cid in wanted:
+                if cid in wanted and in_window(t, start_ns, end_ns):
                     out.append((t, ch.pos * 1_000_000 + k, cid, payload))
         return out
 
+    #: chunks outside a window are not read (their chunk-info times)
+    supports_ranges = True
+
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. A window [start_ns, end_ns) leaves out, unread, the chunks
+        whose [start, end] lies outside it (by their chunk-info records), and, undecoded, the
+        messages outside it in the chunks read."""
         want_topics = None if topics is None else set(topics)
         conns = self._records.connections
         wanted = {cid for cid, (topic, _, _) in conns.items()
                   if want_topics is None or topic in want_topics}
-        chunks = [c for c in self._chunks if not c.conns.isdisjoint(wanted)]
+        chunks = [c for c in self._chunks if not c.conns.isdisjoint(wanted)
+                  and (start_ns is None or c.end_ns >= start_ns)
+                  and (end_ns is None or c.start_ns < end_ns)]
         fd = os.open(self.path, os.O_RDONLY)
         try:
             heap: list[tuple[int, int, int, bytes]] = []
@@ -210,7 +222,7 @@ class IndexedRos1Bag(Bag):
                     ch = chunks[i]
                     i += 1
                     try:
-                        for item in self._load(fd, ch, wanted):
+                        for item in self._load(fd, ch, wanted, start_ns, end_ns):
                             heapq.heappush(heap, item)
                     except ImportError:
                         raise
