@@ -14,7 +14,8 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
-from scanfusion_cli.contract import LIDAR_TYPES, RADAR_TYPES
+from scanfusion_cli.contract import LIDAR_TYPES, POINT_CLOUD2, RADAR_TYPES
+from scanfusion_cli.io import pointcloud2
 from scanfusion_cli.io.base import (
     Bag,
     BagInfo,
@@ -114,9 +115,14 @@ class AnyBag(Bag):
         # which take bytes | memoryview
         deserialize: Callable[..., Any] = r.deserialize
         view_types = _VIEW_TYPES
+        store, ros1 = r.typestore, not r.is2
 
         def decode(record: tuple[str, Any]) -> tuple[str, Any]:
             msgtype, raw = record
+            if msgtype == POINT_CLOUD2:  # straight from its bytes (None: rosbags reads it)
+                msg = pointcloud2.parse(store, msgtype, raw, ros1)
+                if msg is not None:
+                    return msgtype, msg
             return msgtype, deserialize(memoryview(raw) if msgtype in view_types else raw,
                                         msgtype)
 

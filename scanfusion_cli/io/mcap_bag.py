@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from scanfusion_cli.contract import LIDAR_TYPES, METRICS_SCHEMA_NAME, RADAR_TYPES
+from scanfusion_cli.io import pointcloud2
 from scanfusion_cli.io.base import (
     Bag,
     BagInfo,
@@ -161,9 +162,7 @@ class McapBag(Bag):
                 raise ReaderError(f"channel {channel.topic} has no schema")
             store, name, ros1 = self._typestore(schema, channel)
             data = memoryview(m.data) if name in view_types else m.data
-            msg = store.deserialize_ros1(data, name) if ros1 else \
-                store.deserialize_cdr(data, name)
-            return name, msg
+            return name, pointcloud2.deserialize(store, name, data, ros1)
 
         raw = ((channel.topic, m.log_time, (schema, channel, m))
                for schema, channel, m in self._iter_raw(wanted, start_ns, end_ns)

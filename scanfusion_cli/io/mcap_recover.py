@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from scanfusion_cli.io import pointcloud2
 from scanfusion_cli.io.base import (
     MCAP_MAGIC,
     Bag,
@@ -520,8 +521,7 @@ class McapStreamBag(Bag):
                 return None
             try:
                 store, name, ros1 = self._store(key)
-                msg = store.deserialize_ros1(data, name) if ros1 else \
-                    store.deserialize_cdr(data, name)
+                msg = pointcloud2.deserialize(store, name, data, ros1)
             except Exception as err:
                 if skip_bad:
                     self.stats.skip_message(ch.topic, t, err)

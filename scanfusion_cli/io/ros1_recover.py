@@ -27,6 +27,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from scanfusion_cli.io import pointcloud2
 from scanfusion_cli.io.base import (
     ROS1_MAGIC,
     Bag,
@@ -354,7 +355,7 @@ class RecoveredRos1Bag(Bag):
         topic, msgtype, _ = self._conns[cid]
         try:
             store, name = self._typestore(cid)
-            msg = store.deserialize_ros1(raw, name)
+            msg = pointcloud2.deserialize(store, name, raw, True)
         except Exception as err:
             if skip_bad:
                 self.stats.skip_message(topic, t, err)
