@@ -117,14 +117,16 @@ class AnyBag(Bag):
         view_types = _VIEW_TYPES
         store, ros1 = r.typestore, not r.is2
 
-        def decode(record: tuple[str, Any]) -> tuple[str, Any]:
+        encoding = "ros1" if ros1 else "cdr"
+
+        def decode(record: tuple[str, Any]) -> tuple[str, Any, Any, str]:
             msgtype, raw = record
             if msgtype == POINT_CLOUD2:  # straight from its bytes (None: rosbags reads it)
                 msg = pointcloud2.parse(store, msgtype, raw, ros1)
                 if msg is not None:
-                    return msgtype, msg
+                    return msgtype, msg, raw, encoding
             return msgtype, deserialize(memoryview(raw) if msgtype in view_types else raw,
-                                        msgtype)
+                                        msgtype), raw, encoding
 
         raw = ((con.topic, t, (con.msgtype, data))
                for con, t, data in r.messages(connections=cons, start=start_ns, stop=end_ns))

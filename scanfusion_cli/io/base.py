@@ -138,12 +138,19 @@ class BagInfo:
 
 
 class Message(NamedTuple):
-    """One deserialised message: ``log_time_ns`` is the recording time, not the header stamp."""
+    """One deserialised message: ``log_time_ns`` is the recording time, not the header stamp.
+
+    raw, encoding: the record's serialized bytes as the bag holds them (the very buffer the
+    message was deserialised from: no copy) and their encoding, ``"cdr"`` or ``"ros1"``; None
+    where the reader has no such record (packet captures). A message passed through to an
+    output of the same encoding is copied as these bytes (pipeline.work.passthrough)."""
 
     topic: str
     msgtype: str
     log_time_ns: int
     msg: Any
+    raw: bytes | memoryview | None = None
+    encoding: str | None = None
 
 
 @dataclass
@@ -333,8 +340,9 @@ Resume = Callable[[ReadStats], "Bag | None"]
 
 #: (topic, log time ns, the record) of a bag's reader, time-ordered, before decoding.
 RawMessages = Iterator[tuple[str, int, Any]]
-#: The record -> (its message type, the message); raises when it cannot be decoded.
-Decode = Callable[[Any], tuple[str, Any]]
+#: The record -> (its message type, the message, its serialized bytes, their encoding: "cdr"
+#: or "ros1"); raises when it cannot be decoded.
+Decode = Callable[[Any], tuple[str, Any, Any, str]]
 
 
 def indexed_messages(path: Path, raw: RawMessages, decode: Decode, stats: ReadStats,
@@ -373,7 +381,7 @@ def indexed_messages(path: Path, raw: RawMessages, decode: Decode, stats: ReadSt
                 bag.close()
             return
         try:
-            msgtype, msg = decode(record)
+            msgtype, msg, data, encoding = decode(record)
         except ImportError:
             raise
         except Exception as err:
@@ -388,7 +396,7 @@ def indexed_messages(path: Path, raw: RawMessages, decode: Decode, stats: ReadSt
             at_last.clear()
             at_last[topic] = 1
             stats.last_time_ns = t
-        yield Message(topic, msgtype, t, msg)
+        yield Message(topic, msgtype, t, msg, data, encoding)
 
 
 def walked_messages(walk: Iterable[tuple[str, Any]], stats: ReadStats,

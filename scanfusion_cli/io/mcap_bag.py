@@ -156,13 +156,14 @@ class McapBag(Bag):
         foreign = self._foreign
         view_types = _VIEW_TYPES
 
-        def decode(record: tuple[Any, Any, Any]) -> tuple[str, Any]:
+        def decode(record: tuple[Any, Any, Any]) -> tuple[str, Any, Any, str]:
             schema, channel, m = record
             if schema is None:
                 raise ReaderError(f"channel {channel.topic} has no schema")
             store, name, ros1 = self._typestore(schema, channel)
             data = memoryview(m.data) if name in view_types else m.data
-            return name, pointcloud2.deserialize(store, name, data, ros1)
+            return (name, pointcloud2.deserialize(store, name, data, ros1), m.data,
+                    "ros1" if ros1 else "cdr")
 
         raw = ((channel.topic, m.log_time, (schema, channel, m))
                for schema, channel, m in self._iter_raw(wanted, start_ns, end_ns)

@@ -528,7 +528,7 @@ class McapStreamBag(Bag):
                     return None
                 raise undecodable(self.path, ch.topic, t, error_text(err)) from err
             self.stats.last_time_ns = t
-            return Message(ch.topic, name, t, msg)
+            return Message(ch.topic, name, t, msg, data, "ros1" if ros1 else "cdr")
 
         yield from walked_messages(self._walk(count_only=False, skip_bad=skip_bad), self.stats,
                                    message)

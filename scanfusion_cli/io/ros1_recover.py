@@ -346,7 +346,7 @@ class RecoveredRos1Bag(Bag):
                     (after is not None and after.seen(topic, t)):
                 return None
             msg = self.decode(cid, t, raw, skip_bad)
-            return None if msg is None else Message(topic, msgtype, t, msg)
+            return None if msg is None else Message(topic, msgtype, t, msg, raw, "ros1")
 
         yield from walked_messages(self._walk(skip_bad=skip_bad), self.stats, message)
 

@@ -242,7 +242,7 @@ class IndexedRos1Bag(Bag):
                     continue
                 msg = self._records.decode(cid, t, payload, skip_bad)
                 if msg is not None:
-                    yield Message(topic, msgtype, t, msg)
+                    yield Message(topic, msgtype, t, msg, payload, "ros1")
         finally:
             os.close(fd)
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import os
 import shutil
 import struct
+import weakref
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -109,6 +110,62 @@ def _encode_cdr(msg: Any, msgtype: str) -> bytes:
 def _encode_ros1(msg: Any, msgtype: str) -> bytes:
     ensure_ros1_type(msgtype)
     return bytes(ros1_store().serialize_ros1(to_ros1(msg, msgtype), msgtype))
+
+
+def encoding_of(encode: Callable[[Any, str], bytes]) -> str | None:
+    """The encoding (``"cdr"`` / ``"ros1"``, as :attr:`Message.encoding
+    <scanfusion_cli.io.base.Message.encoding>` names it) of the bytes an encoder of
+    :func:`encoder_for` makes; None for any other function."""
+    return "ros1" if encode is _encode_ros1 else "cdr" if encode is _encode_cdr else None
+
+
+#: message class -> encoding -> whether its records may be copied as they are (raw_fits)
+_RAW_FITS: weakref.WeakKeyDictionary[type, dict[str, bool]] = weakref.WeakKeyDictionary()
+
+
+def raw_fits(encode: Callable[[Any, str], bytes], msg: Any, msgtype: str,
+             raw: bytes | memoryview | None, encoding: str | None) -> bool:
+    """Whether the record ``raw`` (of ``encoding``) that ``msg`` was read from may be written
+    as it is by the writer whose encoder is ``encode``: the encodings agree, and the writer's
+    own definition of ``msgtype`` reads that record as ``msg`` (checked once per message class:
+    a bag's type of another definition, fields in another order or of another size, fails it
+    and is converted as before)."""
+    if raw is None or encoding is None or encoding_of(encode) != encoding:
+        return False
+    cls = type(msg)
+    known = _RAW_FITS.get(cls)
+    hit = None if known is None else known.get(encoding)
+    if hit is None:
+        try:
+            if encoding == "ros1":
+                ensure_ros1_type(msgtype)
+                mine = ros1_store().deserialize_ros1(raw, msgtype)
+            else:
+                mine = ros2_store().deserialize_cdr(raw, msgtype)
+            hit = _content(mine) == _content(msg)
+        except Exception:  # the writer's definition cannot read it
+            hit = False
+        try:
+            _RAW_FITS.setdefault(cls, {})[encoding] = hit
+        except TypeError:  # a class that takes no weak reference: check every time
+            pass
+    return hit
+
+
+def _content(value: Any) -> Any:
+    """A message's field names and values as nested tuples (arrays: dtype, shape, bytes)."""
+    import dataclasses
+
+    import numpy as np
+
+    if isinstance(value, np.ndarray):
+        return (value.dtype.str, value.shape, value.tobytes())
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return tuple((f.name, _content(getattr(value, f.name)))
+                     for f in dataclasses.fields(value))
+    if isinstance(value, list | tuple):
+        return tuple(_content(v) for v in value)
+    return value
 
 
 def encoder_for(kind: str) -> Callable[[Any, str], bytes]:

@@ -304,14 +304,18 @@ def radar_cloud_scan(msg: Any, log_ns: int, params: FusionParams, range_min: flo
         raise _bad(f"radar cloud at t = {log_ns * 1e-9:.3f} s: {err}", err) from err
 
 
-def passthrough(topic: str, msgtype: str, msg: Any, log_ns: int, encode: Encode
+def passthrough(topic: str, msgtype: str, msg: Any, log_ns: int, encode: Encode, *,
+                raw: bytes | memoryview | None = None, encoding: str | None = None
                 ) -> tuple[int, str, Encoded]:
     """(stamp, type, bytes) of a message copied to the output: stamped with its header stamp
-    (the log time when it has none or 0), serialised as it is when its fields allow (a message
-    of the bag's own typestore, ROS 1 or 2, with the same fields), else converted; the message
-    itself in place of the bytes when the format cannot hold one of its stamps."""
+    (the log time when it has none or 0); its record ``raw`` as it is where the output's
+    encoding is the record's ``encoding`` (a Message's raw and encoding) and the writer's
+    definition of the type reads it alike (io.writer.raw_fits); else serialised as it is when
+    its fields allow (a message of the bag's own typestore, ROS 1 or 2, with the same fields),
+    else converted; the message itself in place of the bytes when the format cannot hold one
+    of its stamps."""
     from scanfusion_cli.io.typestore import to_ros2
-    from scanfusion_cli.io.writer import WriterError
+    from scanfusion_cli.io.writer import WriterError, raw_fits
 
     where = f"{topic} message at t = {log_ns * 1e-9:.3f} s"
     try:
@@ -322,6 +326,8 @@ def passthrough(topic: str, msgtype: str, msg: Any, log_ns: int, encode: Encode
         raise _bad(f"{where} has no usable header ({type(err).__name__})", err) from err
     try:
         wtype = msg.__msgtype__
+        if raw is not None and raw_fits(encode, msg, wtype, raw, encoding):
+            return stamp, wtype, bytes(raw)  # (bytes of bytes: the same object, no copy)
         return stamp, wtype, encode(msg, wtype)
     except WriterError:
         raise
