@@ -3,6 +3,9 @@
 - :func:`open_bag` (:mod:`.reader`) opens every supported format by what the path is, through
   its registry of readers (:data:`.reader.READERS`); the types they share (:class:`Bag`,
   :class:`BagInfo`, :class:`Message`, ReadStats, ResumePoint, the errors) are in :mod:`.base`;
+- :meth:`Bag.messages` reads a time window (``start_ns``, ``end_ns``: a segment worker's share,
+  the slice of the whole read) and gives each message's record (``Message.raw``) with it;
+- :mod:`.pointcloud2` reads a PointCloud2 straight from its record (``data`` a view of it);
 - :mod:`.messages` converts PointCloud2 and LaserScan messages to :class:`Cloud` and :class:`Scan`;
 - :mod:`.velodyne` decodes raw VLP-16 packets;
 - :func:`open_writer` writes MCAP (the output contract), ROS 1 bags, rosbag2 folders or bare

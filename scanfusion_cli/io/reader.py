@@ -20,7 +20,9 @@ its first message is read: the read that recognises it also reads its header and
 (:class:`McapProbe`); the summary decides the reader (with one: :mod:`.mcap_bag` on that open
 file; without a usable one: record by record), with no exception as control flow. Messages
 come out time-ordered, deserialised into rosbags message objects, one at a time (memory does
-not grow with the bag).
+not grow with the bag). A read may be limited to a time window (``messages(start_ns=,
+end_ns=)``): it gives the slice of the whole read, and where :attr:`Bag.supports_ranges` the
+reader skips, unread, what lies outside (ROS 1 and MCAP chunks, sqlite3 rows).
 Bags that lack the Velodyne packet definitions get them from :mod:`.velodyne`.
 
 How each kind is read is declared in one table, :data:`READERS` (as rosbags' STORAGE_PLUGINS
