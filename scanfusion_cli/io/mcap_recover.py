@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
+from scanfusion_cli.io import pointcloud2
 from scanfusion_cli.io.base import (
     MCAP_MAGIC,
     Bag,
@@ -45,6 +46,7 @@ from scanfusion_cli.io.base import (
     TopicInfo,
     error_text,
     file_size,
+    in_window,
     undecodable,
     walked_messages,
 )
@@ -503,26 +505,30 @@ class McapStreamBag(Bag):
         return hit
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. A time window is filtered (the walk reads every record:
+        without a summary there is no chunk index to skip by); what lies outside is not
+        decoded."""
         wanted = None if topics is None else set(topics)
 
         def message(item: tuple[tuple[int, int], int, bytes]) -> Message | None:
             key, t, data = item
             ch = self._channels[key]
             if (wanted is not None and ch.topic not in wanted) or self._foreign(key) or \
+                    not in_window(t, start_ns, end_ns) or \
                     (after is not None and after.seen(ch.topic, t)):
                 return None
             try:
                 store, name, ros1 = self._store(key)
-                msg = store.deserialize_ros1(data, name) if ros1 else \
-                    store.deserialize_cdr(data, name)
+                msg = pointcloud2.deserialize(store, name, data, ros1)
             except Exception as err:
                 if skip_bad:
                     self.stats.skip_message(ch.topic, t, err)
                     return None
                 raise undecodable(self.path, ch.topic, t, error_text(err)) from err
             self.stats.last_time_ns = t
-            return Message(ch.topic, name, t, msg)
+            return Message(ch.topic, name, t, msg, data, "ros1" if ros1 else "cdr")
 
         yield from walked_messages(self._walk(count_only=False, skip_bad=skip_bad), self.stats,
                                    message)

@@ -27,6 +27,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from scanfusion_cli.io import pointcloud2
 from scanfusion_cli.io.base import (
     ROS1_MAGIC,
     Bag,
@@ -35,6 +36,7 @@ from scanfusion_cli.io.base import (
     ReadStats,
     ResumePoint,
     TopicInfo,
+    in_window,
     undecodable,
     walked_messages,
 )
@@ -330,17 +332,21 @@ class RecoveredRos1Bag(Bag):
         return hit
 
     def messages(self, topics: Iterable[str] | None = None, *, skip_bad: bool = False,
-                 after: ResumePoint | None = None) -> Iterator[Message]:
+                 after: ResumePoint | None = None, start_ns: int | None = None,
+                 end_ns: int | None = None) -> Iterator[Message]:
+        """See :meth:`Bag.messages`. A time window is filtered (the walk reads every record:
+        there is no index to skip by); what lies outside is not decoded."""
         wanted = None if topics is None else set(topics)
 
         def message(item: tuple[int, int, bytes]) -> Message | None:
             cid, t, raw = item
             topic, msgtype, _ = self._conns[cid]
             if (wanted is not None and topic not in wanted) or \
+                    not in_window(t, start_ns, end_ns) or \
                     (after is not None and after.seen(topic, t)):
                 return None
             msg = self.decode(cid, t, raw, skip_bad)
-            return None if msg is None else Message(topic, msgtype, t, msg)
+            return None if msg is None else Message(topic, msgtype, t, msg, raw, "ros1")
 
         yield from walked_messages(self._walk(skip_bad=skip_bad), self.stats, message)
 
@@ -349,7 +355,7 @@ class RecoveredRos1Bag(Bag):
         topic, msgtype, _ = self._conns[cid]
         try:
             store, name = self._typestore(cid)
-            msg = store.deserialize_ros1(raw, name)
+            msg = pointcloud2.deserialize(store, name, raw, True)
         except Exception as err:
             if skip_bad:
                 self.stats.skip_message(topic, t, err)
