@@ -607,7 +607,7 @@ class FrameLoop:
         t0 = time.perf_counter()
         try:
             stamp, msgtype, data = passthrough(m.topic, m.msgtype, m.msg, m.log_time_ns,
-                                               self.encode)
+                                               self.encode, raw=m.raw, encoding=m.encoding)
         except Bad as err:
             return OtherEvent(pos, m.log_time_ns, m.topic, 0, "", b"", err)
         self._add_time("write", time.perf_counter() - t0)

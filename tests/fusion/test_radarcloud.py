@@ -322,12 +322,15 @@ def test_a_radar_topic_of_another_type_is_refused_naming_both_types(tmp_path: Pa
 
 def test_jobs_give_the_same_bytes_with_two_radars(tmp_path: Path,
                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    """--jobs 2 (workers started for this small bag) writes the file --jobs 1 writes."""
+    """--jobs 2 (this small bag cut in pieces of 3 frames; the rear radar stops in the second)
+    writes the file --jobs 1 writes."""
     import filecmp
 
-    from scanfusion_cli.pipeline import runner
+    from scanfusion_cli.pipeline import segments
 
-    monkeypatch.setattr(runner, "MIN_FRAMES_PER_WORKER", 1)
+    monkeypatch.setattr(segments, "MIN_FRAMES_PER_WORKER", 1)
+    monkeypatch.setattr(segments, "MIN_PIECE_FRAMES", 2)
+    monkeypatch.setattr(segments, "PIECE_FRAMES", 3)
     bag = write_bag(tmp_path / "two.mcap", "mcap", _run(12, rear_until=6))
     kw: dict[str, Any] = {"radar_topic": ("/radar_front", "/radar_rear"),
                           "config": load_config(overrides=TOL)}

@@ -271,8 +271,9 @@ def test_target_frame_re_expresses_the_radar_for_the_fusion(
 
 
 def test_target_frame_with_jobs_is_byte_identical(tmp_path: Path) -> None:
-    """With workers the clouds' transforms and the radar's pose travel with the tasks: 220
-    frames (workers start from 100 frames each) fused with --jobs 2 give the bytes of --jobs 1."""
+    """target_frame with pieces: 220 frames (two processes from 100 frames each; pieces of
+    22 frames, whose clouds wait for their transforms across the pieces' boundaries) fused
+    with --jobs 2 give the bytes of --jobs 1."""
     from scanfusion_cli.config import load_config
 
     bag = _offset_room(tmp_path, 220, azimuth_step=0.8)

@@ -209,8 +209,9 @@ def long_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 #: The CLI as a user starts it, but with workers for any bag size and a progress line per
 #: frame (stderr is a pipe): the test knows when frames are being fused.
-CLI = ("import sys; from scanfusion_cli.pipeline import runner; "
-       "from scanfusion_cli.cli import console, main; runner.MIN_FRAMES_PER_WORKER = 1; "
+CLI = ("import sys; from scanfusion_cli.pipeline import segments; "
+       "from scanfusion_cli.cli import console, main; segments.MIN_FRAMES_PER_WORKER = 1; "
+       "segments.MIN_PIECE_FRAMES = 2; segments.PIECE_FRAMES = 5; "
        "console.PROGRESS_EVERY_S = 0.0; "
        "sys.argv[0] = 'scanfusion'; main()")
 
@@ -315,10 +316,10 @@ def test_ctrl_c_to_the_process_group_with_workers(tmp_path: Path, long_run: Path
     output (exit 130, every topic k frames); a second signal abandons it (no file, no
     temporary). Either way no worker outlives the run."""
     out = tmp_path / "out.mcap"
-    p = _start("fuse", str(long_run), "-o", str(out), "--jobs", "2", start_new_session=True)
+    p = _start("fuse", str(long_run), "-o", str(out), "--jobs", "3", start_new_session=True)
     seen = _wait_for_frames(p, 5)
     workers = _children(p.pid)
-    assert len(workers) == 2
+    assert len(workers) == 2  # (--jobs 3: the main process computes pieces too)
     os.killpg(p.pid, signal.SIGINT)
     if second:
         p.send_signal(signal.SIGTERM)
@@ -337,7 +338,7 @@ def test_ctrl_c_to_the_process_group_with_workers(tmp_path: Path, long_run: Path
         return
     assert last.startswith("scanfusion: interrupted: ") and last.endswith("(SIGINT)"), stderr
     assert 5 <= _one_count(check_mcap(out)) < 60
-    assert stdout.startswith("fused ") and ", 2 jobs)" in stdout.splitlines()[0]
+    assert stdout.startswith("fused ") and ", 3 jobs)" in stdout.splitlines()[0]
 
 
 # ------------------------------------------- the window in metrics, sweep and batch (14.4)
