@@ -90,9 +90,13 @@ every frame read so far, each with all its scans (a valid file), exit code {EXIT
 A second signal while that happens abandons the output: no OUT and no temporary are left
 (exit code {EXIT_INTERRUPTED} too).
 \b
---jobs N: the frames are extracted and fused in N worker processes (default: the cores this
-process may use; under 100 frames per worker they run in this one). The output is byte for
-byte the one of --jobs 1, and the damage and signal rules above hold alike.
+--jobs N: N processes compute the run (default: the cores this process may use): the bag is
+cut by log time into pieces of about 150 frames, N - 1 workers open it and compute pieces, this
+process computes pieces too and writes them in order. The output is byte for byte the one of
+--jobs 1, and the damage and signal rules above hold alike (damage makes the run serial).
+Below 100 LiDAR frames per process (where starting a worker would cost more than it saves),
+for packet files (.pcap) and damaged bags the run stays in one process, so the default is
+never slower than --jobs 1.
 \b
 --start / --end: seconds from the bag's first message (its log time), as `ros2 bag play
 --start-offset`; a message at exactly --start is in, one at exactly --end is out. /tf_static
@@ -120,8 +124,9 @@ def run_options(fn: Callable[..., Any]) -> Callable[..., Any]:
                           "folder."),
         params_option, set_option, lidar_topic_option,
         click.option("--jobs", "-j", type=int, default=None, metavar="N",
-                     help="Worker processes for the frames [default: the cores this process "
-                          "may use]; the output is the same for any N."),
+                     help="Processes for the frames [default: the cores this process may "
+                          "use; one below 100 frames per process]; the output is the same for "
+                          "any N."),
         start_option, end_option,
         click.option("--passthrough", "passthrough", multiple=True, metavar="TOPIC",
                      help="Copy this topic to the output (repeatable; any topic, the LiDAR "

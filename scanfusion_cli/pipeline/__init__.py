@@ -6,7 +6,8 @@
 constant in the bag's length: only the frames waiting for their radar partner (at most
 ``sync_tolerance`` plus :data:`DECIDE_LAG_S` of LiDAR time) and the jobs in flight are held.
 
-Per message, in log-time order (:mod:`.loop` has the steps):
+Per message, in log-time order (:mod:`.loop` has the steps, :class:`~.loop.FrameLoop`'s
+methods read, extract, pair, fuse and write, and :class:`~.loop.Output` writes and counts):
 
 1. a LiDAR message (PointCloud2, or VelodyneScan packets decoded) -> Cloud -> the four virtual
    scans (written at once, stamped with the cloud's header stamp, the log time when that is 0);
@@ -36,10 +37,14 @@ the end is out (so windows [0, 10) and [10, 20) split a bag without overlap). /t
 messages before the window are kept (a latched topic holds for the whole bag). A start after
 the bag's last message is refused, as is a window without a LiDAR frame.
 
-Jobs (``jobs``): with N > 1 the frames' extraction and fusion run in N worker processes
-(bags of fewer than :data:`MIN_FRAMES_PER_WORKER` frames per worker run in this process); the
-output is byte for byte the one of ``jobs=1``, and the damage and interrupt semantics below are
-the same.
+Jobs (``jobs``): with N > 1 the bag is cut by log time into pieces (:mod:`.segments`), which
+N processes compute (N - 1 workers that each open the bag themselves, and this process when it
+would otherwise wait): each runs this same loop over its piece and margins and hands back only
+what is written, which this process merges in the serial order and writes. The output is byte
+for byte the one of ``jobs=1``; a piece that meets damage or a bad message makes the whole run
+serial (so damage is reported as above). Bags of fewer than
+:data:`~.segments.MIN_FRAMES_PER_WORKER` LiDAR frames per process, packet files without a time
+index and damaged bags run in this process.
 
 A damaged bag (a read error in the middle, a message that cannot be decoded or processed)
 stops the stream: the output is completed with everything before the damage and the result says

@@ -111,7 +111,8 @@ class RunPlan:
     scan_time: float = 0.0  # s: the scans' scan_time (the parameter, or the LiDAR's period)
     fixed_frame: str | None = None  # /mpr_scan_fixed's frame: the LiDAR's (its first cloud's)
     radars: tuple[TopicInfo, ...] = ()  # every radar, in the order given (radar is the first)
-    out: OutputStyle = OutputStyle("mcap")  # how the scans are written (built once, here)
+    out: OutputStyle = field(default_factory=lambda: OutputStyle("mcap"))  # how the scans
+    # are written (built once, by plan_run)
 
     @property
     def radar_list(self) -> tuple[TopicInfo, ...]:

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -41,6 +41,7 @@ from scanfusion_cli.pipeline.loop import (
     FusedSlot,
     Key,
     LidarBadSlot,
+    LidarSlot,
     OtherSlot,
     Output,
     Pos,
@@ -60,10 +61,12 @@ if TYPE_CHECKING:
     from scanfusion_cli.pipeline.result import RunResult
 
 #: s of log time a piece reads before its start, beyond sync_tolerance: the frames waiting for
-#: their radar partner at most DECIDE_LAG_S, the clouds waiting for their transform as long.
-MARGIN_S = DECIDE_LAG_S + 1.0
-#: s of /tf and /odom a piece reads before its margin (the tf buffer's bracketing samples).
-TF_HISTORY_S = 2.0
+#: their radar partner at most DECIDE_LAG_S, the clouds waiting for their transform as long,
+#: and 0.5 s for the sensors' stamps jittering against the log.
+MARGIN_S = DECIDE_LAG_S + 0.5
+#: s of /tf and /odom a piece reads before its margin (the tf buffer's bracketing samples; a
+#: lookup that needs older ones makes the piece read them all: HistoryTf).
+TF_HISTORY_S = 1.0
 #: LiDAR frames a piece holds, about: what the main process holds per piece in flight.
 PIECE_FRAMES = 150
 #: LiDAR frames a piece holds at least (its margins cost about as much as 10 of them).
@@ -84,7 +87,7 @@ class Piece(NamedTuple):
     """A time segment of the bag: the messages logged in [start_ns, end_ns) are its own (None:
     from the bag's start, to its end)."""
 
-    index: int
+    number: int
     start_ns: int | None
     end_ns: int | None
 
@@ -251,7 +254,7 @@ def _run_piece(plan: RunPlan, bag: Bag, piece: Piece, stop: Any, history: bool
                ) -> PieceResult:
     from scanfusion_cli.io import ReaderError
 
-    res = PieceResult(piece.index, history=history)
+    res = PieceResult(piece.number, history=history)
     records = res.records
     own = piece.owns
     bad: list[str] = []
@@ -266,7 +269,7 @@ def _run_piece(plan: RunPlan, bag: Bag, piece: Piece, stop: Any, history: bool
     start = piece.start_ns
     kg = plan.options.keep_going
     stats0 = (bag.stats.skipped, bag.stats.damage, len(bag.stats.notes))
-    tf = HistoryTf(truncated=not history, max_age_ns=10**10)
+    tf: TfBuffer = HistoryTf(truncated=not history, max_age_ns=10**10)
     if start is None:
         messages = bag.messages(plan.topics, skip_bad=kg)
     else:
@@ -331,8 +334,7 @@ def read_range(bag: Bag, topics: list[str], skip_bad: bool, start_ns: int | None
     """The messages logged in [start_ns, end_ns) (None: open), in the bag's reading order: by
     the reader's time range where it has one, else the whole read filtered."""
     if getattr(bag, "supports_ranges", None) is not None:
-        yield from bag.messages(topics, skip_bad=skip_bad, start_ns=start_ns,  # type: ignore[call-arg]
-                                end_ns=end_ns)
+        yield from bag.messages(topics, skip_bad=skip_bad, start_ns=start_ns, end_ns=end_ns)
         return
     gen = bag.messages(topics, skip_bad=skip_bad)
     try:
@@ -351,7 +353,7 @@ def _mounts(loop: FrameLoop, records: list[tuple[Key, Slot]]
             ) -> dict[tuple[str, str], tuple[float, float, float] | None]:
     """The radar mount in the piece's final tf buffer, for the frames the run may name."""
     lidar = {s.out.frame_id for _, s in records
-             if hasattr(s, "out") and getattr(s.out, "frame_id", None)}
+             if isinstance(s, LidarSlot | LidarBadSlot) and s.out.frame_id}
     radar = {s.ev.frame_id or (s.ev.fixed.frame_id if s.ev.fixed is not None else "")
              for _, s in records if isinstance(s, RadarSlot)}
     return {(lf, rf): mount_in_tf(loop.tf, lf, rf) for lf in lidar for rf in radar
@@ -459,13 +461,13 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
         signum = None
         window = 2 * processes  # pieces handed out beyond the first not merged: memory flat
         while not merger.complete:
-            while todo and pool.idle and todo[-1].index < merger.next + window:
+            while todo and pool.idle and todo[-1].number < merger.next + window:
                 pool.send(todo.pop())
             if stop.signum is not None:
                 signum = stop.signum
                 break
             t0 = time.perf_counter()
-            ahead = bool(todo) and todo[-1].index < merger.next + window
+            ahead = bool(todo) and todo[-1].number < merger.next + window
             if ahead and not pool.ready():  # the main process computes one itself
                 res = run_piece(plan, bag, todo.pop(), stop)
                 add("pieces", t0)

@@ -24,7 +24,7 @@ import tempfile
 import traceback
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from scanfusion_cli.pipeline.loop import RunPlan
@@ -144,7 +144,7 @@ class PiecePool:
             piece, w.piece = w.piece, None
             assert piece is not None
             try:
-                path, error = pickle.loads(w.results.frame())
+                path, _error = pickle.loads(w.results.frame())
             except (EOFError, OSError, pickle.UnpicklingError):
                 w.alive = False
                 self.lost.append(piece)
@@ -232,12 +232,12 @@ def worker_main(task_fd: int, result_fd: int) -> None:
                 return
             try:
                 res = run_piece(plan, bag, piece)
-                path = os.path.join(spool, f"piece-{piece.index}.pickle")
+                path = os.path.join(spool, f"piece-{piece.number}.pickle")
                 try:
                     data = pickle.dumps(res, protocol=5)
                 except Exception as err:  # a slot that does not pickle: the serial run
-                    data = pickle.dumps(PieceResult(piece.index, fallback=f"a slot of piece "
-                                                    f"{piece.index} cannot be sent ({err})"))
+                    data = pickle.dumps(PieceResult(piece.number, fallback=f"a slot of piece "
+                                                    f"{piece.number} cannot be sent ({err})"))
                 with open(path, "wb") as f:
                     f.write(data)
                 reply = pickle.dumps((path, None))

@@ -184,7 +184,7 @@ def test_every_format_jobs_1_2_3_byte_identical(tmp_path: Path, poses_bags: dict
                                                small_bags_use_workers: None) -> None:
     """Every input format x every output format, /tf, /tf_static and /odom in the bag: the
     output of --jobs 2 and 3 (6 pieces) is the file of --jobs 1, and so is the summary."""
-    r1, r3 = _both(poses_bags[fmt], tmp_path, jobs=(2, 3), ext=_OUT[out])
+    r1, _ = _both(poses_bags[fmt], tmp_path, jobs=(2, 3), ext=_OUT[out])
     assert r1.scans.frames == 36 and r1.pairing.paired > 20 and r1.pairing.unpaired == 0
 
 
@@ -230,7 +230,7 @@ def test_a_mount_published_once_needs_the_history(tmp_path: Path,
     tf buffer for the whole bag): a piece that starts later has not read it, notices the
     lookup it cannot answer, and runs again with the tf history from the bag's start."""
     bag = write_bag(tmp_path / "in.mcap", "mcap", run_with_poses(40, mount_once=True))
-    r1, r2 = _both(bag, tmp_path, jobs=(2, 3))
+    r1, _ = _both(bag, tmp_path, jobs=(2, 3))
     assert r1.radars[0].mount == "tf" and r1.mount.from_tf
     assert r1.pairing.paired == 40
 
@@ -406,7 +406,7 @@ def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         bag = write_bag(tmp_path / f"{frames}.mcap", "mcap", run_with_poses(frames))
         res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=3, algorithms=("heuristic",))
         assert res.scans.frames == frames and res.timing.jobs == 3
-    (short, short_pieces), (long, long_pieces) = peaks
+    (short, _), (long, long_pieces) = peaks
     # at most 2 pieces per process held; a piece: 6 frames, about 20 slots each
     assert long_pieces <= 2 * 3 and long <= short + 60, peaks
 
