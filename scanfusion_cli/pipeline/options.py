@@ -62,7 +62,8 @@ class RunOptions:
     fmt: output format (None: by the output's suffix). force: replace an existing output.
     keep_going: skip undecodable messages and damaged chunks instead of stopping.
     lidar_model: decode raw packets as this model whatever their model byte says.
-    jobs: worker processes for the frames (1: all in this process; the output is the same).
+    jobs: processes for the frames (1: all in this one; N: N - 1 workers and this process, in
+        pieces of the bag: pipeline.segments; the output is the same).
     start_s, end_s: the time window, seconds from the bag's first message (its log time):
         a message logged at exactly ``start_s`` is in, one at exactly ``end_s`` is out.
     radar_topic: a topic, a tuple of them (several radars: per LiDAR frame each one's scan

@@ -24,7 +24,7 @@ import tempfile
 import traceback
 import warnings
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from scanfusion_cli.pipeline.loop import RunPlan
@@ -208,9 +208,6 @@ class FrameReader:
 def worker_main(task_fd: int, result_fd: int) -> None:
     """A worker's loop: the run's plan, then a piece in, its result spooled and named, until
     the main process closes the pipe (or dies)."""
-    from scanfusion_cli.io import open_bag
-    from scanfusion_cli.pipeline.segments import PieceResult, run_piece
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     tasks = FrameReader(task_fd)
@@ -224,6 +221,16 @@ def worker_main(task_fd: int, result_fd: int) -> None:
             warnings.filters[:] = pickle.loads(filters)  # type: ignore[index]
         except Exception:  # a category this interpreter cannot import: keep the defaults
             pass
+    _serve(plan, spool, tasks, results)
+    # the pipe closed: the main process has read every result, or died (then nobody else
+    # removes the spool)
+    shutil.rmtree(spool, ignore_errors=True)
+
+
+def _serve(plan: RunPlan, spool: str, tasks: FrameReader, results: Any) -> None:
+    from scanfusion_cli.io import open_bag
+    from scanfusion_cli.pipeline.segments import PieceResult, run_piece
+
     with open_bag(plan.input, lidar_model=plan.options.lidar_model) as bag:
         while True:
             try:
