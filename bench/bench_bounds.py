@@ -15,7 +15,9 @@ one core (the caller pins), best of ``repeats``:
   written once); the ms/frame it implies is one cloud's bytes (``len(msg.data)``) read once and
   written once at that rate, the least a cloud's trip from the page cache into a Cloud can cost;
 - the CDR walk: rosbags' ``deserialize_cdr`` of one bench PointCloud2 (from its serialized
-  bytes, a memoryview as the reader passes it) against a numpy view of its point data: the
+  bytes, a memoryview as the reader passes it), and the package's own parser
+  (``scanfusion_cli.io.pointcloud2.parse``, what the readers use since issue 22, where it
+  exists), against a numpy view of its point data: the
   fields before the data walked with struct (:func:`cdr_cloud_view`, offsets by the CDR rules)
   and ``numpy.frombuffer`` over the rest; the ROS 1 bytes of the same cloud (a small ``.bag``
   simulated alike) with ``deserialize_ros1`` against :func:`ros1_cloud_view`. Each view is
@@ -175,8 +177,25 @@ def walks(mcap: Path, ros1_bag: Path, repeats: int) -> dict[str, Any]:
         out[kind] = {"message_bytes": len(raw_b), "cloud_bytes": int(data.size),
                      "points": int(msg.width * msg.height), "point_step": int(msg.point_step),
                      "rosbags_ms": 1e3 * best_of(partial(fn, raw, CLOUD), repeats, 200),
-                     "view_ms": 1e3 * best_of(partial(view, raw), repeats, 200)}
+                     "view_ms": 1e3 * best_of(partial(view, raw), repeats, 200),
+                     "reader_ms": _reader_ms(store, raw, kind == "ros1", data, repeats)}
     return out
+
+
+def _reader_ms(store: Any, raw: memoryview, ros1: bool, data: npt.NDArray[np.uint8],
+               repeats: int) -> float | None:
+    """ms of the package's own PointCloud2 parser (io.pointcloud2.parse, issue 22), None where
+    the package has none or it declines the record."""
+    try:
+        from scanfusion_cli.io import pointcloud2
+    except ImportError:
+        return None
+    msg = pointcloud2.parse(store, CLOUD, raw, ros1)
+    if msg is None:
+        return None
+    if not np.array_equal(np.asarray(msg.data), data):
+        raise RuntimeError("io.pointcloud2.parse gave other data than rosbags")
+    return 1e3 * best_of(partial(pointcloud2.parse, store, CLOUD, raw, ros1), repeats, 200)
 
 
 # ------------------------------------------------------------------------------ writer

@@ -21,20 +21,24 @@ first ``--jobs 1`` output: a difference makes that N's row a FAIL. The small-bag
 (``MIN_FRAMES_PER_WORKER``) is set to 1 in the child, so the bench bag, not the rule, decides
 (a run that still used fewer workers says so: ``jobs_used``).
 
-Amdahl (:func:`amdahl`), from the fastest ``--jobs 2`` run: m = main CPU ms/frame, w = the
-workers' CPU ms/frame (all workers, per frame of the bag), s = m / (m + w) the serial share;
-with N cores the speedup over one process doing m + w is 1 / (s + (1 - s) / N), and the main
-process alone bounds it at (m + w) / m = 1 / s whatever N. Against ``--jobs 1`` (c1 ms/frame of
-CPU in one process) the prediction is that times c1 / (m + w): what the parallel path costs in
-CPU beyond the serial loop is lost whatever N (``vs_jobs1``). Assumptions: the main process's
-work per frame (reading what it passes through, merging, writing) does not shrink with N and
-runs on a core of its own; the workers' work divides evenly over the N cores with no extra cost
-per worker (the start of a worker and the margins each reads again are in w as measured with 2
-workers; with 16 they are 8 times as many); disk, memory bandwidth and the page cache do not
-saturate. The main process overlaps the workers (it writes while they compute), so Amdahl's
-formula, which adds the serial part to the parallel part, is the pessimistic reading and 1 / s
-the optimistic one. On a machine with more cores, ``--jobs 1,2,4,8,16`` prints the prediction
-of its own ``--jobs 2`` run next to each measured ratio.
+Amdahl (:func:`amdahl`), from the fastest ``--jobs 2`` run (``--jobs N`` is N processes: N - 1
+workers and the main process, which computes a piece itself when every worker is busy): m = the
+main process's serial CPU ms/frame (its CPU less the share of it spent on pieces of its own,
+:func:`own_pieces_ms`: what is left is merging, writing, opening, closing), w = the
+CPU ms/frame of the pieces wherever they ran (the workers' CPU, all of them per frame of the
+bag, plus the main process's pieces), s = m / (m + w) the serial share; with N cores (``--jobs
+N``) the speedup over one process doing m + w is 1 / (s + (1 - s) / N), and the main process's
+serial work alone bounds it at (m + w) / m = 1 / s whatever N. Against ``--jobs 1`` (c1
+ms/frame of CPU in one process) the prediction is that times c1 / (m + w): what the parallel
+path costs in CPU beyond the serial loop is lost whatever N (``vs_jobs1``). Assumptions: m per
+frame does not shrink or grow with N; the pieces divide evenly over the N processes with no
+extra cost per worker (the start of a worker and the margins each piece reads again are in w as
+measured with one worker; with 16 processes there are 15 workers to start); disk, memory
+bandwidth and the page cache do not saturate. The main process overlaps the workers (it merges
+and writes while they compute), so Amdahl's formula, which adds the serial part to the parallel
+part, is the pessimistic reading and 1 / s the optimistic one. On a machine with more cores,
+``--jobs 1,2,4,8,16`` prints the prediction of its own ``--jobs 2`` run next to each measured
+ratio.
 
 :func:`bench_jobs` is what bench/run_bench.py calls.
 """
@@ -180,14 +184,40 @@ def stage_split(run: dict[str, Any]) -> tuple[dict[str, float], dict[str, float]
     return ms, wk, how
 
 
+#: main_stage_seconds' key of the pieces the main process computed itself (issue 22's pipeline:
+#: it takes one when every worker is busy): parallel work, not serial.
+MAIN_PIECES = "pieces"
+
+
+#: main_stage_seconds' key of the main process's idle time (waiting for a worker's piece)
+MAIN_WAIT = "wait"
+
+
+def own_pieces_ms(run: dict[str, Any]) -> float:
+    """CPU ms/frame the main process spent computing pieces itself: its CPU shared over its busy
+    time (the wall time of the run less its ``wait``) in proportion to the wall time of its
+    ``pieces`` (a busy second costs the same CPU whatever the stage; a loaded machine stretches
+    the wall time of every stage alike)."""
+    main = run.get("main_stage_seconds") or {}
+    pieces = float(main.get(MAIN_PIECES, 0.0))
+    busy = run["wall_s"] - float(main.get(MAIN_WAIT, 0.0))
+    if run["jobs_used"] < 2 or pieces <= 0.0 or busy <= 0.0:
+        return 0.0
+    return run["main_cpu_ms_per_frame"] * min(pieces / busy, 1.0)
+
+
 def amdahl(two: dict[str, Any], one: dict[str, Any]) -> dict[str, Any]:
     """The model of the module doc from the --jobs 2 row ``two`` (``one``: --jobs 1's)."""
-    m, w = two["main_cpu_ms_per_frame"], two["worker_cpu_ms_per_frame"]
+    cpu_main, cpu_work = two["main_cpu_ms_per_frame"], two["worker_cpu_ms_per_frame"]
+    own = own_pieces_ms(two)
+    m = cpu_main - own  # what only the main process does: merge, write, open, close
+    w = cpu_work + own  # the pieces, wherever they ran
     s = m / (m + w) if m + w > 0 else 1.0
     main_st, work_st, how = stage_split(two)
     c1 = one["main_cpu_ms_per_frame"] + one["worker_cpu_ms_per_frame"]
     eff = c1 / (m + w) if m + w > 0 else 1.0
     return {"main_ms": m, "workers_ms": w, "serial_share": s, "one_process_ms": c1,
+            "main_cpu_ms": cpu_main, "main_pieces_ms": own, "workers_cpu_ms": cpu_work,
             "cpu_efficiency": eff,
             "speedup": {str(c): predict(s, c) for c in (2, 3, *AMDAHL_CORES)},
             "vs_jobs1": {str(c): eff * predict(s, c) for c in (2, 3, *AMDAHL_CORES)},

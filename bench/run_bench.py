@@ -701,10 +701,10 @@ def md_bounds(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
              f"{mem['copy_gb_per_s']:.1f} GB/s copied | {res['memory_ms_per_frame']:.3f} ms: the "
              f"cloud's {cdr['cloud_bytes'] / 1e3:.0f} KB read once and written once |",
              f"| the CDR walk: rosbags `deserialize_cdr` of one {cdr['points']:,}-point "
-             f"PointCloud2 ({cdr['message_bytes'] / 1e3:.0f} KB) vs a numpy view of its data | "
-             f"{cdr['rosbags_ms']:.4f} ms vs {cdr['view_ms']:.4f} ms | the same |",
-             f"| the ROS 1 walk: `deserialize_ros1` of the same cloud vs a numpy view | "
-             f"{r1['rosbags_ms']:.4f} ms vs {r1['view_ms']:.4f} ms | the same |"]
+             f"PointCloud2 ({cdr['message_bytes'] / 1e3:.0f} KB) / the package's "
+             f"`io.pointcloud2.parse` / a numpy view of its data | {_walk(cdr)} | the same |",
+             f"| the ROS 1 walk: `deserialize_ros1` of the same cloud / `io.pointcloud2.parse` / "
+             f"a numpy view | {_walk(r1)} | the same |"]
     for fmt, label in (("mcap", "MCAP (zstd)"), ("bag", "ROS 1 (uncompressed)")):
         w = wr[fmt]
         lines.append(f"| the writer, {label}: `open_writer` + `put` of one frame's "
@@ -720,6 +720,12 @@ def md_bounds(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
         lines += ["", "(The table of what bounds each figure needs the fuse section's stages: "
                   "not in this run.)"]
     return lines
+
+
+def _walk(w: dict[str, Any]) -> str:
+    ours = w.get("reader_ms")
+    return (f"{w['rosbags_ms']:.4f} / {'n/a' if ours is None else f'{ours:.4f}'} / "
+            f"{w['view_ms']:.4f} ms")
 
 
 def _floors(fmt: str, b: dict[str, Any]) -> dict[str, tuple[float | None, str]]:
@@ -781,6 +787,8 @@ def md_latency(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
 
 
 def md_jobs(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
+    from bench_jobs import own_pieces_ms
+
     jl = ", ".join(str(j) for j in res["jobs_list"])
     lines = [f"`fuse` of {res['frames']} simulated corridor frames (28,800-point clouds; output "
              f"an MCAP, zstd) with `--jobs {jl}` (bench/bench_jobs.py): each run in a child "
@@ -790,14 +798,15 @@ def md_jobs(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
              f"the call); workers' CPU: its reaped children's (`RUSAGE_CHILDREN`); both per "
              f"frame of the bag. Every output is compared byte for byte with the first "
              f"`--jobs 1` output.", "",
-             "| input | jobs | workers used | frames/s | wall (s) | ratio to --jobs 1 | main CPU "
-             "ms/frame | workers CPU ms/frame | output |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+             "| input | jobs | processes | frames/s | wall (s) | ratio to --jobs 1 | main CPU "
+             "ms/frame | of it, pieces of its own (wall ms/frame) | workers CPU ms/frame | "
+             "output |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in res["formats"].values():
         for j, x in r["by_jobs"].items():
             lines.append(f"| {r['label']} | {j} | {x['jobs_used']} | {x['frames_per_s']:.0f} | "
                          f"{x['wall_s']:.2f} | {x['ratio']:.2f}x | "
-                         f"{x['main_cpu_ms_per_frame']:.2f} | "
+                         f"{x['main_cpu_ms_per_frame']:.2f} | {own_pieces_ms(x):.2f} | "
                          f"{x['worker_cpu_ms_per_frame']:.2f} | "
                          f"{'identical' if x['identical'] else '**FAIL**: differs'} |")
     lines += md_amdahl(res)
@@ -813,25 +822,27 @@ def md_amdahl(res: dict[str, Any]) -> list[str]:
         return []
     cores = bench_jobs.AMDAHL_CORES
     lines = ["", "### Amdahl: what more cores would give", "",
-             "CPU per frame of the fastest `--jobs 2` run, by stage (wall seconds of each "
-             "stage per frame, in the process that ran it; `RunResult.timing`: "
-             "`main_stage_seconds` for the main process, `stage_seconds` minus those for the "
-             "workers) and in all (the measured CPU):", "",
-             "| input | process | stages (ms/frame) | CPU ms/frame |",
-             "|---|---|---|---:|"]
+             "The fastest `--jobs 2` run by stage (wall seconds per frame in the process that "
+             "ran the stage, `RunResult.timing`: the main process's `main_stage_seconds`, in "
+             "which `pieces` is the pieces it computed itself and `wait` its idle time; the "
+             "pieces' stages, wherever they ran, are `stage_seconds` less the main process's "
+             "`write`) and its measured CPU:", "",
+             "| input | process | stages (ms/frame) | CPU ms/frame |", "|---|---|---|---:|"]
     for label, a in rows:
-        for who, st, cpu in (("main", a["main_stages_ms"], a["main_ms"]),
-                             ("workers (all of them, per frame of the bag)",
-                              a["worker_stages_ms"],
-                              a["workers_ms"])):
+        for who, st, cpu in (("main", a["main_stages_ms"], f"{a['main_cpu_ms']:.2f}"),
+                             ("the pieces (the worker and the main process), per frame of "
+                              "the bag", a["worker_stages_ms"],
+                              f"{a['workers_cpu_ms']:.2f} in the worker + "
+                              f"{a['main_pieces_ms']:.2f} in the main process")):
             parts = ", ".join(f"{k} {v:.2f}" for k, v in
                               sorted(st.items(), key=lambda kv: kv[1], reverse=True))
-            lines.append(f"| {label} | {who} | {parts or '-'} | {cpu:.2f} |")
+            lines.append(f"| {label} | {who} | {parts or '-'} | {cpu} |")
     lines += ["", "Stage split from: " + "; ".join(f"{lb}: {a['split_from']}"
                                                    for lb, a in rows) + ".", "",
-              "| input | main m | workers w | serial share s = m / (m + w) | "
+              "| input | serial m (main CPU less its pieces) | pieces w | serial share "
+              "s = m / (m + w) | "
               + " | ".join(f"Amdahl {c} cores" for c in cores)
-              + " | bound by the main process (m + w) / m | --jobs 1 CPU c1 | c1 / (m + w) | "
+              + " | bound by the serial part (m + w) / m | --jobs 1 CPU c1 | c1 / (m + w) | "
               "check, 2 cores: Amdahl x c1 / (m + w) vs measured |",
               "|---|---:|---:|---:|" + "---:|" * len(cores) + "---:|---:|---:|---|"]
     for r in res["formats"].values():
@@ -845,19 +856,23 @@ def md_amdahl(res: dict[str, Any]) -> list[str]:
                        f"{a['cpu_efficiency']:.2f} | {a['vs_jobs1']['2']:.2f}x vs "
                        f"{r['by_jobs']['2']['ratio']:.2f}x |")
     lines += ["",
-              "The model: with N cores the workers' CPU per frame w divides over N and the main "
-              "process's m does not, so the speedup over one process doing the same m + w is 1 / "
-              "(s + (1 - s) / N) with s = m / (m + w) (Amdahl); the main process alone caps it at"
-              " (m + w) / m = 1 / s whatever N. Against `--jobs 1` (the serial loop, c1 ms of CPU"
-              " a frame) each figure is times c1 / (m + w): CPU the parallel path spends beyond "
-              "the serial loop is lost whatever N. Assumptions: m per frame stays as measured (it"
-              " reads what it passes through, merges and writes: work per frame of the bag, not "
-              "per worker); w is spread evenly with no cost per extra worker (a worker's start "
-              "and the margin of the bag each reads twice are in w as measured with 2 workers, "
-              "and grow with N); disk, memory bandwidth and the page cache do not saturate; the "
-              "main process has a core of its own. It overlaps the workers (it writes while they "
-              "compute), so Amdahl's sum is the pessimistic reading and 1 / s the optimistic one."
-              " On this machine N = 2 is the check (last column).", "",
+              "The model: with N cores (`--jobs N`: N - 1 workers and the main process) the "
+              "pieces' CPU per frame w divides over the N processes and the main process's serial"
+              " m does not, so the speedup over one process doing the same m + w is 1 / (s + (1 -"
+              " s) / N) with s = m / (m + w) (Amdahl); the serial part alone caps it at (m + w) /"
+              " m = 1 / s whatever N. m is the main process's CPU less the part spent on pieces "
+              "of its own (it takes one when every worker is busy: parallel work; its CPU shared "
+              "over its busy time, the run's wall time less `wait`, by the wall time of "
+              "`pieces`), that is merging, writing, opening and closing. Against `--jobs 1` (the "
+              "serial loop, c1 ms of CPU a frame) each figure is times c1 / (m + w): CPU the "
+              "parallel path spends beyond the serial loop is lost whatever N. Assumptions: m per"
+              " frame stays as measured (work per frame of the bag, not per worker); w divides "
+              "evenly with no cost per extra worker (a worker's start and the margins each piece "
+              "reads again are in w as measured with one worker, and grow with N); disk, memory "
+              "bandwidth and the page cache do not saturate. The main process overlaps the "
+              "workers (it merges and writes while they compute), so Amdahl's sum is the "
+              "pessimistic reading and 1 / s the optimistic one. On this machine N = 2 is the "
+              "check (last column; with 2 cores shared, a prediction for 3 would be for 2).", "",
               "To check it on a machine with more cores (its own `--jobs 2` run gives s, and "
               "each measured ratio is printed beside the prediction):", "", "```",
               ".venv/bin/python bench/bench_jobs.py --frames 600 --jobs 1,2,4,8,16 --repeats 3",
