@@ -38,7 +38,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository: tests.helpers
 
 from scanfusion_cli.io import cloud_from_msg, open_bag
 from scanfusion_cli.io.typestore import normalize_typename, ros2_store
