@@ -799,7 +799,7 @@ def md_jobs(res: dict[str, Any], all_res: dict[str, Any]) -> list[str]:
              f"frame of the bag. Every output is compared byte for byte with the first "
              f"`--jobs 1` output.", "",
              "| input | jobs | processes | frames/s | wall (s) | ratio to --jobs 1 | main CPU "
-             "ms/frame | of it, pieces of its own (wall ms/frame) | workers CPU ms/frame | "
+             "ms/frame | of it, on pieces of its own (est.) | workers CPU ms/frame | "
              "output |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for r in res["formats"].values():
