@@ -37,10 +37,11 @@ also samples its current RSS and anonymous RSS (RssAnon: the heap, without the m
 libraries) every ``sample_every`` frames, so growth within one run is visible too. Target:
 peak(long) <= 1.1 x peak(short). The same two bags are then fused with ``--jobs 2`` (issue 22:
 the workers read the bag themselves) by a child that is not pinned: its own peak (VmHWM, read at
-the end) and the sum over its workers of theirs (:class:`WorkerPeaks`: each worker's VmHWM read
-from /proc every 50 ms while it runs; GNU time's figure would be the largest of the processes,
-not a sum) are each flat when the long bag's is within 10 % of the short bag's. Skipped, with
-the reason, when the temporary directory has less than 10 GB free.
+the end) and the sum over its workers of theirs (:class:`Watch`: each worker's VmHWM and Pss read
+from /proc every 50 ms by this process while it runs; GNU time's figure would be the largest of
+the processes, not a sum) are each flat when the long bag's is within 10 % of the short bag's
+(judged on VmHWM; Pss, which shares a forked worker's pages with the main process, is shown).
+Skipped, with the reason, when the temporary directory has less than 10 GB free.
 
     python bench/bench_fuse.py [--quick]
 """
@@ -152,9 +153,66 @@ def _result_dict(res: Any) -> dict[str, Any]:
 GNU_TIME = "/usr/bin/time" if os.access("/usr/bin/time", os.X_OK) else None
 
 
-def _spawn(args: list[str], cpu: int | None) -> tuple[dict[str, Any], dict[str, Any]]:
+class Watch:
+    """Peaks of the processes below a benchmark child (its workers), sampled from this process
+    (a thread in the child would change it: issue 22's pipeline forks its workers only from a
+    process running one thread). Per pid, the largest VmHWM (the kernel's peak RSS; a forked
+    worker's counts the pages it still shares with the main process) and the largest Pss
+    (smaps_rollup: shared pages divided among their sharers) seen every ``every_s``."""
+
+    def __init__(self, every_s: float = 0.05) -> None:
+        self.every_s = every_s
+        self.hwm: dict[int, int] = {}
+        self.pss: dict[int, int] = {}
+
+    def sample(self, main_pid: int) -> None:
+        for pid in _descendants(main_pid):
+            kib = _status_kib(pid, "VmHWM:")
+            if kib:
+                self.hwm[pid] = max(self.hwm.get(pid, 0), kib * 1024)
+            pss = _pss_kib(pid)
+            if pss:
+                self.pss[pid] = max(self.pss.get(pid, 0), pss * 1024)
+
+    def wait(self, proc: Any) -> tuple[int, Any]:
+        """Sample until ``proc`` exits; returns its (wait status, rusage)."""
+        main_pid = None
+        while True:
+            pid, status, ru = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                return status, ru
+            if main_pid is None:  # under GNU time: the interpreter is time's child
+                kids = _descendants(proc.pid)
+                main_pid = kids[0] if GNU_TIME is not None and kids else \
+                    (proc.pid if GNU_TIME is None else None)
+            if main_pid is not None:
+                self.sample(main_pid)
+            time.sleep(self.every_s)
+
+    def record(self) -> dict[str, Any]:
+        return {"workers_seen": len(self.hwm),
+                "worker_hwm_bytes": sorted(self.hwm.values()),
+                "workers_hwm_sum_bytes": sum(self.hwm.values()),
+                "worker_pss_bytes": sorted(self.pss.values()),
+                "workers_pss_sum_bytes": sum(self.pss.values())}
+
+
+def _pss_kib(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/smaps_rollup", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Pss:"):
+                    return int(line.split()[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    return 0
+
+
+def _spawn(args: list[str], cpu: int | None, watch: Watch | None = None
+           ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Run ``bench_fuse.py _child <args>`` in a fresh interpreter (under ``/usr/bin/time -v``
-    where present); returns (the JSON it wrote, its peak RSS: ``bytes`` and ``how``)."""
+    where present); returns (the JSON it wrote, its peak RSS: ``bytes`` and ``how``). With
+    ``watch``, its workers are sampled while it runs."""
     env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
     with tempfile.TemporaryDirectory(prefix="bench_fuse_child_", dir=_tmp_parent()) as tmp:
         out = Path(tmp) / "result.json"
@@ -165,7 +223,10 @@ def _spawn(args: list[str], cpu: int | None) -> tuple[dict[str, Any], dict[str, 
         if GNU_TIME is not None:
             cmd = [GNU_TIME, "-v", "-o", str(tfile), *cmd]
         proc = subprocess.Popen(cmd, env=env)
-        _, status, ru = os.wait4(proc.pid, 0)
+        if watch is not None:
+            status, ru = watch.wait(proc)
+        else:
+            _, status, ru = os.wait4(proc.pid, 0)
         proc.returncode = os.waitstatus_to_exitcode(status)
         if proc.returncode != 0:
             raise RuntimeError(f"benchmark child {' '.join(args[:1])} exited {proc.returncode}")
@@ -251,37 +312,6 @@ def _status_kib(pid: int, key: str) -> int:
     return 0
 
 
-class WorkerPeaks:
-    """Samples the peak RSS (VmHWM, the kernel's own figure per process) of every process
-    below this one every ``every_s`` seconds in a thread; :attr:`peaks` (pid -> bytes) keeps the
-    last figure read of each, so a worker's growth in its last ``every_s`` before it exits is
-    missed."""
-
-    def __init__(self, every_s: float = 0.05) -> None:
-        import threading
-
-        self.every_s = every_s
-        self.peaks: dict[int, int] = {}
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._loop, daemon=True)
-
-    def _loop(self) -> None:
-        me = os.getpid()
-        while not self._stop.wait(self.every_s):
-            for pid in _descendants(me):
-                kib = _status_kib(pid, "VmHWM:")
-                if kib:
-                    self.peaks[pid] = max(self.peaks.get(pid, 0), kib * 1024)
-
-    def __enter__(self) -> WorkerPeaks:
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._stop.set()
-        self._thread.join()
-
-
 def _child_memory(bag: Path, out: Path, sample_every: int, jobs: int = 1) -> dict[str, Any]:
     from scanfusion_cli.pipeline import fuse
 
@@ -304,15 +334,12 @@ def _child_memory(bag: Path, out: Path, sample_every: int, jobs: int = 1) -> dic
     anon_imports = _anon_now()
     peak_imports = _vmhwm()
     t0 = time.perf_counter()
-    with WorkerPeaks() as peaks:
-        res = fuse(bag, out, force=True, progress=progress, jobs=jobs)
+    res = fuse(bag, out, force=True, progress=progress, jobs=jobs)
     wall = time.perf_counter() - t0
     return {"rss_after_imports": rss_imports, "peak_after_imports": peak_imports,
             "anon_after_imports": anon_imports, "rss_samples": samples, "anon_samples": anon,
             "wall_s": wall, "result": _result_dict(res), "jobs": jobs,
             "jobs_used": res.timing.jobs, "forced": forced,
-            "worker_peaks_bytes": sorted(peaks.peaks.values()),
-            "workers_peak_sum_bytes": sum(peaks.peaks.values()),
             "ru_maxrss_self": _maxrss_bytes(resource.getrusage(resource.RUSAGE_SELF))}
 
 
@@ -502,9 +529,11 @@ def run_memory(short: int = 600, long: int = 6000, formats: tuple[str, ...] = ("
                             "peak_how": peak["how"],
                             "fps": data["result"]["frames"] / data["wall_s"]}
                 for j in jobs[1:]:  # not pinned: the workers take the other cores
+                    watch = Watch()
                     data, _ = _spawn(["memory", str(bag), fused, "--sample-every", each,
-                                      "--jobs", str(j)], None)
-                    row[f"{key}_jobs{j}"] = {**data, "main_peak_bytes": data["vmhwm_bytes"],
+                                      "--jobs", str(j)], None, watch)
+                    row[f"{key}_jobs{j}"] = {**data, **watch.record(),
+                                             "main_peak_bytes": data["vmhwm_bytes"],
                                              "fps": data["result"]["frames"] / data["wall_s"]}
                 bag.unlink()
                 (Path(tmp) / "fused.mcap").unlink(missing_ok=True)
@@ -515,9 +544,12 @@ def run_memory(short: int = 600, long: int = 6000, formats: tuple[str, ...] = ("
             for j in jobs[1:]:
                 s_, l_ = row[f"short_jobs{j}"], row[f"long_jobs{j}"]
                 g_main = l_["main_peak_bytes"] / s_["main_peak_bytes"] - 1.0
-                g_work = (l_["workers_peak_sum_bytes"] / s_["workers_peak_sum_bytes"] - 1.0
-                          if s_["workers_peak_sum_bytes"] else None)
+                g_work = (l_["workers_hwm_sum_bytes"] / s_["workers_hwm_sum_bytes"] - 1.0
+                          if s_["workers_hwm_sum_bytes"] else None)
+                g_pss = (l_["workers_pss_sum_bytes"] / s_["workers_pss_sum_bytes"] - 1.0
+                         if s_["workers_pss_sum_bytes"] else None)
                 row[f"jobs{j}"] = {"growth_main": g_main, "growth_workers": g_work,
+                                   "growth_workers_pss": g_pss,
                                    "ok": g_main <= TARGET_MEM_GROWTH and g_work is not None
                                    and g_work <= TARGET_MEM_GROWTH}
             out["formats"][fmt] = row

@@ -935,23 +935,30 @@ def md_memory_jobs(res: dict[str, Any]) -> list[str]:
         return []
     s, lg = res["short_frames"], res["long_frames"]
     lines = ["", f"The same bags fused with `--jobs {', '.join(str(j) for j in more)}` by a child "
-             f"that is not pinned: the main process's peak (its VmHWM at the end) and the sum "
-             f"over its workers of theirs (each worker's VmHWM read from /proc every 50 ms "
-             f"while it runs):", "",
+             f"that is not pinned: the main process's peak (its VmHWM at the end) and, summed "
+             f"over its workers, theirs (each worker's VmHWM and Pss read from /proc every "
+             f"50 ms by the benchmark while it runs; a forked worker's VmHWM counts the pages it "
+             f"shares with the main process, its Pss a share of them). The target is judged on "
+             f"the main process's peak and the workers' VmHWM:", "",
              f"| input | jobs | workers seen | main peak {s} / {lg} frames (MiB) | growth | "
-             f"workers' peaks summed {s} / {lg} frames (MiB) | growth | fuse frames/s (long) "
-             f"| target |", "|---|---:|---:|---:|---:|---:|---:|---:|---|"]
+             f"workers' VmHWM summed {s} / {lg} (MiB) | growth | workers' Pss summed "
+             f"{s} / {lg} (MiB) | growth | fuse frames/s (long) | target |",
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
+
+    def pct(g: float | None) -> str:
+        return "n/a" if g is None else f"{100 * g:+.1f} %"
+
     for r in res["formats"].values():
         for j in more:
             a, b, g = r[f"short_jobs{j}"], r[f"long_jobs{j}"], r[f"jobs{j}"]
-            gw = g["growth_workers"]
-            lines.append(f"| {r['label']} | {j} | {len(b['worker_peaks_bytes'])} | "
+            lines.append(f"| {r['label']} | {j} | {b['workers_seen']} | "
                          f"{_mib(a['main_peak_bytes'])} / {_mib(b['main_peak_bytes'])} | "
-                         f"{100 * g['growth_main']:+.1f} % | "
-                         f"{_mib(a['workers_peak_sum_bytes'])} / "
-                         f"{_mib(b['workers_peak_sum_bytes'])} | "
-                         + ("n/a" if gw is None else f"{100 * gw:+.1f} %")
-                         + f" | {b['fps']:.0f} | {verdict(g['ok'])} |")
+                         f"{pct(g['growth_main'])} | {_mib(a['workers_hwm_sum_bytes'])} / "
+                         f"{_mib(b['workers_hwm_sum_bytes'])} | {pct(g['growth_workers'])} | "
+                         f"{_mib(a['workers_pss_sum_bytes'])} / "
+                         f"{_mib(b['workers_pss_sum_bytes'])} | "
+                         f"{pct(g.get('growth_workers_pss'))} | {b['fps']:.0f} | "
+                         f"{verdict(g['ok'])} |")
     return lines
 
 
