@@ -9,9 +9,10 @@ when its intensity exceeds 0.5 and it has a return. Outputs are float32 ranges (
 and float32 source codes (0 none, 1 LiDAR, 2 radar, 3 fused), a LaserScan's arrays.
 """
 
-from libc.math cimport atan2, ceil, exp, fabs, floor, isfinite, sqrt, INFINITY, M_PI
+from libc.math cimport atan2, ceil, exp, fabs, floor, isfinite, sqrt, INFINITY, M_PI, NAN
 from libc.stdint cimport int8_t, int64_t
-from libc.stdlib cimport qsort
+from libc.stdlib cimport free, malloc
+from libc.string cimport memset
 
 import numpy as np
 
@@ -171,11 +172,10 @@ cdef void _cast(Py_ssize_t k, const int64_t *lo, const int64_t *count, const dou
                 unsigned char *bits, const double *r_free, const double *value,
                 const int8_t *code, Py_ssize_t n, unsigned char lidar_bit,
                 unsigned char radar_bit, unsigned char free_bit, double *best_v,
-                double *best_d, int8_t *best_c, const int64_t *cell_key,
-                int64_t *best_k) noexcept nogil:
+                double *best_d, int8_t *best_c, int64_t *best_j) noexcept nogil:
     """The grid-based cast (see :func:`cast`); best_v, best_d, best_c: (n,) scratch, initially
-    0, +inf and 0; with cell_key (k,) not NULL, best_k (n,) gets the winning cell's key
-    (initially -1)."""
+    0, +inf and 0; best_j (n,), when not NULL, gets the winning cell's index j (initially
+    -1)."""
     cdef Py_ssize_t j, t, beam, start
     cdef double v, dj
     for j in range(k):
@@ -207,8 +207,8 @@ cdef void _cast(Py_ssize_t k, const int64_t *lo, const int64_t *count, const dou
                 best_v[beam] = v
                 best_d[beam] = dj
                 best_c[beam] = code[bits[j]]
-                if cell_key != NULL:
-                    best_k[beam] = cell_key[j]
+                if best_j != NULL:
+                    best_j[beam] = j
 
 
 def cast(const int64_t[::1] lo, const int64_t[::1] count, const double[::1] dist,
@@ -233,8 +233,7 @@ def cast(const int64_t[::1] lo, const int64_t[::1] count, const double[::1] dist
     if k and n:
         with nogil:
             _cast(k, &lo[0], &count[0], &dist[0], &bits[0], &r_free[0], &value[0], &code[0],
-                  n, lidar_bit, radar_bit, free_bit, &best_v[0], &best_d[0], &best_c[0], NULL,
-                  NULL)
+                  n, lidar_bit, radar_bit, free_bit, &best_v[0], &best_d[0], &best_c[0], NULL)
     return best_d_np.astype(np.float32), best_c_np.astype(np.float32)
 
 
@@ -317,11 +316,6 @@ def cones(const int64_t[::1] cells, double res, double half, int64_t padded, dou
     return lo_np, cnt_np, dist_np
 
 
-cdef int _cmp_i64(const void *a, const void *b) noexcept nogil:
-    cdef int64_t x = (<const int64_t *>a)[0], y = (<const int64_t *>b)[0]
-    return (x > y) - (x < y)
-
-
 cdef inline bint _member(const int64_t *keys, Py_ssize_t m, int64_t key) noexcept nogil:
     """key is in the sorted array keys (m)."""
     cdef Py_ssize_t lo = 0, hi = m, mid
@@ -334,103 +328,372 @@ cdef inline bint _member(const int64_t *keys, Py_ssize_t m, int64_t key) noexcep
     return lo < m and keys[lo] == key
 
 
+
+
+cdef double _pairwise(const double *a, Py_ssize_t n) noexcept nogil:
+    """numpy's pairwise summation of a[0 .. n) (its umath pairwise_sum: the same additions in
+    the same order), the sum ``np.add.reduce`` and ``np.add.reduceat`` add to their start."""
+    cdef Py_ssize_t i, n2
+    cdef double res, r0, r1, r2, r3, r4, r5, r6, r7
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0 = a[0]
+        r1 = a[1]
+        r2 = a[2]
+        r3 = a[3]
+        r4 = a[4]
+        r5 = a[5]
+        r6 = a[6]
+        r7 = a[7]
+        i = 8
+        while i < n - (n % 8):
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise(a, n2) + _pairwise(a + n2, n - n2)
+
+
+cdef inline double _segment_mean(const double *v, Py_ssize_t count) noexcept nogil:
+    """The mean of v[0 .. count) as ``np.add.reduceat`` sums a segment (its first value plus
+    the pairwise sum of the others) divided by the count."""
+    return (v[0] + _pairwise(v + 1, count - 1)) / <double>count
+
+
+def fusion_range(const double[::1] ranges, double alpha):
+    """R_F = mean + alpha (max - mean) of the finite ``ranges`` (m), 0 without any (see
+    common.fusion_range): the mean is numpy's (``np.mean``: the pairwise sum over the count)."""
+    cdef Py_ssize_t n = ranges.shape[0], i, m = 0
+    cdef double mx = -INFINITY, mean
+    buf_np = np.empty(max(n, 1), dtype=np.float64)
+    cdef double[::1] buf = buf_np
+    with nogil:
+        for i in range(n):
+            if isfinite(ranges[i]):
+                buf[m] = ranges[i]
+                if ranges[i] > mx:
+                    mx = ranges[i]
+                m += 1
+        if m:
+            mean = (0.0 + _pairwise(&buf[0], m)) / <double>m
+    if m == 0:
+        return 0.0
+    return mean + alpha * (mx - mean)
+
+
+cdef void _argsort(const int64_t *keys, Py_ssize_t m, int64_t *order, int64_t *scratch
+                   ) noexcept nogil:
+    """order[0 .. m): a stable argsort of the non-negative keys (an insertion sort for a few,
+    else an LSD radix sort of 11-bit digits, as many passes as the largest key needs);
+    scratch: m int64."""
+    cdef Py_ssize_t i, j, d
+    cdef int64_t mx = 0, t, cnt[2048], acc, c
+    cdef int64_t *src = order
+    cdef int64_t *dst = scratch
+    cdef int64_t *tmp
+    cdef int shift = 0
+    for i in range(m):
+        order[i] = i
+        if keys[i] > mx:
+            mx = keys[i]
+    if m <= 32:
+        for i in range(1, m):
+            t = order[i]
+            j = i
+            while j > 0 and keys[order[j - 1]] > keys[t]:
+                order[j] = order[j - 1]
+                j -= 1
+            order[j] = t
+        return
+    while shift < 63 and (mx >> shift) > 0:
+        memset(cnt, 0, sizeof(cnt))
+        for i in range(m):
+            cnt[(keys[src[i]] >> shift) & 2047] += 1
+        acc = 0
+        for d in range(2048):
+            c = cnt[d]
+            cnt[d] = acc
+            acc += c
+        for i in range(m):
+            d = (keys[src[i]] >> shift) & 2047
+            dst[cnt[d]] = src[i]
+            cnt[d] += 1
+        tmp = src
+        src = dst
+        dst = tmp
+        shift += 11
+    if src != order:
+        for i in range(m):
+            order[i] = src[i]
+
+
+cdef inline int64_t _key(float r32, float c32, float s32, float inv, float off, float hi,
+                         int64_t padded) noexcept nogil:
+    """The grid key of the point at range r32 along a bearing of cos/sin c32/s32, computed in
+    float32 as gridbased._Grid does (u = r (c / res) + half / res + 1, likewise v); -1 outside
+    the grid (1 <= u, v < side + 1) or for a range that is not finite."""
+    cdef float u = r32 * (c32 * inv)
+    cdef float v = r32 * (s32 * inv)
+    u = u + off
+    v = v + off
+    if u >= 1.0 and u < hi and v >= 1.0 and v < hi:
+        return (<int64_t>u) * padded + <int64_t>v
+    return -1
+
+
+cdef Py_ssize_t _unique_sorted(const int64_t *keys, Py_ssize_t m, int64_t *order,
+                               int64_t *scratch, int64_t *out) noexcept nogil:
+    """The sorted unique values of keys[0 .. m) (all >= 0) into out; returns their number."""
+    cdef Py_ssize_t i, u = 0
+    _argsort(keys, m, order, scratch)
+    for i in range(m):
+        if u == 0 or keys[order[i]] != out[u - 1]:
+            out[u] = keys[order[i]]
+            u += 1
+    return u
+
+
+def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::1] rad_s,
+               const double[::1] offsets, double res, double half, int64_t padded,
+               int64_t side, double amin, double inc, const double[::1] rr,
+               const float[::1] cos_t, const float[::1] sin_t, unsigned char radar_bit,
+               unsigned char band_bit):
+    """The radar's layer of the grid-based fusion (gridbased.py): its m points (range rad_r
+    m along cos/sin rad_c/rad_s, the arcs and the returns at the LiDAR's bearings), the band
+    offsets (m) and the n LiDAR bearings' S*_Radar ``rr`` (m) with their float32 cos/sin.
+
+    Returns (k_radar (c,) the sorted keys of the radar's cells; bits (c,) uint8, radar_bit,
+    with band_bit for those in the band; their :func:`cones` (first beam, count, distance);
+    the mean range (m) of the points of each cell, in the order a stable sort by key gives
+    them, as ``np.add.reduceat`` sums; k_band (b,) the sorted keys of the band's cells: every
+    point moved by each offset, where that range is > 0; kr (n,) the key of the cell of each
+    LiDAR bearing's S*_Radar, -1 where none)."""
+    cdef Py_ssize_t m = rad_r.shape[0], no = offsets.shape[0], n = rr.shape[0]
+    cdef Py_ssize_t i, o, j, q = 0, c = 0, nb = 0, start
+    cdef float off = <float>(half / res + 1.0), inv = <float>(1.0 / res), hi = <float>(side + 1)
+    cdef int64_t key
+    cdef double rb
+    nbuf = max(m * max(no, 1), n, 1)
+    pk_np = np.empty(nbuf, dtype=np.int64)
+    val_np = np.empty(max(m, 1), dtype=np.float64)
+    order_np = np.empty(nbuf, dtype=np.int64)
+    scratch_np = np.empty(nbuf, dtype=np.int64)
+    sval_np = np.empty(max(m, 1), dtype=np.float64)
+    k_radar_np = np.empty(max(m, 1), dtype=np.int64)
+    mean_np = np.empty(max(m, 1), dtype=np.float64)
+    k_band_np = np.empty(nbuf, dtype=np.int64)
+    kr_np = np.empty(n, dtype=np.int64)
+    cdef int64_t[::1] pk = pk_np, order = order_np, scratch = scratch_np
+    cdef int64_t[::1] k_radar = k_radar_np, k_band = k_band_np, kr = kr_np
+    cdef double[::1] val = val_np, sval = sval_np, mean = mean_np
+    with nogil:
+        # the radar's points inside the grid, sorted (stable) by their cell
+        for i in range(m):
+            key = _key(<float>rad_r[i], <float>rad_c[i], <float>rad_s[i], inv, off, hi, padded)
+            if key >= 0:
+                pk[q] = key
+                val[q] = rad_r[i]
+                q += 1
+        _argsort(&pk[0], q, &order[0], &scratch[0])
+        for i in range(q):
+            sval[i] = val[order[i]]
+        start = 0
+        for i in range(q + 1):
+            if i == q or (i > start and pk[order[i]] != pk[order[start]]):
+                if i > start:
+                    k_radar[c] = pk[order[start]]
+                    mean[c] = _segment_mean(&sval[start], i - start)
+                    c += 1
+                start = i
+        # the band: every point moved by each offset (ranges > 0)
+        q = 0
+        for o in range(no):
+            for i in range(m):
+                rb = rad_r[i] + offsets[o]
+                if rb > 0:
+                    key = _key(<float>rb, <float>rad_c[i], <float>rad_s[i], inv, off, hi,
+                               padded)
+                    if key >= 0:
+                        pk[q] = key
+                        q += 1
+        nb = _unique_sorted(&pk[0], q, &order[0], &scratch[0], &k_band[0])
+        for i in range(n):
+            kr[i] = _key(<float>rr[i], cos_t[i], sin_t[i], inv, off, hi, padded)
+    k_radar_np = k_radar_np[:c].copy()
+    k_band_np = k_band_np[:nb].copy()
+    bits_np = np.empty(c, dtype=np.uint8)
+    cdef unsigned char[::1] bits = bits_np
+    cdef const int64_t *kb = &k_band[0]
+    with nogil:
+        for j in range(c):
+            bits[j] = radar_bit | (band_bit if _member(kb, nb, k_radar[j]) else 0)
+    lo_np, cnt_np, dist_np = cones(k_radar_np, res, half, padded, amin, inc, n)
+    return (k_radar_np, bits_np, lo_np, cnt_np, dist_np, mean_np[:c].copy(), k_band_np, kr_np)
+
+
 def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin_t,
               double res, double half, int64_t padded, int64_t side, double amin, double inc,
               const int64_t[::1] k_radar, const unsigned char[::1] r_bits,
               const int64_t[::1] r_lo, const int64_t[::1] r_cnt, const double[::1] r_dist,
-              const int64_t[::1] k_band, double band, const double[::1] value,
+              const double[::1] r_mean, const int64_t[::1] k_band, const double[::1] rr,
+              const int64_t[::1] kr, double band, const double[::1] value,
               const int8_t[::1] code, unsigned char lidar_bit, unsigned char radar_bit,
-              unsigned char band_bit, unsigned char free_bit):
-    """Grid-based fusion of one LiDAR scan (gridbased.py, steps 1-4) against a radar layer.
+              unsigned char band_bit, unsigned char free_bit, bint measured):
+    """Grid-based fusion of one LiDAR scan (gridbased.py, steps 1-4) against a radar layer
+    (:func:`grid_layer`'s k_radar, r_bits, cones, r_mean, k_band, kr).
 
     rl: (n,) the LiDAR's ranges (m, +inf none) at bearings amin + i inc with cos/sin (float32,
     as the grid's coordinates are); the grid: cell size res, half-side half (m), keys as in
-    :func:`cones` (padded = side + 2). The radar layer: its cells' sorted keys, bits
-    (radar_bit, band_bit), cones (first beam, count, distance), the band's sorted keys; band
-    (m): the radar's range uncertainty. A LiDAR endpoint's cell is found in float32,
-    ``u = r * (cos * (1 / res)) + half / res + 1`` (likewise v), inside when 1 <= u, v <
-    side + 1. Returns (ranges (n,) float32, codes (n,) float32) as :func:`cast`, and the
-    winning cell's key per beam ((n,) int64, -1 where none)."""
-    cdef Py_ssize_t n = rl.shape[0], i, j, m = 0, nr = k_radar.shape[0], nb = k_band.shape[0]
-    cdef Py_ssize_t k_new = 0, pos
-    keys_np = np.empty(max(n, 1), dtype=np.int64)
-    cdef int64_t[::1] keys = keys_np
+    :func:`cones` (padded = side + 2); rr: (n,) S*_Radar (m); band (m): the radar's range
+    uncertainty. The cells are the radar's (in key order; LIDAR_BIT where an endpoint falls)
+    and then the LiDAR's others (key order; band_bit in the band); the cast is :func:`cast`'s.
+    With ``measured`` a beam's range is that of the measurement that made its winning cell
+    occupied (gridbased.measured_ranges): its own LiDAR return in the cell when the LiDAR
+    contributes, else S*_Radar in the cell when the radar does, else the mean range of the
+    cell's points of the contributing sensor (LiDAR first), else the cell's distance.
+    Returns (ranges (n,) float32 m, +inf where none; codes (n,) float32)."""
+    cdef Py_ssize_t n = rl.shape[0], nr = k_radar.shape[0], nb = k_band.shape[0]
+    cdef Py_ssize_t i, j, m = 0, u = 0, start, k_new, pos, lo_, hi_
     cdef float off = <float>(half / res + 1.0), inv = <float>(1.0 / res), hi = <float>(side + 1)
-    cdef float r32, u, v
-    cdef double rr
-    # 1. the LiDAR's cells (sorted, unique)
-    with nogil:
-        for i in range(n):
-            rr = rl[i]
-            if not (rr == rr and fabs(rr) != INFINITY):
-                continue
-            r32 = <float>rr
-            u = r32 * (cos_t[i] * inv)
-            u = u + off
-            v = r32 * (sin_t[i] * inv)
-            v = v + off
-            if u >= 1.0 and u < hi and v >= 1.0 and v < hi:
-                keys[m] = (<int64_t>u) * padded + <int64_t>v
-                m += 1
-        if m > 1:
-            qsort(&keys[0], m, sizeof(int64_t), _cmp_i64)
-        j = 0
-        for i in range(m):
-            if i == 0 or keys[i] != keys[j - 1]:
-                keys[j] = keys[i]
-                j += 1
-        m = j
-    # 2. the cells: the radar's (bits copied, LIDAR_BIT where an endpoint falls), then the
-    # LiDAR's others (LIDAR_BIT, BAND_BIT in the band) with their cones
-    cdef Py_ssize_t k = nr + m
+    cdef double r, lm, rm
+    cdef int64_t key
+    cdef int8_t c
+    cdef bint lid, rad
+    nn = max(n, 1)
+    kl_np = np.empty(nn, dtype=np.int64)
+    pk_np = np.empty(nn, dtype=np.int64)
+    order_np = np.empty(nn, dtype=np.int64)
+    scratch_np = np.empty(nn, dtype=np.int64)
+    sval_np = np.empty(nn, dtype=np.float64)
+    k = nr + n
     bits_np = np.empty(max(k, 1), dtype=np.uint8)
     lo_np = np.empty(max(k, 1), dtype=np.int64)
     cnt_np = np.empty(max(k, 1), dtype=np.int64)
     dist_np = np.empty(max(k, 1), dtype=np.float64)
-    free_np = np.empty(max(n, 1), dtype=np.float64)
-    best_v_np = np.zeros(n, dtype=np.float64)
-    best_d_np = np.full(n, INFINITY, dtype=np.float64)
-    best_c_np = np.zeros(n, dtype=np.int8)
+    key_np = np.empty(max(k, 1), dtype=np.int64)
+    lmean_np = np.empty(max(k, 1), dtype=np.float64)
+    rmean_np = np.empty(max(k, 1), dtype=np.float64)
+    free_np = np.empty(nn, dtype=np.float64)
+    best_v_np = np.zeros(nn, dtype=np.float64)
+    best_d_np = np.full(nn, INFINITY, dtype=np.float64)
+    best_c_np = np.zeros(nn, dtype=np.int8)
+    best_j_np = np.full(nn, -1, dtype=np.int64)
+    ranges_np = np.empty(n, dtype=np.float32)
+    codes_np = np.empty(n, dtype=np.float32)
+    cdef int64_t[::1] kl = kl_np, pk = pk_np, order = order_np, scratch = scratch_np
+    cdef int64_t[::1] lo = lo_np, cnt = cnt_np, cell_key = key_np, best_j = best_j_np
+    cdef double[::1] sval = sval_np, dist = dist_np, lmean = lmean_np, rmean = rmean_np
+    cdef double[::1] r_free = free_np, best_v = best_v_np, best_d = best_d_np
     cdef unsigned char[::1] bits = bits_np
-    cdef int64_t[::1] lo = lo_np, cnt = cnt_np
-    cdef double[::1] dist = dist_np, r_free = free_np, best_v = best_v_np, best_d = best_d_np
     cdef int8_t[::1] best_c = best_c_np
-    cell_key_np = np.empty(max(k, 1), dtype=np.int64)
-    best_k_np = np.full(n, -1, dtype=np.int64)
-    cdef int64_t[::1] cell_key = cell_key_np, best_k = best_k_np
-    cdef const int64_t *kr = &k_radar[0] if nr else NULL
+    cdef float[::1] ranges = ranges_np, codes = codes_np
+    cdef const int64_t *kr_ = &k_radar[0] if nr else NULL
     cdef const int64_t *kb = &k_band[0] if nb else NULL
     with nogil:
+        # 1. the LiDAR's endpoints' cells (and the beams', sorted stable by cell)
+        for i in range(n):
+            r = rl[i]
+            key = -1
+            if r == r and fabs(r) != INFINITY:
+                key = _key(<float>r, cos_t[i], sin_t[i], inv, off, hi, padded)
+            kl[i] = key
+            if key >= 0:
+                pk[m] = key
+                sval[m] = r
+                m += 1
+        _argsort(&pk[0], m, &order[0], &scratch[0])
         for j in range(nr):
             bits[j] = r_bits[j]
             lo[j] = r_lo[j]
             cnt[j] = r_cnt[j]
             dist[j] = r_dist[j]
-            cell_key[j] = kr[j]
+            cell_key[j] = kr_[j]
+            lmean[j] = NAN
+            rmean[j] = r_mean[j]
         k_new = nr
-        for i in range(m):
-            # the radar cell of this key, if any (binary search)
-            pos = 0
-            j = nr
-            while pos < j:
-                if kr[(pos + j) >> 1] < keys[i]:
-                    pos = ((pos + j) >> 1) + 1
-                else:
-                    j = (pos + j) >> 1
-            if pos < nr and kr[pos] == keys[i]:
-                bits[pos] |= lidar_bit
+        # 2. each LiDAR cell: the radar's of that key (LIDAR_BIT), or a new one
+        start = 0
+        for i in range(m + 1):
+            if i < m and (i == start or pk[order[i]] == pk[order[start]]):
                 continue
-            bits[k_new] = lidar_bit | (band_bit if _member(kb, nb, keys[i]) else 0)
-            cell_key[k_new] = keys[i]
-            _cone(keys[i], res, half, padded, amin, inc, n, &lo[k_new], &cnt[k_new],
-                  &dist[k_new])
-            k_new += 1
+            key = pk[order[start]]
+            lm = _group_mean(&sval[0], &order[start], i - start)
+            lo_ = 0
+            hi_ = nr
+            while lo_ < hi_:
+                pos = (lo_ + hi_) >> 1
+                if kr_[pos] < key:
+                    lo_ = pos + 1
+                else:
+                    hi_ = pos
+            if lo_ < nr and kr_[lo_] == key:
+                bits[lo_] |= lidar_bit
+                lmean[lo_] = lm
+            else:
+                bits[k_new] = lidar_bit | (band_bit if _member(kb, nb, key) else 0)
+                cell_key[k_new] = key
+                lmean[k_new] = lm
+                rmean[k_new] = NAN
+                _cone(key, res, half, padded, amin, inc, n, &lo[k_new], &cnt[k_new],
+                      &dist[k_new])
+                k_new += 1
+            start = i
         # 3. the LiDAR's free space and the cast
         for i in range(n):
-            rr = rl[i]
-            r_free[i] = rr - band if (rr == rr and fabs(rr) != INFINITY) else -INFINITY
+            r = rl[i]
+            r_free[i] = r - band if (r == r and fabs(r) != INFINITY) else -INFINITY
         if k_new and n:
             _cast(k_new, &lo[0], &cnt[0], &dist[0], &bits[0], &r_free[0], &value[0],
                   &code[0], n, lidar_bit, radar_bit, free_bit, &best_v[0], &best_d[0],
-                  &best_c[0], &cell_key[0], &best_k[0])
-    return best_d_np.astype(np.float32), best_c_np.astype(np.float32), best_k_np
+                  &best_c[0], &best_j[0])
+        # 4. the ranges: the winning cell's distance, or the measurement that made it occupied
+        for i in range(n):
+            ranges[i] = <float>best_d[i]
+            c = best_c[i]
+            codes[i] = c
+            j = best_j[i]
+            if not measured or j < 0:
+                continue
+            lid = c == LIDAR or c == FUSED
+            rad = c == RADAR or c == FUSED
+            if lid and kl[i] == cell_key[j]:
+                ranges[i] = <float>_clean(rl[i])
+            elif rad and kr[i] == cell_key[j]:
+                ranges[i] = <float>rr[i]
+            elif lid and lmean[j] == lmean[j]:
+                ranges[i] = <float>lmean[j]
+            elif rad and rmean[j] == rmean[j]:
+                ranges[i] = <float>rmean[j]
+    return ranges_np, codes_np
+
+
+cdef double _group_mean(const double *v, const int64_t *idx, Py_ssize_t count) noexcept nogil:
+    """The mean of v[idx[0]], ..., v[idx[count - 1]] as ``np.add.reduceat`` sums it."""
+    cdef double[128] small
+    cdef double *buf = small
+    cdef double out
+    cdef Py_ssize_t t
+    if count > 128:
+        buf = <double *>malloc(count * sizeof(double))
+    for t in range(count):
+        buf[t] = v[idx[t]]
+    out = _segment_mean(buf, count)
+    if buf != small:
+        free(buf)
+    return out

@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.fusion import _kernels
 from scanfusion_cli.types import F32, F64, Scan, full_circle
 
 I64 = npt.NDArray[np.int64]
@@ -132,14 +133,11 @@ def fusion_range(radar_ranges: npt.ArrayLike, alpha: float) -> float:
 
     radar_ranges: (m,) metres, +inf = no return. alpha in [0, 1] (the document's beta).
     A radar scan without any finite range gives R_F = 0: every LiDAR return is then "outside
-    the fusion range" and only the LiDAR contributes.
+    the fusion range" and only the LiDAR contributes. Computed in one kernel call; the mean is
+    ``np.mean``'s to the last bit (the same pairwise summation).
     """
-    r = clean_ranges(radar_ranges)
-    r = r[np.isfinite(r)]
-    if r.size == 0:
-        return 0.0
-    mean = float(np.mean(r))
-    return mean + float(alpha) * (float(np.max(r)) - mean)
+    r = np.ascontiguousarray(radar_ranges, dtype=np.float64).reshape(-1)
+    return float(_kernels.fusion_range(r, float(alpha)))
 
 
 def lidar_arrays(lidar: Scan) -> tuple[F64, F32]:
@@ -163,14 +161,16 @@ def scan_key(scan: Scan) -> tuple[object, ...]:
     return (len(scan), float(scan.angle_min), float(scan.angle_increment), r.dtype.str, digest)
 
 
-def radar_on_lidar_grid(lidar: Scan, radar_fixed: Scan) -> F64:
+def radar_on_lidar_grid(lidar: Scan, radar_fixed: Scan, key: tuple[object, ...] | None = None
+                        ) -> F64:
     """S*_Radar on the LiDAR scan's own bearings: (n,) float64 metres, +inf = no return.
 
     Cached in ``radar_fixed.extra``, keyed by the LiDAR grid and the radar scan itself
-    (:func:`scan_key`): a frame's three scans and the frames a slow radar's scan serves share
-    it (read-only)."""
+    (:func:`scan_key`; ``key``, when given, is that key, computed once by the caller): a
+    frame's three scans and the frames a slow radar's scan serves share it (read-only)."""
     inc = check_increment(lidar, "LiDAR")
-    tag = (len(lidar), float(lidar.angle_min), inc, scan_key(radar_fixed))
+    tag = (len(lidar), float(lidar.angle_min), inc,
+           scan_key(radar_fixed) if key is None else key)
     hit = radar_fixed.extra.get("_on_lidar_grid")
     if isinstance(hit, tuple) and hit[0] == tag:
         return np.asarray(hit[1], dtype=np.float64)

@@ -94,7 +94,10 @@ class _Grid:
     sensor. Cells are named by keys: padded index (ix + 1, iy + 1) -> (ix + 1) * padded +
     (iy + 1). The grids themselves are sets of keys (sorted unique int64 arrays), one per layer
     (LiDAR endpoints, radar returns, the radar's band): only occupied cells cost anything, so
-    any res and radius work without a dense array.
+    any res and radius work without a dense array. A point's cell is found in float32
+    (``u = r (cos / res) + half / res + 1``, likewise v; inside when 1 <= u, v < side + 1):
+    float32 is exact enough (a 4096-cell side resolves 1/2000 of a cell) and is what the
+    kernels (_kernels.pyx) compute.
     """
 
     def __init__(self, res: float, half: float) -> None:
@@ -103,73 +106,32 @@ class _Grid:
         self.side = max(1, math.ceil(2.0 * self.half / self.res - 1e-9))
         self.padded = self.side + 2
 
-    def _coords(self, r: npt.ArrayLike, cos_t: F64, sin_t: F64) -> tuple[F32, F32]:
-        """Padded cell coordinates (float32; floor = index) of points at range r (m) along
-        bearings with the given cos/sin. float32 is exact enough (a 4096-cell side resolves
-        1/2000 of a cell) and halves the traffic."""
-        off = np.float32(self.half / self.res + 1.0)
-        inv = np.float32(1.0 / self.res)
-        u = np.asarray(r, dtype=np.float32) * (np.asarray(cos_t, dtype=np.float32) * inv)
-        u += off
-        v = np.asarray(r, dtype=np.float32) * (np.asarray(sin_t, dtype=np.float32) * inv)
-        v += off
-        return u, v
 
-    def point_keys(self, r: npt.ArrayLike, cos_t: npt.ArrayLike, sin_t: npt.ArrayLike) -> I64:
-        """(m,) the key of each point's cell (as :meth:`keys` and the kernel compute it, in
-        float32), -1 for a point outside the grid or without a finite range."""
-        with np.errstate(invalid="ignore"):
-            u, v = self._coords(r, np.asarray(cos_t), np.asarray(sin_t))
-            hi = self.side + 1
-            ok = (u >= 1.0) & (u < hi) & (v >= 1.0) & (v < hi)
-        out = np.full(u.shape, -1, dtype=np.int64)
-        out[ok] = u[ok].astype(np.int64) * self.padded + v[ok].astype(np.int64)
-        return out
-
-    def keys(self, r: F64, cos_t: F64, sin_t: F64) -> I64:
-        """Sorted unique keys of the cells of the points at ranges r (m) along bearings with the
-        given cos/sin (all (m,)); points outside the grid are dropped."""
-        u, v = self._coords(r, cos_t, sin_t)
-        hi = self.side + 1
-        ok = (u >= 1.0) & (u < hi) & (v >= 1.0) & (v < hi)
-        return sorted_unique(u[ok].astype(np.int64) * self.padded + v[ok].astype(np.int64))
+@functools.lru_cache(maxsize=16)
+def _grid(res: float, half: float) -> _Grid:
+    """The grid of cell size res and half-side half (m), built once per pair (read only)."""
+    return _Grid(res, half)
 
 
-def sorted_unique(k: I64) -> I64:
-    """``np.unique(k)`` of a 1-D int64 array, by a sort: numpy 2.4's np.unique hashes first and
-    is slower on the grids' key arrays (bench/design_numbers.py)."""
-    if k.size < 2:
-        return np.array(k, dtype=np.int64)
-    s = np.sort(k)
-    first = np.empty(s.size, dtype=bool)
-    first[0] = True
-    np.not_equal(s[1:], s[:-1], out=first[1:])
-    return s[first]
+_Layer = tuple[F64, I64, npt.NDArray[np.uint8], I64, I64, F64, F64, I64, I64]
 
 
-def _member(sorted_keys: I64, k: I64) -> npt.NDArray[np.bool_]:
-    """(m,) bool: which of the keys ``k`` are in the sorted unique array ``sorted_keys``."""
-    if sorted_keys.size == 0:
-        return np.zeros(k.shape, dtype=bool)
-    pos = np.minimum(np.searchsorted(sorted_keys, k), sorted_keys.size - 1)
-    return np.asarray(sorted_keys[pos] == k)
-
-
-_Layer = tuple[F64, I64, I64, npt.NDArray[np.uint8], tuple[I64, I64, F64], tuple[I64, F64]]
-
-
-def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float) -> _Layer:
-    """(S*_Radar on the LiDAR's beams (n,) m, radar cell keys, band cell keys, the radar cells'
-    bits (RADAR_BIT, and BAND_BIT for those in the band), the radar cells'
-    :func:`cones`), computed once per radar scan and LiDAR grid (a frame's three scans
-    share it, and a slow radar's scan serves several frames): cached in ``radar_fixed.extra``,
-    keyed by the grid, the band, the LiDAR grid and the radar scan itself (:func:`scan_key`)."""
+def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float, key: tuple[object, ...]
+                 ) -> _Layer:
+    """The radar's layer of the grid: (S*_Radar on the LiDAR's beams (n,) m, then
+    :func:`~scanfusion_cli.fusion._kernels.grid_layer`'s radar cell keys, their bits
+    (RADAR_BIT, and BAND_BIT for those in the band), their :func:`cones` (first beam, count,
+    distance m), the mean range of the radar's points in each, the band's cell keys and the
+    cell of S*_Radar on each LiDAR beam), computed once per radar scan and LiDAR grid (a
+    frame's three scans share it, and a slow radar's scan serves several frames): cached in
+    ``radar_fixed.extra``, keyed by the grid, the band, the LiDAR grid and the radar scan
+    itself (``key``: its :func:`scan_key`)."""
     tag = ("gridbased", grid.res, grid.half, band, len(lidar), float(lidar.angle_min),
-           float(lidar.angle_increment), scan_key(radar_fixed))
+           float(lidar.angle_increment), key)
     hit: Any = radar_fixed.extra.get("_gridbased_layer")
     if hit is not None and hit[0] == tag:
         return cast(_Layer, hit[1])
-    rr = radar_on_lidar_grid(lidar, radar_fixed)
+    rr = radar_on_lidar_grid(lidar, radar_fixed, key)
     theta = lidar.angles
     fr = np.isfinite(rr)
     corner = grid.half * math.sqrt(2.0)
@@ -178,25 +140,14 @@ def _radar_layer(radar_fixed: Scan, lidar: Scan, grid: _Grid, band: float) -> _L
     rad_r = np.concatenate((arc_r, rr[fr]))
     rad_c = np.concatenate((np.cos(arc_a), np.cos(theta[fr])))
     rad_s = np.concatenate((np.sin(arc_a), np.sin(theta[fr])))
-    k_radar = grid.keys(rad_r, rad_c, rad_s)
     # the radar's range uncertainty: cells within the band in range of a radar return
     half_steps = np.arange(0.5 * grid.res, band + 1e-9, 0.5 * grid.res)
     offsets = np.concatenate((-half_steps, half_steps))
-    k_band = np.zeros(0, dtype=np.int64)
-    if offsets.size and rad_r.size:
-        rb = (rad_r[None, :] + offsets[:, None]).ravel()
-        keep = rb > 0
-        k_band = grid.keys(rb[keep], np.tile(rad_c, offsets.size)[keep],
-                           np.tile(rad_s, offsets.size)[keep])
-    r_cones = cones(k_radar, grid, float(lidar.angle_min), float(lidar.angle_increment),
-                    len(lidar))
-    r_bits = RADAR_BIT | (_member(k_band, k_radar) * BAND_BIT)
-    # every radar point's cell and range (by cell), for ranges from the measurement
-    pk = grid.point_keys(rad_r, rad_c, rad_s)
-    inside = pk >= 0
-    order = np.argsort(pk[inside], kind="stable")
-    points = (pk[inside][order], np.asarray(rad_r, dtype=np.float64)[inside][order])
-    layer = (rr, k_radar, k_band, r_bits.astype(np.uint8), r_cones, points)
+    cos_t, sin_t = _directions(len(lidar), float(lidar.angle_min), float(lidar.angle_increment))
+    layer = (rr, *_kernels.grid_layer(
+        rad_r, rad_c, rad_s, offsets, grid.res, grid.half, grid.padded, grid.side,
+        float(lidar.angle_min), float(lidar.angle_increment), rr, cos_t, sin_t, RADAR_BIT,
+        BAND_BIT))
     radar_fixed.extra["_gridbased_layer"] = (tag, layer)
     return layer
 
@@ -214,7 +165,7 @@ def _radar_arcs(radar_fixed: Scan, res: float, reach: float) -> tuple[F64, F64]:
     k = max(2, math.ceil(float(np.max(r)) * width / (0.5 * res)) + 1)
     offs = np.linspace(-0.5 * width, 0.5 * width, k)
     ang = bearing[:, None] + offs[None, :]
-    return np.broadcast_to(r[:, None], ang.shape).ravel(), ang.ravel()
+    return np.ascontiguousarray(np.broadcast_to(r[:, None], ang.shape)).ravel(), ang.ravel()
 
 
 @functools.lru_cache(maxsize=64)
@@ -262,86 +213,33 @@ def fuse_gridbased(lidar: Scan, radar_fixed: Scan, params: FusionParams) -> Scan
 
     lidar: n beams; radar_fixed: the output of :func:`~scanfusion_cli.fusion.radar.fix_radar`.
     Uses gridbasedFusion_weight (a, %), res (m), grid_radius (m), sigma_radar (the band) and
-    alpha (for R_F only). Returns the fused scan on the LiDAR's grid: ranges float32 metres
-    (quantised to the cells), intensities the source codes, ``extra["R_F"]`` the fusion range
-    in metres.
+    alpha (for R_F only). Returns the fused scan on the LiDAR's grid: ranges float32 metres,
+    intensities the source codes, ``extra["R_F"]`` the fusion range in metres.
+
+    The ranges are the winning cells' distances (quantised to the cells), or with
+    ``gridbased_range: measurement`` each beam's range from the measurement that made its
+    winning cell occupied (the grid still decides which beams have a return and which sensor
+    wins: the source codes are the same). In order: the beam's own LiDAR return when it lies
+    in the cell and the LiDAR contributes (code LiDAR or fused); the radar's range at the
+    beam's bearing (S*_R) when that lies in the cell and the radar contributes (radar or
+    fused); else the mean range of the cell's measurements of the contributing sensor (other
+    beams' LiDAR endpoints, the radar beams whose arcs cross the cell; LiDAR first); else the
+    cell's distance. The whole cast runs in one kernel call (_kernels.grid_fuse).
     """
     r_f = fusion_range(radar_fixed.ranges, params.alpha)
-    grid = _Grid(float(params.res), float(params.grid_radius))
+    grid = _grid(float(params.res), float(params.grid_radius))
     band = BAND_SIGMAS * float(params.sigma_radar)
-    rr, k_radar, k_band, r_bits, (r_lo, r_cnt, r_dist), radar_points = _radar_layer(
-        radar_fixed, lidar, grid, band)
+    rr, k_radar, r_bits, r_lo, r_cnt, r_dist, r_mean, k_band, kr = _radar_layer(
+        radar_fixed, lidar, grid, band, scan_key(radar_fixed))
     amin, inc, n = float(lidar.angle_min), float(lidar.angle_increment), len(lidar)
     cos_t, sin_t = _directions(n, amin, inc)
     value, code = _weights(float(params.gridbasedFusion_weight))
-    rl = lidar_arrays(lidar)[0]
-    ranges, codes, winner = _kernels.grid_fuse(
-        rl, cos_t, sin_t, grid.res, grid.half, grid.padded, grid.side,
-        amin, inc, k_radar, r_bits, r_lo, r_cnt, r_dist, k_band, band, value, code,
-        LIDAR_BIT, RADAR_BIT, BAND_BIT, FREE_BIT)
-    if params.gridbased_range == "measurement":
-        ranges = measured_ranges(grid, rl, rr, cos_t, sin_t, ranges, codes, winner,
-                                 radar_points)
+    ranges, codes = _kernels.grid_fuse(
+        lidar_arrays(lidar)[0], cos_t, sin_t, grid.res, grid.half, grid.padded, grid.side,
+        amin, inc, k_radar, r_bits, r_lo, r_cnt, r_dist, r_mean, k_band, rr, kr, band, value,
+        code, LIDAR_BIT, RADAR_BIT, BAND_BIT, FREE_BIT,
+        params.gridbased_range == "measurement")
     return fused_scan(lidar, radar_fixed, ranges, codes, r_f)
-
-
-def _cell_means(keys: I64, values: F64) -> tuple[I64, F64]:
-    """(sorted unique keys, the mean of ``values`` per key) of the points with a key >= 0."""
-    ok = keys >= 0
-    k, v = keys[ok], values[ok]
-    if not k.size:
-        return np.zeros(0, dtype=np.int64), np.zeros(0)
-    order = np.argsort(k, kind="stable")
-    k, v = k[order], v[order]
-    uniq, start = np.unique(k, return_index=True)
-    sums = np.add.reduceat(v, start)
-    counts = np.diff(np.append(start, k.size))
-    return uniq, sums / counts
-
-
-def _lookup(keys: I64, means: F64, want: I64) -> F64:
-    """The mean of each wanted key's cell (NaN where the cell has none)."""
-    out = np.full(want.shape, np.nan)
-    if keys.size:
-        pos = np.minimum(np.searchsorted(keys, want), keys.size - 1)
-        hit = keys[pos] == want
-        out[hit] = means[pos[hit]]
-    return out
-
-
-def measured_ranges(grid: _Grid, rl: F64, rr: F64, cos_t: F32, sin_t: F32, ranges: F32,
-                    codes: F32, winner: I64, radar_points: tuple[I64, F64]) -> F32:
-    """``gridbased_range: measurement``: each beam's range from the measurement that made its
-    winning cell occupied, not the cell's centre (the grid still decides which beams have a
-    return and which sensor wins: the source codes are unchanged). In order: the beam's own
-    LiDAR return when it lies in the cell and the LiDAR contributes (code LiDAR or fused);
-    the radar's range at the beam's bearing (S*_R) when that lies in the cell and the radar
-    contributes (radar or fused); else the mean range of the cell's measurements of the
-    contributing sensor (another beam's LiDAR endpoints, the radar beams whose arcs cross the
-    cell); else the cell's distance as before. All ranges are metres, (n,)."""
-    out = np.array(ranges, dtype=np.float32)
-    got = winner >= 0
-    if not got.any():
-        return out
-    lid = (codes == Source.LIDAR) | (codes == Source.FUSED)
-    rad = (codes == Source.RADAR) | (codes == Source.FUSED)
-    kl = grid.point_keys(rl, cos_t, sin_t)
-    kr = grid.point_keys(rr, cos_t, sin_t)
-    l_keys, l_means = _cell_means(kl, rl)
-    r_keys, r_sorted = radar_points
-    r_keys, r_means = _cell_means(r_keys, r_sorted)
-    cand = np.full(len(out), np.nan)
-    own_l = got & lid & (kl == winner)
-    cand[own_l] = rl[own_l]
-    own_r = got & rad & ~own_l & (kr == winner)
-    cand[own_r] = rr[own_r]
-    rest = got & np.isnan(cand)
-    cl = _lookup(l_keys, l_means, winner[rest])
-    cr = _lookup(r_keys, r_means, winner[rest])
-    cand[rest] = np.where(lid[rest] & ~np.isnan(cl), cl, np.where(rad[rest], cr, np.nan))
-    use = ~np.isnan(cand)
-    out[use] = cand[use].astype(np.float32)
-    return out
 
 
 @functools.lru_cache(maxsize=16)
