@@ -629,8 +629,8 @@ def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin
         k_new = nr
         # 2. each LiDAR cell: the radar's of that key (LIDAR_BIT), or a new one
         start = 0
-        for i in range(m + 1):
-            if i < m and (i == start or pk[order[i]] == pk[order[start]]):
+        for i in range(1, m + 1):
+            if i < m and pk[order[i]] == pk[order[start]]:
                 continue
             key = pk[order[start]]
             lm = _group_mean(&sval[0], &order[start], i - start)

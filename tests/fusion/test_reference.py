@@ -166,3 +166,36 @@ def test_scenes_exercise_every_source_and_measured_range_case() -> None:
         radar += int(is_radar.sum())
         means += int((fin & ~is_own & ~is_radar & (meas.ranges != cell.ranges)).sum())
     assert own > 2000 and radar > 500 and means > 1000, (own, radar, means)
+
+
+def _degenerate(case: str) -> tuple[Scan, Scan]:
+    lidar, raw = scene(5, "room")
+    if case in ("lidar_none", "both_none"):
+        lidar = dataclasses.replace(lidar, ranges=np.full(len(lidar), np.inf, np.float32))
+    if case in ("radar_none", "both_none"):
+        raw = dataclasses.replace(raw, ranges=np.full(len(raw), np.inf, np.float32))
+    if case == "radar_one":
+        rr = np.full(len(raw), np.inf, np.float32)
+        rr[17] = 6.25
+        raw = dataclasses.replace(raw, ranges=rr)
+    if case == "lidar_one_beam":
+        lidar = Scan(5, "velodyne", 0.3, 0.01, np.array([2.5], np.float32),
+                     np.ones(1, np.float32))
+    if case == "at_the_sensor":  # returns inside the sensor's own cell, and one at 0 m
+        r = lidar.ranges.copy()
+        r[::7] = np.float32(0.03)
+        r[3] = 0.0
+        lidar = dataclasses.replace(lidar, ranges=r)
+    return lidar, raw
+
+
+@pytest.mark.parametrize("case", ["lidar_none", "radar_none", "both_none", "radar_one",
+                                  "lidar_one_beam", "at_the_sensor"])
+def test_degenerate_scans_are_the_reference_byte_for_byte(case: str) -> None:
+    lidar, raw = _degenerate(case)
+    for params in (FusionParams(), FusionParams(gridbased_range="cell"),
+                   FusionParams(gridbasedFusion_weight=30), FusionParams(res=0.25)):
+        fixed = fix_radar(raw, params)
+        _same(fixed, ref.fix_radar(raw, params))
+        for name, fuse in STRATEGIES.items():
+            _same(fuse(lidar, fixed, params), ref.STRATEGIES[name](lidar, fixed, params))
