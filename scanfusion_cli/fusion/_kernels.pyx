@@ -9,7 +9,7 @@ when its intensity exceeds 0.5 and it has a return. Outputs are float32 ranges (
 and float32 source codes (0 none, 1 LiDAR, 2 radar, 3 fused), a LaserScan's arrays.
 """
 
-from libc.math cimport atan2, ceil, exp, fabs, floor, isfinite, sqrt, INFINITY, M_PI, NAN
+from libc.math cimport atan2, ceil, exp, fabs, floor, fmod, isfinite, sqrt, INFINITY, M_PI, NAN
 from libc.stdint cimport int8_t, int64_t
 from libc.stdlib cimport free, malloc
 from libc.string cimport memset
@@ -522,14 +522,16 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
                     c += 1
                 start = i
         # the band: every point moved by each offset (ranges > 0)
+        # (a key equal to one of the last three kept adds nothing to the set: skipped)
         q = 0
-        for o in range(no):
-            for i in range(m):
+        for i in range(m):
+            for o in range(no):
                 rb = rad_r[i] + offsets[o]
                 if rb > 0:
                     key = _key(<float>rb, <float>rad_c[i], <float>rad_s[i], inv, off, hi,
                                padded)
-                    if key >= 0:
+                    if key >= 0 and not (q > 0 and pk[q - 1] == key) and not (
+                            q > 1 and pk[q - 2] == key) and not (q > 2 and pk[q - 3] == key):
                         pk[q] = key
                         q += 1
         nb = _unique_sorted(&pk[0], q, &order[0], &scratch[0], &k_band[0])
@@ -697,3 +699,112 @@ cdef double _group_mean(const double *v, const int64_t *idx, Py_ssize_t count) n
     if buf != small:
         free(buf)
     return out
+
+
+cdef inline double _wrap(double a, double two_pi) noexcept nogil:
+    """common.wrap_angle of one angle: numpy's ``np.mod(a + pi, 2 pi) - pi`` (its remainder:
+    fmod, moved into [0, 2 pi) as Python's %, +0 for an exact multiple), 2 pi folded to -pi."""
+    cdef double x = a + M_PI, mod, w
+    if -two_pi < x < two_pi:
+        mod = x  # fmod's value: |x| < 2 pi
+    elif two_pi <= x <= 2.0 * two_pi:
+        mod = x - two_pi  # fmod's value: exact (Sterbenz)
+    else:
+        mod = fmod(x, two_pi)
+    if mod != 0.0:
+        if mod < 0.0:
+            mod += two_pi
+    else:
+        mod = 0.0
+    w = mod - M_PI
+    return w - two_pi if w >= M_PI else w
+
+
+cdef void _merge_argsort(const double *keys, Py_ssize_t m, int64_t *order, int64_t *tmp
+                         ) noexcept nogil:
+    """order[0 .. m): a stable argsort of keys (no NaN), a bottom-up merge sort."""
+    cdef Py_ssize_t i, width = 1, lo, mid, hi, a, b, k
+    cdef int64_t *src = order
+    cdef int64_t *dst = tmp
+    cdef int64_t *t
+    for i in range(m):
+        order[i] = i
+    while width < m:
+        lo = 0
+        while lo < m:
+            mid = lo + width if lo + width < m else m
+            hi = lo + 2 * width if lo + 2 * width < m else m
+            a = lo
+            b = mid
+            k = lo
+            while a < mid and b < hi:
+                if keys[src[b]] < keys[src[a]]:
+                    dst[k] = src[b]
+                    b += 1
+                else:
+                    dst[k] = src[a]
+                    a += 1
+                k += 1
+            while a < mid:
+                dst[k] = src[a]
+                a += 1
+                k += 1
+            while b < hi:
+                dst[k] = src[b]
+                b += 1
+                k += 1
+            lo = hi
+        t = src
+        src = dst
+        dst = t
+        width *= 2
+    if src != order:
+        for i in range(m):
+            order[i] = src[i]
+
+
+def nearest_bearing(const double[::1] src, const double[::1] dst, double two_pi):
+    """common.nearest_bearing (m >= 1 source bearings, n targets, radians; two_pi: 2 pi as
+    common.py computes it): for every target the index of the nearest source bearing on the
+    circle and the distance to it, the same operations as its numpy statement (wrap, a stable
+    sort, a left binary search, ties to the smaller wrapped bearing). Returns (idx (n,) int64,
+    dist (n,) float64 rad)."""
+    cdef Py_ssize_t m = src.shape[0], n = dst.shape[0], i, lo_, hi_, mid, lo, hi
+    cdef double d, dlo, dhi
+    if m == 0:
+        raise ValueError("no source bearings")
+    s_np = np.empty(m, dtype=np.float64)
+    ss_np = np.empty(m, dtype=np.float64)
+    order_np = np.empty(m, dtype=np.int64)
+    tmp_np = np.empty(m, dtype=np.int64)
+    idx_np = np.empty(n, dtype=np.int64)
+    dist_np = np.empty(n, dtype=np.float64)
+    cdef double[::1] s = s_np, ss = ss_np, dist = dist_np
+    cdef int64_t[::1] order = order_np, tmp = tmp_np, idx = idx_np
+    with nogil:
+        for i in range(m):
+            s[i] = _wrap(src[i], two_pi)
+        _merge_argsort(&s[0], m, &order[0], &tmp[0])
+        for i in range(m):
+            ss[i] = s[order[i]]
+        for i in range(n):
+            d = _wrap(dst[i], two_pi)
+            lo_ = 0
+            hi_ = m
+            while lo_ < hi_:
+                mid = (lo_ + hi_) >> 1
+                if ss[mid] < d:
+                    lo_ = mid + 1
+                else:
+                    hi_ = mid
+            lo = lo_ - 1 if lo_ > 0 else m - 1
+            hi = lo_ if lo_ < m else 0
+            dlo = fabs(_wrap(d - ss[lo], two_pi))
+            dhi = fabs(_wrap(d - ss[hi], two_pi))
+            if dhi < dlo:
+                idx[i] = order[hi]
+                dist[i] = dhi
+            else:
+                idx[i] = order[lo]
+                dist[i] = dlo
+    return idx_np, dist_np

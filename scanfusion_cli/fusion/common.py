@@ -54,12 +54,18 @@ def nearest_bearing(src: npt.ArrayLike, dst: npt.ArrayLike) -> tuple[I64, F64]:
     Returns (idx (n,) int64 into ``src``, dist (n,) float64 radians in [0, pi]): the circular
     distance to that nearest bearing. Wrap-around at +-pi is handled (a bearing just below +pi
     is next to one just above -pi). Ties go to the smaller wrapped bearing. O((m + n) log m).
+    Finite bearings go through one kernel call (_kernels.nearest_bearing), the same
+    operations as the numpy statement below, which takes the others (NaN, inf).
     """
-    s = wrap_angle(src).ravel()
-    d = wrap_angle(dst).ravel()
-    m = s.size
-    if m == 0:
+    s = np.ascontiguousarray(src, dtype=np.float64).reshape(-1)
+    d = np.ascontiguousarray(dst, dtype=np.float64).reshape(-1)
+    if s.size == 0:
         raise FusionError("nearest_bearing: the source scan has no beams")
+    if np.isfinite(s).all() and np.isfinite(d).all():  # the kernel: the same operations
+        return _kernels.nearest_bearing(s, d, TWO_PI)
+    s = wrap_angle(s)
+    d = wrap_angle(d)
+    m = s.size
     order = np.argsort(s, kind="stable")
     ss = s[order]
     j = np.searchsorted(ss, d)  # ss[j-1] <= d < ss[j] (indices taken modulo m: wrap-around)
