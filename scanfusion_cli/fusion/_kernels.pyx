@@ -11,7 +11,7 @@ and float32 source codes (0 none, 1 LiDAR, 2 radar, 3 fused), a LaserScan's arra
 
 from libc.math cimport atan2, ceil, exp, fabs, floor, fmod, isfinite, sqrt, INFINITY, M_PI, NAN
 from libc.stdint cimport int8_t, int64_t
-from libc.stdlib cimport free, malloc
+from libc.stdlib cimport free, malloc, realloc
 from libc.string cimport memset
 
 import numpy as np
@@ -99,7 +99,11 @@ def heuristic(const double[::1] lidar, const float[::1] inten, const double[::1]
 
 
 cdef inline double _sigmoid(double x) noexcept nogil:
-    """1 / (1 + exp(-x)) with the argument clipped to +-500 (exp(500) is finite)."""
+    """1 / (1 + exp(-x)) with the argument clipped to +-500 (exp(500) is finite). Above 40 the
+    value is 1.0 exactly without the exp: exp(-40) = 4.2e-18 is below half an ulp of 1
+    (2^-53 = 1.1e-16), so 1 + exp(-x) rounds to 1."""
+    if x > 40.0:
+        return 1.0
     if x > 500.0:
         x = 500.0
     elif x < -500.0:
@@ -489,18 +493,22 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
     cdef float off = <float>(half / res + 1.0), inv = <float>(1.0 / res), hi = <float>(side + 1)
     cdef int64_t key
     cdef double rb
-    nbuf = max(m * max(no, 1), n, 1)
-    pk_np = np.empty(nbuf, dtype=np.int64)
-    val_np = np.empty(max(m, 1), dtype=np.float64)
-    order_np = np.empty(nbuf, dtype=np.int64)
-    scratch_np = np.empty(nbuf, dtype=np.int64)
-    sval_np = np.empty(max(m, 1), dtype=np.float64)
-    k_radar_np = np.empty(max(m, 1), dtype=np.int64)
-    mean_np = np.empty(max(m, 1), dtype=np.float64)
-    k_band_np = np.empty(nbuf, dtype=np.int64)
+    cdef Py_ssize_t cap = 4096
+    cdef int64_t *bk = NULL
+    cdef int64_t *grown
+    cdef int64_t *sort_buf = NULL
+    cdef bint failed = False
+    nm = max(m, 1)
+    pk_np = np.empty(nm, dtype=np.int64)
+    val_np = np.empty(nm, dtype=np.float64)
+    order_np = np.empty(nm, dtype=np.int64)
+    scratch_np = np.empty(nm, dtype=np.int64)
+    sval_np = np.empty(nm, dtype=np.float64)
+    k_radar_np = np.empty(nm, dtype=np.int64)
+    mean_np = np.empty(nm, dtype=np.float64)
     kr_np = np.empty(n, dtype=np.int64)
     cdef int64_t[::1] pk = pk_np, order = order_np, scratch = scratch_np
-    cdef int64_t[::1] k_radar = k_radar_np, k_band = k_band_np, kr = kr_np
+    cdef int64_t[::1] k_radar = k_radar_np, kr = kr_np
     cdef double[::1] val = val_np, sval = sval_np, mean = mean_np
     with nogil:
         # the radar's points inside the grid, sorted (stable) by their cell
@@ -521,27 +529,50 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
                     mean[c] = _segment_mean(&sval[start], i - start)
                     c += 1
                 start = i
-        # the band: every point moved by each offset (ranges > 0)
-        # (a key equal to one of the last three kept adds nothing to the set: skipped)
-        q = 0
-        for i in range(m):
-            for o in range(no):
-                rb = rad_r[i] + offsets[o]
-                if rb > 0:
-                    key = _key(<float>rb, <float>rad_c[i], <float>rad_s[i], inv, off, hi,
-                               padded)
-                    if key >= 0 and not (q > 0 and pk[q - 1] == key) and not (
-                            q > 1 and pk[q - 2] == key) and not (q > 2 and pk[q - 3] == key):
-                        pk[q] = key
-                        q += 1
-        nb = _unique_sorted(&pk[0], q, &order[0], &scratch[0], &k_band[0])
         for i in range(n):
             kr[i] = _key(<float>rr[i], cos_t[i], sin_t[i], inv, off, hi, padded)
+        # the band: every point moved by each offset (ranges > 0), into a growing buffer
+        # (a key equal to one of the last three kept adds nothing to the set: skipped)
+        bk = <int64_t *>malloc(cap * sizeof(int64_t))
+        q = 0
+        if bk != NULL:
+            for i in range(m):
+                for o in range(no):
+                    rb = rad_r[i] + offsets[o]
+                    if not rb > 0:
+                        continue
+                    key = _key(<float>rb, <float>rad_c[i], <float>rad_s[i], inv, off, hi,
+                               padded)
+                    if key < 0 or (q > 0 and bk[q - 1] == key) or (
+                            q > 1 and bk[q - 2] == key) or (q > 2 and bk[q - 3] == key):
+                        continue
+                    if q == cap:
+                        cap *= 2
+                        grown = <int64_t *>realloc(bk, cap * sizeof(int64_t))
+                        if grown == NULL:
+                            failed = True
+                            break
+                        bk = grown
+                    bk[q] = key
+                    q += 1
+                if failed:
+                    break
+            if not failed:
+                sort_buf = <int64_t *>malloc((3 * q + 1) * sizeof(int64_t))
+            if sort_buf != NULL:
+                nb = _unique_sorted(bk, q, sort_buf, sort_buf + q, sort_buf + 2 * q)
+        free(bk)
+    if sort_buf == NULL:
+        raise MemoryError("grid_layer: no memory for the band's cells")
+    k_band_np = np.empty(nb, dtype=np.int64)
+    cdef int64_t[::1] k_band = k_band_np
+    for j in range(nb):
+        k_band[j] = sort_buf[2 * q + j]
+    free(sort_buf)
     k_radar_np = k_radar_np[:c].copy()
-    k_band_np = k_band_np[:nb].copy()
     bits_np = np.empty(c, dtype=np.uint8)
     cdef unsigned char[::1] bits = bits_np
-    cdef const int64_t *kb = &k_band[0]
+    cdef const int64_t *kb = &k_band[0] if nb else NULL
     with nogil:
         for j in range(c):
             bits[j] = radar_bit | (band_bit if _member(kb, nb, k_radar[j]) else 0)
@@ -629,26 +660,25 @@ def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin
             lmean[j] = NAN
             rmean[j] = r_mean[j]
         k_new = nr
-        # 2. each LiDAR cell: the radar's of that key (LIDAR_BIT), or a new one
+        # 2. each LiDAR cell (in key order): the radar's of that key (LIDAR_BIT), or a new
+        # one; the radar's and the band's sorted keys are walked alongside
         start = 0
+        lo_ = 0
+        hi_ = 0
         for i in range(1, m + 1):
             if i < m and pk[order[i]] == pk[order[start]]:
                 continue
             key = pk[order[start]]
             lm = _group_mean(&sval[0], &order[start], i - start)
-            lo_ = 0
-            hi_ = nr
-            while lo_ < hi_:
-                pos = (lo_ + hi_) >> 1
-                if kr_[pos] < key:
-                    lo_ = pos + 1
-                else:
-                    hi_ = pos
+            while lo_ < nr and kr_[lo_] < key:
+                lo_ += 1
             if lo_ < nr and kr_[lo_] == key:
                 bits[lo_] |= lidar_bit
                 lmean[lo_] = lm
             else:
-                bits[k_new] = lidar_bit | (band_bit if _member(kb, nb, key) else 0)
+                while hi_ < nb and kb[hi_] < key:
+                    hi_ += 1
+                bits[k_new] = lidar_bit | (band_bit if hi_ < nb and kb[hi_] == key else 0)
                 cell_key[k_new] = key
                 lmean[k_new] = lm
                 rmean[k_new] = NAN

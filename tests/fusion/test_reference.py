@@ -199,3 +199,33 @@ def test_degenerate_scans_are_the_reference_byte_for_byte(case: str) -> None:
         _same(fixed, ref.fix_radar(raw, params))
         for name, fuse in STRATEGIES.items():
             _same(fuse(lidar, fixed, params), ref.STRATEGIES[name](lidar, fixed, params))
+
+
+def test_nearest_bearing_and_fusion_range_are_the_reference_on_random_inputs() -> None:
+    """The two helpers every strategy and fix_radar call, against their numpy statements:
+    bearings far outside [-pi, pi) (the remainder's slow path), exact ties, duplicates at
+    +-pi; R_F of 0 to 20,000 ranges (numpy's pairwise sum switches blocks at 8 and 128),
+    float32 and float64, with inf and NaN."""
+    from scanfusion_cli.fusion.common import fusion_range, nearest_bearing
+
+    rng = np.random.default_rng(31)
+    for t in range(400):
+        m, n = int(rng.integers(1, 700)), int(rng.integers(0, 700))
+        src = [rng.uniform(-40.0, 40.0, m),
+               -math.pi + (2 * math.pi / m) * np.arange(m) + math.radians(rng.uniform(-180, 180)),
+               np.round(rng.uniform(-4.0, 4.0, m), 2),
+               np.where(np.arange(m) % 2 == 0, math.pi, -math.pi)][t % 4]
+        dst = np.concatenate((rng.uniform(-13.0, 13.0, n), [math.pi, -math.pi, 0.0, -0.0,
+                                                              5 * math.pi, -9 * math.pi]))
+        idx, dist = nearest_bearing(src, dst)
+        e_idx, e_dist = ref.nearest_bearing(src, dst)
+        assert idx.tolist() == e_idx.tolist()
+        assert dist.tobytes() == e_dist.tobytes()
+    for t in range(600):
+        n = int(rng.integers(0, 300)) if t % 5 else int(rng.integers(0, 20000))
+        r = rng.uniform(0.0, 30.0, n) * rng.choice([1.0, 1e-3, 1e3], n)
+        r[rng.random(n) < 0.1] = np.inf
+        r[rng.random(n) < 0.02] = np.nan
+        r = r.astype(np.float32) if t % 2 else r
+        alpha = float(rng.uniform(0.0, 1.0))
+        assert fusion_range(r, alpha) == ref.fusion_range(r, alpha)
