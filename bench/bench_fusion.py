@@ -1,9 +1,14 @@
 """Benchmark of the fusion stage: milliseconds per fusion of one 720-beam LiDAR scan.
 
-``run()`` returns ``{"heuristic": ms, "model": ms, "gridbased": ms, "fix_radar": ms}``: the
-median wall time (over ``repeats`` calls, after one warm-up) of each strategy fusing a 720-beam
-scan with a fixed 200-beam radar scan, and of ``fix_radar`` itself, with the default
-parameters. Scene ``"room"``: an 8 x 7 m room with a smoke blob and an absorbed sector (beams
+``run()`` returns ``{"heuristic": ms, "model": ms, "gridbased": ms, "fix_radar": ms,
+"gridbased_new_radar": ms}``: the median wall time (over ``repeats`` calls, after one warm-up)
+of each strategy fusing a 720-beam scan with a fixed 200-beam radar scan, and of ``fix_radar``
+itself, with the default parameters. The strategies' calls find what they derive from the radar
+scan once (S*_Radar on the LiDAR's grid, the grid-based radar layer) in its cache, as a frame's
+three scans and the next frame do in ``fuse``; ``gridbased_new_radar`` is the grid-based call
+with a radar scan it has not seen (a copy with an empty cache), the layer built in the call:
+a 5 Hz radar's scan serves two 10 Hz frames, six grid-based calls.
+Scene ``"room"``: an 8 x 7 m room with a smoke blob and an absorbed sector (beams
 up to 5.3 m); ``"hall"``: a 40 x 30 m hall (beams up to 25 m at its corners, inside the default
 30 m grid_radius: the grid-based strategy, whose cost grows with the beams' length, has about
 four times as many samples a beam to cast as in the room).
@@ -13,6 +18,7 @@ four times as many samples a beam to cast as in the room).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import statistics
@@ -74,6 +80,9 @@ def run(scene_name: str = "room", repeats: int = 200) -> dict[str, float]:
     for name, fuse in STRATEGIES.items():
         out[name] = _ms(functools.partial(fuse, lidar, fixed, params), repeats)
     out["fix_radar"] = _ms(lambda: fix_radar(radar, params), repeats)
+    grid = STRATEGIES["gridbased"]
+    out["gridbased_new_radar"] = _ms(
+        lambda: grid(lidar, dataclasses.replace(fixed, extra={}), params), repeats)
     return out
 
 

@@ -497,6 +497,8 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
     cdef int64_t *bk = NULL
     cdef int64_t *grown
     cdef int64_t *sort_buf = NULL
+    cdef int64_t *last = NULL
+    cdef float cu, sv, r32, u, v
     cdef bint failed = False
     nm = max(m, 1)
     pk_np = np.empty(nm, dtype=np.int64)
@@ -531,21 +533,35 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
                 start = i
         for i in range(n):
             kr[i] = _key(<float>rr[i], cos_t[i], sin_t[i], inv, off, hi, padded)
-        # the band: every point moved by each offset (ranges > 0), into a growing buffer
-        # (a key equal to one of the last three kept adds nothing to the set: skipped)
+        # the band: every point moved by each offset (ranges > 0), into a growing buffer. A
+        # key equal to one already kept adds nothing to the set: skipped when it is the
+        # previous point's at the same offset (the arcs' points lie res/2 apart) or one of
+        # this point's last two
         bk = <int64_t *>malloc(cap * sizeof(int64_t))
+        last = <int64_t *>malloc((no + 1) * sizeof(int64_t))
         q = 0
-        if bk != NULL:
+        if bk != NULL and last != NULL:
+            for o in range(no):
+                last[o] = -1
             for i in range(m):
+                cu = <float>rad_c[i] * inv
+                sv = <float>rad_s[i] * inv
                 for o in range(no):
                     rb = rad_r[i] + offsets[o]
                     if not rb > 0:
                         continue
-                    key = _key(<float>rb, <float>rad_c[i], <float>rad_s[i], inv, off, hi,
-                               padded)
-                    if key < 0 or (q > 0 and bk[q - 1] == key) or (
-                            q > 1 and bk[q - 2] == key) or (q > 2 and bk[q - 3] == key):
+                    r32 = <float>rb
+                    u = r32 * cu
+                    v = r32 * sv
+                    u = u + off
+                    v = v + off
+                    if not (u >= 1.0 and u < hi and v >= 1.0 and v < hi):
                         continue
+                    key = (<int64_t>u) * padded + <int64_t>v
+                    if key == last[o] or (q > 0 and bk[q - 1] == key) or (
+                            q > 1 and bk[q - 2] == key):
+                        continue
+                    last[o] = key
                     if q == cap:
                         cap *= 2
                         grown = <int64_t *>realloc(bk, cap * sizeof(int64_t))
@@ -557,10 +573,13 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
                     q += 1
                 if failed:
                     break
-            if not failed:
-                sort_buf = <int64_t *>malloc((3 * q + 1) * sizeof(int64_t))
-            if sort_buf != NULL:
-                nb = _unique_sorted(bk, q, sort_buf, sort_buf + q, sort_buf + 2 * q)
+        else:
+            failed = True
+        free(last)
+        if not failed:
+            sort_buf = <int64_t *>malloc((3 * q + 1) * sizeof(int64_t))
+        if sort_buf != NULL:
+            nb = _unique_sorted(bk, q, sort_buf, sort_buf + q, sort_buf + 2 * q)
         free(bk)
     if sort_buf == NULL:
         raise MemoryError("grid_layer: no memory for the band's cells")
