@@ -7,7 +7,10 @@
 - a LiDAR scan's ranges and intensities as the kernels take them, and the fused :class:`Scan`.
 
 Conventions: ranges are metres, +inf = no return (never NaN); angles are radians, wrapped to
-[-pi, pi). Everything is vectorised numpy; the per-beam rules are compiled (_kernels.pyx).
+[-pi, pi). The per-beam rules, the nearest-bearing search and R_F are compiled (_kernels.pyx),
+each the same floating-point operations as the numpy statement it replaced (R_F's mean is
+numpy's pairwise sum), so the fused output is byte for byte that of the numpy code
+(tests/fusion/test_reference.py).
 """
 
 from __future__ import annotations
@@ -196,15 +199,17 @@ def fused_scan(
     drop values outside [range_min, range_max] keep the radar's ranges. ``extra["R_F"]`` holds
     the fusion range (metres) of this cycle.
     """
-    r = np.asarray(ranges, dtype=np.float32).ravel().copy()
-    r[np.isnan(r)] = np.inf  # unreachable by construction; the contract forbids NaN
+    r = np.array(ranges, dtype=np.float32).reshape(-1)  # a copy
+    nan = np.isnan(r)
+    if nan.any():  # unreachable by construction; the contract forbids NaN
+        r[nan] = np.inf
     return Scan(
         stamp_ns=lidar.stamp_ns,
         frame_id=lidar.frame_id,
         angle_min=lidar.angle_min,
         angle_increment=lidar.angle_increment,
         ranges=r,
-        intensities=np.asarray(codes, dtype=np.float32).ravel().copy(),
+        intensities=np.array(codes, dtype=np.float32).reshape(-1),
         range_min=float(min(lidar.range_min, radar_fixed.range_min)),
         range_max=float(max(lidar.range_max, radar_fixed.range_max)),
         scan_time=lidar.scan_time,
