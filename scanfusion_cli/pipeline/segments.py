@@ -67,12 +67,10 @@ MARGIN_S = DECIDE_LAG_S + 0.5
 #: s of /tf and /odom a piece reads before its margin (the tf buffer's bracketing samples; a
 #: lookup that needs older ones makes the piece read them all: HistoryTf).
 TF_HISTORY_S = 1.0
-#: LiDAR frames a piece holds, about: what the main process holds per piece in flight.
+#: LiDAR frames a piece holds at most: what the main process holds per piece in flight.
 PIECE_FRAMES = 150
-#: LiDAR frames a piece holds at least (its margins cost about as much as 10 of them).
-MIN_PIECE_FRAMES = 10
-#: Pieces per process at least (the last ones balance the load).
-PIECES_PER_PROCESS = 2
+#: LiDAR frames a piece holds at least (its margins cost the reading of about 20 frames).
+MIN_PIECE_FRAMES = 30
 #: A parallel run only for bags of at least this many LiDAR frames per process: starting a
 #: worker (a fresh interpreter importing numpy and the package) costs about the CPU of this
 #: many frames (docs/design_numbers.md, bench/design_numbers.py).
@@ -142,14 +140,33 @@ def plan_pieces(plan: RunPlan, bag: Bag, processes: int | None = None) -> list[P
     last = last if hi is None else min(last, hi)
     if last <= first:
         return None
-    n = max(procs * PIECES_PER_PROCESS, math.ceil(frames / PIECE_FRAMES))
-    n = min(n, frames // MIN_PIECE_FRAMES)
-    if n < 2:
+    sizes = piece_sizes(frames, procs)
+    if len(sizes) < 2:
         return None
-    cuts = [first + (last - first) * i // n for i in range(1, n)]
+    done, cuts = 0, []
+    for k in sizes[:-1]:  # frames at an even rate over the LiDAR's span
+        done += k
+        cuts.append(first + (last - first) * done // frames)
     starts: list[int | None] = [None, *cuts]
     ends: list[int | None] = [*cuts, None]
     return [Piece(i, s, e) for i, (s, e) in enumerate(zip(starts, ends, strict=True))]
+
+
+def piece_sizes(frames: int, processes: int) -> list[int]:
+    """Frames per piece, guided: each piece 1 / (2 x processes) of the frames still to cut,
+    within [MIN_PIECE_FRAMES, PIECE_FRAMES] (a last piece under the minimum joins the one
+    before): large pieces first (few margins), small ones last (no process waits long for the
+    last piece)."""
+    sizes: list[int] = []
+    left = frames
+    while left > 0:
+        k = min(left, PIECE_FRAMES, max(MIN_PIECE_FRAMES, math.ceil(left / (2 * processes))))
+        sizes.append(k)
+        left -= k
+    if len(sizes) > 1 and sizes[-1] < MIN_PIECE_FRAMES:
+        short = sizes.pop()
+        sizes[-1] += short
+    return sizes
 
 
 # ---------------------------------------------------------------------------- a piece

@@ -30,23 +30,36 @@ def bag250(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_bag(d / "in.mcap", "mcap", run_with_poses(250, radar_every=2))
 
 
+def test_piece_sizes() -> None:
+    """Guided: 1/(2 x processes) of what is left, within [30, 150] frames, a short last piece
+    joined to the one before."""
+    assert segments.piece_sizes(250, 2) == [63, 47, 35, 30, 30, 45]
+    assert segments.piece_sizes(600, 2) == [150, 113, 85, 63, 48, 36, 30, 30, 45]
+    assert segments.piece_sizes(6000, 16)[:3] == [150, 150, 150]
+    for frames, procs in ((200, 2), (601, 3), (6000, 16), (31, 2)):
+        sizes = segments.piece_sizes(frames, procs)
+        assert sum(sizes) == frames and max(sizes) <= 150
+        assert min(sizes) >= 30 or len(sizes) == 1
+
+
 def test_the_cut(tmp_path: Path, bag250: Path) -> None:
-    """250 frames, 2 processes: 100 frames per process at least, so 2 processes; pieces of
-    about PIECE_FRAMES but at least PIECES_PER_PROCESS per process: 4 pieces, cut evenly over
-    the LiDAR's span; the first owns everything before its end, the last everything after
-    its start, and a message logged exactly at a cut belongs to the later piece."""
+    """250 frames, 2 processes: 100 frames per process at least, so 2 processes; the pieces of
+    piece_sizes, cut at an even rate over the LiDAR's span; the first owns everything before
+    its end, the last everything after its start, and a message logged exactly at a cut
+    belongs to the later piece."""
     plan, bag = _plan(bag250, tmp_path, jobs=2)
     with bag:
         pieces = segments.plan_pieces(plan, bag)
-    assert pieces is not None and len(pieces) == 4
+    assert pieces is not None and len(pieces) == 6
     first, last = STAMP0, STAMP0 + 249 * 100 * MS
-    cuts = [first + (last - first) * i // 4 for i in (1, 2, 3)]
+    cum = [63, 110, 145, 175, 205]
+    cuts = [first + (last - first) * c // 250 for c in cum]
     assert [p.start_ns for p in pieces] == [None, *cuts]
     assert [p.end_ns for p in pieces] == [*cuts, None]
     c = cuts[0]
     assert not pieces[0].owns((c, 0)) and pieces[1].owns((c, 0))
     assert pieces[0].owns((c - 1, 5)) and not pieces[1].owns((c - 1, 0))
-    assert pieces[0].owns((-(2**62), 0)) and pieces[3].owns(END_POS)
+    assert pieces[0].owns((-(2**62), 0)) and pieces[5].owns(END_POS)
     # every place belongs to exactly one piece
     for t in (first - 10**9, *cuts, c + 1, last, last + 10**9):
         assert sum(p.owns((t, 0)) for p in pieces) == 1
@@ -59,7 +72,7 @@ def test_when_the_run_stays_serial(tmp_path: Path, bag250: Path) -> None:
         assert segments.plan_pieces(plan, bag, processes=3) is not None
         # 250 frames: 3 processes would have 83 each, under MIN_FRAMES_PER_WORKER: 2 run
         pieces = segments.plan_pieces(plan, bag, processes=3)
-        assert pieces is not None and len(pieces) == 4
+        assert pieces is not None and len(pieces) == len(segments.piece_sizes(250, 2))
     short = write_bag(tmp_path / "short.mcap", "mcap", run_with_poses(150))
     plan, bag = _plan(short, tmp_path, jobs=2)
     with bag:
