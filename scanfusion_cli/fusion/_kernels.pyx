@@ -473,6 +473,65 @@ cdef Py_ssize_t _unique_sorted(const int64_t *keys, Py_ssize_t m, int64_t *order
     return u
 
 
+
+cdef int64_t *_band_keys(Py_ssize_t m, const double *rad_r, const double *rad_c,
+                         const double *rad_s, Py_ssize_t no, const double *offsets, float inv,
+                         float off, float hi, int64_t padded, Py_ssize_t *nb) noexcept nogil:
+    """The sorted keys (``*nb`` of them) of the band's cells: every point (range rad_r along
+    cos/sin rad_c/rad_s) moved by each offset, where that range is > 0, keyed as
+    :func:`_key` does. A malloc'd buffer the caller frees; NULL without memory. A key equal to
+    one already kept adds nothing to the set: it is skipped when it is the previous point's at
+    the same offset (the arcs' points lie res/2 apart) or one of this point's last two."""
+    cdef Py_ssize_t i, o, q = 0, cap = 4096
+    cdef int64_t key
+    cdef double rb
+    cdef float cu, sv, r32, u, v
+    cdef int64_t *bk = <int64_t *>malloc(cap * sizeof(int64_t))
+    cdef int64_t *last = <int64_t *>malloc((no + 1) * sizeof(int64_t))
+    cdef int64_t *grown
+    cdef int64_t *out = NULL
+    nb[0] = 0
+    if bk == NULL or last == NULL:
+        free(bk)
+        free(last)
+        return NULL
+    for o in range(no):
+        last[o] = -1
+    for i in range(m):
+        cu = <float>rad_c[i] * inv
+        sv = <float>rad_s[i] * inv
+        for o in range(no):
+            rb = rad_r[i] + offsets[o]
+            if not rb > 0:
+                continue
+            r32 = <float>rb
+            u = r32 * cu
+            v = r32 * sv
+            u = u + off
+            v = v + off
+            if not (u >= 1.0 and u < hi and v >= 1.0 and v < hi):
+                continue
+            key = (<int64_t>u) * padded + <int64_t>v
+            if key == last[o] or (q > 0 and bk[q - 1] == key) or (q > 1 and bk[q - 2] == key):
+                continue
+            last[o] = key
+            if q == cap:
+                cap *= 2
+                grown = <int64_t *>realloc(bk, cap * sizeof(int64_t))
+                if grown == NULL:
+                    free(bk)
+                    free(last)
+                    return NULL
+                bk = grown
+            bk[q] = key
+            q += 1
+    free(last)
+    out = <int64_t *>malloc((3 * q + 1) * sizeof(int64_t))
+    if out != NULL:
+        nb[0] = _unique_sorted(bk, q, out + q, out + 2 * q, out)
+    free(bk)
+    return out
+
 def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::1] rad_s,
                const double[::1] offsets, double res, double half, int64_t padded,
                int64_t side, double amin, double inc, const double[::1] rr,
@@ -489,17 +548,10 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
     point moved by each offset, where that range is > 0; kr (n,) the key of the cell of each
     LiDAR bearing's S*_Radar, -1 where none)."""
     cdef Py_ssize_t m = rad_r.shape[0], no = offsets.shape[0], n = rr.shape[0]
-    cdef Py_ssize_t i, o, j, q = 0, c = 0, nb = 0, start
+    cdef Py_ssize_t i, j, q = 0, c = 0, nb = 0, start
     cdef float off = <float>(half / res + 1.0), inv = <float>(1.0 / res), hi = <float>(side + 1)
     cdef int64_t key
-    cdef double rb
-    cdef Py_ssize_t cap = 4096
-    cdef int64_t *bk = NULL
-    cdef int64_t *grown
     cdef int64_t *sort_buf = NULL
-    cdef int64_t *last = NULL
-    cdef float cu, sv, r32, u, v
-    cdef bint failed = False
     nm = max(m, 1)
     pk_np = np.empty(nm, dtype=np.int64)
     val_np = np.empty(nm, dtype=np.float64)
@@ -533,60 +585,16 @@ def grid_layer(const double[::1] rad_r, const double[::1] rad_c, const double[::
                 start = i
         for i in range(n):
             kr[i] = _key(<float>rr[i], cos_t[i], sin_t[i], inv, off, hi, padded)
-        # the band: every point moved by each offset (ranges > 0), into a growing buffer. A
-        # key equal to one already kept adds nothing to the set: skipped when it is the
-        # previous point's at the same offset (the arcs' points lie res/2 apart) or one of
-        # this point's last two
-        bk = <int64_t *>malloc(cap * sizeof(int64_t))
-        last = <int64_t *>malloc((no + 1) * sizeof(int64_t))
-        q = 0
-        if bk != NULL and last != NULL:
-            for o in range(no):
-                last[o] = -1
-            for i in range(m):
-                cu = <float>rad_c[i] * inv
-                sv = <float>rad_s[i] * inv
-                for o in range(no):
-                    rb = rad_r[i] + offsets[o]
-                    if not rb > 0:
-                        continue
-                    r32 = <float>rb
-                    u = r32 * cu
-                    v = r32 * sv
-                    u = u + off
-                    v = v + off
-                    if not (u >= 1.0 and u < hi and v >= 1.0 and v < hi):
-                        continue
-                    key = (<int64_t>u) * padded + <int64_t>v
-                    if key == last[o] or (q > 0 and bk[q - 1] == key) or (
-                            q > 1 and bk[q - 2] == key):
-                        continue
-                    last[o] = key
-                    if q == cap:
-                        cap *= 2
-                        grown = <int64_t *>realloc(bk, cap * sizeof(int64_t))
-                        if grown == NULL:
-                            failed = True
-                            break
-                        bk = grown
-                    bk[q] = key
-                    q += 1
-                if failed:
-                    break
-        else:
-            failed = True
-        free(last)
-        if not failed:
-            sort_buf = <int64_t *>malloc((3 * q + 1) * sizeof(int64_t))
-        if sort_buf != NULL:
-            nb = _unique_sorted(bk, q, sort_buf, sort_buf + q, sort_buf + 2 * q)
-        free(bk)
+        # the band's cells
+        sort_buf = _band_keys(m, &rad_r[0] if m else NULL, &rad_c[0] if m else NULL,
+                              &rad_s[0] if m else NULL, no, &offsets[0] if no else NULL, inv,
+                              off, hi, padded, &nb)
     if sort_buf == NULL:
         raise MemoryError("grid_layer: no memory for the band's cells")
     k_band_np = np.empty(nb, dtype=np.int64)
     cdef int64_t[::1] k_band = k_band_np
     for j in range(nb):
-        k_band[j] = sort_buf[2 * q + j]
+        k_band[j] = sort_buf[j]
     free(sort_buf)
     k_radar_np = k_radar_np[:c].copy()
     bits_np = np.empty(c, dtype=np.uint8)
@@ -621,12 +629,10 @@ def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin
     cell's points of the contributing sensor (LiDAR first), else the cell's distance.
     Returns (ranges (n,) float32 m, +inf where none; codes (n,) float32)."""
     cdef Py_ssize_t n = rl.shape[0], nr = k_radar.shape[0], nb = k_band.shape[0]
-    cdef Py_ssize_t i, j, m = 0, u = 0, start, k_new, pos, lo_, hi_
+    cdef Py_ssize_t i, j, m = 0, k_new
     cdef float off = <float>(half / res + 1.0), inv = <float>(1.0 / res), hi = <float>(side + 1)
-    cdef double r, lm, rm
+    cdef double r
     cdef int64_t key
-    cdef int8_t c
-    cdef bint lid, rad
     nn = max(n, 1)
     kl_np = np.empty(nn, dtype=np.int64)
     pk_np = np.empty(nn, dtype=np.int64)
@@ -678,33 +684,10 @@ def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin
             cell_key[j] = kr_[j]
             lmean[j] = NAN
             rmean[j] = r_mean[j]
-        k_new = nr
-        # 2. each LiDAR cell (in key order): the radar's of that key (LIDAR_BIT), or a new
-        # one; the radar's and the band's sorted keys are walked alongside
-        start = 0
-        lo_ = 0
-        hi_ = 0
-        for i in range(1, m + 1):
-            if i < m and pk[order[i]] == pk[order[start]]:
-                continue
-            key = pk[order[start]]
-            lm = _group_mean(&sval[0], &order[start], i - start)
-            while lo_ < nr and kr_[lo_] < key:
-                lo_ += 1
-            if lo_ < nr and kr_[lo_] == key:
-                bits[lo_] |= lidar_bit
-                lmean[lo_] = lm
-            else:
-                while hi_ < nb and kb[hi_] < key:
-                    hi_ += 1
-                bits[k_new] = lidar_bit | (band_bit if hi_ < nb and kb[hi_] == key else 0)
-                cell_key[k_new] = key
-                lmean[k_new] = lm
-                rmean[k_new] = NAN
-                _cone(key, res, half, padded, amin, inc, n, &lo[k_new], &cnt[k_new],
-                      &dist[k_new])
-                k_new += 1
-            start = i
+        # 2. each LiDAR cell (in key order): the radar's of that key (LIDAR_BIT), or a new one
+        k_new = _join_lidar_cells(m, &pk[0], &order[0], &sval[0], nr, kr_, nb, kb, res, half,
+                                  padded, amin, inc, n, lidar_bit, band_bit, &bits[0], &lo[0],
+                                  &cnt[0], &dist[0], &cell_key[0], &lmean[0], &rmean[0])
         # 3. the LiDAR's free space and the cast
         for i in range(n):
             r = rl[i]
@@ -714,25 +697,80 @@ def grid_fuse(const double[::1] rl, const float[::1] cos_t, const float[::1] sin
                   &code[0], n, lidar_bit, radar_bit, free_bit, &best_v[0], &best_d[0],
                   &best_c[0], &best_j[0])
         # 4. the ranges: the winning cell's distance, or the measurement that made it occupied
-        for i in range(n):
-            ranges[i] = <float>best_d[i]
-            c = best_c[i]
-            codes[i] = c
-            j = best_j[i]
-            if not measured or j < 0:
-                continue
-            lid = c == LIDAR or c == FUSED
-            rad = c == RADAR or c == FUSED
-            if lid and kl[i] == cell_key[j]:
-                ranges[i] = <float>_clean(rl[i])
-            elif rad and kr[i] == cell_key[j]:
-                ranges[i] = <float>rr[i]
-            elif lid and lmean[j] == lmean[j]:
-                ranges[i] = <float>lmean[j]
-            elif rad and rmean[j] == rmean[j]:
-                ranges[i] = <float>rmean[j]
+        if n:
+            _final_ranges(n, &best_d[0], &best_c[0], &best_j[0], measured, &kl[0], &kr[0],
+                          &cell_key[0], &lmean[0], &rmean[0], &rl[0], &rr[0], &ranges[0],
+                          &codes[0])
     return ranges_np, codes_np
 
+
+
+cdef Py_ssize_t _join_lidar_cells(
+        Py_ssize_t m, const int64_t *pk, const int64_t *order, const double *sval,
+        Py_ssize_t nr, const int64_t *kr_, Py_ssize_t nb, const int64_t *kb, double res,
+        double half, int64_t padded, double amin, double inc, Py_ssize_t n,
+        unsigned char lidar_bit, unsigned char band_bit, unsigned char *bits, int64_t *lo,
+        int64_t *cnt, double *dist, int64_t *cell_key, double *lmean, double *rmean
+        ) noexcept nogil:
+    """grid_fuse's step 2: the m LiDAR endpoints' keys pk (sorted stable by ``order``, ranges
+    sval) joined to the nr radar cells (sorted keys kr_, entries 0 .. nr of the cell arrays):
+    a key of the radar's gets lidar_bit and the mean of its endpoints' ranges, any other a new
+    cell (lidar_bit, band_bit when in the sorted band keys kb, its cone). The radar's and the
+    band's keys are walked alongside the LiDAR's. Returns the number of cells."""
+    cdef Py_ssize_t i, start = 0, pr = 0, pb = 0, k_new = nr
+    cdef int64_t key
+    cdef double lm
+    for i in range(1, m + 1):
+        if i < m and pk[order[i]] == pk[order[start]]:
+            continue
+        key = pk[order[start]]
+        lm = _group_mean(sval, &order[start], i - start)
+        while pr < nr and kr_[pr] < key:
+            pr += 1
+        if pr < nr and kr_[pr] == key:
+            bits[pr] |= lidar_bit
+            lmean[pr] = lm
+        else:
+            while pb < nb and kb[pb] < key:
+                pb += 1
+            bits[k_new] = lidar_bit | (band_bit if pb < nb and kb[pb] == key else 0)
+            cell_key[k_new] = key
+            lmean[k_new] = lm
+            rmean[k_new] = NAN
+            _cone(key, res, half, padded, amin, inc, n, &lo[k_new], &cnt[k_new],
+                  &dist[k_new])
+            k_new += 1
+        start = i
+    return k_new
+
+
+cdef void _final_ranges(Py_ssize_t n, const double *best_d, const int8_t *best_c,
+                        const int64_t *best_j, bint measured, const int64_t *kl,
+                        const int64_t *kr, const int64_t *cell_key, const double *lmean,
+                        const double *rmean, const double *rl, const double *rr,
+                        float *ranges, float *codes) noexcept nogil:
+    """grid_fuse's step 4: each beam's range, the winning cell's distance or (``measured``)
+    the measurement that made the cell occupied (see :func:`grid_fuse`), and its code."""
+    cdef Py_ssize_t i, j
+    cdef int8_t c
+    cdef bint lid, rad
+    for i in range(n):
+        ranges[i] = <float>best_d[i]
+        c = best_c[i]
+        codes[i] = c
+        j = best_j[i]
+        if not measured or j < 0:
+            continue
+        lid = c == LIDAR or c == FUSED
+        rad = c == RADAR or c == FUSED
+        if lid and kl[i] == cell_key[j]:
+            ranges[i] = <float>_clean(rl[i])
+        elif rad and kr[i] == cell_key[j]:
+            ranges[i] = <float>rr[i]
+        elif lid and lmean[j] == lmean[j]:
+            ranges[i] = <float>lmean[j]
+        elif rad and rmean[j] == rmean[j]:
+            ranges[i] = <float>rmean[j]
 
 cdef double _group_mean(const double *v, const int64_t *idx, Py_ssize_t count) noexcept nogil:
     """The mean of v[idx[0]], ..., v[idx[count - 1]] as ``np.add.reduceat`` sums it."""
