@@ -142,7 +142,7 @@ def raw_fits(encode: Callable[[Any, str], bytes], msg: Any, msgtype: str,
                 mine = ros1_store().deserialize_ros1(raw, msgtype)
             else:
                 mine = ros2_store().deserialize_cdr(raw, msgtype)
-            hit = _content(mine) == _content(msg)
+            hit = message_content(mine) == message_content(msg)
         except Exception:  # the writer's definition cannot read it
             hit = False
         try:
@@ -152,8 +152,9 @@ def raw_fits(encode: Callable[[Any, str], bytes], msg: Any, msgtype: str,
     return hit
 
 
-def _content(value: Any) -> Any:
-    """A message's field names and values as nested tuples (arrays: dtype, shape, bytes)."""
+def message_content(value: Any) -> Any:
+    """A message's field names and values as nested tuples (arrays: dtype, shape, bytes): two
+    messages of any typestores are equal when these are."""
     import dataclasses
 
     import numpy as np
@@ -161,10 +162,10 @@ def _content(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return (value.dtype.str, value.shape, value.tobytes())
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return tuple((f.name, _content(getattr(value, f.name)))
+        return tuple((f.name, message_content(getattr(value, f.name)))
                      for f in dataclasses.fields(value))
     if isinstance(value, list | tuple):
-        return tuple(_content(v) for v in value)
+        return tuple(message_content(v) for v in value)
     return value
 
 

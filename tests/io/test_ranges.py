@@ -17,7 +17,6 @@ chunks are not read.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,7 @@ from scanfusion_cli.io.base import Bag, Message
 from scanfusion_cli.io.mcap_recover import McapStreamBag
 from scanfusion_cli.io.ros1_recover import RecoveredRos1Bag
 from scanfusion_cli.io.typestore import ros2_store
+from scanfusion_cli.io.writer import message_content
 from tests.helpers.bagfactory import (
     LIDAR_TOPIC,
     RADAR_TOPIC,
@@ -98,16 +98,7 @@ def bag_path(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFa
     return write_bag(out, fmt, messages, compression=compression)
 
 
-def content(value: Any) -> Any:
-    """A message as nested tuples of plain values (arrays as their dtype and bytes)."""
-    if isinstance(value, np.ndarray):
-        return (value.dtype.str, value.shape, value.tobytes())
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return tuple((f.name, content(getattr(value, f.name)))
-                     for f in dataclasses.fields(value))
-    if isinstance(value, list | tuple):
-        return tuple(content(v) for v in value)
-    return value
+content = message_content  # (the writer's: field names and values as plain tuples)
 
 
 def read(bag: Bag, topics: list[str] | None = None, start: int | None = None,
