@@ -390,8 +390,10 @@ def test_sweep_tasks_fuse_in_their_own_process(tmp_path: Path,
 
 def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, small_bags_use_workers: None) -> None:
-    """Memory flat in the bag's length: the slots the merge holds back (and the pieces it
-    holds) stay under the same bound for 40 and for 160 frames."""
+    """Memory flat in the bag's length: the pieces the merge holds (at most 2 per process
+    beyond the first not merged) and their slots (a piece: at most 6 frames of 14 slots: 4
+    LiDAR scans in one, the radar scan, 10 /tf and /odom, the fused scans, the unpaired)
+    stay under the same bound for 72 and for 216 frames, both longer than that window."""
     peaks: list[tuple[int, int]] = []
     real = segments.Merger.write_ready
 
@@ -401,14 +403,15 @@ def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         real(self)
 
     monkeypatch.setattr(segments.Merger, "write_ready", write_ready)
-    for frames in (40, 160):
+    for frames in (72, 216):
         peaks.append((0, 0))
         bag = write_bag(tmp_path / f"{frames}.mcap", "mcap", run_with_poses(frames))
         res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=3, algorithms=("heuristic",))
         assert res.scans.frames == frames and res.timing.jobs == 3
-    (short, _), (long, long_pieces) = peaks
-    # at most 2 pieces per process held; a piece: 6 frames, about 20 slots each
-    assert long_pieces <= 2 * 3 and long <= short + 60, peaks
+    bound = 2 * 3 * 6 * 14
+    (short, short_pieces), (long, long_pieces) = peaks
+    assert max(short_pieces, long_pieces) <= 2 * 3 and max(short, long) <= bound, peaks
+    assert long <= 1.2 * short, peaks  # the longer bag holds no more
 
 
 @pytest.mark.parametrize("name", ["nebula_vlp16_velodynescan_ros2/1673400471837873222",
