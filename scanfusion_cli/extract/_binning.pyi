@@ -27,3 +27,9 @@ def ring_picks(bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
                cands: npt.NDArray[np.int32], counts: npt.NDArray[np.int64], n: int,
                picks: bool) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64] | None,
                                      npt.NDArray[np.float32] | None]: ...
+def plane_peaks(z: npt.NDArray[np.float32] | npt.NDArray[np.float64], origin_z: float,
+                max_height: float, half: float, min_share: float, ratio: float, margin: float,
+                offsets: npt.NDArray[np.int64]
+                ) -> tuple[int, npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+def plane_members(z: npt.NDArray[np.float32] | npt.NDArray[np.float64], centre: float,
+                  half: float, origin_z: float, max_height: float) -> npt.NDArray[np.int64]: ...

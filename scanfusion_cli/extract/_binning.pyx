@@ -23,7 +23,8 @@ them; this module only computes them):
 Every kernel runs without the GIL.
 """
 
-from libc.math cimport atan2, isfinite, rint, sqrt, fabs, INFINITY, M_PI
+from cython cimport floating
+from libc.math cimport atan2, floor, isfinite, rint, sqrt, fabs, INFINITY, M_PI
 from libc.stdint cimport int32_t, int64_t, uint16_t
 
 import numpy as np
@@ -116,7 +117,8 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     xyz: (N, 3) float32 metres (any strides); ring: (N,) uint16 or None. The bins: the full
     circle of n (inc = 0), or the window [a_lo, a_hi] of n bins of width inc (points outside
     it are kept for nothing: their cut_ok is 0).
-    Returns a dict: ``index`` (K,) int64 input index of each kept point; ``bin`` (K,) int32;
+    Returns a dict: ``index`` (K,) int64 input index of each kept point; ``x``, ``y``, ``z``
+    (K,) float32 its coordinates (m); ``bin`` (K,) int32;
     ``r`` (K,) float32 m; ``t`` (K,) float64, z / r (the tangent of the elevation); ``ring``
     (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) uint8 1 where r2 <= cut_max^2;
     ``slam`` / ``obst``: ((n,) int64 input index per bin, -1 for none; (n,) float32 range,
@@ -148,8 +150,8 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     r_cnt = np.zeros(rmax + 1, dtype=np.int64)
     r_sum = np.zeros(rmax + 1, dtype=np.float64)
     if m == 0:
-        return _pass_result(index, bins, rng, tan, rings, flags, 0, slam_i, slam_r, obst_i,
-                            obst_r, r_cnt, r_sum)
+        return _pass_result(index, bins, rng, tan, rings, flags, kxyz, 0, slam_i, slam_r,
+                            obst_i, obst_r, r_cnt, r_sum)
     cdef int64_t[::1] o_idx = index
     cdef int32_t[::1] o_bin = bins
     cdef float[::1] o_r = rng
@@ -184,17 +186,18 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
         sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_near[0], ring_p,
                       ring_stride, &o_bin[0], &o_r[0], &o_t[0], &o_fl[0], &o_ring[0], &s_i[0],
                       &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs)
-    res = _pass_result(index, bins, rng, tan, rings, flags, k, slam_i, slam_r, obst_i,
+    res = _pass_result(index, bins, rng, tan, rings, flags, kxyz, k, slam_i, slam_r, obst_i,
                        obst_r, r_cnt, r_sum)
     res["infinite"] = n_inf
     return res
 
 
-cdef dict _pass_result(index, bins, rng, tan, rings, flags, Py_ssize_t k, slam_i, slam_r,
-                       obst_i, obst_r, r_cnt, r_sum):
+cdef dict _pass_result(index, bins, rng, tan, rings, flags, kxyz, Py_ssize_t k, slam_i,
+                       slam_r, obst_i, obst_r, r_cnt, r_sum):
     slam_r[slam_i < 0] = np.inf
     return {
         "index": index[:k], "bin": bins[:k], "r": rng[:k], "t": tan[:k],
+        "x": kxyz[0, :k], "y": kxyz[1, :k], "z": kxyz[2, :k],
         "ring": rings[:k], "cut_ok": flags[:k] & 1,
         "slam": (slam_i, slam_r), "obst": (obst_i, obst_r),
         "ring_count": r_cnt, "ring_tsum": r_sum, "infinite": 0,
@@ -315,3 +318,87 @@ def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] i
     if not picks:
         return stats_np, None, None
     return stats_np, picks_np, best_np
+
+
+cdef inline bint _in_height(double v, double origin_z, double max_height) noexcept nogil:
+    return isfinite(v) and fabs(v - origin_z) <= max_height
+
+
+def plane_peaks(const floating[::1] z, double origin_z, double max_height, double half,
+                double min_share, double ratio, double margin, const int64_t[::1] offsets):
+    """The candidate floor and ceiling heights of the plane rule (scans.plane_heights, whose
+    docstring and the PLANE_* constants state it), in one pass over the heights ``z`` (m,
+    float32 or float64), integer counts throughout (exact, as the numpy histogram was).
+
+    Only finite heights within ``max_height`` of ``origin_z`` count (``used`` of them). The
+    histogram has bins of ``half * 2 / 3`` from ``min(z) - 0.5``, 16 empty bins padded on both
+    sides; a bin's slab is it and its two neighbours; its near the mean of the slabs
+    ``offsets`` bins away on both sides (taken around the ends, as numpy.roll does); a bin is a
+    peak when its slab holds ``min_share`` of the heights, ``ratio`` times its near and at
+    least its neighbours' slabs. Returns (used, (B,) heights of the peaks below
+    ``origin_z - margin``, ascending, (A,) those above ``origin_z + margin``); no peaks with
+    fewer than 200 heights."""
+    cdef Py_ssize_t m = z.shape[0], j, i, q, used = 0, nb, L, no = offsets.shape[0]
+    cdef double zmin = INFINITY, zmax = -INFINITY, v, step = half * 2.0 / 3.0, lo, h
+    with nogil:
+        for j in range(m):
+            v = z[j]
+            if _in_height(v, origin_z, max_height):
+                used += 1
+                zmin = v if v < zmin else zmin
+                zmax = v if v > zmax else zmax
+    if used < 200:
+        return used, np.zeros(0), np.zeros(0)
+    lo = zmin - 0.5
+    nb = <Py_ssize_t>floor((zmax - lo) / step) + 1
+    L = nb + 32
+    counts_np = np.zeros(L, dtype=np.int64)
+    slab_np = np.zeros(L, dtype=np.int64)
+    below_np = np.empty(L, dtype=np.float64)
+    above_np = np.empty(L, dtype=np.float64)
+    cdef int64_t[::1] cnt = counts_np, slab = slab_np
+    cdef double[::1] below = below_np, above = above_np
+    cdef Py_ssize_t n_below = 0, n_above = 0
+    cdef int64_t near
+    cdef double share = min_share * <double>used
+    with nogil:
+        for j in range(m):
+            v = z[j]
+            if _in_height(v, origin_z, max_height):
+                cnt[16 + <Py_ssize_t>floor((v - lo) / step)] += 1
+        for i in range(1, L - 1):
+            slab[i] = cnt[i - 1] + cnt[i] + cnt[i + 1]  # the ends' slabs hold padding: 0
+        for i in range(L):
+            if not (<double>slab[i] >= share and slab[i] >= slab[(i + L - 1) % L]
+                    and slab[i] >= slab[(i + 1) % L]):
+                continue
+            near = 0
+            for q in range(no):
+                near += slab[(i + L - offsets[q] % L) % L] + slab[(i + offsets[q]) % L]
+            if not <double>slab[i] >= ratio * (<double>near / <double>(2 * no)):
+                continue
+            h = lo + (<double>(i - 16) + 0.5) * step
+            if h < origin_z - margin:
+                below[n_below] = h
+                n_below += 1
+            elif h > origin_z + margin:
+                above[n_above] = h
+                n_above += 1
+    return used, below_np[:n_below].copy(), above_np[:n_above].copy()
+
+
+def plane_members(const floating[::1] z, double centre, double half, double origin_z,
+                  double max_height):
+    """(M,) int64: the indices of the heights ``z`` (counted as in :func:`plane_peaks`) within
+    ``half`` (m) of ``centre``, ascending."""
+    cdef Py_ssize_t m = z.shape[0], j, k = 0
+    out_np = np.empty(m, dtype=np.int64)
+    cdef int64_t[::1] out = out_np
+    cdef double v
+    with nogil:
+        for j in range(m):
+            v = z[j]
+            if _in_height(v, origin_z, max_height) and fabs(v - centre) <= half:
+                out[k] = j
+                k += 1
+    return out_np[:k]

@@ -78,6 +78,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -176,50 +177,48 @@ PLANE_MIN_SPREAD_M = 0.3
 PLANE_MAX_HEIGHT_M = 100.0
 
 
+#: bins: the slabs a plane's peak is compared with (10-30 cm away, both sides; PLANE_PEAK_RATIO)
+PLANE_NEAR_BINS = np.arange(5, 16, 3, dtype=np.int64)
+
+
 def plane_heights(z: npt.ArrayLike, origin_z: float = 0.0,
                   r: npt.ArrayLike | None = None) -> dict[str, float]:
     """m: {"floor": z, "ceiling": z}: the lowest plane below ``origin_z`` (the LiDAR's height)
     and the highest above it among the points' heights ``z`` (see PLANE_*), with ``r`` (their
     horizontal distances) the planes spread over PLANE_MIN_SPREAD_M; the planes not found are
     left out."""
-    z = np.asarray(z, dtype=np.float64).ravel()
-    keep = np.isfinite(z) & (np.abs(z - origin_z) <= PLANE_MAX_HEIGHT_M)
-    rr = None if r is None else np.asarray(r, dtype=np.float64).ravel()[keep]
-    z = z[keep]
-    out: dict[str, float] = {}
-    if z.size < 200:
-        return out
-    step = PLANE_HALF_M * 2 / 3  # bins of 2 cm; a window of 3 bins is the slab
-    lo = float(z.min()) - 0.5
-    counts = np.bincount(np.floor((z - lo) / step).astype(np.int64)).astype(np.float64)
-    counts = np.concatenate([np.zeros(16), counts, np.zeros(16)])  # room for the neighbours
-    slab = np.convolve(counts, np.ones(3), mode="same")
-    k = np.arange(slab.size)
-    near = np.zeros_like(slab)  # mean of the slabs 10-30 cm away (both sides)
-    offsets = [o for o in range(5, 16, 3)]
-    for o in offsets:
-        near += np.roll(slab, o) + np.roll(slab, -o)
-    near /= 2 * len(offsets)
-    peak = ((slab >= PLANE_MIN_SHARE * z.size) & (slab >= PLANE_PEAK_RATIO * near)
-            & (slab >= np.roll(slab, 1)) & (slab >= np.roll(slab, -1)))
-    height = lo + (k - 16 + 0.5) * step
-    below = np.flatnonzero(peak & (height < origin_z - PLANE_BIN_M))
-    above = np.flatnonzero(peak & (height > origin_z + PLANE_BIN_M))
-    if rr is not None:  # a plane spreads over distance (PLANE_MIN_SPREAD_M)
-        def spread(i: int) -> bool:
-            on = np.abs(z - height[i]) <= PLANE_HALF_M
-            if not on.any():
-                return False
-            lo_r, hi_r = np.percentile(rr[on], [10, 90])
-            return bool(hi_r - lo_r >= PLANE_MIN_SPREAD_M)
+    zz = np.ascontiguousarray(z, dtype=np.float64).reshape(-1)
+    if r is None:
+        return _planes(zz, origin_z, None)
+    rr = np.asarray(r, dtype=np.float64).reshape(-1)
+    return _planes(zz, origin_z, lambda idx: rr[idx])
 
-        below = np.array([i for i in below if spread(int(i))], dtype=np.int64)
-        above = np.array([i for i in above if spread(int(i))], dtype=np.int64)
-    for name, idx in (("floor", below[:1]), ("ceiling", above[-1:])):
-        if idx.size:
-            c = float(height[idx[0]])
-            sel = z[np.abs(z - c) <= PLANE_HALF_M * 1.5]
-            out[name] = float(np.median(sel)) if sel.size else c
+
+def _planes(z: F32 | F64, origin_z: float,
+            radius: Callable[[npt.NDArray[np.int64]], F64] | None) -> dict[str, float]:
+    """:func:`plane_heights` of the heights ``z`` (contiguous), ``radius(idx)`` the horizontal
+    distances (m, float64) of the points idx (None: no spread rule). The histogram's peaks come
+    from the kernel (exact integer counts); the spread and the median only for the peaks that
+    can be the answer (the lowest below, the highest above)."""
+    half, top = PLANE_HALF_M, PLANE_MAX_HEIGHT_M
+    _, below, above = _binning.plane_peaks(z, origin_z, top, half, PLANE_MIN_SHARE,
+                                           PLANE_PEAK_RATIO, PLANE_BIN_M, PLANE_NEAR_BINS)
+
+    def spread(h: float) -> bool:  # a plane spreads over distance (PLANE_MIN_SPREAD_M)
+        if radius is None:
+            return True
+        on = _binning.plane_members(z, h, half, origin_z, top)
+        if not on.size:
+            return False
+        lo_r, hi_r = np.percentile(radius(on), [10, 90])
+        return bool(hi_r - lo_r >= PLANE_MIN_SPREAD_M)
+
+    out: dict[str, float] = {}
+    for name, heights in (("floor", below.tolist()), ("ceiling", above.tolist()[::-1])):
+        c = next((h for h in heights if spread(h)), None)
+        if c is not None:
+            sel = z[_binning.plane_members(z, c, half * 1.5, origin_z, top)]
+            out[name] = float(np.median(sel.astype(np.float64))) if sel.size else c
     return out
 
 
@@ -227,11 +226,17 @@ def _plane_warning(z: npt.ArrayLike, params: ExtractParams, origin_z: float,
                    frame: str, r: npt.ArrayLike | None = None) -> PlaneInBandWarning | None:
     """One line when the floor or the ceiling plane lies in the SLAM or the obstacle band:
     the plane, its height, the bands and the parameters to change."""
+    return _plane_message(plane_heights(z, origin_z, r), params, frame)
+
+
+def _plane_message(planes: dict[str, float], params: ExtractParams,
+                   frame: str) -> PlaneInBandWarning | None:
+    """The warning of :func:`_plane_warning` for the planes found (None: none in a band)."""
     bands = (("SLAM scan's", "room_height", params.room_height_min, params.room_height_max),
              ("obstacle scans'", "object_height", params.object_height_min,
               params.object_height_max))
     found = []
-    for plane, h in plane_heights(z, origin_z, r).items():
+    for plane, h in planes.items():
         hit = [(scan, name, lo, hi) for scan, name, lo, hi in bands if lo <= h <= hi]
         if not hit:
             continue
@@ -572,9 +577,12 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         kept = kept._replace(t=t, ring_tsum=np.bincount(
             rings[on], weights=t[on], minlength=kept.ring_count.size).astype(np.float64))
     frame = frame_label or f"the LiDAR frame '{cloud.frame_id}'"
-    pts = xyz[kept.point]
-    plane = _plane_warning(pts[:, 2], params, origin_z, frame,
-                           np.hypot(pts[:, 0], pts[:, 1]))
+    kx, ky, kz = k["x"], k["y"], k["z"]  # (K,) float32 of the kept points
+
+    def radius(idx: npt.NDArray[np.int64]) -> F64:
+        return np.hypot(kx[idx], ky[idx]).astype(np.float64)
+
+    plane = _plane_message(_planes(kz, origin_z, radius), params, frame)
     if plane is not None:
         warnings.warn(plane, stacklevel=2)
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
@@ -585,7 +593,7 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
     obst = _beams(k["obst"][0], k["obst"][1], xyz)
 
     if kept.point.size and slam.beams.size == 0:
-        z = xyz[kept.point, 2]
+        z = kz
         warnings.warn(
             f"the SLAM scan is empty: none of the cloud's {kept.point.size} valid points lies "
             f"between room_height_min = {params.room_height_min:g} m and room_height_max = "
