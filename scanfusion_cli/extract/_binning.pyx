@@ -24,7 +24,7 @@ Every kernel runs without the GIL.
 """
 
 from cython cimport floating
-from libc.math cimport atan2, floor, isfinite, rint, sqrt, fabs, INFINITY, M_PI
+from libc.math cimport atan2, floor, isfinite, rint, sqrt, fabs, INFINITY, M_PI, NAN
 from libc.stdint cimport int32_t, int64_t, uint16_t
 
 import numpy as np
@@ -320,52 +320,64 @@ def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] i
     return stats_np, picks_np, best_np
 
 
-cdef inline bint _in_height(double v, double origin_z, double max_height) noexcept nogil:
-    return isfinite(v) and fabs(v - origin_z) <= max_height
+
+cdef extern from "_planes.h":
+    ptrdiff_t sf_zrange_f32(const float *z, ptrdiff_t m, double oz, double top, double *zmin,
+                            double *zmax) noexcept nogil
+    ptrdiff_t sf_zrange_f64(const double *z, ptrdiff_t m, double oz, double top, double *zmin,
+                            double *zmax) noexcept nogil
+    void sf_zhist_f32(const float *z, ptrdiff_t m, double oz, double top, double lo,
+                      double step, ptrdiff_t pad, int32_t *scratch, int64_t *cnt) noexcept nogil
+    void sf_zhist_f64(const double *z, ptrdiff_t m, double oz, double top, double lo,
+                      double step, ptrdiff_t pad, int32_t *scratch, int64_t *cnt) noexcept nogil
+
+#: bins of padding on both sides of the height histogram (plane_peaks)
+cdef Py_ssize_t _PAD = 16
 
 
 def plane_peaks(const floating[::1] z, double origin_z, double max_height, double half,
                 double min_share, double ratio, double margin, const int64_t[::1] offsets):
     """The candidate floor and ceiling heights of the plane rule (scans.plane_heights, whose
-    docstring and the PLANE_* constants state it), in one pass over the heights ``z`` (m,
-    float32 or float64), integer counts throughout (exact, as the numpy histogram was).
+    docstring and the PLANE_* constants state it), from the heights ``z`` (m, float32 or
+    float64), with integer counts throughout (exact, as the numpy histogram was).
 
-    Only finite heights within ``max_height`` of ``origin_z`` count (``used`` of them). The
-    histogram has bins of ``half * 2 / 3`` from ``min(z) - 0.5``, 16 empty bins padded on both
-    sides; a bin's slab is it and its two neighbours; its near the mean of the slabs
-    ``offsets`` bins away on both sides (taken around the ends, as numpy.roll does); a bin is a
-    peak when its slab holds ``min_share`` of the heights, ``ratio`` times its near and at
-    least its neighbours' slabs. Returns (used, (B,) heights of the peaks below
-    ``origin_z - margin``, ascending, (A,) those above ``origin_z + margin``); no peaks with
-    fewer than 200 heights."""
-    cdef Py_ssize_t m = z.shape[0], j, i, q, used = 0, nb, L, no = offsets.shape[0]
-    cdef double zmin = INFINITY, zmax = -INFINITY, v, step = half * 2.0 / 3.0, lo, h
-    with nogil:
-        for j in range(m):
-            v = z[j]
-            if _in_height(v, origin_z, max_height):
-                used += 1
-                zmin = v if v < zmin else zmin
-                zmax = v if v > zmax else zmax
+    Only heights within ``max_height`` of ``origin_z`` count (``used`` of them; NaN and +-inf
+    never). The histogram has bins of ``half * 2 / 3`` from ``min(z) - 0.5``, 16 empty bins
+    padded on both sides; a bin's slab is it and its two neighbours; its near the mean of the
+    slabs ``offsets`` bins away on both sides (taken around the ends, as numpy.roll does); a
+    bin is a peak when its slab holds ``min_share`` of the heights, ``ratio`` times its near and
+    at least its neighbours' slabs; its height is ``min(z) - 0.5 + (i - 16 + 1/2) step``.
+    Returns (used, (B,) heights of the peaks below ``origin_z - margin``, ascending, (A,) those
+    above ``origin_z + margin``); no peaks with fewer than 200 heights."""
+    cdef Py_ssize_t m = z.shape[0], i, q, used = 0, nb, L, no = offsets.shape[0]
+    cdef double zmin = INFINITY, zmax = -INFINITY, step = half * 2.0 / 3.0, lo, h
+    if m:
+        with nogil:
+            if floating is float:
+                used = sf_zrange_f32(&z[0], m, origin_z, max_height, &zmin, &zmax)
+            else:
+                used = sf_zrange_f64(&z[0], m, origin_z, max_height, &zmin, &zmax)
     if used < 200:
         return used, np.zeros(0), np.zeros(0)
     lo = zmin - 0.5
     nb = <Py_ssize_t>floor((zmax - lo) / step) + 1
-    L = nb + 32
+    L = nb + 2 * _PAD
     counts_np = np.zeros(L, dtype=np.int64)
     slab_np = np.zeros(L, dtype=np.int64)
+    scratch_np = np.empty(m, dtype=np.int32)
     below_np = np.empty(L, dtype=np.float64)
     above_np = np.empty(L, dtype=np.float64)
     cdef int64_t[::1] cnt = counts_np, slab = slab_np
+    cdef int32_t[::1] scratch = scratch_np
     cdef double[::1] below = below_np, above = above_np
     cdef Py_ssize_t n_below = 0, n_above = 0
     cdef int64_t near
     cdef double share = min_share * <double>used
     with nogil:
-        for j in range(m):
-            v = z[j]
-            if _in_height(v, origin_z, max_height):
-                cnt[16 + <Py_ssize_t>floor((v - lo) / step)] += 1
+        if floating is float:
+            sf_zhist_f32(&z[0], m, origin_z, max_height, lo, step, _PAD, &scratch[0], &cnt[0])
+        else:
+            sf_zhist_f64(&z[0], m, origin_z, max_height, lo, step, _PAD, &scratch[0], &cnt[0])
         for i in range(1, L - 1):
             slab[i] = cnt[i - 1] + cnt[i] + cnt[i + 1]  # the ends' slabs hold padding: 0
         for i in range(L):
@@ -377,7 +389,7 @@ def plane_peaks(const floating[::1] z, double origin_z, double max_height, doubl
                 near += slab[(i + L - offsets[q] % L) % L] + slab[(i + offsets[q]) % L]
             if not <double>slab[i] >= ratio * (<double>near / <double>(2 * no)):
                 continue
-            h = lo + (<double>(i - 16) + 0.5) * step
+            h = lo + (<double>(i - _PAD) + 0.5) * step
             if h < origin_z - margin:
                 below[n_below] = h
                 n_below += 1
@@ -385,6 +397,10 @@ def plane_peaks(const floating[::1] z, double origin_z, double max_height, doubl
                 above[n_above] = h
                 n_above += 1
     return used, below_np[:n_below].copy(), above_np[:n_above].copy()
+
+
+cdef inline bint _in_height(double v, double origin_z, double max_height) noexcept nogil:
+    return fabs(v - origin_z) <= max_height
 
 
 def plane_members(const floating[::1] z, double centre, double half, double origin_z,
@@ -402,3 +418,86 @@ def plane_members(const floating[::1] z, double centre, double half, double orig
                 out[k] = j
                 k += 1
     return out_np[:k]
+
+
+#: bins of the histogram that bounds a plane's percentiles (plane_candidate)
+cdef Py_ssize_t _SPREAD_BINS = 1024
+
+
+cdef void _rank_bounds(const int64_t *cum, Py_ssize_t nb, Py_ssize_t n, double q, double rmin,
+                       double width, double *lo, double *hi) noexcept nogil:
+    """Bounds of numpy's linear percentile q (0..1) of n values histogrammed in nb bins of
+    ``width`` from rmin (cum: the inclusive cumulative counts): it lies between the values of
+    ranks floor((n - 1) q) and the next, here widened to the ranks one below and two above, each
+    rank's value within its bin (widened by a hundredth of a bin for rounding)."""
+    cdef Py_ssize_t f = <Py_ssize_t>floor((n - 1) * q), a = f - 1, b = f + 2, k = 0
+    a = 0 if a < 0 else a
+    b = n - 1 if b > n - 1 else b
+    while cum[k] <= a:
+        k += 1
+    lo[0] = rmin + (k - 0.01) * width
+    while cum[k] <= b:
+        k += 1
+    hi[0] = rmin + (k + 1.01) * width
+
+
+def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, double h,
+                    double half, double sel_half, double origin_z, double max_height,
+                    double q_lo, double q_hi, double rel_slack):
+    """One candidate plane at height h (m) of plane_peaks' heights ``z``, in one pass.
+
+    The spread: bounds (d_lo, d_hi) of numpy's ``percentile(r_on, 100 q_hi) - percentile(r_on,
+    100 q_lo)`` of the radii ``r`` (with_r) of the heights within ``half`` of h (``n_on`` of
+    them), from a histogram of 1024 bins, widened by ``rel_slack`` times the largest radius, plus
+    1 nm (r may differ from the radii of the rule by that, and the difference's rounding). The median: numpy.median of the heights within ``sel_half`` of h (as
+    float64; NaN for none). Returns (n_on, d_lo, d_hi, n_sel, median)."""
+    cdef Py_ssize_t m = z.shape[0], j, n_on = 0, n_sel = 0, b, nb = _SPREAD_BINS
+    if with_r and r.shape[0] != m:
+        raise ValueError("z and r differ in length")
+    on_np = np.empty(m if with_r else 0, dtype=np.float64)
+    sel_np = np.empty(m, dtype=np.float64)
+    cum_np = np.zeros(nb, dtype=np.int64)
+    cdef double[::1] on_r = on_np, sel = sel_np
+    cdef int64_t[::1] cum = cum_np
+    cdef double v, rv, rmin = INFINITY, rmax = -INFINITY, width, scale, lo10, hi10, lo90, hi90
+    cdef double d_lo = NAN, d_hi = NAN, med = NAN, lo_half, slack
+    with nogil:
+        for j in range(m):
+            v = z[j]
+            if not (_in_height(v, origin_z, max_height) and fabs(v - h) <= sel_half):
+                continue
+            sel[n_sel] = v
+            n_sel += 1
+            if with_r and fabs(v - h) <= half:
+                rv = r[j]
+                on_r[n_on] = rv
+                n_on += 1
+                rmin = rv if rv < rmin else rmin
+                rmax = rv if rv > rmax else rmax
+        if n_on:
+            slack = rel_slack * max(fabs(rmin), fabs(rmax)) + 1e-9
+            width = (rmax - rmin) / nb
+            if width > 0.0:
+                scale = 1.0 / width
+                for j in range(n_on):
+                    b = <Py_ssize_t>((on_r[j] - rmin) * scale)
+                    cum[b if b < nb else nb - 1] += 1
+                for b in range(1, nb):
+                    cum[b] += cum[b - 1]
+                _rank_bounds(&cum[0], nb, n_on, q_lo, rmin, width, &lo10, &hi10)
+                _rank_bounds(&cum[0], nb, n_on, q_hi, rmin, width, &lo90, &hi90)
+                d_lo = lo90 - hi10 - slack
+                d_hi = hi90 - lo10 + slack
+            else:  # one radius
+                d_lo = -slack
+                d_hi = slack
+        if n_sel:
+            # numpy's median: the mean of the middle value or the two middle ones, a sum
+            # from +0.0 (a middle -0.0 gives +0.0)
+            med = sf_select(&sel[0], n_sel, n_sel // 2)
+            if n_sel % 2 == 0:
+                lo_half = sf_select(&sel[0], n_sel // 2, n_sel // 2 - 1)
+                med = (0.0 + lo_half + med) / 2.0
+            else:
+                med = 0.0 + med
+    return n_on, d_lo, d_hi, n_sel, med

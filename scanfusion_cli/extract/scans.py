@@ -177,8 +177,14 @@ PLANE_MIN_SPREAD_M = 0.3
 PLANE_MAX_HEIGHT_M = 100.0
 
 
-#: bins: the slabs a plane's peak is compared with (10-30 cm away, both sides; PLANE_PEAK_RATIO)
+#: bins of 2 cm: the slabs a plane's peak is compared with (10-30 cm away, both sides)
 PLANE_NEAR_BINS = np.arange(5, 16, 3, dtype=np.int64)
+
+
+PLANE_RADIUS_SLACK = 1e-6
+"""The radii the plane search bounds its spread with may differ from the exact ones (numpy's
+hypot) by this fraction (float32 sqrt against hypotf: 1.5 float32 ulps, 1.8e-7); a bound within
+it of PLANE_MIN_SPREAD_M is decided by the exact radii."""
 
 
 def plane_heights(z: npt.ArrayLike, origin_z: float = 0.0,
@@ -189,37 +195,47 @@ def plane_heights(z: npt.ArrayLike, origin_z: float = 0.0,
     left out."""
     zz = np.ascontiguousarray(z, dtype=np.float64).reshape(-1)
     if r is None:
-        return _planes(zz, origin_z, None)
-    rr = np.asarray(r, dtype=np.float64).reshape(-1)
-    return _planes(zz, origin_z, lambda idx: rr[idx])
+        return _planes(zz, origin_z, None, None)
+    rr = np.ascontiguousarray(r, dtype=np.float64).reshape(-1)
+    return _planes(zz, origin_z, rr, lambda idx: rr[idx])
 
 
-def _planes(z: F32 | F64, origin_z: float,
+def _planes(z: F32 | F64, origin_z: float, r: F32 | F64 | None,
             radius: Callable[[npt.NDArray[np.int64]], F64] | None) -> dict[str, float]:
-    """:func:`plane_heights` of the heights ``z`` (contiguous), ``radius(idx)`` the horizontal
-    distances (m, float64) of the points idx (None: no spread rule). The histogram's peaks come
-    from the kernel (exact integer counts); the spread and the median only for the peaks that
-    can be the answer (the lowest below, the highest above)."""
+    """:func:`plane_heights` of the heights ``z`` (contiguous), ``r`` their horizontal distances
+    (m, the dtype of z, within PLANE_RADIUS_SLACK of the exact ones) and ``radius(idx)`` the
+    exact ones (float64) of the points idx (None, None: no spread rule). The kernel finds the
+    histogram's peaks (exact integer counts) and, for the peaks that can be the answer (the
+    lowest below, the highest above), bounds of the spread and the median; the exact radii's
+    percentiles decide only a bound too near PLANE_MIN_SPREAD_M."""
     half, top = PLANE_HALF_M, PLANE_MAX_HEIGHT_M
     _, below, above = _binning.plane_peaks(z, origin_z, top, half, PLANE_MIN_SHARE,
                                            PLANE_PEAK_RATIO, PLANE_BIN_M, PLANE_NEAR_BINS)
-
-    def spread(h: float) -> bool:  # a plane spreads over distance (PLANE_MIN_SPREAD_M)
-        if radius is None:
-            return True
-        on = _binning.plane_members(z, h, half, origin_z, top)
-        if not on.size:
-            return False
-        lo_r, hi_r = np.percentile(radius(on), [10, 90])
-        return bool(hi_r - lo_r >= PLANE_MIN_SPREAD_M)
-
     out: dict[str, float] = {}
     for name, heights in (("floor", below.tolist()), ("ceiling", above.tolist()[::-1])):
-        c = next((h for h in heights if spread(h)), None)
-        if c is not None:
-            sel = z[_binning.plane_members(z, c, half * 1.5, origin_z, top)]
-            out[name] = float(np.median(sel.astype(np.float64))) if sel.size else c
+        for h in heights:
+            n_on, d_lo, d_hi, n_sel, med = _binning.plane_candidate(
+                z, z if r is None else r, r is not None, h, half, half * 1.5, origin_z, top,
+                0.1, 0.9, PLANE_RADIUS_SLACK)
+            if r is not None and not _spreads(z, h, origin_z, n_on, d_lo, d_hi, radius):
+                continue
+            out[name] = med if n_sel else h
+            break
     return out
+
+
+def _spreads(z: F32 | F64, h: float, origin_z: float, n_on: int, d_lo: float, d_hi: float,
+             radius: Callable[[npt.NDArray[np.int64]], F64] | None) -> bool:
+    """The plane at h spreads over PLANE_MIN_SPREAD_M (10th to 90th percentile of its points'
+    horizontal distances), from the kernel's bounds (d_lo, d_hi) of that spread, or where they
+    do not decide it, from the exact radii."""
+    if n_on == 0:
+        return False
+    if d_lo >= PLANE_MIN_SPREAD_M or d_hi < PLANE_MIN_SPREAD_M or radius is None:
+        return d_lo >= PLANE_MIN_SPREAD_M
+    on = _binning.plane_members(z, h, PLANE_HALF_M, origin_z, PLANE_MAX_HEIGHT_M)
+    lo_r, hi_r = np.percentile(radius(on), [10, 90])
+    return bool(hi_r - lo_r >= PLANE_MIN_SPREAD_M)
 
 
 def _plane_warning(z: npt.ArrayLike, params: ExtractParams, origin_z: float,
@@ -582,7 +598,7 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
     def radius(idx: npt.NDArray[np.int64]) -> F64:
         return np.hypot(kx[idx], ky[idx]).astype(np.float64)
 
-    plane = _plane_message(_planes(kz, origin_z, radius), params, frame)
+    plane = _plane_message(_planes(kz, origin_z, kept.r, radius), params, frame)
     if plane is not None:
         warnings.warn(plane, stacklevel=2)
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
