@@ -42,24 +42,6 @@ static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t
     return k;
 }
 
-/* c ? a : b without a jump (gcc turns a float select feeding a store into a branch, and which
- * point wins a bin is unpredictable: half of them mispredicted) */
-static inline float sf_selectf(int c, float a, float b)
-{
-    uint32_t ua, ub, mask = -(uint32_t)(c != 0);
-    __builtin_memcpy(&ua, &a, sizeof ua);
-    __builtin_memcpy(&ub, &b, sizeof ub);
-    ua = (ua & mask) | (ub & ~mask);
-    __builtin_memcpy(&a, &ua, sizeof a);
-    return a;
-}
-
-static inline int64_t sf_selecti(int c, int64_t a, int64_t b)
-{
-    int64_t mask = -(int64_t)(c != 0);
-    return (a & mask) | (b & ~mask);
-}
-
 typedef struct {
     int n;            /* bins */
     double scale, shift, margin;  /* fast bin rule: u = atan2 * scale + shift; margin: the bound */
@@ -144,10 +126,31 @@ SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restr
     }
 }
 
+/* A bin's SLAM and obstacle picks so far merged with those of a run of later points (acc):
+ * the run's pick wins ties (it is later). A run without a pick (-inf / +inf, -1) changes
+ * nothing: a bin's own range is -inf / +inf only while it has no pick. */
+static inline void sf_flush(int b, float sr, int64_t si, float or_, int64_t oi,
+                            int64_t *restrict slam_i, float *restrict slam_r,
+                            int64_t *restrict obst_i, float *restrict obst_r)
+{
+    if (sr >= slam_r[b]) {
+        slam_r[b] = sr;
+        slam_i[b] = si;
+    }
+    if (or_ <= obst_r[b]) {
+        obst_r[b] = or_;
+        obst_i[b] = oi;
+    }
+}
+
 /* After sf_prep, per kept point j: the bin of the points near an edge by the library's atan2,
  * the ring (from the input, -1 without), then the SLAM scan's furthest and the obstacle scan's
  * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points and
- * their sum of t. Flags keep only bits 0 and 1. */
+ * their sum of t. Flags keep only bits 0 and 1.
+ * The picks are kept in registers over a run of consecutive points in one bin (an organised
+ * cloud has a column of points per azimuth) and merged into the bin's when the bin changes
+ * (sf_flush): the same picks as point by point, without a chain of stores and loads of one
+ * bin's entry from point to point. */
 static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restrict idx,
                           const float *restrict x, const float *restrict y,
                           const unsigned char *restrict near,
@@ -159,6 +162,9 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
                           int64_t *restrict obst_i, float *restrict obst_r,
                           int64_t *restrict ring_count, double *restrict ring_tsum)
 {
+    int cb = -1;  /* the run's bin */
+    float sr = -INFINITY, or_ = INFINITY;
+    int64_t si = -1, oi = -1;
     for (ptrdiff_t j = 0; j < k; j++) {
         int b = bins[j];
         unsigned char fl = flags[j];
@@ -172,6 +178,14 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
                 continue;
             }
         }
+        if (b != cb) {
+            if (cb >= 0)
+                sf_flush(cb, sr, si, or_, oi, slam_i, slam_r, obst_i, obst_r);
+            cb = b;
+            sr = -INFINITY;
+            or_ = INFINITY;
+            si = oi = -1;
+        }
         float r = r_in[j];
         int64_t i = idx[j];
         int rg = -1;
@@ -182,18 +196,19 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
         }
         ring_out[j] = rg;
         flags[j] = fl & 3;
-        /* selects, not jumps (sf_selectf): which point wins a bin is unpredictable */
-        int c = ((fl & 5) == 5) & (r >= slam_r[b]);
-        slam_r[b] = sf_selectf(c, r, slam_r[b]);
-        slam_i[b] = sf_selecti(c, i, slam_i[b]);
-        c = ((fl & 10) == 10) & (r <= obst_r[b]);
-        obst_r[b] = sf_selectf(c, r, obst_r[b]);
-        obst_i[b] = sf_selecti(c, i, obst_i[b]);
+        int c = ((fl & 5) == 5) & (r >= sr);
+        sr = c ? r : sr;
+        si = c ? i : si;
+        c = ((fl & 10) == 10) & (r <= or_);
+        or_ = c ? r : or_;
+        oi = c ? i : oi;
         if (ring && (fl & 1)) {
             ring_count[rg] += 1;
             ring_tsum[rg] += t_in[j];
         }
     }
+    if (cb >= 0)
+        sf_flush(cb, sr, si, or_, oi, slam_i, slam_r, obst_i, obst_r);
 }
 
 #endif
