@@ -34,6 +34,7 @@ cdef extern from "_fastatan.h":
 
 cdef extern from "_select.h":
     double sf_select(double *a, ptrdiff_t n, ptrdiff_t k) noexcept nogil
+    double sf_max(const double *a, ptrdiff_t n) noexcept nogil
 
 cdef extern from "_scanpass.h":
     ctypedef struct sf_rules:
@@ -41,6 +42,7 @@ cdef extern from "_scanpass.h":
         double scale, shift, margin, cut2, obst2, room_lo, room_hi, obj_lo, obj_hi
         int window
         double a_lo, a_hi, inc, u_hi
+    int32_t sf_ring_max(const char *ring, ptrdiff_t s, ptrdiff_t m) noexcept nogil
     ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t m, double lo2,
                       double hi2, int64_t *idx, float *x, float *y, float *z,
                       ptrdiff_t *n_inf) noexcept nogil
@@ -130,11 +132,9 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     cdef int32_t rmax = -1
     if has_ring and ring.shape[0] != m:
         raise ValueError("ring and xyz differ in length")
-    if has_ring:
+    if has_ring and m:
         with nogil:
-            for i in range(m):
-                if ring[i] > rmax:
-                    rmax = ring[i]
+            rmax = sf_ring_max(<const char *>&ring[0], ring.strides[0], m)
     index = np.empty(m, dtype=np.int64)
     bins = np.empty(m, dtype=np.int32)
     rng = np.empty(m, dtype=np.float32)
@@ -496,7 +496,7 @@ def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, d
             # from +0.0 (a middle -0.0 gives +0.0)
             med = sf_select(&sel[0], n_sel, n_sel // 2)
             if n_sel % 2 == 0:
-                lo_half = sf_select(&sel[0], n_sel // 2, n_sel // 2 - 1)
+                lo_half = sf_max(&sel[0], n_sel // 2)  # the largest of the lower half
                 med = (0.0 + lo_half + med) / 2.0
             else:
                 med = 0.0 + med

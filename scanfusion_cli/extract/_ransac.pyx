@@ -24,6 +24,7 @@ import numpy as np
 
 cdef extern from "_select.h":
     double sf_select(double *a, ptrdiff_t n, ptrdiff_t k) noexcept nogil
+    double sf_max(const double *a, ptrdiff_t n) noexcept nogil
 
 cdef extern from "_simd.h":
     int sf_count(const float *x, const float *y, int m, float nx, float ny, float e,
@@ -447,7 +448,7 @@ cdef double _median(const double[:, ::1] pts, const int64_t[::1] idx, Py_ssize_t
         hi = sf_select(&buf[0], n, n // 2)
         if n % 2:
             return hi
-        lo = sf_select(&buf[0], n // 2, n // 2 - 1)  # the largest of the lower half
+        lo = sf_max(&buf[0], n // 2)  # the largest of the lower half
     return (lo + hi) / 2.0
 
 

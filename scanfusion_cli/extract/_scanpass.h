@@ -42,6 +42,25 @@ static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t
     return k;
 }
 
+/* The largest of m ring values (uint16 at byte stride s), -1 for none */
+SF_CLONES static int32_t sf_ring_max(const char *ring, ptrdiff_t s, ptrdiff_t m)
+{
+    int32_t mx = -1;
+    if (s == (ptrdiff_t)sizeof(uint16_t)) {  /* contiguous: vectorised */
+        const uint16_t *r = (const uint16_t *)(const void *)ring;
+        uint16_t v = 0;
+        for (ptrdiff_t i = 0; i < m; i++)
+            v = r[i] > v ? r[i] : v;
+        return m ? (int32_t)v : -1;
+    }
+    for (ptrdiff_t i = 0; i < m; i++) {
+        uint16_t v;
+        __builtin_memcpy(&v, ring + i * s, sizeof v);
+        mx = v > mx ? v : mx;
+    }
+    return mx;
+}
+
 typedef struct {
     int n;            /* bins */
     double scale, shift, margin;  /* fast bin rule: u = atan2 * scale + shift; margin: the bound */

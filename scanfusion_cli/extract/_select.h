@@ -1,6 +1,6 @@
 /* Order statistics without sorting: sf_select(a, n, k) moves the k-th smallest of the n
  * doubles a (no NaN) to a[k], the smaller ones before it and the larger after it (Hoare's
- * selection, median-of-three pivots; O(n) on average). */
+ * selection, median-of-three pivots; O(n) on average); sf_max the largest. */
 #ifndef SCANFUSION_SELECT_H
 #define SCANFUSION_SELECT_H
 
@@ -41,6 +41,16 @@ static double sf_select(double *a, ptrdiff_t n, ptrdiff_t k)
             break;  /* j < k < i: a[k] equals the pivot */
     }
     return a[k];
+}
+
+/* The largest of the n >= 1 doubles a (no NaN): after sf_select(a, n, k), sf_max(a, k) is the
+ * (k-1)-th smallest (the elements before a[k] are the k smallest), in one pass. */
+static double sf_max(const double *a, ptrdiff_t n)
+{
+    double m = a[0];
+    for (ptrdiff_t i = 1; i < n; i++)
+        m = a[i] > m ? a[i] : m;
+    return m;
 }
 
 #endif
