@@ -38,3 +38,6 @@ def plane_candidate(z: npt.NDArray[np.float32] | npt.NDArray[np.float64],
                     h: float, half: float, sel_half: float, origin_z: float, max_height: float,
                     q_lo: float, q_hi: float,
                     rel_slack: float) -> tuple[int, float, float, int, float]: ...
+def beam_points(pick: npt.NDArray[np.int64], xyz: npt.NDArray[np.float32], angle_min: float,
+                inc: float) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64],
+                                     npt.NDArray[np.float64]]: ...

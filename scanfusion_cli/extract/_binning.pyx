@@ -501,3 +501,33 @@ def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, d
             else:
                 med = 0.0 + med
     return n_on, d_lo, d_hi, n_sel, med
+
+
+def beam_points(const int64_t[::1] pick, const float[:, :] xyz, double angle_min, double inc):
+    """A scan's points from its pick ((n,) input index per beam, -1 for none) of the cloud
+    ``xyz`` (N, 3) float32 (any strides): (beams (m,) int64, the beams with a point, ascending;
+    xy (m, 2) float64 their points' x, y (m); open (n - m,) float64 the bearings
+    ``angle_min + inc * i`` (rad) of the beams without one)."""
+    cdef Py_ssize_t n = pick.shape[0], i, m = 0, e = 0
+    cdef int64_t p
+    for i in range(n):
+        m += pick[i] >= 0
+    beams_np = np.empty(m, dtype=np.int64)
+    xy_np = np.empty((m, 2), dtype=np.float64)
+    open_np = np.empty(n - m, dtype=np.float64)
+    cdef int64_t[::1] beams = beams_np
+    cdef double[:, ::1] xy = xy_np
+    cdef double[::1] op = open_np
+    m = 0
+    with nogil:
+        for i in range(n):
+            p = pick[i]
+            if p >= 0:
+                beams[m] = i
+                xy[m, 0] = xyz[p, 0]
+                xy[m, 1] = xyz[p, 1]
+                m += 1
+            else:
+                op[e] = angle_min + inc * <double>i
+                e += 1
+    return beams_np, xy_np, open_np

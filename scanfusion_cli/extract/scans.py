@@ -445,12 +445,12 @@ class _Beams(NamedTuple):
     pick: IDX  # (n,) input index of each beam's point, -1 none
     beams: IDX  # (m,) beams with a point
     xy: F64  # (m, 2) their points
+    open: F64  # (n - m,) rad: the bearings of the beams without a point (open rays)
 
 
-def _beams(pick: npt.NDArray[np.int64], ranges: F32, xyz: F32) -> _Beams:
-    beams = np.flatnonzero(pick >= 0)
-    xy = xyz[pick[beams], :2].astype(np.float64)
-    return _Beams(ranges, pick, beams, xy)
+def _beams(pick: npt.NDArray[np.int64], ranges: F32, xyz: F32, grid: Grid) -> _Beams:
+    beams, xy, open_rays = _binning.beam_points(pick, xyz, grid.angle_min, grid.increment)
+    return _Beams(ranges, pick, beams, xy, open_rays)
 
 
 def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
@@ -525,8 +525,6 @@ def _fit(b: _Beams, params: ExtractParams, grid: Grid) -> LineSet:
     MIN_CHORD_FACTOR band thicknesses. Two points k bins apart are (k - 1) to (k + 1) increments
     apart in bearing, hence the + 1."""
     inc = grid.increment
-    empty = np.ones(grid.n, dtype=bool)
-    empty[b.beams] = False
     return fit_lines(
         b.xy,
         planar_points=params.planar_points,
@@ -537,7 +535,7 @@ def _fit(b: _Beams, params: ExtractParams, grid: Grid) -> LineSet:
         max_gap_angle=(RUN_GAP_BEAMS + 1) * inc,
         occlusion=True,
         min_chord=MIN_CHORD_FACTOR * 2.0 * params.distanceThreshold,
-        open_bearings=grid.angle_min + inc * np.flatnonzero(empty),
+        open_bearings=b.open,
     )
 
 
@@ -604,9 +602,9 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
         warnings.warn(cut_problem, stacklevel=2)
-    cut = _beams(cut_pick[0], cut_pick[1], xyz)
-    slam = _beams(k["slam"][0], k["slam"][1], xyz)
-    obst = _beams(k["obst"][0], k["obst"][1], xyz)
+    cut = _beams(cut_pick[0], cut_pick[1], xyz, grid)
+    slam = _beams(k["slam"][0], k["slam"][1], xyz, grid)
+    obst = _beams(k["obst"][0], k["obst"][1], xyz, grid)
 
     if kept.point.size and slam.beams.size == 0:
         z = kz
