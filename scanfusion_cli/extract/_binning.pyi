@@ -41,3 +41,9 @@ def plane_candidate(z: npt.NDArray[np.float32] | npt.NDArray[np.float64],
 def beam_points(pick: npt.NDArray[np.int64], xyz: npt.NDArray[np.float32], angle_min: float,
                 inc: float) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64],
                                      npt.NDArray[np.float64]]: ...
+def ring_picks_linked(head: npt.NDArray[np.int32], nxt: npt.NDArray[np.int32],
+                      bins: npt.NDArray[np.int32], r: npt.NDArray[np.float32],
+                      index: npt.NDArray[np.int64], t: npt.NDArray[np.float64],
+                      cands: npt.NDArray[np.int32], counts: npt.NDArray[np.int64], n: int
+                      ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64],
+                                 npt.NDArray[np.float32]]: ...

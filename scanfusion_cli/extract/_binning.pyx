@@ -56,7 +56,8 @@ cdef extern from "_scanpass.h":
                        ptrdiff_t ring_stride, int32_t *bins, const float *r_in,
                        const double *t_in, unsigned char *flags, int32_t *ring_out,
                        int64_t *slam_i, float *slam_r, int64_t *obst_i, float *obst_r,
-                       int64_t *ring_count, double *ring_tsum) noexcept nogil
+                       int64_t *ring_count, double *ring_tsum, int32_t *ring_head,
+                       int32_t *ring_next) noexcept nogil
 
 #: rad: a bound on the error of the polynomial arctangent of _fastatan.h (measured 7.4e-7 in
 #: float32; tests/test_kernels.py checks it on 10^6 points).
@@ -69,6 +70,7 @@ cdef sf_rules _rules(int32_t n, double a_lo=0.0, double a_hi=0.0, double inc=0.0
     of width inc (pointcloud_to_laserscan's; see _scanpass.h)."""
     cdef sf_rules R
     R.n = n
+    R.cut2 = R.obst2 = R.room_lo = R.room_hi = R.obj_lo = R.obj_hi = 0.0  # set by scan_pass
     R.window = inc > 0.0
     R.a_lo, R.a_hi, R.inc = a_lo, a_hi, inc
     if R.window:
@@ -125,7 +127,10 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     (K,) int32 (-1 without a ring field); ``cut_ok`` (K,) uint8 1 where r2 <= cut_max^2;
     ``slam`` / ``obst``: ((n,) int64 input index per bin, -1 for none; (n,) float32 range,
     +inf for none); ``ring_count`` / ``ring_tsum``: (R,) per ring value, over the cut_ok
-    points (R = 0 without a ring field); ``infinite``: points with an infinite coordinate.
+    points (R = 0 without a ring field); ``ring_head`` (R,) int32 / ``ring_next`` (K,) int32
+    (0 without a ring field): their lists, ring_head[g] the latest cut_ok point of ring g,
+    ring_next[j] the one before point j (-1: none; entries of other points unspecified);
+    ``infinite``: points with an infinite coordinate.
     """
     cdef Py_ssize_t i, k = 0, m = xyz.shape[0]
     cdef bint has_ring = ring is not None
@@ -149,9 +154,11 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     obst_r = np.full(n, np.inf, dtype=np.float32)
     r_cnt = np.zeros(rmax + 1, dtype=np.int64)
     r_sum = np.zeros(rmax + 1, dtype=np.float64)
+    r_head = np.full(rmax + 1, -1, dtype=np.int32)
+    r_next = np.empty(m if has_ring else 0, dtype=np.int32)
     if m == 0:
         return _pass_result(index, bins, rng, tan, rings, flags, kxyz, 0, slam_i, slam_r,
-                            obst_i, obst_r, r_cnt, r_sum)
+                            obst_i, obst_r, r_cnt, r_sum, r_head, r_next)
     cdef int64_t[::1] o_idx = index
     cdef int32_t[::1] o_bin = bins
     cdef float[::1] o_r = rng
@@ -165,9 +172,14 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     cdef unsigned char[::1] o_near = near
     cdef int64_t *p_rc = NULL
     cdef double *p_rs = NULL
+    cdef int32_t *p_rh = NULL
+    cdef int32_t *p_rn = NULL
+    cdef int32_t[::1] rh = r_head, rn = r_next
     if rmax >= 0:
         p_rc = &rc[0]
         p_rs = &rs[0]
+        p_rh = &rh[0]
+        p_rn = &rn[0]
     cdef sf_rules R = _rules(n, a_lo, a_hi, inc)
     R.cut2 = cut_max * cut_max
     R.obst2 = obst_max * obst_max
@@ -185,22 +197,23 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
                 &o_near[0], &o_r[0], &o_t[0], &o_fl[0])
         sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_near[0], ring_p,
                       ring_stride, &o_bin[0], &o_r[0], &o_t[0], &o_fl[0], &o_ring[0], &s_i[0],
-                      &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs)
+                      &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs, p_rh, p_rn)
     res = _pass_result(index, bins, rng, tan, rings, flags, kxyz, k, slam_i, slam_r, obst_i,
-                       obst_r, r_cnt, r_sum)
+                       obst_r, r_cnt, r_sum, r_head, r_next)
     res["infinite"] = n_inf
     return res
 
 
 cdef dict _pass_result(index, bins, rng, tan, rings, flags, kxyz, Py_ssize_t k, slam_i,
-                       slam_r, obst_i, obst_r, r_cnt, r_sum):
+                       slam_r, obst_i, obst_r, r_cnt, r_sum, r_head, r_next):
     slam_r[slam_i < 0] = np.inf
     return {
         "index": index[:k], "bin": bins[:k], "r": rng[:k], "t": tan[:k],
         "x": kxyz[0, :k], "y": kxyz[1, :k], "z": kxyz[2, :k],
         "ring": rings[:k], "cut_ok": flags[:k] & 1,
         "slam": (slam_i, slam_r), "obst": (obst_i, obst_r),
-        "ring_count": r_cnt, "ring_tsum": r_sum, "infinite": 0,
+        "ring_count": r_cnt, "ring_tsum": r_sum, "ring_head": r_head,
+        "ring_next": r_next[:k] if r_next.shape[0] else r_next, "infinite": 0,
     }
 
 
@@ -319,6 +332,49 @@ def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] i
         return stats_np, None, None
     return stats_np, picks_np, best_np
 
+
+
+def ring_picks_linked(const int32_t[::1] head, const int32_t[::1] nxt,
+                      const int32_t[::1] bins, const float[::1] r, const int64_t[::1] index,
+                      const double[::1] t, const int32_t[::1] cands,
+                      const int64_t[::1] counts, int32_t n):
+    """:func:`ring_picks` (with picks) from scan_pass's lists of each ring's cut_ok points
+    (``ring_head``, ``ring_next``): only the candidates' points are visited, latest first
+    (so a strictly nearer point wins: of equal ranges the later point, as in ring_picks)."""
+    cdef Py_ssize_t nc = cands.shape[0], c, fill, cap, nh = head.shape[0]
+    cdef int32_t j, b
+    for c in range(nc):
+        if cands[c] < 0 or cands[c] >= nh:
+            raise ValueError("a candidate ring without a list")
+    offs_np = np.zeros(nc + 1, dtype=np.int64)
+    cdef int64_t[::1] offs = offs_np
+    for c in range(nc):
+        offs[c + 1] = offs[c] + counts[c]
+    tans_np = np.empty(offs[nc], dtype=np.float64)
+    stats_np = np.full((nc, 4), np.nan, dtype=np.float64)
+    picks_np = np.full((nc, n), -1, dtype=np.int64)
+    best_np = np.full((nc, n), np.inf, dtype=np.float32)
+    cdef double[::1] tans = tans_np
+    cdef double[:, ::1] stats = stats_np
+    cdef int64_t[:, ::1] pk = picks_np
+    cdef float[:, ::1] best = best_np
+    with nogil:
+        for c in range(nc):
+            fill = offs[c]
+            cap = offs[c + 1]
+            j = head[cands[c]]
+            while j >= 0:
+                if fill < cap:
+                    tans[fill] = t[j]
+                    fill += 1
+                b = bins[j]
+                if r[j] < best[c, b]:
+                    best[c, b] = r[j]
+                    pk[c, b] = index[j]
+                j = nxt[j]
+            if fill > offs[c]:
+                _order_stats(&tans[offs[c]], fill - offs[c], &stats[c, 0])
+    return stats_np, picks_np, best_np
 
 
 cdef extern from "_planes.h":

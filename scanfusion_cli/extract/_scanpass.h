@@ -164,8 +164,9 @@ static inline void sf_flush(int b, float sr, int64_t si, float or_, int64_t oi,
 
 /* After sf_prep, per kept point j: the bin of the points near an edge by the library's atan2,
  * the ring (from the input, -1 without), then the SLAM scan's furthest and the obstacle scan's
- * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points and
- * their sum of t. Flags keep only bits 0 and 1.
+ * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points,
+ * their sum of t and their list (ring_head: the latest, ring_next[j]: the one before j, -1 at
+ * the end). Flags keep only bits 0 and 1.
  * The picks are kept in registers over a run of consecutive points in one bin (an organised
  * cloud has a column of points per azimuth) and merged into the bin's when the bin changes
  * (sf_flush): the same picks as point by point, without a chain of stores and loads of one
@@ -179,7 +180,8 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
                           int32_t *restrict ring_out,
                           int64_t *restrict slam_i, float *restrict slam_r,
                           int64_t *restrict obst_i, float *restrict obst_r,
-                          int64_t *restrict ring_count, double *restrict ring_tsum)
+                          int64_t *restrict ring_count, double *restrict ring_tsum,
+                          int32_t *restrict ring_head, int32_t *restrict ring_next)
 {
     int cb = -1;  /* the run's bin */
     float sr = -INFINITY, or_ = INFINITY;
@@ -224,6 +226,8 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
         if (ring && (fl & 1)) {
             ring_count[rg] += 1;
             ring_tsum[rg] += t_in[j];
+            ring_next[j] = ring_head[rg];  /* a list per ring, latest point first */
+            ring_head[rg] = (int32_t)j;
         }
     }
     if (cb >= 0)

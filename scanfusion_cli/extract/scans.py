@@ -409,6 +409,9 @@ class _Kept(NamedTuple):
     cut_ok: npt.NDArray[np.uint8]  # (K,) 1: within the cut's range
     ring_count: npt.NDArray[np.int64]  # (R,) cut_ok points per ring value
     ring_tsum: F64  # (R,) their sum of t
+    #: (R,) int32 head and (K,) int32 next of each ring's list of cut_ok points (the ring
+    #: field's; None for inferred rings)
+    ring_lists: tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]] | None = None
 
 
 _Pick = tuple[npt.NDArray[np.int64], F32]  # (n,) input index (-1 none), (n,) range (inf)
@@ -428,8 +431,13 @@ def _nearest_horizontal_ring(kept: _Kept, n: int) -> tuple[int, tuple[float, flo
     mean = np.degrees(np.arctan(kept.ring_tsum[present] / cnt[present]))
     mag = np.abs(mean)
     cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG].astype(np.int32)
-    stats, picks, ranges = _binning.ring_picks(kept.bins, kept.r, kept.point, kept.ring,
-                                               kept.cut_ok, kept.t, cand, cnt[cand], n, True)
+    if kept.ring_lists is not None:  # only the candidates' points
+        stats, picks, ranges = _binning.ring_picks_linked(*kept.ring_lists, kept.bins, kept.r,
+                                                          kept.point, kept.t, cand, cnt[cand], n)
+    else:
+        stats, picks, ranges = _binning.ring_picks(kept.bins, kept.r, kept.point, kept.ring,
+                                                   kept.cut_ok, kept.t, cand, cnt[cand], n,
+                                                   True)
     med = np.array([_median_deg(lo, hi) for lo, hi in stats[:, :2].tolist()])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
@@ -463,7 +471,7 @@ def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
     if not has_ring:
         rings = infer_rings(np.arctan(kept.t))  # all finite here
         on = kept.cut_ok.view(bool)
-        kept = kept._replace(ring=rings,
+        kept = kept._replace(ring=rings, ring_lists=None,
                              ring_count=np.bincount(rings[on], minlength=1),
                              ring_tsum=np.bincount(rings[on], weights=kept.t[on],
                                                    minlength=1).astype(np.float64))
@@ -579,7 +587,8 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         float(params.room_height_max), float(params.object_height_min),
         float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0)
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
-                 k["ring_count"], k["ring_tsum"])
+                 k["ring_count"], k["ring_tsum"],
+                 None if ring is None else (k["ring_head"], k["ring_next"]))
     if k["infinite"]:
         warnings.warn(InvalidPointsWarning(
             f"{k['infinite']} of the cloud's {xyz.shape[0]} points have an infinite coordinate "
