@@ -47,7 +47,51 @@ SF_CLONES static void sf_zhist_##S(const T *restrict z, ptrdiff_t m, double oz, 
             cnt[pad + scratch[j]] += 1;                                                       \
 }
 
-SF_PLANE_LOOPS(float, f32)
+SF_PLANE_LOOPS(float, f32x)
 SF_PLANE_LOOPS(double, f64)
+
+/* sf_zrange_f64's float32 twin, vectorised: the least and greatest as integer keys that order
+ * as the floats do (a floating-point min/max reduction is not vectorised without -ffast-math);
+ * -0.0 and +0.0 may come out either way round, which no caller distinguishes */
+typedef int32_t sf_alias_i32 __attribute__((may_alias));
+
+SF_CLONES static ptrdiff_t sf_zrange_f32(const float *restrict z, ptrdiff_t m, double oz,
+                                         double top, double *zmin, double *zmax)
+{
+    ptrdiff_t used = 0;
+    int32_t lo = INT32_MAX, hi = INT32_MIN;
+    const sf_alias_i32 *zb = (const sf_alias_i32 *)(const void *)z;  /* the floats' bits */
+    for (ptrdiff_t j0 = 0; j0 < m; j0 += (ptrdiff_t)1 << 30) {  /* an int32 count per block */
+        ptrdiff_t j1 = m - j0 < ((ptrdiff_t)1 << 30) ? m : j0 + ((ptrdiff_t)1 << 30);
+        int32_t n = 0;
+        for (ptrdiff_t j = j0; j < j1; j++) {
+            int32_t ok = -(int32_t)(fabs((double)z[j] - oz) <= top);
+            int32_t key = zb[j] ^ ((zb[j] >> 31) & 0x7fffffff);
+            n -= ok;
+            int32_t a = (key & ok) | (INT32_MAX & ~ok), b = (key & ok) | (INT32_MIN & ~ok);
+            lo = a < lo ? a : lo;
+            hi = b > hi ? b : hi;
+        }
+        used += n;
+    }
+    if (used) {
+        int32_t k[2] = {lo ^ ((lo >> 31) & 0x7fffffff), hi ^ ((hi >> 31) & 0x7fffffff)};
+        float f[2];
+        __builtin_memcpy(f, k, sizeof f);
+        *zmin = f[0];
+        *zmax = f[1];
+    } else {
+        *zmin = INFINITY;
+        *zmax = -INFINITY;
+    }
+    return used;
+}
+
+static inline void sf_zhist_f32(const float *restrict z, ptrdiff_t m, double oz, double top,
+                                double lo, double step, ptrdiff_t pad,
+                                int32_t *restrict scratch, int64_t *restrict cnt)
+{
+    sf_zhist_f32x(z, m, oz, top, lo, step, pad, scratch, cnt);
+}
 
 #endif
