@@ -11,7 +11,7 @@
 
 #include "_fastatan.h"  /* SF_CLONES */
 
-#define SF_PLANE_LOOPS(T, S)                                                                  \
+#define SF_ZRANGE(T, S)                                                                       \
 /* the heights that count, their least and greatest (as double) */                           \
 SF_CLONES static ptrdiff_t sf_zrange_##S(const T *restrict z, ptrdiff_t m, double oz,        \
                                          double top, double *zmin, double *zmax)             \
@@ -29,8 +29,9 @@ SF_CLONES static ptrdiff_t sf_zrange_##S(const T *restrict z, ptrdiff_t m, doubl
     *zmin = lo;                                                                               \
     *zmax = hi;                                                                               \
     return used;                                                                              \
-}                                                                                             \
-                                                                                              \
+}
+
+#define SF_ZHIST(T, S)                                                                        \
 /* cnt[pad + floor((z - lo) / step)] += 1 for the heights that count */                      \
 SF_CLONES static void sf_zhist_##S(const T *restrict z, ptrdiff_t m, double oz, double top,  \
                                    double lo, double step, ptrdiff_t pad,                     \
@@ -47,8 +48,9 @@ SF_CLONES static void sf_zhist_##S(const T *restrict z, ptrdiff_t m, double oz, 
             cnt[pad + scratch[j]] += 1;                                                       \
 }
 
-SF_PLANE_LOOPS(float, f32x)
-SF_PLANE_LOOPS(double, f64)
+SF_ZRANGE(double, f64)
+SF_ZHIST(double, f64)
+SF_ZHIST(float, f32)
 
 /* sf_zrange_f64's float32 twin, vectorised: the least and greatest as integer keys that order
  * as the floats do (a floating-point min/max reduction is not vectorised without -ffast-math);
@@ -85,13 +87,6 @@ SF_CLONES static ptrdiff_t sf_zrange_f32(const float *restrict z, ptrdiff_t m, d
         *zmax = -INFINITY;
     }
     return used;
-}
-
-static inline void sf_zhist_f32(const float *restrict z, ptrdiff_t m, double oz, double top,
-                                double lo, double step, ptrdiff_t pad,
-                                int32_t *restrict scratch, int64_t *restrict cnt)
-{
-    sf_zhist_f32x(z, m, oz, top, lo, step, pad, scratch, cnt);
 }
 
 #endif
