@@ -435,16 +435,17 @@ def _nearest_horizontal_ring(kept: _Kept, n: int) -> tuple[int, tuple[float, flo
         stats, picks, ranges = _binning.ring_picks_linked(*kept.ring_lists, kept.bins, kept.r,
                                                           kept.point, kept.t, cand, cnt[cand], n)
     else:
-        stats, picks, ranges = _binning.ring_picks(kept.bins, kept.r, kept.point, kept.ring,
-                                                   kept.cut_ok, kept.t, cand, cnt[cand], n,
-                                                   True)
+        stats, any_picks, any_ranges = _binning.ring_picks(
+            kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok, kept.t, cand, cnt[cand], n,
+            True)
+        assert any_picks is not None and any_ranges is not None
+        picks, ranges = any_picks, any_ranges
     med = np.array([_median_deg(lo, hi) for lo, hi in stats[:, :2].tolist()])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
     best = int(tied[np.argmax(med[tied])])
     ring = int(cand[best])
     spread = (_deg(float(stats[best, 2])), _deg(float(stats[best, 3])))
-    assert picks is not None and ranges is not None
     return ring, spread, (picks[best], ranges[best])
 
 
@@ -600,7 +601,9 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         kept = kept._replace(t=t, ring_tsum=np.bincount(
             rings[on], weights=t[on], minlength=kept.ring_count.size).astype(np.float64))
     frame = frame_label or f"the LiDAR frame '{cloud.frame_id}'"
-    kx, ky, kz = k["x"], k["y"], k["z"]  # (K,) float32 of the kept points
+    kx: F32 = k["x"]  # (K,) m, the kept points
+    ky: F32 = k["y"]
+    kz: F32 = k["z"]
 
     def radius(idx: npt.NDArray[np.int64]) -> F64:
         return np.hypot(kx[idx], ky[idx]).astype(np.float64)
