@@ -29,6 +29,8 @@ cdef extern from "_select.h":
 cdef extern from "_simd.h":
     int sf_count(const float *x, const float *y, int m, float nx, float ny, float e,
                  float thr) noexcept nogil
+    void sf_count4(const float *x, const float *y, int m, const float *nx, const float *ny,
+                   const float *e, float thr, int *out) noexcept nogil
     void sf_mask(const float *x, const float *y, int m, float nx, float ny, float e,
                  float thr, unsigned char *out) noexcept nogil
 
@@ -338,8 +340,22 @@ cdef Py_ssize_t _score(_Fit F, Py_ssize_t h, Py_ssize_t *winner) noexcept nogil:
     cdef Py_ssize_t i, j, c, m = F.m, k, n_inl
     cdef const float *fx = &F.fx[0]
     cdef const float *fy = &F.fy[0]
-    # a bound of every hypothesis's inlier count (float32, vectorised; see _set_alive)
-    for i in range(h):
+    # a bound of every hypothesis's inlier count (float32, vectorised, four hypotheses a pass
+    # over the points; see _set_alive)
+    cdef float qa[4]
+    cdef float qb[4]
+    cdef float qe[4]
+    cdef int q4[4]
+    cdef Py_ssize_t q
+    for i in range(0, h - h % 4, 4):
+        for q in range(4):
+            qa[q] = <float>F.hyp[i + q, 0]
+            qb[q] = <float>F.hyp[i + q, 1]
+            qe[q] = <float>F.hyp[i + q, 2]
+        sf_count4(fx, fy, <int>m, qa, qb, qe, F.thr32, q4)
+        for q in range(4):
+            F.counts[i + q] = q4[q]
+    for i in range(h - h % 4, h):
         F.counts[i] = sf_count(fx, fy, <int>m, <float>F.hyp[i, 0], <float>F.hyp[i, 1],
                                <float>F.hyp[i, 2], F.thr32)
     # rows by decreasing count, then in draw order (a stable counting sort over 0..m)
