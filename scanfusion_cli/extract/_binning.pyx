@@ -49,10 +49,10 @@ cdef extern from "_scanpass.h":
     void sf_bins(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *a,
                  int32_t *bins) noexcept nogil
     void sf_prep(const sf_rules *R, ptrdiff_t k, const float *x, const float *y, const float *z,
-                 const float *a, int32_t *bins, unsigned char *near, float *r_out,
+                 const float *a, int32_t *bins, float *r_out,
                  double *t_out, unsigned char *flags_out) noexcept nogil
     void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *idx, const float *x,
-                       const float *y, const unsigned char *near, const char *ring,
+                       const float *y, const char *ring,
                        ptrdiff_t ring_stride, int32_t *bins, const float *r_in,
                        const double *t_in, unsigned char *flags, int32_t *ring_out,
                        int64_t *slam_i, float *slam_r, int64_t *obst_i, float *obst_r,
@@ -147,7 +147,6 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     rings = np.empty(m, dtype=np.int32)
     flags = np.empty(m, dtype=np.uint8)
     kxyz = np.empty((4, m), dtype=np.float32)  # x, y, z of the kept points, their azimuths
-    near = np.empty(m, dtype=np.uint8)
     slam_i = np.full(n, -1, dtype=np.int64)
     slam_r = np.full(n, -np.inf, dtype=np.float32)
     obst_i = np.full(n, -1, dtype=np.int64)
@@ -169,7 +168,6 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     cdef int64_t[::1] s_i = slam_i, b_i = obst_i, rc = r_cnt
     cdef float[::1] s_r = slam_r, b_r = obst_r
     cdef double[::1] rs = r_sum
-    cdef unsigned char[::1] o_near = near
     cdef int64_t *p_rc = NULL
     cdef double *p_rs = NULL
     cdef int32_t *p_rh = NULL
@@ -194,8 +192,8 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
                     &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0], &n_inf)
         sf_atan2f_approx(&o_xyz[1, 0], &o_xyz[0, 0], &o_xyz[3, 0], k)
         sf_prep(&R, k, &o_xyz[0, 0], &o_xyz[1, 0], &o_xyz[2, 0], &o_xyz[3, 0], &o_bin[0],
-                &o_near[0], &o_r[0], &o_t[0], &o_fl[0])
-        sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], &o_near[0], ring_p,
+                &o_r[0], &o_t[0], &o_fl[0])
+        sf_bins_picks(&R, k, &o_idx[0], &o_xyz[0, 0], &o_xyz[1, 0], ring_p,
                       ring_stride, &o_bin[0], &o_r[0], &o_t[0], &o_fl[0], &o_ring[0], &s_i[0],
                       &s_r[0], &b_i[0], &b_r[0], p_rc, p_rs, p_rh, p_rn)
     res = _pass_result(index, bins, rng, tan, rings, flags, kxyz, k, slam_i, slam_r, obst_i,

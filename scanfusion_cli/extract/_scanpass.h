@@ -115,14 +115,14 @@ static void sf_bins(const sf_rules *R, ptrdiff_t k, const float *restrict x,
 }
 
 /* Per kept point j (k of them: x, y, z and their polynomial azimuths a), without jumps so that
- * gcc vectorises it: the bin by the fast azimuth, near[j] = 1 where that lies within the bound
- * of a bin edge (or is NaN: sf_bins_picks decides those with the library's atan2), the range r
- * (float32 of the float64 sqrt), t = z / r, and flags: bit 0 r2 <= cut2, bit 1 r2 <= obst2,
- * bit 2 z within the room heights, bit 3 within the object heights. */
+ * gcc vectorises it: the bin by the fast azimuth, the range r (float32 of the float64 sqrt),
+ * t = z / r, and flags: bit 0 r2 <= cut2, bit 1 r2 <= obst2, bit 2 z within the room heights,
+ * bit 3 within the object heights, bit 4 (near) the fast azimuth lies within the bound of a
+ * bin edge (or is NaN: sf_bins_picks decides those with the library's atan2). */
 SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restrict x,
                               const float *restrict y, const float *restrict z,
                               const float *restrict a, int32_t *restrict bins,
-                              unsigned char *restrict near, float *restrict r_out,
+                              float *restrict r_out,
                               double *restrict t_out, unsigned char *restrict flags_out)
 {
     const int n = R->n;
@@ -132,7 +132,7 @@ SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restr
         double u = a[j] * scale + shift;
         int b = (int)u;
         double f = u - (double)b;
-        near[j] = !((f >= lo) & (f <= hi) & (u >= lo) & (u <= u_top));
+        int near = !((f >= lo) & (f <= hi) & (u >= lo) & (u <= u_top));
         bins[j] = b - ((b >= n) ? n : 0);
         double r2 = (double)x[j] * x[j] + (double)y[j] * y[j];
         double rd = sqrt(r2);
@@ -141,7 +141,8 @@ SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restr
         float zf = z[j];
         flags_out[j] = (unsigned char)((r2 <= R->cut2) | ((r2 <= R->obst2) << 1)
                                        | (((zf >= R->room_lo) & (zf <= R->room_hi)) << 2)
-                                       | (((zf >= R->obj_lo) & (zf <= R->obj_hi)) << 3));
+                                       | (((zf >= R->obj_lo) & (zf <= R->obj_hi)) << 3)
+                                       | (near << 4));
     }
 }
 
@@ -166,14 +167,13 @@ static inline void sf_flush(int b, float sr, int64_t si, float or_, int64_t oi,
  * the ring (from the input, -1 without), then the SLAM scan's furthest and the obstacle scan's
  * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points,
  * their sum of t and their list (ring_head: the latest, ring_next[j]: the one before j, -1 at
- * the end). Flags keep only bits 0 and 1.
+ * the end). Flags: 0 for the points outside the window (in no scan), else as sf_prep's.
  * The picks are kept in registers over a run of consecutive points in one bin (an organised
  * cloud has a column of points per azimuth) and merged into the bin's when the bin changes
  * (sf_flush): the same picks as point by point, without a chain of stores and loads of one
  * bin's entry from point to point. */
 static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restrict idx,
                           const float *restrict x, const float *restrict y,
-                          const unsigned char *restrict near,
                           const char *ring, ptrdiff_t ring_stride,
                           int32_t *restrict bins, const float *restrict r_in,
                           const double *restrict t_in, unsigned char *restrict flags,
@@ -189,7 +189,7 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
     for (ptrdiff_t j = 0; j < k; j++) {
         int b = bins[j];
         unsigned char fl = flags[j];
-        if (near[j]) {
+        if (fl & 16) {  /* near an edge */
             b = sf_bin_exact(R, x[j], y[j]);
             bins[j] = b;
             if (b < 0) {  /* outside the window: in no scan */
@@ -216,7 +216,6 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
             rg = v;
         }
         ring_out[j] = rg;
-        flags[j] = fl & 3;
         int c = ((fl & 5) == 5) & (r >= sr);
         sr = c ? r : sr;
         si = c ? i : si;
