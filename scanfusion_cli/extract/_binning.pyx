@@ -258,24 +258,15 @@ cdef _pick(const int32_t[:] bins, const float[:] r, const int64_t[:] index,
 cdef void _order_stats(double *t, Py_ssize_t n, double *out) noexcept nogil:
     """out = the values of ranks (n - 1) // 2 and n // 2 (the median's two middle values),
     round(0.05 (n - 1)) and round(0.95 (n - 1)) (nearest-rank 5th and 95th percentiles) of
-    the n >= 1 values t (reordered)."""
-    cdef Py_ssize_t r[4]
-    cdef Py_ssize_t order[4]
-    cdef Py_ssize_t q, w, base = 0, rank
-    r[0] = (n - 1) // 2
-    r[1] = n // 2
-    r[2] = <Py_ssize_t>rint(0.05 * (n - 1))  # half to even, as Python's round()
-    r[3] = <Py_ssize_t>rint(0.95 * (n - 1))
-    # ranks ascending: p05 <= median's <= p95
-    order[0], order[1], order[2], order[3] = 2, 0, 1, 3
-    for q in range(4):
-        w = order[q]
-        rank = r[w]
-        if rank < base:  # a rank equal to an earlier one: already in place
-            out[w] = t[rank]
-            continue
-        out[w] = sf_select(t + base, n - base, rank - base)
-        base = rank + 1 if rank + 1 < n else rank
+    the n >= 1 values t (reordered): the upper middle selected first, the lower middle the
+    largest below it, each percentile selected in its own side only."""
+    cdef Py_ssize_t mid = n // 2
+    cdef Py_ssize_t r05 = <Py_ssize_t>rint(0.05 * (n - 1))  # half to even, as Python's round()
+    cdef Py_ssize_t r95 = <Py_ssize_t>rint(0.95 * (n - 1))
+    out[1] = sf_select(t, n, mid)  # t[:mid] <= t[mid] <= t[mid + 1:]
+    out[0] = out[1] if (n - 1) // 2 == mid else sf_max(t, mid)
+    out[2] = sf_select(t, mid, r05) if r05 < mid else out[1]
+    out[3] = sf_select(t + mid + 1, n - mid - 1, r95 - mid - 1) if r95 > mid else out[1]
 
 
 def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] index,

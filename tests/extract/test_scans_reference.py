@@ -253,3 +253,20 @@ def test_extract_scans_planes_are_the_numpy_ones(seed: int) -> None:
     assert want  # the floor of the room is found
     _same(got, want)
     extract_scans(cloud, p)  # and the whole extraction runs on it
+
+
+def test_ring_order_statistics_are_the_sorted_values_exactly() -> None:
+    """The cut ring's order statistics (median's two middle values, nearest-rank 5th and 95th
+    percentiles) are the values of those ranks of the sorted tangents, for every small count and
+    with repeated values."""
+    rng = np.random.default_rng(8)
+    for n in [*range(1, 42), 1799, 1800]:
+        t = np.round(rng.normal(0.0, 0.01, n), 3 if n % 3 == 0 else 12)  # ties when rounded
+        z = np.zeros(n, dtype=np.int32)
+        stats, _, _ = _binning.ring_picks(z, np.ones(n, np.float32), np.arange(n), z,
+                                          np.ones(n, np.uint8), t, np.array([0], np.int32),
+                                          np.array([n]), 8, False)
+        srt = np.sort(t)
+        k = n - 1
+        want = [srt[k // 2], srt[n // 2], srt[round(0.05 * k)], srt[round(0.95 * k)]]
+        np.testing.assert_array_equal(stats[0], want)
