@@ -372,9 +372,11 @@ cdef extern from "_planes.h":
     ptrdiff_t sf_zrange_f64(const double *z, ptrdiff_t m, double oz, double top, double *zmin,
                             double *zmax) noexcept nogil
     void sf_zhist_f32(const float *z, ptrdiff_t m, double oz, double top, double lo,
-                      double step, ptrdiff_t pad, int32_t *scratch, int64_t *cnt) noexcept nogil
+                      double step, ptrdiff_t pad, int32_t *scratch, int64_t *sub, ptrdiff_t L,
+                      int64_t *cnt) noexcept nogil
     void sf_zhist_f64(const double *z, ptrdiff_t m, double oz, double top, double lo,
-                      double step, ptrdiff_t pad, int32_t *scratch, int64_t *cnt) noexcept nogil
+                      double step, ptrdiff_t pad, int32_t *scratch, int64_t *sub, ptrdiff_t L,
+                      int64_t *cnt) noexcept nogil
 
 #: bins of padding on both sides of the height histogram (plane_peaks)
 cdef Py_ssize_t _PAD = 16
@@ -410,6 +412,8 @@ def plane_peaks(const floating[::1] z, double origin_z, double max_height, doubl
     counts_np = np.zeros(L, dtype=np.int64)
     slab_np = np.zeros(L, dtype=np.int64)
     scratch_np = np.empty(m, dtype=np.int32)
+    sub_np = np.zeros(4 * L, dtype=np.int64)
+    cdef int64_t[::1] sub = sub_np
     below_np = np.empty(L, dtype=np.float64)
     above_np = np.empty(L, dtype=np.float64)
     cdef int64_t[::1] cnt = counts_np, slab = slab_np
@@ -420,9 +424,11 @@ def plane_peaks(const floating[::1] z, double origin_z, double max_height, doubl
     cdef double share = min_share * <double>used
     with nogil:
         if floating is float:
-            sf_zhist_f32(&z[0], m, origin_z, max_height, lo, step, _PAD, &scratch[0], &cnt[0])
+            sf_zhist_f32(&z[0], m, origin_z, max_height, lo, step, _PAD, &scratch[0], &sub[0],
+                         L, &cnt[0])
         else:
-            sf_zhist_f64(&z[0], m, origin_z, max_height, lo, step, _PAD, &scratch[0], &cnt[0])
+            sf_zhist_f64(&z[0], m, origin_z, max_height, lo, step, _PAD, &scratch[0], &sub[0],
+                         L, &cnt[0])
         for i in range(1, L - 1):
             slab[i] = cnt[i - 1] + cnt[i] + cnt[i + 1]  # the ends' slabs hold padding: 0
         for i in range(L):

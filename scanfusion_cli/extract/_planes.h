@@ -32,20 +32,30 @@ SF_CLONES static ptrdiff_t sf_zrange_##S(const T *restrict z, ptrdiff_t m, doubl
 }
 
 #define SF_ZHIST(T, S)                                                                        \
-/* cnt[pad + floor((z - lo) / step)] += 1 for the heights that count */                      \
+/* cnt[pad + floor((z - lo) / step)] += 1 for the heights that count; sub (4 L zeroed int64,  \
+ * L = the bins of cnt): four histograms, point j into the (j % 4)-th, summed at the end (a  \
+ * floor's points come one after another into one bin: no chain of increments of one entry) */ \
 SF_CLONES static void sf_zhist_##S(const T *restrict z, ptrdiff_t m, double oz, double top,  \
                                    double lo, double step, ptrdiff_t pad,                     \
-                                   int32_t *restrict scratch, int64_t *restrict cnt)          \
+                                   int32_t *restrict scratch, int64_t *restrict sub,          \
+                                   ptrdiff_t L, int64_t *restrict cnt)                        \
 {                                                                                             \
     for (ptrdiff_t j = 0; j < m; j++) {                                                       \
         double v = (double)z[j];                                                              \
         int ok = fabs(v - oz) <= top;                                                         \
         double u = floor(((ok ? v : lo) - lo) / step);                                        \
-        scratch[j] = ok ? (int32_t)u : -1;                                                    \
+        scratch[j] = ok ? (int32_t)u + (int32_t)pad : -1;                                     \
     }                                                                                         \
-    for (ptrdiff_t j = 0; j < m; j++)                                                         \
+    ptrdiff_t j = 0;                                                                          \
+    for (; j + 4 <= m; j += 4)                                                                \
+        for (int q = 0; q < 4; q++)                                                           \
+            if (scratch[j + q] >= 0)                                                          \
+                sub[q * L + scratch[j + q]] += 1;                                             \
+    for (; j < m; j++)                                                                        \
         if (scratch[j] >= 0)                                                                  \
-            cnt[pad + scratch[j]] += 1;                                                       \
+            sub[scratch[j]] += 1;                                                             \
+    for (ptrdiff_t i = 0; i < L; i++)                                                         \
+        cnt[i] += sub[i] + sub[L + i] + sub[2 * L + i] + sub[3 * L + i];                      \
 }
 
 SF_ZRANGE(double, f64)
