@@ -17,7 +17,7 @@ Everything but the random draws (``numpy.random.Generator.random``, for the same
 ever per seed) runs without the GIL.
 """
 
-from libc.math cimport atan2, cos, fabs, hypot, nextafterf, sin, sqrt, INFINITY, M_PI
+from libc.math cimport atan2, cos, fabs, hypot, nextafter, nextafterf, sin, sqrt, INFINITY, M_PI
 from libc.stdint cimport int32_t, int64_t, uint64_t
 
 import numpy as np
@@ -549,23 +549,28 @@ cdef void _rules(_Fit F, Py_ssize_t need, Py_ssize_t h, double thr, double max_g
     F.R.runs = max_gap >= 0.0
     F.R.occlusion = occlusion and max_gap >= 0.0
     F.R.max_gap = max_gap
-    F.R.lim_front = max(M_PI, np.nextafter(max_gap, np.inf)) if max_gap >= 0.0 else 0.0
+    F.R.lim_front = max(M_PI, nextafter(max_gap, INFINITY)) if max_gap >= 0.0 else 0.0
     F.R.chord = chord
     F.R.thr = thr
     F.R.off = clear_factor * thr
     F.R.need = need
     F.R.floor = need - 1
-    F.alive = np.empty(n0, dtype=np.int64)
-    F.inl = np.empty(n0 + 1, dtype=np.int64)
-    F.runs_start = np.empty(n0 + 1, dtype=np.int64)
-    F.best_members = np.empty(n0, dtype=np.int64)
-    F.cand_members = np.empty(n0, dtype=np.int64)
-    F.rows = np.empty(h, dtype=np.int64)
-    F.counts = np.empty(h, dtype=np.int64)
+    # the scratch in one array per type, cut into views (an allocation each costs more than
+    # a fit's setup otherwise)
+    cdef int64_t[::1] ip = np.empty(6 * n0 + 4 + 2 * h, dtype=np.int64)
+    cdef double[::1] dp = np.empty(2 * n0, dtype=np.float64)
+    cdef float[::1] fp = np.empty(2 * n0, dtype=np.float32)
+    F.alive = ip[:n0]
+    F.inl = ip[n0:2 * n0 + 1]
+    F.runs_start = ip[2 * n0 + 1:3 * n0 + 2]
+    F.best_members = ip[3 * n0 + 2:4 * n0 + 2]
+    F.cand_members = ip[4 * n0 + 2:5 * n0 + 2]
+    F.by_count = ip[5 * n0 + 2:6 * n0 + 4]
+    F.rows = ip[6 * n0 + 4:6 * n0 + 4 + h]
+    F.counts = ip[6 * n0 + 4 + h:]
     F.hyp = np.empty((h, 3), dtype=np.float64)
-    F.by_count = np.empty(n0 + 2, dtype=np.int64)
-    F.ax, F.ay = np.empty(n0), np.empty(n0)
-    F.fx, F.fy = np.empty(n0, dtype=np.float32), np.empty(n0, dtype=np.float32)
+    F.ax, F.ay = dp[:n0], dp[n0:]
+    F.fx, F.fy = fp[:n0], fp[n0:]
     F.mask = np.empty(n0, dtype=np.uint8)
 
 
