@@ -511,11 +511,13 @@ cdef _Fit _scan(const double[:, ::1] pts, const int64_t[::1] fin, Py_ssize_t n0,
     cdef int64_t[::1] sq = seq
     cdef Py_ssize_t S = n0 + n_open
     F = _Fit()
-    F.qx, F.qy, F.th, F.rg = np.empty(n0), np.empty(n0), np.empty(n0), np.empty(n0)
+    cdef double[::1] dp = np.empty(4 * n0, dtype=np.float64)  # views of one array each
+    cdef double[::1] ez = np.zeros(2 * S, dtype=np.float64)
+    cdef unsigned char[::1] uz = np.zeros(2 * S, dtype=np.uint8)
+    F.qx, F.qy, F.th, F.rg = dp[:n0], dp[n0:2 * n0], dp[2 * n0:3 * n0], dp[3 * n0:]
     F.key = np.empty(n0, dtype=np.int64)
-    F.ex, F.ey = np.zeros(S), np.zeros(S)
-    F.is_open = np.zeros(S, dtype=np.uint8)
-    F.hole = np.zeros(S, dtype=np.uint8)
+    F.ex, F.ey = ez[:S], ez[S:]
+    F.is_open, F.hole = uz[:S], uz[S:]
     F.S = S
     for j in range(S):
         i = sq[j]
