@@ -113,14 +113,39 @@ def fast_atan2(const float[::1] y, const float[::1] x):
     return out
 
 
+cdef class PassBuffers:
+    """Arrays for the kernels of one cloud of up to ``capacity`` points, to be used again for
+    the next cloud (scans.extract_scans keeps one per thread): scan_pass's per-point outputs are
+    views of them, and plane_peaks' and plane_candidate's scratch. A cloud's arrays from them
+    are valid until the buffers serve the next one."""
+
+    cdef readonly Py_ssize_t capacity
+    cdef object index, bins, rng, tan, rings, flags, kxyz, r_next, i32, f64
+
+    def __init__(self, Py_ssize_t capacity):
+        self.capacity = capacity
+        self.index = np.empty(capacity, dtype=np.int64)
+        self.bins = np.empty(capacity, dtype=np.int32)
+        self.rng = np.empty(capacity, dtype=np.float32)
+        self.tan = np.empty(capacity, dtype=np.float64)
+        self.rings = np.empty(capacity, dtype=np.int32)
+        self.flags = np.empty(capacity, dtype=np.uint8)
+        self.kxyz = np.empty((4, capacity), dtype=np.float32)
+        self.r_next = np.empty(capacity, dtype=np.int32)
+        self.i32 = np.empty(capacity, dtype=np.int32)  # plane_peaks' scratch
+        self.f64 = np.empty(2 * capacity, dtype=np.float64)  # plane_candidate's
+
+
 def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double min_range,
               double cut_max, double obst_max, double room_lo, double room_hi,
-              double obj_lo, double obj_hi, double a_lo=0.0, double a_hi=0.0, double inc=0.0):
+              double obj_lo, double obj_hi, double a_lo=0.0, double a_hi=0.0, double inc=0.0,
+              PassBuffers buffers=None):
     """One pass over a cloud (module doc): the kept points and the SLAM and obstacle picks.
 
     xyz: (N, 3) float32 metres (any strides); ring: (N,) uint16 or None. The bins: the full
     circle of n (inc = 0), or the window [a_lo, a_hi] of n bins of width inc (points outside
-    it are kept for nothing: their cut_ok is 0).
+    it are kept for nothing: their cut_ok is 0). buffers: where the per-point outputs are put
+    (:class:`PassBuffers` of at least N points; None: new arrays).
     Returns a dict: ``index`` (K,) int64 input index of each kept point; ``x``, ``y``, ``z``
     (K,) float32 its coordinates (m); ``bin`` (K,) int32;
     ``r`` (K,) float32 m; ``t`` (K,) float64, z / r (the tangent of the elevation); ``ring``
@@ -140,13 +165,15 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     if has_ring and m:
         with nogil:
             rmax = sf_ring_max(<const char *>&ring[0], ring.strides[0], m)
-    index = np.empty(m, dtype=np.int64)
-    bins = np.empty(m, dtype=np.int32)
-    rng = np.empty(m, dtype=np.float32)
-    tan = np.empty(m, dtype=np.float64)
-    rings = np.empty(m, dtype=np.int32)
-    flags = np.empty(m, dtype=np.uint8)
-    kxyz = np.empty((4, m), dtype=np.float32)  # x, y, z of the kept points, their azimuths
+    if buffers is None or buffers.capacity < m:
+        buffers = PassBuffers(m)
+    index = buffers.index[:m]
+    bins = buffers.bins[:m]
+    rng = buffers.rng[:m]
+    tan = buffers.tan[:m]
+    rings = buffers.rings[:m]
+    flags = buffers.flags[:m]
+    kxyz = buffers.kxyz[:, :m]  # x, y, z of the kept points, their azimuths
     slam_i = np.full(n, -1, dtype=np.int64)
     slam_r = np.full(n, -np.inf, dtype=np.float32)
     obst_i = np.full(n, -1, dtype=np.int64)
@@ -154,7 +181,7 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     r_cnt = np.zeros(rmax + 1, dtype=np.int64)
     r_sum = np.zeros(rmax + 1, dtype=np.float64)
     r_head = np.full(rmax + 1, -1, dtype=np.int32)
-    r_next = np.empty(m if has_ring else 0, dtype=np.int32)
+    r_next = buffers.r_next[:m if has_ring else 0]
     if m == 0:
         return _pass_result(index, bins, rng, tan, rings, flags, kxyz, 0, slam_i, slam_r,
                             obst_i, obst_r, r_cnt, r_sum, r_head, r_next)
@@ -164,7 +191,7 @@ def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double m
     cdef double[::1] o_t = tan
     cdef int32_t[::1] o_ring = rings
     cdef unsigned char[::1] o_fl = flags
-    cdef float[:, ::1] o_xyz = kxyz
+    cdef float[:, ::1] o_xyz = buffers.kxyz  # rows of the capacity's length
     cdef int64_t[::1] s_i = slam_i, b_i = obst_i, rc = r_cnt
     cdef float[::1] s_r = slam_r, b_r = obst_r
     cdef double[::1] rs = r_sum
@@ -383,7 +410,8 @@ cdef Py_ssize_t _PAD = 16
 
 
 def plane_peaks(const floating[::1] z, double origin_z, double max_height, double half,
-                double min_share, double ratio, double margin, const int64_t[::1] offsets):
+                double min_share, double ratio, double margin, const int64_t[::1] offsets,
+                PassBuffers buffers=None):
     """The candidate floor and ceiling heights of the plane rule (scans.plane_heights, whose
     docstring and the PLANE_* constants state it), from the heights ``z`` (m, float32 or
     float64), with integer counts throughout (exact, as the numpy histogram was).
@@ -395,7 +423,8 @@ def plane_peaks(const floating[::1] z, double origin_z, double max_height, doubl
     bin is a peak when its slab holds ``min_share`` of the heights, ``ratio`` times its near and
     at least its neighbours' slabs; its height is ``min(z) - 0.5 + (i - 16 + 1/2) step``.
     Returns (used, (B,) heights of the peaks below ``origin_z - margin``, ascending, (A,) those
-    above ``origin_z + margin``); no peaks with fewer than 200 heights."""
+    above ``origin_z + margin``); no peaks with fewer than 200 heights. buffers: the scratch
+    (:class:`PassBuffers` of at least N points; None: a new array)."""
     cdef Py_ssize_t m = z.shape[0], i, q, used = 0, nb, L, no = offsets.shape[0]
     cdef double zmin = INFINITY, zmax = -INFINITY, step = half * 2.0 / 3.0, lo, h
     if m:
@@ -411,7 +440,8 @@ def plane_peaks(const floating[::1] z, double origin_z, double max_height, doubl
     L = nb + 2 * _PAD
     counts_np = np.zeros(L, dtype=np.int64)
     slab_np = np.zeros(L, dtype=np.int64)
-    scratch_np = np.empty(m, dtype=np.int32)
+    scratch_np = (buffers.i32 if buffers is not None and buffers.capacity >= m
+                  else np.empty(m, dtype=np.int32))
     sub_np = np.zeros(4 * L, dtype=np.int64)
     cdef int64_t[::1] sub = sub_np
     below_np = np.empty(L, dtype=np.float64)
@@ -494,19 +524,24 @@ cdef void _rank_bounds(const int64_t *cum, Py_ssize_t nb, Py_ssize_t n, double q
 
 def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, double h,
                     double half, double sel_half, double origin_z, double max_height,
-                    double q_lo, double q_hi, double rel_slack):
+                    double q_lo, double q_hi, double rel_slack, PassBuffers buffers=None):
     """One candidate plane at height h (m) of plane_peaks' heights ``z``, in one pass.
 
     The spread: bounds (d_lo, d_hi) of numpy's ``percentile(r_on, 100 q_hi) - percentile(r_on,
     100 q_lo)`` of the radii ``r`` (with_r) of the heights within ``half`` of h (``n_on`` of
     them), from a histogram of 1024 bins, widened by ``rel_slack`` times the largest radius, plus
     1 nm (r may differ from the radii of the rule by that, and the difference's rounding). The median: numpy.median of the heights within ``sel_half`` of h (as
-    float64; NaN for none). Returns (n_on, d_lo, d_hi, n_sel, median)."""
+    float64; NaN for none). Returns (n_on, d_lo, d_hi, n_sel, median). buffers: the scratch
+    (:class:`PassBuffers`; None: new arrays), as in plane_peaks."""
     cdef Py_ssize_t m = z.shape[0], j, n_on = 0, n_sel = 0, b, nb = _SPREAD_BINS
     if with_r and r.shape[0] != m:
         raise ValueError("z and r differ in length")
-    on_np = np.empty(m if with_r else 0, dtype=np.float64)
-    sel_np = np.empty(m, dtype=np.float64)
+    if buffers is not None and buffers.capacity >= m:
+        on_np = buffers.f64[:m if with_r else 0]
+        sel_np = buffers.f64[m:2 * m]
+    else:
+        on_np = np.empty(m if with_r else 0, dtype=np.float64)
+        sel_np = np.empty(m, dtype=np.float64)
     cum_np = np.zeros(nb, dtype=np.int64)
     cdef double[::1] on_r = on_np, sel = sel_np
     cdef int64_t[::1] cum = cum_np

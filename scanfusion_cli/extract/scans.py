@@ -77,6 +77,7 @@ A SLAM scan that comes out empty from a cloud with valid points raises :class:`E
 from __future__ import annotations
 
 import math
+import threading
 import warnings
 from collections.abc import Callable
 from typing import NamedTuple
@@ -201,22 +202,25 @@ def plane_heights(z: npt.ArrayLike, origin_z: float = 0.0,
 
 
 def _planes(z: F32 | F64, origin_z: float, r: F32 | F64 | None,
-            radius: Callable[[npt.NDArray[np.int64]], F64] | None) -> dict[str, float]:
+            radius: Callable[[npt.NDArray[np.int64]], F64] | None,
+            buffers: _binning.PassBuffers | None = None) -> dict[str, float]:
     """:func:`plane_heights` of the heights ``z`` (contiguous), ``r`` their horizontal distances
     (m, the dtype of z, within PLANE_RADIUS_SLACK of the exact ones) and ``radius(idx)`` the
     exact ones (float64) of the points idx (None, None: no spread rule). The kernel finds the
     histogram's peaks (exact integer counts) and, for the peaks that can be the answer (the
     lowest below, the highest above), bounds of the spread and the median; the exact radii's
-    percentiles decide only a bound too near PLANE_MIN_SPREAD_M."""
+    percentiles decide only a bound too near PLANE_MIN_SPREAD_M. buffers: the kernels' scratch
+    (None: new arrays)."""
     half, top = PLANE_HALF_M, PLANE_MAX_HEIGHT_M
     _, below, above = _binning.plane_peaks(z, origin_z, top, half, PLANE_MIN_SHARE,
-                                           PLANE_PEAK_RATIO, PLANE_BIN_M, PLANE_NEAR_BINS)
+                                           PLANE_PEAK_RATIO, PLANE_BIN_M, PLANE_NEAR_BINS,
+                                           buffers)
     out: dict[str, float] = {}
     for name, heights in (("floor", below.tolist()), ("ceiling", above.tolist()[::-1])):
         for h in heights:
             n_on, d_lo, d_hi, n_sel, med = _binning.plane_candidate(
                 z, z if r is None else r, r is not None, h, half, half * 1.5, origin_z, top,
-                0.1, 0.9, PLANE_RADIUS_SLACK)
+                0.1, 0.9, PLANE_RADIUS_SLACK, buffers)
             if r is not None and not _spreads(z, h, origin_z, n_on, d_lo, d_hi, radius):
                 continue
             out[name] = med if n_sel else h
@@ -574,6 +578,41 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
     the frame's origin (a base_link on the floor would make it a floor ring). frame_label: how
     the warnings name the cloud's frame (default: "the LiDAR frame '<frame_id>'").
     """
+    buffers = _take_buffers(int(np.asarray(cloud.xyz).size // 3))
+    try:
+        return _extract(cloud, params, origin_z, frame_label, buffers)
+    finally:
+        _give_buffers(buffers)
+
+
+#: points: the largest cloud whose kernel buffers a thread keeps for the next one (70 bytes a
+#: point: 70 MB); a larger cloud's are freed after it
+POOL_MAX_POINTS = 1_000_000
+
+_POOL = threading.local()
+
+
+def _take_buffers(m: int) -> _binning.PassBuffers:
+    """The thread's kernel buffers for a cloud of m points (new ones if they are in use, by an
+    extract_scans further up this thread's stack, or too small). Reusing them spares the
+    allocator: a cloud's arrays (1.4 MB at 28,800 points) came from fresh pages every frame
+    once other allocations moved the heap's top (page faults, bench/bench_extract.py's
+    corridor frames)."""
+    buf: _binning.PassBuffers | None = getattr(_POOL, "buffers", None)
+    _POOL.buffers = None
+    if buf is None or buf.capacity < m:
+        buf = _binning.PassBuffers(m)
+    return buf
+
+
+def _give_buffers(buf: _binning.PassBuffers) -> None:
+    if buf.capacity <= POOL_MAX_POINTS:
+        _POOL.buffers = buf
+
+
+def _extract(cloud: Cloud, params: ExtractParams, origin_z: float, frame_label: str | None,
+             buffers: _binning.PassBuffers) -> VirtualScans:
+    """:func:`extract_scans` with the kernels' buffers (nothing returned is a view of them)."""
     grid = scan_grid(params)
     n = grid.n
     xyz = np.asarray(cloud.xyz, dtype=np.float32).reshape(-1, 3)
@@ -586,14 +625,15 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         xyz, ring, n, float(params.min_point_range), float(params.range_max),
         obst_max, float(params.room_height_min),
         float(params.room_height_max), float(params.object_height_min),
-        float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0)
+        float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0,
+        buffers)
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
                  k["ring_count"], k["ring_tsum"],
                  None if ring is None else (k["ring_head"], k["ring_next"]))
     if k["infinite"]:
         warnings.warn(InvalidPointsWarning(
             f"{k['infinite']} of the cloud's {xyz.shape[0]} points have an infinite coordinate "
-            f"(beyond float32 in the message): left out of every scan"), stacklevel=2)
+            f"(beyond float32 in the message): left out of every scan"), stacklevel=3)
     if origin_z != 0.0 and kept.point.size:  # elevation from the LiDAR: (z - z0) / r
         t = kept.t - origin_z / np.maximum(kept.r.astype(np.float64), 1e-9)
         on = kept.cut_ok.view(bool)
@@ -608,12 +648,12 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
     def radius(idx: npt.NDArray[np.int64]) -> F64:
         return np.hypot(kx[idx], ky[idx]).astype(np.float64)
 
-    plane = _plane_message(_planes(kz, origin_z, kept.r, radius), params, frame)
+    plane = _plane_message(_planes(kz, origin_z, kept.r, radius, buffers), params, frame)
     if plane is not None:
-        warnings.warn(plane, stacklevel=2)
+        warnings.warn(plane, stacklevel=3)
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
-        warnings.warn(cut_problem, stacklevel=2)
+        warnings.warn(cut_problem, stacklevel=3)
     cut = _beams(cut_pick[0], cut_pick[1], xyz, grid)
     slam = _beams(k["slam"][0], k["slam"][1], xyz, grid)
     obst = _beams(k["obst"][0], k["obst"][1], xyz, grid)
@@ -627,7 +667,7 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
             f"{float(z.max()):.3f}] m (LiDAR frame). Set the room heights for the sensor's "
             "mounting height.",
             EmptyScanWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
 
     cut_lines = _fit(cut, params, grid)
