@@ -35,6 +35,8 @@ cdef extern from "_fastatan.h":
 cdef extern from "_select.h":
     double sf_select(double *a, ptrdiff_t n, ptrdiff_t k) noexcept nogil
     double sf_max(const double *a, ptrdiff_t n) noexcept nogil
+    void sf_select_ranks(const double *a, ptrdiff_t n, double lo, double hi,
+                         const Py_ssize_t *ranks, int nr, double *out, double *tmp) noexcept nogil
 
 cdef extern from "_scanpass.h":
     ctypedef struct sf_rules:
@@ -133,7 +135,7 @@ cdef class PassBuffers:
         self.kxyz = np.empty((4, capacity), dtype=np.float32)
         self.r_next = np.empty(capacity, dtype=np.int32)
         self.i32 = np.empty(capacity, dtype=np.int32)  # plane_peaks' scratch
-        self.f64 = np.empty(2 * capacity, dtype=np.float64)  # plane_candidate's
+        self.f64 = np.empty(3 * capacity + 1, dtype=np.float64)  # plane_candidate's
 
 
 def scan_pass(const float[:, :] xyz, const uint16_t[:] ring, int32_t n, double min_range,
@@ -282,18 +284,21 @@ cdef _pick(const int32_t[:] bins, const float[:] r, const int64_t[:] index,
     return pick, best
 
 
-cdef void _order_stats(double *t, Py_ssize_t n, double *out) noexcept nogil:
+cdef void _order_stats(double *t, Py_ssize_t n, double *out, double *tmp) noexcept nogil:
     """out = the values of ranks (n - 1) // 2 and n // 2 (the median's two middle values),
     round(0.05 (n - 1)) and round(0.95 (n - 1)) (nearest-rank 5th and 95th percentiles) of
-    the n >= 1 values t (reordered): the upper middle selected first, the lower middle the
-    largest below it, each percentile selected in its own side only."""
-    cdef Py_ssize_t mid = n // 2
-    cdef Py_ssize_t r05 = <Py_ssize_t>rint(0.05 * (n - 1))  # half to even, as Python's round()
-    cdef Py_ssize_t r95 = <Py_ssize_t>rint(0.95 * (n - 1))
-    out[1] = sf_select(t, n, mid)  # t[:mid] <= t[mid] <= t[mid + 1:]
-    out[0] = out[1] if (n - 1) // 2 == mid else sf_max(t, mid)
-    out[2] = sf_select(t, mid, r05) if r05 < mid else out[1]
-    out[3] = sf_select(t + mid + 1, n - mid - 1, r95 - mid - 1) if r95 > mid else out[1]
+    the n >= 1 values t, exactly (sf_select_ranks; tmp: scratch of n)."""
+    cdef Py_ssize_t ranks[4]
+    cdef Py_ssize_t j
+    cdef double lo = t[0], hi = t[0]
+    for j in range(1, n):
+        lo = t[j] if t[j] < lo else lo
+        hi = t[j] if t[j] > hi else hi
+    ranks[0] = (n - 1) // 2
+    ranks[1] = n // 2
+    ranks[2] = <Py_ssize_t>rint(0.05 * (n - 1))  # half to even, as Python's round()
+    ranks[3] = <Py_ssize_t>rint(0.95 * (n - 1))
+    sf_select_ranks(t, n, lo, hi, ranks, 4, out, tmp)
 
 
 def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] index,
@@ -316,6 +321,7 @@ def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] i
         slot[cands[c]] = c
         offs[c + 1] = offs[c] + counts[c]
     tans_np = np.empty(offs[nc], dtype=np.float64)
+    cdef double[::1] tmp = np.empty(offs[nc] + 1, dtype=np.float64)
     fill_np = offs_np[:nc].copy()
     stats_np = np.full((nc, 4), np.nan, dtype=np.float64)
     picks_np = np.full((nc if picks else 1, n), -1, dtype=np.int64)
@@ -343,7 +349,7 @@ def ring_picks(const int32_t[::1] bins, const float[::1] r, const int64_t[::1] i
                     pk[c, b] = index[i]
         for c in range(nc):
             if fill[c] > offs[c]:
-                _order_stats(&tans[offs[c]], fill[c] - offs[c], &stats[c, 0])
+                _order_stats(&tans[offs[c]], fill[c] - offs[c], &stats[c, 0], &tmp[0])
     if not picks:
         return stats_np, None, None
     return stats_np, picks_np, best_np
@@ -367,6 +373,7 @@ def ring_picks_linked(const int32_t[::1] head, const int32_t[::1] nxt,
     for c in range(nc):
         offs[c + 1] = offs[c] + counts[c]
     tans_np = np.empty(offs[nc], dtype=np.float64)
+    cdef double[::1] tmp = np.empty(offs[nc] + 1, dtype=np.float64)
     stats_np = np.full((nc, 4), np.nan, dtype=np.float64)
     picks_np = np.full((nc, n), -1, dtype=np.int64)
     best_np = np.full((nc, n), np.inf, dtype=np.float32)
@@ -389,7 +396,7 @@ def ring_picks_linked(const int32_t[::1] head, const int32_t[::1] nxt,
                     pk[c, b] = index[j]
                 j = nxt[j]
             if fill > offs[c]:
-                _order_stats(&tans[offs[c]], fill - offs[c], &stats[c, 0])
+                _order_stats(&tans[offs[c]], fill - offs[c], &stats[c, 0], &tmp[0])
     return stats_np, picks_np, best_np
 
 
@@ -539,14 +546,20 @@ def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, d
     if buffers is not None and buffers.capacity >= m:
         on_np = buffers.f64[:m if with_r else 0]
         sel_np = buffers.f64[m:2 * m]
+        tmp_np = buffers.f64[2 * m:3 * m + 1]
     else:
         on_np = np.empty(m if with_r else 0, dtype=np.float64)
         sel_np = np.empty(m, dtype=np.float64)
+        tmp_np = np.empty(m + 1, dtype=np.float64)
+    cdef double[::1] tmp = tmp_np
+    cdef Py_ssize_t mid[2]
+    cdef double mv[2]
+    cdef double zlo = INFINITY, zhi = -INFINITY
     cum_np = np.zeros(nb, dtype=np.int64)
     cdef double[::1] on_r = on_np, sel = sel_np
     cdef int64_t[::1] cum = cum_np
     cdef double v, rv, rmin = INFINITY, rmax = -INFINITY, width, scale, lo10, hi10, lo90, hi90
-    cdef double d_lo = NAN, d_hi = NAN, med = NAN, lo_half, slack
+    cdef double d_lo = NAN, d_hi = NAN, med = NAN, slack
     with nogil:
         for j in range(m):
             v = z[j]
@@ -554,6 +567,8 @@ def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, d
                 continue
             sel[n_sel] = v
             n_sel += 1
+            zlo = v if v < zlo else zlo
+            zhi = v if v > zhi else zhi
             if with_r and fabs(v - h) <= half:
                 rv = r[j]
                 on_r[n_on] = rv
@@ -580,12 +595,10 @@ def plane_candidate(const floating[::1] z, const floating[::1] r, bint with_r, d
         if n_sel:
             # numpy's median: the mean of the middle value or the two middle ones, a sum
             # from +0.0 (a middle -0.0 gives +0.0)
-            med = sf_select(&sel[0], n_sel, n_sel // 2)
-            if n_sel % 2 == 0:
-                lo_half = sf_max(&sel[0], n_sel // 2)  # the largest of the lower half
-                med = (0.0 + lo_half + med) / 2.0
-            else:
-                med = 0.0 + med
+            mid[0] = (n_sel - 1) // 2
+            mid[1] = n_sel // 2
+            sf_select_ranks(&sel[0], n_sel, zlo, zhi, mid, 2, mv, &tmp[0])
+            med = (0.0 + mv[0] + mv[1]) / 2.0 if n_sel % 2 == 0 else 0.0 + mv[1]
     return n_on, d_lo, d_hi, n_sel, med
 
 

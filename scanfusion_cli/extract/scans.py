@@ -585,8 +585,8 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         _give_buffers(buffers)
 
 
-#: points: the largest cloud whose kernel buffers a thread keeps for the next one (70 bytes a
-#: point: 70 MB); a larger cloud's are freed after it
+#: points: the largest cloud whose kernel buffers a thread keeps for the next one (78 bytes a
+#: point: 78 MB); a larger cloud's are freed after it
 POOL_MAX_POINTS = 1_000_000
 
 _POOL = threading.local()
