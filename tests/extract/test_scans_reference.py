@@ -270,3 +270,72 @@ def test_ring_order_statistics_are_the_sorted_values_exactly() -> None:
         k = n - 1
         want = [srt[k // 2], srt[n // 2], srt[round(0.05 * k)], srt[round(0.95 * k)]]
         np.testing.assert_array_equal(stats[0], want)
+
+
+def test_order_statistics_of_equal_values() -> None:
+    for n in (1, 2, 5, 1800):
+        t = np.full(n, 0.25)
+        z = np.zeros(n, dtype=np.int32)
+        stats, _, _ = _binning.ring_picks(z, np.ones(n, np.float32), np.arange(n), z,
+                                          np.ones(n, np.uint8), t, np.array([0], np.int32),
+                                          np.array([n]), 8, False)
+        np.testing.assert_array_equal(stats[0], [0.25] * 4)
+
+
+def _scans_bytes(cloud: Cloud, p: ExtractParams) -> list[bytes]:
+    v = extract_scans(cloud, p)
+    out = []
+    for s in v:
+        out += [s.ranges.tobytes(), s.intensities.tobytes(),
+                np.asarray(s.extra["points"]).tobytes(), np.asarray(s.extra["beams"]).tobytes()]
+    return out
+
+
+@pytest.mark.filterwarnings("ignore::scanfusion_cli.extract.scans.PlaneInBandWarning")
+def test_reused_buffers_give_every_cloud_its_own_scans() -> None:
+    """The kernels' per-thread buffers (scans._take_buffers) hold nothing over from the cloud
+    before: a big cloud, a smaller one, the big one again, and each in threads at once, give the
+    scans of a first call; a nested call (from a warning handler) gets buffers of its own."""
+    import threading
+    import warnings
+
+    p = ExtractParams()
+    big, small = _organised(20, 0.1), _organised(21, 0.3)
+    small = Cloud(1, "velodyne", small.xyz[:9_000], ring=small.ring[:9_000])
+    first_big, first_small = _scans_bytes(big, p), _scans_bytes(small, p)
+    assert _scans_bytes(big, p) == first_big and _scans_bytes(small, p) == first_small
+    results: dict[int, list[bytes]] = {}
+
+    def work(i: int) -> None:
+        for _ in range(3):
+            results[i] = _scans_bytes(big if i % 2 else small, p)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert all(results[i] == (first_big if i % 2 else first_small) for i in range(4))
+    # a warning handler that extracts another cloud while the outer call holds the buffers
+    nested: list[list[bytes]] = []
+    show = warnings.showwarning
+
+    def handler(*args: object, **kw: object) -> None:
+        if not nested:  # the nested extraction warns too: once
+            nested.append([])
+            nested[0] = _scans_bytes(small, p)
+
+    cloud = Cloud(1, "velodyne", big.xyz.copy(), ring=big.ring)
+    cloud.xyz[:5, 0] = np.inf  # an InvalidPointsWarning while the buffers are taken
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = handler
+        try:
+            inner_outer = _scans_bytes(cloud, p)
+        finally:
+            warnings.showwarning = show
+    assert nested and all(n == first_small for n in nested)
+    plain = cloud.xyz.copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert inner_outer == _scans_bytes(Cloud(1, "velodyne", plain, ring=big.ring), p)
