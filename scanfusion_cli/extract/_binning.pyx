@@ -1,6 +1,7 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False
 # cython: cdivision=True, infer_types=True
-"""Compiled kernels of the virtual scans: one pass over a cloud's points, and the cut's picks.
+"""Compiled kernels of the virtual scans: one pass over a cloud's points, the cut's picks and
+the floor/ceiling plane search.
 
 Contract (the rules are those of :mod:`scanfusion_cli.extract.scans`, whose docstring states
 them; this module only computes them):
@@ -18,9 +19,15 @@ them; this module only computes them):
   ``r2 <= cut_max^2``; the obstacle scan the nearest with ``obj_lo <= z <= obj_hi`` and
   ``r2 <= obst_max^2``; of equal ranges the later point (input order) wins.
 - The cut's picks (:func:`pick_ring`, :func:`pick_band`) keep the nearest point of a bin among
-  the kept points with ``r2 <= cut_max^2`` of one ring, or with ``|z / r| <= t_max``.
+  the kept points with ``r2 <= cut_max^2`` of one ring, or with ``|z / r| <= t_max``; the pass
+  links each ring's points so that the cut's choice of ring visits only the candidates'
+  (:func:`ring_picks_linked`).
+- The plane search (:func:`plane_peaks`, :func:`plane_candidate`) is numpy's histogram,
+  percentiles and median made exact in integer counts and order statistics (scans.plane_heights
+  states the rule; tests/extract/test_scans_reference.py holds the numpy search it replaced).
 
-Every kernel runs without the GIL.
+Every kernel runs without the GIL. The per-point arrays may come from a :class:`PassBuffers`
+kept for the next cloud (scans.extract_scans keeps one per thread).
 """
 
 from cython cimport floating
