@@ -17,17 +17,20 @@ Everything but the random draws (``numpy.random.Generator.random``, for the same
 ever per seed) runs without the GIL.
 """
 
-from libc.math cimport atan2, cos, fabs, hypot, nextafterf, sin, sqrt, INFINITY, M_PI
+from libc.math cimport atan2, cos, fabs, hypot, nextafter, nextafterf, sin, sqrt, INFINITY, M_PI
 from libc.stdint cimport int32_t, int64_t, uint64_t
 
 import numpy as np
 
 cdef extern from "_select.h":
     double sf_select(double *a, ptrdiff_t n, ptrdiff_t k) noexcept nogil
+    double sf_max(const double *a, ptrdiff_t n) noexcept nogil
 
 cdef extern from "_simd.h":
     int sf_count(const float *x, const float *y, int m, float nx, float ny, float e,
                  float thr) noexcept nogil
+    void sf_count4(const float *x, const float *y, int m, const float *nx, const float *ny,
+                   const float *e, float thr, int *out) noexcept nogil
     void sf_mask(const float *x, const float *y, int m, float nx, float ny, float e,
                  float thr, unsigned char *out) noexcept nogil
 
@@ -337,8 +340,22 @@ cdef Py_ssize_t _score(_Fit F, Py_ssize_t h, Py_ssize_t *winner) noexcept nogil:
     cdef Py_ssize_t i, j, c, m = F.m, k, n_inl
     cdef const float *fx = &F.fx[0]
     cdef const float *fy = &F.fy[0]
-    # a bound of every hypothesis's inlier count (float32, vectorised; see _set_alive)
-    for i in range(h):
+    # a bound of every hypothesis's inlier count (float32, vectorised, four hypotheses a pass
+    # over the points; see _set_alive)
+    cdef float qa[4]
+    cdef float qb[4]
+    cdef float qe[4]
+    cdef int q4[4]
+    cdef Py_ssize_t q
+    for i in range(0, h - h % 4, 4):
+        for q in range(4):
+            qa[q] = <float>F.hyp[i + q, 0]
+            qb[q] = <float>F.hyp[i + q, 1]
+            qe[q] = <float>F.hyp[i + q, 2]
+        sf_count4(fx, fy, <int>m, qa, qb, qe, F.thr32, q4)
+        for q in range(4):
+            F.counts[i + q] = q4[q]
+    for i in range(h - h % 4, h):
         F.counts[i] = sf_count(fx, fy, <int>m, <float>F.hyp[i, 0], <float>F.hyp[i, 1],
                                <float>F.hyp[i, 2], F.thr32)
     # rows by decreasing count, then in draw order (a stable counting sort over 0..m)
@@ -447,7 +464,7 @@ cdef double _median(const double[:, ::1] pts, const int64_t[::1] idx, Py_ssize_t
         hi = sf_select(&buf[0], n, n // 2)
         if n % 2:
             return hi
-        lo = sf_select(&buf[0], n // 2, n // 2 - 1)  # the largest of the lower half
+        lo = sf_max(&buf[0], n // 2)  # the largest of the lower half
     return (lo + hi) / 2.0
 
 
@@ -494,11 +511,13 @@ cdef _Fit _scan(const double[:, ::1] pts, const int64_t[::1] fin, Py_ssize_t n0,
     cdef int64_t[::1] sq = seq
     cdef Py_ssize_t S = n0 + n_open
     F = _Fit()
-    F.qx, F.qy, F.th, F.rg = np.empty(n0), np.empty(n0), np.empty(n0), np.empty(n0)
+    cdef double[::1] dp = np.empty(4 * n0, dtype=np.float64)  # views of one array each
+    cdef double[::1] ez = np.zeros(2 * S, dtype=np.float64)
+    cdef unsigned char[::1] uz = np.zeros(2 * S, dtype=np.uint8)
+    F.qx, F.qy, F.th, F.rg = dp[:n0], dp[n0:2 * n0], dp[2 * n0:3 * n0], dp[3 * n0:]
     F.key = np.empty(n0, dtype=np.int64)
-    F.ex, F.ey = np.zeros(S), np.zeros(S)
-    F.is_open = np.zeros(S, dtype=np.uint8)
-    F.hole = np.zeros(S, dtype=np.uint8)
+    F.ex, F.ey = ez[:S], ez[S:]
+    F.is_open, F.hole = uz[:S], uz[S:]
     F.S = S
     for j in range(S):
         i = sq[j]
@@ -532,23 +551,28 @@ cdef void _rules(_Fit F, Py_ssize_t need, Py_ssize_t h, double thr, double max_g
     F.R.runs = max_gap >= 0.0
     F.R.occlusion = occlusion and max_gap >= 0.0
     F.R.max_gap = max_gap
-    F.R.lim_front = max(M_PI, np.nextafter(max_gap, np.inf)) if max_gap >= 0.0 else 0.0
+    F.R.lim_front = max(M_PI, nextafter(max_gap, INFINITY)) if max_gap >= 0.0 else 0.0
     F.R.chord = chord
     F.R.thr = thr
     F.R.off = clear_factor * thr
     F.R.need = need
     F.R.floor = need - 1
-    F.alive = np.empty(n0, dtype=np.int64)
-    F.inl = np.empty(n0 + 1, dtype=np.int64)
-    F.runs_start = np.empty(n0 + 1, dtype=np.int64)
-    F.best_members = np.empty(n0, dtype=np.int64)
-    F.cand_members = np.empty(n0, dtype=np.int64)
-    F.rows = np.empty(h, dtype=np.int64)
-    F.counts = np.empty(h, dtype=np.int64)
+    # the scratch in one array per type, cut into views (an allocation each costs more than
+    # a fit's setup otherwise)
+    cdef int64_t[::1] ip = np.empty(6 * n0 + 4 + 2 * h, dtype=np.int64)
+    cdef double[::1] dp = np.empty(2 * n0, dtype=np.float64)
+    cdef float[::1] fp = np.empty(2 * n0, dtype=np.float32)
+    F.alive = ip[:n0]
+    F.inl = ip[n0:2 * n0 + 1]
+    F.runs_start = ip[2 * n0 + 1:3 * n0 + 2]
+    F.best_members = ip[3 * n0 + 2:4 * n0 + 2]
+    F.cand_members = ip[4 * n0 + 2:5 * n0 + 2]
+    F.by_count = ip[5 * n0 + 2:6 * n0 + 4]
+    F.rows = ip[6 * n0 + 4:6 * n0 + 4 + h]
+    F.counts = ip[6 * n0 + 4 + h:]
     F.hyp = np.empty((h, 3), dtype=np.float64)
-    F.by_count = np.empty(n0 + 2, dtype=np.int64)
-    F.ax, F.ay = np.empty(n0), np.empty(n0)
-    F.fx, F.fy = np.empty(n0, dtype=np.float32), np.empty(n0, dtype=np.float32)
+    F.ax, F.ay = dp[:n0], dp[n0:]
+    F.fx, F.fy = fp[:n0], fp[n0:]
     F.mask = np.empty(n0, dtype=np.uint8)
 
 

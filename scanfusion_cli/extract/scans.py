@@ -77,7 +77,9 @@ A SLAM scan that comes out empty from a cloud with valid points raises :class:`E
 from __future__ import annotations
 
 import math
+import threading
 import warnings
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -176,62 +178,85 @@ PLANE_MIN_SPREAD_M = 0.3
 PLANE_MAX_HEIGHT_M = 100.0
 
 
+#: bins of 2 cm: the slabs a plane's peak is compared with (10-30 cm away, both sides)
+PLANE_NEAR_BINS = np.arange(5, 16, 3, dtype=np.int64)
+
+
+PLANE_RADIUS_SLACK = 1e-6
+"""The radii the plane search bounds its spread with may differ from the exact ones (numpy's
+hypot) by this fraction (float32 sqrt against hypotf: 1.5 float32 ulps, 1.8e-7); a bound within
+it of PLANE_MIN_SPREAD_M is decided by the exact radii."""
+
+
 def plane_heights(z: npt.ArrayLike, origin_z: float = 0.0,
                   r: npt.ArrayLike | None = None) -> dict[str, float]:
     """m: {"floor": z, "ceiling": z}: the lowest plane below ``origin_z`` (the LiDAR's height)
     and the highest above it among the points' heights ``z`` (see PLANE_*), with ``r`` (their
     horizontal distances) the planes spread over PLANE_MIN_SPREAD_M; the planes not found are
     left out."""
-    z = np.asarray(z, dtype=np.float64).ravel()
-    keep = np.isfinite(z) & (np.abs(z - origin_z) <= PLANE_MAX_HEIGHT_M)
-    rr = None if r is None else np.asarray(r, dtype=np.float64).ravel()[keep]
-    z = z[keep]
-    out: dict[str, float] = {}
-    if z.size < 200:
-        return out
-    step = PLANE_HALF_M * 2 / 3  # bins of 2 cm; a window of 3 bins is the slab
-    lo = float(z.min()) - 0.5
-    counts = np.bincount(np.floor((z - lo) / step).astype(np.int64)).astype(np.float64)
-    counts = np.concatenate([np.zeros(16), counts, np.zeros(16)])  # room for the neighbours
-    slab = np.convolve(counts, np.ones(3), mode="same")
-    k = np.arange(slab.size)
-    near = np.zeros_like(slab)  # mean of the slabs 10-30 cm away (both sides)
-    offsets = [o for o in range(5, 16, 3)]
-    for o in offsets:
-        near += np.roll(slab, o) + np.roll(slab, -o)
-    near /= 2 * len(offsets)
-    peak = ((slab >= PLANE_MIN_SHARE * z.size) & (slab >= PLANE_PEAK_RATIO * near)
-            & (slab >= np.roll(slab, 1)) & (slab >= np.roll(slab, -1)))
-    height = lo + (k - 16 + 0.5) * step
-    below = np.flatnonzero(peak & (height < origin_z - PLANE_BIN_M))
-    above = np.flatnonzero(peak & (height > origin_z + PLANE_BIN_M))
-    if rr is not None:  # a plane spreads over distance (PLANE_MIN_SPREAD_M)
-        def spread(i: int) -> bool:
-            on = np.abs(z - height[i]) <= PLANE_HALF_M
-            if not on.any():
-                return False
-            lo_r, hi_r = np.percentile(rr[on], [10, 90])
-            return bool(hi_r - lo_r >= PLANE_MIN_SPREAD_M)
+    zz = np.ascontiguousarray(z, dtype=np.float64).reshape(-1)
+    if r is None:
+        return _planes(zz, origin_z, None, None)
+    rr = np.ascontiguousarray(r, dtype=np.float64).reshape(-1)
+    return _planes(zz, origin_z, rr, lambda idx: rr[idx])
 
-        below = np.array([i for i in below if spread(int(i))], dtype=np.int64)
-        above = np.array([i for i in above if spread(int(i))], dtype=np.int64)
-    for name, idx in (("floor", below[:1]), ("ceiling", above[-1:])):
-        if idx.size:
-            c = float(height[idx[0]])
-            sel = z[np.abs(z - c) <= PLANE_HALF_M * 1.5]
-            out[name] = float(np.median(sel)) if sel.size else c
+
+def _planes(z: F32 | F64, origin_z: float, r: F32 | F64 | None,
+            radius: Callable[[npt.NDArray[np.int64]], F64] | None,
+            buffers: _binning.PassBuffers | None = None) -> dict[str, float]:
+    """:func:`plane_heights` of the heights ``z`` (contiguous), ``r`` their horizontal distances
+    (m, the dtype of z, within PLANE_RADIUS_SLACK of the exact ones) and ``radius(idx)`` the
+    exact ones (float64) of the points idx (None, None: no spread rule). The kernel finds the
+    histogram's peaks (exact integer counts) and, for the peaks that can be the answer (the
+    lowest below, the highest above), bounds of the spread and the median; the exact radii's
+    percentiles decide only a bound too near PLANE_MIN_SPREAD_M. buffers: the kernels' scratch
+    (None: new arrays)."""
+    half, top = PLANE_HALF_M, PLANE_MAX_HEIGHT_M
+    _, below, above = _binning.plane_peaks(z, origin_z, top, half, PLANE_MIN_SHARE,
+                                           PLANE_PEAK_RATIO, PLANE_BIN_M, PLANE_NEAR_BINS,
+                                           buffers)
+    out: dict[str, float] = {}
+    for name, heights in (("floor", below.tolist()), ("ceiling", above.tolist()[::-1])):
+        for h in heights:
+            n_on, d_lo, d_hi, n_sel, med = _binning.plane_candidate(
+                z, z if r is None else r, r is not None, h, half, half * 1.5, origin_z, top,
+                0.1, 0.9, PLANE_RADIUS_SLACK, buffers)
+            if r is not None and not _spreads(z, h, origin_z, n_on, d_lo, d_hi, radius):
+                continue
+            out[name] = med if n_sel else h
+            break
     return out
+
+
+def _spreads(z: F32 | F64, h: float, origin_z: float, n_on: int, d_lo: float, d_hi: float,
+             radius: Callable[[npt.NDArray[np.int64]], F64] | None) -> bool:
+    """The plane at h spreads over PLANE_MIN_SPREAD_M (10th to 90th percentile of its points'
+    horizontal distances), from the kernel's bounds (d_lo, d_hi) of that spread, or where they
+    do not decide it, from the exact radii."""
+    if n_on == 0:
+        return False
+    if d_lo >= PLANE_MIN_SPREAD_M or d_hi < PLANE_MIN_SPREAD_M or radius is None:
+        return d_lo >= PLANE_MIN_SPREAD_M
+    on = _binning.plane_members(z, h, PLANE_HALF_M, origin_z, PLANE_MAX_HEIGHT_M)
+    lo_r, hi_r = np.percentile(radius(on), [10, 90])
+    return bool(hi_r - lo_r >= PLANE_MIN_SPREAD_M)
 
 
 def _plane_warning(z: npt.ArrayLike, params: ExtractParams, origin_z: float,
                    frame: str, r: npt.ArrayLike | None = None) -> PlaneInBandWarning | None:
     """One line when the floor or the ceiling plane lies in the SLAM or the obstacle band:
     the plane, its height, the bands and the parameters to change."""
+    return _plane_message(plane_heights(z, origin_z, r), params, frame)
+
+
+def _plane_message(planes: dict[str, float], params: ExtractParams,
+                   frame: str) -> PlaneInBandWarning | None:
+    """The warning of :func:`_plane_warning` for the planes found (None: none in a band)."""
     bands = (("SLAM scan's", "room_height", params.room_height_min, params.room_height_max),
              ("obstacle scans'", "object_height", params.object_height_min,
               params.object_height_max))
     found = []
-    for plane, h in plane_heights(z, origin_z, r).items():
+    for plane, h in planes.items():
         hit = [(scan, name, lo, hi) for scan, name, lo, hi in bands if lo <= h <= hi]
         if not hit:
             continue
@@ -388,6 +413,9 @@ class _Kept(NamedTuple):
     cut_ok: npt.NDArray[np.uint8]  # (K,) 1: within the cut's range
     ring_count: npt.NDArray[np.int64]  # (R,) cut_ok points per ring value
     ring_tsum: F64  # (R,) their sum of t
+    #: (R,) int32 head and (K,) int32 next of each ring's list of cut_ok points (the ring
+    #: field's; None for inferred rings)
+    ring_lists: tuple[npt.NDArray[np.int32], npt.NDArray[np.int32]] | None = None
 
 
 _Pick = tuple[npt.NDArray[np.int64], F32]  # (n,) input index (-1 none), (n,) range (inf)
@@ -407,15 +435,21 @@ def _nearest_horizontal_ring(kept: _Kept, n: int) -> tuple[int, tuple[float, flo
     mean = np.degrees(np.arctan(kept.ring_tsum[present] / cnt[present]))
     mag = np.abs(mean)
     cand = present[mag <= mag.min() + RING_TIE_DEG + RING_MEAN_SLACK_DEG].astype(np.int32)
-    stats, picks, ranges = _binning.ring_picks(kept.bins, kept.r, kept.point, kept.ring,
-                                               kept.cut_ok, kept.t, cand, cnt[cand], n, True)
+    if kept.ring_lists is not None:  # only the candidates' points
+        stats, picks, ranges = _binning.ring_picks_linked(*kept.ring_lists, kept.bins, kept.r,
+                                                          kept.point, kept.t, cand, cnt[cand], n)
+    else:
+        stats, any_picks, any_ranges = _binning.ring_picks(
+            kept.bins, kept.r, kept.point, kept.ring, kept.cut_ok, kept.t, cand, cnt[cand], n,
+            True)
+        assert any_picks is not None and any_ranges is not None
+        picks, ranges = any_picks, any_ranges
     med = np.array([_median_deg(lo, hi) for lo, hi in stats[:, :2].tolist()])
     mag = np.abs(med)
     tied = np.flatnonzero(mag <= mag.min() + RING_TIE_DEG)
     best = int(tied[np.argmax(med[tied])])
     ring = int(cand[best])
     spread = (_deg(float(stats[best, 2])), _deg(float(stats[best, 3])))
-    assert picks is not None and ranges is not None
     return ring, spread, (picks[best], ranges[best])
 
 
@@ -424,12 +458,12 @@ class _Beams(NamedTuple):
     pick: IDX  # (n,) input index of each beam's point, -1 none
     beams: IDX  # (m,) beams with a point
     xy: F64  # (m, 2) their points
+    open: F64  # (n - m,) rad: the bearings of the beams without a point (open rays)
 
 
-def _beams(pick: npt.NDArray[np.int64], ranges: F32, xyz: F32) -> _Beams:
-    beams = np.flatnonzero(pick >= 0)
-    xy = xyz[pick[beams], :2].astype(np.float64)
-    return _Beams(ranges, pick, beams, xy)
+def _beams(pick: npt.NDArray[np.int64], ranges: F32, xyz: F32, grid: Grid) -> _Beams:
+    beams, xy, open_rays = _binning.beam_points(pick, xyz, grid.angle_min, grid.increment)
+    return _Beams(ranges, pick, beams, xy, open_rays)
 
 
 def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
@@ -442,7 +476,7 @@ def _cut_points(kept: _Kept, has_ring: bool, n: int, cut_ring: int
     if not has_ring:
         rings = infer_rings(np.arctan(kept.t))  # all finite here
         on = kept.cut_ok.view(bool)
-        kept = kept._replace(ring=rings,
+        kept = kept._replace(ring=rings, ring_lists=None,
                              ring_count=np.bincount(rings[on], minlength=1),
                              ring_tsum=np.bincount(rings[on], weights=kept.t[on],
                                                    minlength=1).astype(np.float64))
@@ -504,8 +538,6 @@ def _fit(b: _Beams, params: ExtractParams, grid: Grid) -> LineSet:
     MIN_CHORD_FACTOR band thicknesses. Two points k bins apart are (k - 1) to (k + 1) increments
     apart in bearing, hence the + 1."""
     inc = grid.increment
-    empty = np.ones(grid.n, dtype=bool)
-    empty[b.beams] = False
     return fit_lines(
         b.xy,
         planar_points=params.planar_points,
@@ -516,7 +548,7 @@ def _fit(b: _Beams, params: ExtractParams, grid: Grid) -> LineSet:
         max_gap_angle=(RUN_GAP_BEAMS + 1) * inc,
         occlusion=True,
         min_chord=MIN_CHORD_FACTOR * 2.0 * params.distanceThreshold,
-        open_bearings=grid.angle_min + inc * np.flatnonzero(empty),
+        open_bearings=b.open,
     )
 
 
@@ -546,6 +578,41 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
     the frame's origin (a base_link on the floor would make it a floor ring). frame_label: how
     the warnings name the cloud's frame (default: "the LiDAR frame '<frame_id>'").
     """
+    buffers = _take_buffers(int(np.asarray(cloud.xyz).size // 3))
+    try:
+        return _extract(cloud, params, origin_z, frame_label, buffers)
+    finally:
+        _give_buffers(buffers)
+
+
+#: points: the largest cloud whose kernel buffers a thread keeps for the next one (78 bytes a
+#: point: 78 MB); a larger cloud's are freed after it
+POOL_MAX_POINTS = 1_000_000
+
+_POOL = threading.local()
+
+
+def _take_buffers(m: int) -> _binning.PassBuffers:
+    """The thread's kernel buffers for a cloud of m points (new ones if they are in use, by an
+    extract_scans further up this thread's stack, or too small). Reusing them spares the
+    allocator: a cloud's arrays (1.4 MB at 28,800 points) came from fresh pages every frame
+    once other allocations moved the heap's top (page faults, bench/bench_extract.py's
+    corridor frames)."""
+    buf: _binning.PassBuffers | None = getattr(_POOL, "buffers", None)
+    _POOL.buffers = None
+    if buf is None or buf.capacity < m:
+        buf = _binning.PassBuffers(m)
+    return buf
+
+
+def _give_buffers(buf: _binning.PassBuffers) -> None:
+    if buf.capacity <= POOL_MAX_POINTS:
+        _POOL.buffers = buf
+
+
+def _extract(cloud: Cloud, params: ExtractParams, origin_z: float, frame_label: str | None,
+             buffers: _binning.PassBuffers) -> VirtualScans:
+    """:func:`extract_scans` with the kernels' buffers (nothing returned is a view of them)."""
     grid = scan_grid(params)
     n = grid.n
     xyz = np.asarray(cloud.xyz, dtype=np.float32).reshape(-1, 3)
@@ -558,13 +625,15 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         xyz, ring, n, float(params.min_point_range), float(params.range_max),
         obst_max, float(params.room_height_min),
         float(params.room_height_max), float(params.object_height_min),
-        float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0)
+        float(params.object_height_max), lo, hi, grid.increment if grid.window else 0.0,
+        buffers)
     kept = _Kept(k["index"], k["bin"], k["r"], k["t"], k["ring"], k["cut_ok"],
-                 k["ring_count"], k["ring_tsum"])
+                 k["ring_count"], k["ring_tsum"],
+                 None if ring is None else (k["ring_head"], k["ring_next"]))
     if k["infinite"]:
         warnings.warn(InvalidPointsWarning(
             f"{k['infinite']} of the cloud's {xyz.shape[0]} points have an infinite coordinate "
-            f"(beyond float32 in the message): left out of every scan"), stacklevel=2)
+            f"(beyond float32 in the message): left out of every scan"), stacklevel=3)
     if origin_z != 0.0 and kept.point.size:  # elevation from the LiDAR: (z - z0) / r
         t = kept.t - origin_z / np.maximum(kept.r.astype(np.float64), 1e-9)
         on = kept.cut_ok.view(bool)
@@ -572,20 +641,25 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
         kept = kept._replace(t=t, ring_tsum=np.bincount(
             rings[on], weights=t[on], minlength=kept.ring_count.size).astype(np.float64))
     frame = frame_label or f"the LiDAR frame '{cloud.frame_id}'"
-    pts = xyz[kept.point]
-    plane = _plane_warning(pts[:, 2], params, origin_z, frame,
-                           np.hypot(pts[:, 0], pts[:, 1]))
+    kx: F32 = k["x"]  # (K,) m, the kept points
+    ky: F32 = k["y"]
+    kz: F32 = k["z"]
+
+    def radius(idx: npt.NDArray[np.int64]) -> F64:
+        return np.hypot(kx[idx], ky[idx]).astype(np.float64)
+
+    plane = _plane_message(_planes(kz, origin_z, kept.r, radius, buffers), params, frame)
     if plane is not None:
-        warnings.warn(plane, stacklevel=2)
+        warnings.warn(plane, stacklevel=3)
     cut_pick, cut_problem = _cut_points(kept, ring is not None, n, params.cut_ring)
     if cut_problem is not None:
-        warnings.warn(cut_problem, stacklevel=2)
-    cut = _beams(cut_pick[0], cut_pick[1], xyz)
-    slam = _beams(k["slam"][0], k["slam"][1], xyz)
-    obst = _beams(k["obst"][0], k["obst"][1], xyz)
+        warnings.warn(cut_problem, stacklevel=3)
+    cut = _beams(cut_pick[0], cut_pick[1], xyz, grid)
+    slam = _beams(k["slam"][0], k["slam"][1], xyz, grid)
+    obst = _beams(k["obst"][0], k["obst"][1], xyz, grid)
 
     if kept.point.size and slam.beams.size == 0:
-        z = xyz[kept.point, 2]
+        z = kz
         warnings.warn(
             f"the SLAM scan is empty: none of the cloud's {kept.point.size} valid points lies "
             f"between room_height_min = {params.room_height_min:g} m and room_height_max = "
@@ -593,7 +667,7 @@ def extract_scans(cloud: Cloud, params: ExtractParams, origin_z: float = 0.0,
             f"{float(z.max()):.3f}] m (LiDAR frame). Set the room heights for the sensor's "
             "mounting height.",
             EmptyScanWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
 
     cut_lines = _fit(cut, params, grid)
