@@ -2,9 +2,11 @@
 computes whole pieces (:func:`~.segments.run_piece`); what a piece hands back goes through a
 spool file (the worker never waits for the main process), its name through a pipe.
 
-Workers are fresh interpreters (``python -m scanfusion_cli.pipeline.workers``: no inherited
-threads, locks, file descriptors or main module) whose OMP/OpenBLAS/MKL threads are set to 1
-before they import numpy (N workers use N cores, not N times the cores). They run in a session
+Workers are forks of this process where it runs a single thread (they start warm: imports,
+typestores and caches are there), else fresh interpreters (``python -m
+scanfusion_cli.pipeline.workers``: no inherited threads, locks or main module) whose
+OMP/OpenBLAS/MKL threads are set to 1 before they import numpy (N workers use N cores, not N
+times the cores). They run in a session
 of their own and ignore SIGINT and SIGHUP (a terminal's Ctrl-C or hang-up must reach the main
 process alone: it decides what to do), and exit when the main process closes their pipe or
 dies. A worker that dies, or fails on a piece, gives the piece back: the main process computes
@@ -30,26 +32,29 @@ if TYPE_CHECKING:
     from scanfusion_cli.pipeline.loop import RunPlan
     from scanfusion_cli.pipeline.segments import Piece, PieceResult
 
+#: Pieces a worker holds at once: one it computes, one waiting in its pipe (it never waits for
+#: the main process, which may be computing a piece itself).
+PER_WORKER = 2
 #: Environment variables that cap the thread pools numpy's BLAS and OpenMP start.
 THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
               "BLIS_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
 class _Worker:
-    """One worker process and its two pipes (tasks in, names of spooled results out)."""
+    """One worker process and its two pipes (tasks in, names of spooled results out).
 
-    def __init__(self, init: bytes) -> None:
-        import subprocess
-        import sys
+    Forked from this process where it holds a single thread (the worker then starts with
+    this process's imports and caches: no interpreter to start, nothing to warm up), else a
+    fresh interpreter (``python -m scanfusion_cli.pipeline.workers``). Either way it runs in a
+    session of its own, ignores SIGINT and SIGHUP, writes nothing to the terminal, and reads
+    the bag through a file of its own."""
 
+    def __init__(self, init: bytes, others: list[_Worker]) -> None:
         task_r, task_w = os.pipe()
         res_r, res_w = os.pipe()
         try:
-            self.proc = subprocess.Popen(
-                [sys.executable, "-m", "scanfusion_cli.pipeline.workers", str(task_r),
-                 str(res_w)], pass_fds=(task_r, res_w), env=_worker_env(),
-                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL, start_new_session=True)
+            self.proc: Any = (_fork(task_r, res_w, (task_w, res_r), others) if _can_fork()
+                              else _spawn(task_r, res_w))
         except BaseException:
             for fd in (task_w, res_r):
                 os.close(fd)
@@ -59,7 +64,7 @@ class _Worker:
             os.close(res_w)
         self.tasks = os.fdopen(task_w, "wb", buffering=0)
         self.results = FrameReader(res_r)
-        self.piece: Piece | None = None
+        self.pieces: list[Piece] = []  # sent, in order; their results come in that order
         self.alive = True
         self.send(init)
 
@@ -68,6 +73,86 @@ class _Worker:
             self.tasks.write(struct.pack("!I", len(data)) + data)
         except OSError:  # gone: its results pipe says so
             self.alive = False
+
+    def close_pipes(self) -> None:
+        with contextlib.suppress(OSError):
+            self.tasks.close()
+        with contextlib.suppress(OSError):
+            self.results.close()
+
+
+def _can_fork() -> bool:
+    """Fork where it is safe: POSIX, and this process runs a single thread (a fork copies
+    only the calling thread: another one's locks would stay held in the child)."""
+    import threading
+
+    return hasattr(os, "fork") and threading.active_count() == 1
+
+
+def _spawn(task_r: int, res_w: int) -> Any:
+    import subprocess
+    import sys
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "scanfusion_cli.pipeline.workers", str(task_r), str(res_w)],
+        pass_fds=(task_r, res_w), env=_worker_env(), stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+
+def _fork(task_r: int, res_w: int, mine: tuple[int, int], others: list[_Worker]) -> Any:
+    """A forked worker: in the child, the worker's loop and os._exit (no cleanup of this
+    process's objects runs there: its output file, its bag are left alone)."""
+    pid = os.fork()
+    if pid:
+        return _Forked(pid)
+    code = 1
+    try:
+        os.setsid()
+        for sig in (signal.SIGINT, signal.SIGHUP):
+            signal.signal(sig, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        null = os.open(os.devnull, os.O_RDWR)
+        for fd in (0, 1, 2):
+            os.dup2(null, fd)
+        for fd in mine:  # this process's ends of the child's pipes
+            os.close(fd)
+        for w in others:  # and of the other workers' (else they never see their pipe close)
+            w.close_pipes()
+        worker_main(task_r, res_w)
+        code = 0
+    finally:
+        os._exit(code)
+
+
+class _Forked:
+    """What :class:`subprocess.Popen` gives for a forked child: pid, poll, wait, kill."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            with contextlib.suppress(ChildProcessError):
+                done, status = os.waitpid(self.pid, os.WNOHANG)
+                if done:
+                    self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        import time
+
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError(f"worker {self.pid} still running")
+            time.sleep(0.005)
+        assert self.returncode is not None
+        return self.returncode
+
+    def kill(self) -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, signal.SIGKILL)
 
 
 def _worker_env() -> dict[str, str]:
@@ -97,7 +182,7 @@ class PiecePool:
         self.lost: list[Piece] = []  # pieces a worker gave back: the main process computes
         try:
             for _ in range(workers):
-                self.workers.append(_Worker(init))
+                self.workers.append(_Worker(init, self.workers))
         except OSError:  # no interpreter to start, no fds left: fewer workers (maybe none)
             pass
         except BaseException:
@@ -112,17 +197,19 @@ class PiecePool:
 
     @property
     def idle(self) -> bool:
-        """A worker is free for a piece."""
-        return any(w.alive and w.piece is None for w in self.workers)
+        """A worker can take a piece (it holds fewer than PER_WORKER)."""
+        return any(w.alive and len(w.pieces) < PER_WORKER for w in self.workers)
 
     @property
     def busy(self) -> bool:
         """A worker holds a piece."""
-        return any(w.piece is not None for w in self.workers)
+        return any(w.pieces for w in self.workers)
 
     def send(self, piece: Piece) -> None:
-        w = next(w for w in self.workers if w.alive and w.piece is None)
-        w.piece = piece
+        """To the worker that holds the fewest pieces."""
+        w = min((w for w in self.workers if w.alive and len(w.pieces) < PER_WORKER),
+                key=lambda w: len(w.pieces))
+        w.pieces.append(piece)
         w.send(pickle.dumps(piece, protocol=5))
 
     def ready(self) -> bool:
@@ -130,7 +217,7 @@ class PiecePool:
         return bool(self._readable(0.0))
 
     def _readable(self, timeout: float | None) -> list[_Worker]:
-        busy = {w.results.fileno(): w for w in self.workers if w.piece is not None}
+        busy = {w.results.fileno(): w for w in self.workers if w.pieces}
         if not busy:
             return []
         r, _, _ = select.select(list(busy), [], [], timeout)
@@ -141,14 +228,14 @@ class PiecePool:
         piece). Pieces a worker could not compute are in :attr:`lost` then."""
         out: list[PieceResult] = []
         for w in self._readable(None):
-            piece, w.piece = w.piece, None
-            assert piece is not None
             try:
                 path, _error = pickle.loads(w.results.frame())
             except (EOFError, OSError, pickle.UnpicklingError):
                 w.alive = False
-                self.lost.append(piece)
+                self.lost.extend(w.pieces)
+                w.pieces.clear()
                 continue
+            piece = w.pieces.pop(0)
             if path is None:  # it raised: computed here again, where a bug says so
                 self.lost.append(piece)
                 continue
