@@ -71,6 +71,9 @@ TF_HISTORY_S = 1.0
 PIECE_FRAMES = 150
 #: LiDAR frames a piece holds at least (its margins cost the reading of about 20 frames).
 MIN_PIECE_FRAMES = 30
+#: Pieces handed out (computing, queued, or done and not written) per process, beyond the
+#: first one not written: what the main process holds stays flat in the bag's length.
+WINDOW_PER_PROCESS = 3
 #: A parallel run only for bags of at least this many LiDAR frames per process: starting a
 #: worker (a fresh interpreter importing numpy and the package) costs about the CPU of this
 #: many frames (docs/design_numbers.md, bench/design_numbers.py).
@@ -476,7 +479,10 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
         merger = Merger(output, pieces)
         todo = list(reversed(pieces))
         signum = None
-        window = 2 * processes  # pieces handed out beyond the first not merged: memory flat
+        window = WINDOW_PER_PROCESS * processes  # pieces out beyond the first not merged
+        # the first piece is this process's own: the merge starts with it, and the workers
+        # take the next ones meanwhile
+        mine = todo.pop() if pool.workers else None
         while not merger.complete:
             while todo and pool.idle and todo[-1].number < merger.next + window:
                 pool.send(todo.pop())
@@ -485,8 +491,10 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
                 break
             t0 = time.perf_counter()
             ahead = bool(todo) and todo[-1].number < merger.next + window
-            if ahead and not pool.ready():  # the main process computes one itself
-                res = run_piece(plan, bag, todo.pop(), stop)
+            if mine is not None or (ahead and not pool.ready()):  # computed here
+                piece = mine if mine is not None else todo.pop()
+                mine = None
+                res = run_piece(plan, bag, piece, stop)
                 add("pieces", t0)
                 results = [res]
             else:
