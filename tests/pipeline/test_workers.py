@@ -351,6 +351,7 @@ def test_fresh_interpreters_where_this_process_runs_threads(
     interpreters (their threads capped), and the output is the same."""
     import threading
 
+    before = threading.active_count()
     stop = threading.Event()
     t = threading.Thread(target=stop.wait, daemon=True)
     t.start()
@@ -360,7 +361,7 @@ def test_fresh_interpreters_where_this_process_runs_threads(
     finally:
         stop.set()
         t.join()
-    assert workers._can_fork()
+    assert workers._can_fork() == (before == 1)  # (other tests may leave threads behind)
 
 
 def test_thread_caps_are_what_keeps_numpy_single_threaded() -> None:
