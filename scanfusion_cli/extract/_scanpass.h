@@ -42,22 +42,23 @@ static ptrdiff_t sf_keep(const char *base, ptrdiff_t s0, ptrdiff_t s1, ptrdiff_t
     return k;
 }
 
-/* c ? a : b without a jump (gcc turns a float select feeding a store into a branch, and which
- * point wins a bin is unpredictable: half of them mispredicted) */
-static inline float sf_selectf(int c, float a, float b)
+/* The largest of m ring values (uint16 at byte stride s), -1 for none */
+SF_CLONES static int32_t sf_ring_max(const char *ring, ptrdiff_t s, ptrdiff_t m)
 {
-    uint32_t ua, ub, mask = -(uint32_t)(c != 0);
-    __builtin_memcpy(&ua, &a, sizeof ua);
-    __builtin_memcpy(&ub, &b, sizeof ub);
-    ua = (ua & mask) | (ub & ~mask);
-    __builtin_memcpy(&a, &ua, sizeof a);
-    return a;
-}
-
-static inline int64_t sf_selecti(int c, int64_t a, int64_t b)
-{
-    int64_t mask = -(int64_t)(c != 0);
-    return (a & mask) | (b & ~mask);
+    int32_t mx = -1;
+    if (s == (ptrdiff_t)sizeof(uint16_t)) {  /* contiguous: vectorised */
+        const uint16_t *r = (const uint16_t *)(const void *)ring;
+        uint16_t v = 0;
+        for (ptrdiff_t i = 0; i < m; i++)
+            v = r[i] > v ? r[i] : v;
+        return m ? (int32_t)v : -1;
+    }
+    for (ptrdiff_t i = 0; i < m; i++) {
+        uint16_t v;
+        __builtin_memcpy(&v, ring + i * s, sizeof v);
+        mx = v > mx ? v : mx;
+    }
+    return mx;
 }
 
 typedef struct {
@@ -114,14 +115,14 @@ static void sf_bins(const sf_rules *R, ptrdiff_t k, const float *restrict x,
 }
 
 /* Per kept point j (k of them: x, y, z and their polynomial azimuths a), without jumps so that
- * gcc vectorises it: the bin by the fast azimuth, near[j] = 1 where that lies within the bound
- * of a bin edge (or is NaN: sf_bins_picks decides those with the library's atan2), the range r
- * (float32 of the float64 sqrt), t = z / r, and flags: bit 0 r2 <= cut2, bit 1 r2 <= obst2,
- * bit 2 z within the room heights, bit 3 within the object heights. */
+ * gcc vectorises it: the bin by the fast azimuth, the range r (float32 of the float64 sqrt),
+ * t = z / r, and flags: bit 0 r2 <= cut2, bit 1 r2 <= obst2, bit 2 z within the room heights,
+ * bit 3 within the object heights, bit 4 (near) the fast azimuth lies within the bound of a
+ * bin edge (or is NaN: sf_bins_picks decides those with the library's atan2). */
 SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restrict x,
                               const float *restrict y, const float *restrict z,
                               const float *restrict a, int32_t *restrict bins,
-                              unsigned char *restrict near, float *restrict r_out,
+                              float *restrict r_out,
                               double *restrict t_out, unsigned char *restrict flags_out)
 {
     const int n = R->n;
@@ -131,7 +132,7 @@ SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restr
         double u = a[j] * scale + shift;
         int b = (int)u;
         double f = u - (double)b;
-        near[j] = !((f >= lo) & (f <= hi) & (u >= lo) & (u <= u_top));
+        int near = !((f >= lo) & (f <= hi) & (u >= lo) & (u <= u_top));
         bins[j] = b - ((b >= n) ? n : 0);
         double r2 = (double)x[j] * x[j] + (double)y[j] * y[j];
         double rd = sqrt(r2);
@@ -140,29 +141,55 @@ SF_CLONES static void sf_prep(const sf_rules *R, ptrdiff_t k, const float *restr
         float zf = z[j];
         flags_out[j] = (unsigned char)((r2 <= R->cut2) | ((r2 <= R->obst2) << 1)
                                        | (((zf >= R->room_lo) & (zf <= R->room_hi)) << 2)
-                                       | (((zf >= R->obj_lo) & (zf <= R->obj_hi)) << 3));
+                                       | (((zf >= R->obj_lo) & (zf <= R->obj_hi)) << 3)
+                                       | (near << 4));
+    }
+}
+
+/* A bin's SLAM and obstacle picks so far merged with those of a run of later points (acc):
+ * the run's pick wins ties (it is later). A run without a pick (-inf / +inf, -1) changes
+ * nothing: a bin's own range is -inf / +inf only while it has no pick. */
+static inline void sf_flush(int b, float sr, int64_t si, float or_, int64_t oi,
+                            int64_t *restrict slam_i, float *restrict slam_r,
+                            int64_t *restrict obst_i, float *restrict obst_r)
+{
+    if (sr >= slam_r[b]) {
+        slam_r[b] = sr;
+        slam_i[b] = si;
+    }
+    if (or_ <= obst_r[b]) {
+        obst_r[b] = or_;
+        obst_i[b] = oi;
     }
 }
 
 /* After sf_prep, per kept point j: the bin of the points near an edge by the library's atan2,
  * the ring (from the input, -1 without), then the SLAM scan's furthest and the obstacle scan's
- * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points and
- * their sum of t. Flags keep only bits 0 and 1. */
+ * nearest point per bin (the later point on equal ranges); per ring value the cut_ok points,
+ * their sum of t and their list (ring_head: the latest, ring_next[j]: the one before j, -1 at
+ * the end). Flags: 0 for the points outside the window (in no scan), else as sf_prep's.
+ * The picks are kept in registers over a run of consecutive points in one bin (an organised
+ * cloud has a column of points per azimuth) and merged into the bin's when the bin changes
+ * (sf_flush): the same picks as point by point, without a chain of stores and loads of one
+ * bin's entry from point to point. */
 static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restrict idx,
                           const float *restrict x, const float *restrict y,
-                          const unsigned char *restrict near,
                           const char *ring, ptrdiff_t ring_stride,
                           int32_t *restrict bins, const float *restrict r_in,
                           const double *restrict t_in, unsigned char *restrict flags,
                           int32_t *restrict ring_out,
                           int64_t *restrict slam_i, float *restrict slam_r,
                           int64_t *restrict obst_i, float *restrict obst_r,
-                          int64_t *restrict ring_count, double *restrict ring_tsum)
+                          int64_t *restrict ring_count, double *restrict ring_tsum,
+                          int32_t *restrict ring_head, int32_t *restrict ring_next)
 {
+    int cb = -1;  /* the run's bin */
+    float sr = -INFINITY, or_ = INFINITY;
+    int64_t si = -1, oi = -1;
     for (ptrdiff_t j = 0; j < k; j++) {
         int b = bins[j];
         unsigned char fl = flags[j];
-        if (near[j]) {
+        if (fl & 16) {  /* near an edge */
             b = sf_bin_exact(R, x[j], y[j]);
             bins[j] = b;
             if (b < 0) {  /* outside the window: in no scan */
@@ -171,6 +198,14 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
                 bins[j] = 0;
                 continue;
             }
+        }
+        if (b != cb) {
+            if (cb >= 0)
+                sf_flush(cb, sr, si, or_, oi, slam_i, slam_r, obst_i, obst_r);
+            cb = b;
+            sr = -INFINITY;
+            or_ = INFINITY;
+            si = oi = -1;
         }
         float r = r_in[j];
         int64_t i = idx[j];
@@ -181,19 +216,21 @@ static void sf_bins_picks(const sf_rules *R, ptrdiff_t k, const int64_t *restric
             rg = v;
         }
         ring_out[j] = rg;
-        flags[j] = fl & 3;
-        /* selects, not jumps (sf_selectf): which point wins a bin is unpredictable */
-        int c = ((fl & 5) == 5) & (r >= slam_r[b]);
-        slam_r[b] = sf_selectf(c, r, slam_r[b]);
-        slam_i[b] = sf_selecti(c, i, slam_i[b]);
-        c = ((fl & 10) == 10) & (r <= obst_r[b]);
-        obst_r[b] = sf_selectf(c, r, obst_r[b]);
-        obst_i[b] = sf_selecti(c, i, obst_i[b]);
+        int c = ((fl & 5) == 5) & (r >= sr);
+        sr = c ? r : sr;
+        si = c ? i : si;
+        c = ((fl & 10) == 10) & (r <= or_);
+        or_ = c ? r : or_;
+        oi = c ? i : oi;
         if (ring && (fl & 1)) {
             ring_count[rg] += 1;
             ring_tsum[rg] += t_in[j];
+            ring_next[j] = ring_head[rg];  /* a list per ring, latest point first */
+            ring_head[rg] = (int32_t)j;
         }
     }
+    if (cb >= 0)
+        sf_flush(cb, sr, si, or_, oi, slam_i, slam_r, obst_i, obst_r);
 }
 
 #endif

@@ -7,7 +7,10 @@
 - a LiDAR scan's ranges and intensities as the kernels take them, and the fused :class:`Scan`.
 
 Conventions: ranges are metres, +inf = no return (never NaN); angles are radians, wrapped to
-[-pi, pi). Everything is vectorised numpy; the per-beam rules are compiled (_kernels.pyx).
+[-pi, pi). The per-beam rules, the nearest-bearing search and R_F are compiled (_kernels.pyx),
+each the same floating-point operations as the numpy statement it replaced (R_F's mean is
+numpy's pairwise sum), so the fused output is byte for byte that of the numpy code
+(tests/fusion/test_reference.py).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 import numpy.typing as npt
 
 from scanfusion_cli.errors import ScanfusionError
+from scanfusion_cli.fusion import _kernels
 from scanfusion_cli.types import F32, F64, Scan, full_circle
 
 I64 = npt.NDArray[np.int64]
@@ -53,12 +57,18 @@ def nearest_bearing(src: npt.ArrayLike, dst: npt.ArrayLike) -> tuple[I64, F64]:
     Returns (idx (n,) int64 into ``src``, dist (n,) float64 radians in [0, pi]): the circular
     distance to that nearest bearing. Wrap-around at +-pi is handled (a bearing just below +pi
     is next to one just above -pi). Ties go to the smaller wrapped bearing. O((m + n) log m).
+    Finite bearings go through one kernel call (_kernels.nearest_bearing), the same
+    operations as the numpy statement below, which takes the others (NaN, inf).
     """
-    s = wrap_angle(src).ravel()
-    d = wrap_angle(dst).ravel()
-    m = s.size
-    if m == 0:
+    s = np.ascontiguousarray(src, dtype=np.float64).reshape(-1)
+    d = np.ascontiguousarray(dst, dtype=np.float64).reshape(-1)
+    if s.size == 0:
         raise FusionError("nearest_bearing: the source scan has no beams")
+    if np.isfinite(s).all() and np.isfinite(d).all():  # the kernel: the same operations
+        return _kernels.nearest_bearing(s, d, TWO_PI)
+    s = wrap_angle(s)
+    d = wrap_angle(d)
+    m = s.size
     order = np.argsort(s, kind="stable")
     ss = s[order]
     j = np.searchsorted(ss, d)  # ss[j-1] <= d < ss[j] (indices taken modulo m: wrap-around)
@@ -132,14 +142,11 @@ def fusion_range(radar_ranges: npt.ArrayLike, alpha: float) -> float:
 
     radar_ranges: (m,) metres, +inf = no return. alpha in [0, 1] (the document's beta).
     A radar scan without any finite range gives R_F = 0: every LiDAR return is then "outside
-    the fusion range" and only the LiDAR contributes.
+    the fusion range" and only the LiDAR contributes. Computed in one kernel call; the mean is
+    ``np.mean``'s to the last bit (the same pairwise summation).
     """
-    r = clean_ranges(radar_ranges)
-    r = r[np.isfinite(r)]
-    if r.size == 0:
-        return 0.0
-    mean = float(np.mean(r))
-    return mean + float(alpha) * (float(np.max(r)) - mean)
+    r = np.ascontiguousarray(radar_ranges, dtype=np.float64).reshape(-1)
+    return float(_kernels.fusion_range(r, float(alpha)))
 
 
 def lidar_arrays(lidar: Scan) -> tuple[F64, F32]:
@@ -163,14 +170,16 @@ def scan_key(scan: Scan) -> tuple[object, ...]:
     return (len(scan), float(scan.angle_min), float(scan.angle_increment), r.dtype.str, digest)
 
 
-def radar_on_lidar_grid(lidar: Scan, radar_fixed: Scan) -> F64:
+def radar_on_lidar_grid(lidar: Scan, radar_fixed: Scan, key: tuple[object, ...] | None = None
+                        ) -> F64:
     """S*_Radar on the LiDAR scan's own bearings: (n,) float64 metres, +inf = no return.
 
     Cached in ``radar_fixed.extra``, keyed by the LiDAR grid and the radar scan itself
-    (:func:`scan_key`): a frame's three scans and the frames a slow radar's scan serves share
-    it (read-only)."""
+    (:func:`scan_key`; ``key``, when given, is that key, computed once by the caller): a
+    frame's three scans and the frames a slow radar's scan serves share it (read-only)."""
     inc = check_increment(lidar, "LiDAR")
-    tag = (len(lidar), float(lidar.angle_min), inc, scan_key(radar_fixed))
+    tag = (len(lidar), float(lidar.angle_min), inc,
+           scan_key(radar_fixed) if key is None else key)
     hit = radar_fixed.extra.get("_on_lidar_grid")
     if isinstance(hit, tuple) and hit[0] == tag:
         return np.asarray(hit[1], dtype=np.float64)
@@ -190,15 +199,17 @@ def fused_scan(
     drop values outside [range_min, range_max] keep the radar's ranges. ``extra["R_F"]`` holds
     the fusion range (metres) of this cycle.
     """
-    r = np.asarray(ranges, dtype=np.float32).ravel().copy()
-    r[np.isnan(r)] = np.inf  # unreachable by construction; the contract forbids NaN
+    r = np.array(ranges, dtype=np.float32).reshape(-1)  # a copy
+    nan = np.isnan(r)
+    if nan.any():  # unreachable by construction; the contract forbids NaN
+        r[nan] = np.inf
     return Scan(
         stamp_ns=lidar.stamp_ns,
         frame_id=lidar.frame_id,
         angle_min=lidar.angle_min,
         angle_increment=lidar.angle_increment,
         ranges=r,
-        intensities=np.asarray(codes, dtype=np.float32).ravel().copy(),
+        intensities=np.array(codes, dtype=np.float32).reshape(-1),
         range_min=float(min(lidar.range_min, radar_fixed.range_min)),
         range_max=float(max(lidar.range_max, radar_fixed.range_max)),
         scan_time=lidar.scan_time,

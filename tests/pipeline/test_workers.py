@@ -270,7 +270,7 @@ def test_a_worker_killed_mid_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch
         real(self, piece)
         sent["n"] += 1
         if sent["n"] == 2:
-            w = next(w for w in self.workers if w.piece is piece)
+            w = next(w for w in self.workers if piece in w.pieces)
             os.kill(w.proc.pid, signal.SIGKILL)
 
     monkeypatch.setattr(workers.PiecePool, "send", send)
@@ -345,6 +345,25 @@ def test_workers_run_one_thread_each_and_ignore_sigint(tmp_path: Path) -> None:
     assert not pool.spool.exists()
 
 
+def test_fresh_interpreters_where_this_process_runs_threads(
+        tmp_path: Path, poses_bags: dict[str, Path], small_bags_use_workers: None) -> None:
+    """With a second thread running here a fork is not safe: the workers are fresh
+    interpreters (their threads capped), and the output is the same."""
+    import threading
+
+    before = threading.active_count()
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait, daemon=True)
+    t.start()
+    try:
+        assert not workers._can_fork()
+        _both(poses_bags["bag"], tmp_path, jobs=(3,))
+    finally:
+        stop.set()
+        t.join()
+    assert workers._can_fork() == (before == 1)  # (other tests may leave threads behind)
+
+
 def test_thread_caps_are_what_keeps_numpy_single_threaded() -> None:
     """The check above can fail: without the caps numpy starts more threads here."""
     import subprocess
@@ -390,8 +409,10 @@ def test_sweep_tasks_fuse_in_their_own_process(tmp_path: Path,
 
 def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, small_bags_use_workers: None) -> None:
-    """Memory flat in the bag's length: the slots the merge holds back (and the pieces it
-    holds) stay under the same bound for 40 and for 160 frames."""
+    """Memory flat in the bag's length: the pieces the merge holds (at most 2 per process
+    beyond the first not merged) and their slots (a piece: at most 6 frames of 14 slots: 4
+    LiDAR scans in one, the radar scan, 10 /tf and /odom, the fused scans, the unpaired)
+    stay under the same bound for 72 and for 216 frames, both longer than that window."""
     peaks: list[tuple[int, int]] = []
     real = segments.Merger.write_ready
 
@@ -401,14 +422,14 @@ def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         real(self)
 
     monkeypatch.setattr(segments.Merger, "write_ready", write_ready)
-    for frames in (40, 160):
+    for frames in (72, 216):
         peaks.append((0, 0))
         bag = write_bag(tmp_path / f"{frames}.mcap", "mcap", run_with_poses(frames))
         res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=3, algorithms=("heuristic",))
         assert res.scans.frames == frames and res.timing.jobs == 3
-    (short, _), (long, long_pieces) = peaks
-    # at most 2 pieces per process held; a piece: 6 frames, about 20 slots each
-    assert long_pieces <= 2 * 3 and long <= short + 60, peaks
+    bound = 2 * 3 * 6 * 14  # the window's, whatever the bag's length (216 frames: 3024 slots)
+    (short, short_pieces), (long, long_pieces) = peaks
+    assert max(short_pieces, long_pieces) <= 2 * 3 and max(short, long) <= bound, peaks
 
 
 @pytest.mark.parametrize("name", ["nebula_vlp16_velodynescan_ros2/1673400471837873222",
