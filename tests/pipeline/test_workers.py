@@ -409,8 +409,9 @@ def test_sweep_tasks_fuse_in_their_own_process(tmp_path: Path,
 
 def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, small_bags_use_workers: None) -> None:
-    """Memory flat in the bag's length: the pieces the merge holds (at most 2 per process
-    beyond the first not merged) and their slots (a piece: at most 6 frames of 14 slots: 4
+    """Memory flat in the bag's length: the pieces the merge holds (at most
+    WINDOW_PER_PROCESS per process beyond the first not merged) and their slots (a piece: at
+    most 6 frames of 14 slots: 4
     LiDAR scans in one, the radar scan, 10 /tf and /odom, the fused scans, the unpaired)
     stay under the same bound for 72 and for 216 frames, both longer than that window."""
     peaks: list[tuple[int, int]] = []
@@ -427,9 +428,10 @@ def test_what_the_main_process_holds_does_not_grow_with_the_bag(
         bag = write_bag(tmp_path / f"{frames}.mcap", "mcap", run_with_poses(frames))
         res = fuse(bag, tmp_path / f"{frames}.out.mcap", jobs=3, algorithms=("heuristic",))
         assert res.scans.frames == frames and res.timing.jobs == 3
-    bound = 2 * 3 * 6 * 14  # the window's, whatever the bag's length (216 frames: 3024 slots)
+    window = segments.WINDOW_PER_PROCESS * 3  # pieces, whatever the bag's length
+    bound = window * 6 * 14  # slots (216 frames: 3024)
     (short, short_pieces), (long, long_pieces) = peaks
-    assert max(short_pieces, long_pieces) <= 2 * 3 and max(short, long) <= bound, peaks
+    assert max(short_pieces, long_pieces) <= window and max(short, long) <= bound, peaks
 
 
 @pytest.mark.parametrize("name", ["nebula_vlp16_velodynescan_ros2/1673400471837873222",
