@@ -417,6 +417,16 @@ class Output:
                                    metrics_schema(algorithms), stamp,
                                    metrics_message(stamp, algorithms, out.counts))
 
+    def mount(self, tf_mount: tuple[float, float, float] | None) -> RadarMount:
+        """The radar-mount check: the parameters against the tf tree's mount ``tf_mount`` of
+        the frames written (:func:`mount_in_tf`)."""
+        t, f = self.tally, self.plan.config.fusion
+        return RadarMount(lidar_frame=t.lidar_frame, radar_frame=t.radar_frame,
+                          offset_deg=f.radar_offset_deg,
+                          rotation_calibration_deg=f.Rotation_calibration, tf_static=tf_mount,
+                          from_tf=(self.mount_radar >= 0
+                                   and t.per_radar[self.mount_radar].mount == "tf"))
+
     def radar_stats(self) -> tuple[RadarStats, ...]:
         """Per radar: scans, frames served and missed, clouds left out, frame and mount."""
         return tuple(RadarStats(topic=r.name, msgtype=r.msgtype, frame_id=rt.frame_id,
@@ -525,11 +535,7 @@ class FrameLoop:
     # ---------------------------------------------------------------------------- read
     def observe(self, m: Message) -> None:
         """A /tf, /tf_static or /odom message into the tf buffer (also one before --start)."""
-        if m.msgtype in PASSTHROUGH_TYPES:
-            try:
-                self.tf.add(m.msgtype, m.topic, m.msg)
-            except PoseError:  # not ours to judge: the message passes through as it is
-                pass
+        observe_tf(self.tf, m)
 
     def place(self, log_ns: int) -> None:
         """The next message read is logged at ``log_ns``: its place in the reading order."""
@@ -843,14 +849,14 @@ class FrameLoop:
                       skipped_first=tally.skipped_first or bag.stats.skipped_first,
                       notes=tuple(notes))
 
-    def mount(self, tally: Tally, from_tf: bool) -> RadarMount:
-        """The radar-mount check: the parameters against the tf tree's mount."""
-        f = self.plan.config.fusion
-        tf = mount_in_tf(self.tf, tally.lidar_frame, tally.radar_frame)
-        return RadarMount(lidar_frame=tally.lidar_frame, radar_frame=tally.radar_frame,
-                          offset_deg=f.radar_offset_deg,
-                          rotation_calibration_deg=f.Rotation_calibration, tf_static=tf,
-                          from_tf=from_tf)
+
+def observe_tf(tf: TfBuffer, m: Message) -> None:
+    """A /tf, /tf_static or /odom message into ``tf`` (any other message: nothing)."""
+    if m.msgtype in PASSTHROUGH_TYPES:
+        try:
+            tf.add(m.msgtype, m.topic, m.msg)
+        except PoseError:  # not ours to judge: the message passes through as it is
+            pass
 
 
 def mount_in_tf(tf: TfBuffer, lidar_frame: str | None, radar_frame: str | None

@@ -31,6 +31,7 @@ from scanfusion_cli.pipeline.loop import (
     drive,
     final_pairing,
     finish_stream,
+    mount_in_tf,
 )
 from scanfusion_cli.pipeline.options import PipelineError, RunOptions
 from scanfusion_cli.pipeline.result import RunResult
@@ -254,10 +255,9 @@ def run_serial(plan: RunPlan, bag: Any, progress: Progress | None, handle_signal
         final_pairing(loop)
         if plan.radar_list:  # per radar: what metrics reads back
             writer.metadata(RADARS_METADATA, radars_record(output.radar_stats()))
-    from_tf = (output.mount_radar >= 0
-               and output.tally.per_radar[output.mount_radar].mount == "tf")
     return output.result(damage=loop.damage(bag, output.tally),
-                         mount=loop.mount(output.tally, from_tf),
+                         mount=output.mount(mount_in_tf(loop.tf, output.tally.lidar_frame,
+                                                        output.tally.radar_frame)),
                          untransformed=(loop.untransformed, loop.untransformed_first),
                          stage_seconds=loop.seconds, main_seconds=None, t_start=t_start,
                          jobs=1)

@@ -51,6 +51,7 @@ from scanfusion_cli.pipeline.loop import (
     final_pairing,
     finish_stream,
     mount_in_tf,
+    observe_tf,
 )
 from scanfusion_cli.pipeline.pairing import DECIDE_LAG_S
 from scanfusion_cli.poses import PoseError, TfBuffer
@@ -238,11 +239,7 @@ class TfHistory:
         if static or dynamic:
             for m in read_range(bag, static + dynamic, plan.options.keep_going, self.upto,
                                 t_ns):
-                if m.msgtype in PASSTHROUGH_TYPES:
-                    try:
-                        self.buffer.add(m.msgtype, m.topic, m.msg)
-                    except PoseError:
-                        pass
+                observe_tf(self.buffer, m)
         self.upto = t_ns
         return copy.deepcopy(self.buffer)
 
@@ -342,11 +339,7 @@ def _recent_tf(plan: RunPlan, bag: Bag, tf: TfBuffer, m0: int) -> None:
     for topics, since in ((static, None), (dynamic, m0 - int(TF_HISTORY_S * 1e9))):
         if topics:
             for m in read_range(bag, topics, kg, since, m0):
-                if m.msgtype in PASSTHROUGH_TYPES:
-                    try:
-                        tf.add(m.msgtype, m.topic, m.msg)
-                    except PoseError:
-                        pass
+                observe_tf(tf, m)
 
 
 def read_range(bag: Bag, topics: list[str], skip_bad: bool, start_ns: int | None,
@@ -538,15 +531,7 @@ def run_parallel(plan: RunPlan, bag: Bag, pieces: list[Piece], progress: Any,
     main_s["write"] = output.seconds
     t = output.tally
     mounts = merger.results[-1].mounts if merger.results else {}
-    from scanfusion_cli.pipeline.result import RadarMount
-
-    f = plan.config.fusion
-    mount = RadarMount(lidar_frame=t.lidar_frame, radar_frame=t.radar_frame,
-                       offset_deg=f.radar_offset_deg,
-                       rotation_calibration_deg=f.Rotation_calibration,
-                       tf_static=mounts.get((t.lidar_frame or "", t.radar_frame or "")),
-                       from_tf=(output.mount_radar >= 0
-                                and t.per_radar[output.mount_radar].mount == "tf"))
+    mount = output.mount(mounts.get((t.lidar_frame or "", t.radar_frame or "")))
     damage = Damage(interrupted=signum is not None, signal=signum,
                     notes=tuple(bag.stats.notes))
     return output.result(damage=damage, mount=mount,
